@@ -1,0 +1,1 @@
+"""Benchmarks: engine speed and the seed paper's results, as campaigns on Dask."""

@@ -1,0 +1,1 @@
+"""The simulated machine: a caproto soft-IOC backed by Heron's machine models."""

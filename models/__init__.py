@@ -1,0 +1,1 @@
+"""Heron's machine models: simulators, NN surrogates, the calibration wrapper and model I/O."""

@@ -1,0 +1,57 @@
+"""Session-wide Channel Access set-up for tests that talk to servers on loopback.
+
+pyepics reads the EPICS_CA_* environment once, at its first CA call, so the ports of every server
+this session may start are chosen here, at import, before any test touches CA. Each server gets its
+own port (two on one port hide each other) and is listed as 127.0.0.1:PORT in the address list.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from dataclasses import dataclass
+
+import pytest
+
+
+def _free_port() -> int:
+    # A port free for both TCP and UDP, since a CA server binds both.
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
+            tcp.bind(("127.0.0.1", 0))
+            port = tcp.getsockname()[1]
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
+                udp.bind(("127.0.0.1", port))
+            return port
+        except OSError:
+            continue
+
+
+@dataclass(frozen=True)
+class CAPorts:
+    ioc: int
+    ioc_aux: int
+    daemon: int
+
+    def server_env(self, port: int) -> dict[str, str]:
+        """Environment for a server subprocess that must serve on `port`."""
+        return {**os.environ, "EPICS_CA_SERVER_PORT": str(port)}
+
+
+PORTS = CAPorts(ioc=_free_port(), ioc_aux=_free_port(), daemon=_free_port())
+os.environ.update(
+    {
+        "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in (PORTS.ioc, PORTS.ioc_aux, PORTS.daemon)),
+        "EPICS_CA_AUTO_ADDR_LIST": "NO",
+        "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
+        "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
+        "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
+        "EPICS_CA_MAX_ARRAY_BYTES": "1000000",
+    }
+)
+
+
+@pytest.fixture(scope="session")
+def ca_ports() -> CAPorts:
+    return PORTS

@@ -1,0 +1,84 @@
+"""One benchmark run: BO with one arm's prior on the simulated machine, recorded step by step."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+
+from benchmarks.campaign.machine import Measurement, SimulatedMachine
+from benchmarks.campaign.spec import Arm, Scenario, World, run_seed
+from benchmarks.campaign.stats import best_seen
+
+
+def _calibrated_prior(world: World, base: Any, history: list[Measurement]) -> Any:
+    """Refit offset/scale calibration layers of the nominal model on this run's own measurements."""
+    from models.calibration import CalibratedModel
+
+    calibrated = CalibratedModel(base)
+    x = torch.stack([m.inputs for m in history])
+    y = torch.stack([m.outputs for m in history])
+    calibrated.fit(x, y)
+    return world.objective_prior(calibrated)
+
+
+def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
+    """Initial points, then ``steps`` suggest → measure → observe cycles.
+
+    Everything random in a run (initial points, measurement noise, the engine's own seed) comes from
+    the run seed, which does not depend on the arm.
+    """
+    from pydantic import TypeAdapter
+
+    from service.engine import Acquisition, Engine, WeightPolicy
+
+    torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism
+    seed = run_seed(scenario.name, run, base_seed)
+    machine = SimulatedMachine(world.machine, world.variable_names, world.constants, world.aliases,
+                               world.expression, noise=scenario.noise, seed=seed)
+    base_prior = None if arm.constant else world.load_prior(arm.prior)
+    engine = Engine(
+        world.problem,
+        prior=None if base_prior is None else world.objective_prior(base_prior),
+        weight=TypeAdapter(WeightPolicy).validate_python(dict(arm.weight)),
+        acquisition=TypeAdapter(Acquisition).validate_python(dict(scenario.acquisition)),
+        seed=seed,
+    )
+    names = world.variable_names
+    history: list[Measurement] = []
+    trace: dict[str, list] = {k: [] for k in ("prior_r", "prior_mae", "prior_w", "suggest_s", "fit_s", "acq_s")}
+    started = time.perf_counter()
+
+    for x0 in world.initial_points(seed):
+        setpoints = dict(zip(names, x0.tolist()))
+        history.append(machine.measure(setpoints))
+        engine.observe(setpoints, history[-1].objective)
+    n_initial = len(history)
+
+    for step in range(1, steps + 1):
+        if arm.recalibrate_every and step > 1 and (step - 1) % arm.recalibrate_every == 0:
+            engine.set_prior(_calibrated_prior(world, base_prior, history))
+        t0 = time.perf_counter()
+        setpoints = engine.suggest()
+        trace["suggest_s"].append(time.perf_counter() - t0)
+        history.append(machine.measure(setpoints))
+        engine.observe(setpoints, history[-1].objective)
+        state = engine.state
+        for key in ("prior_r", "prior_mae", "prior_w", "fit_s", "acq_s"):
+            trace[key].append(getattr(state, key))
+
+    ys = [m.objective for m in history]
+    # best-seen at step k: over the initial points and the first k BO steps (step 0: initial points only)
+    best = best_seen(ys, scenario.maximize)[n_initial - 1:]
+    return {
+        "arm": arm.label,
+        "run": run,
+        "seed": seed,
+        "n_initial": n_initial,
+        "y": ys,
+        "best": best,
+        "x": [m.inputs[machine.columns].tolist() for m in history],
+        "wall_s": time.perf_counter() - started,
+        **trace,
+    }

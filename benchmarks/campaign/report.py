@@ -1,0 +1,161 @@
+"""A campaign's outputs: JSON (config, provenance, every run), the PNG, and the markdown table."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.campaign.plotting import plot_best_seen
+from benchmarks.campaign.provenance import git_commit, machine_info, versions
+from benchmarks.campaign.spec import Arm, Scenario, World
+from benchmarks.campaign.stats import mae, pearson
+
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+
+
+def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, seed: int = 1234) -> dict[str, float]:
+    """Pearson r and MAE of the arm's prior against the noise-free truth on uniform random points,
+    as mean ± std over ``batches`` batches (the paper's tables give mean ± std)."""
+    from benchmarks.campaign.machine import SimulatedMachine
+
+    if arm.constant:
+        return {}
+    truth = SimulatedMachine(world.machine, world.variable_names, world.constants, world.aliases, world.expression)
+    prior = world.objective_prior(world.load_prior(arm.prior)).eval()
+    lo, hi = world.bounds()
+    g = torch.Generator().manual_seed(seed)
+    rs, maes = [], []
+    with torch.no_grad():
+        for _ in range(batches):
+            x = lo + (hi - lo) * torch.rand(size, len(lo), generator=g, dtype=torch.float64)
+            m, y = prior(x).numpy(), truth.true_objective(x).numpy()
+            rs.append(pearson(m, y))
+            maes.append(mae(m, y))
+    return {"r": float(np.mean(rs)), "r_std": float(np.std(rs)), "mae": float(np.mean(maes)),
+            "mae_std": float(np.std(maes))}
+
+
+def table_steps(steps: int) -> list[int]:
+    return sorted({s for s in (1, 5, 10, steps) if s <= steps})
+
+
+def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accuracy: dict[str, dict]) -> list[dict]:
+    rows = []
+    for arm in scenario.arms:
+        mine = [r for r in runs if r["arm"] == arm.label and "error" not in r]
+        if not mine:
+            continue
+        best = np.array([r["best"] for r in mine])
+        final_r = [r["prior_r"][-1] for r in mine if r["prior_r"] and r["prior_r"][-1] is not None]
+        rows.append({
+            "arm": arm.label,
+            "runs": len(mine),
+            **accuracy.get(arm.label, {}),
+            "in_run_r": float(np.median(final_r)) if final_r else None,
+            "median_best": {str(s): float(np.median(best[:, s])) for s in table_steps(steps)},
+            "suggest_s_median": float(np.median([t for r in mine for t in r["suggest_s"]])) if steps else None,
+        })
+    return rows
+
+
+def _fmt(v: float | None, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    return f"{v:.{digits}g}"
+
+
+def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str = "") -> str:
+    cols = table_steps(steps)
+    head = ["prior", "runs", "r (random pts)", "MAE (random pts)", "r in run (median, last step)"]
+    head += [f"median best @ {s}" for s in cols]
+    lines = [f"# {scenario.title}", "", f"Mirrors the seed paper's {scenario.mirrors}. Objective: "
+             f"{scenario.objective_label} ({'max' if scenario.maximize else 'min'}imized).", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        r = f"{_fmt(row['r'], 2)} ± {_fmt(row['r_std'], 2)}" if "r" in row else "–"
+        m = f"{_fmt(row['mae'])} ± {_fmt(row['mae_std'], 2)}" if "mae" in row else "–"
+        cells = [row["arm"], str(row["runs"]), r, m, _fmt(row["in_run_r"], 2)]
+        cells += [_fmt(row["median_best"][str(s)], 4) for s in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    if extra:
+        lines += ["", extra]
+    return "\n".join(lines) + "\n"
+
+
+def write_campaign(
+    scenario: Scenario,
+    world: World,
+    runs: list[dict[str, Any]],
+    config: dict[str, Any],
+    wall_s: float,
+    out: Path | None = None,
+) -> dict[str, Path]:
+    out = (out or RESULTS) / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    steps = config["steps"]
+    accuracy = {a.label: prior_accuracy(world, a) for a in scenario.arms if a.label in config["arms"]}
+    rows = summarise(scenario, runs, steps, accuracy)
+    document = {
+        "scenario": scenario.name,
+        "title": scenario.title,
+        "mirrors": scenario.mirrors,
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "wall_s": wall_s,
+        "config": {**config, "acquisition": dict(scenario.acquisition), "noise": scenario.noise,
+                   "arms_spec": [{"label": a.label, "prior": a.prior, "weight": dict(a.weight),
+                                  "recalibrate_every": a.recalibrate_every} for a in scenario.arms]},
+        "notes": world.notes,
+        "versions": versions(),
+        "machine": machine_info(),
+        "git_commit": git_commit(),
+        "summary": rows,
+        "errors": [r for r in runs if "error" in r],
+        "runs": [r for r in runs if "error" not in r],
+    }
+    paths = {"json": out / "results.json", "png": out / "best_seen.png", "md": out / "table.md"}
+    paths["json"].write_text(json.dumps(document, indent=1, allow_nan=True))
+    curves = {a.label: [r["best"] for r in document["runs"] if r["arm"] == a.label] for a in scenario.arms}
+    curves = {k: v for k, v in curves.items() if v}
+    plot_best_seen(curves, [a.label for a in scenario.arms if a.constant],
+                   f"{scenario.title}\n({config['runs']} runs × {steps} steps)",
+                   scenario.objective_label, paths["png"])
+    extra = (f"{config['runs']} runs × {steps} steps, {config['workers']} Dask workers, wall time "
+             f"{wall_s / 60:.1f} min on {document['machine']['cpu_count']}-core {document['machine']['cpu']} "
+             f"(shared). Step 0 is the best of the initial points. Figure: `best_seen.png`.")
+    paths["md"].write_text(markdown_table(scenario, rows, steps, extra))
+    return paths
+
+
+def write_gp_scaling(result: dict[str, Any], config: dict[str, Any], wall_s: float, out: Path | None = None
+                     ) -> dict[str, Path]:
+    from benchmarks.campaign.plotting import plot_scaling
+
+    out = (out or RESULTS) / "gp-scaling"
+    out.mkdir(parents=True, exist_ok=True)
+    document = {"scenario": "gp-scaling", "mirrors": "Fig. 'evaluation times'",
+                "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"), "wall_s": wall_s,
+                "config": config, "versions": versions(), "machine": machine_info(), "git_commit": git_commit(),
+                **result}
+    paths = {"json": out / "results.json", "png": out / "scaling.png", "md": out / "table.md"}
+    paths["json"].write_text(json.dumps(document, indent=1))
+    plot_scaling(result, paths["png"])
+    nn = result["nn_inference_median_s"]
+    lines = ["# GP prediction scaling", "", "Mirrors the seed paper's Fig. 'evaluation times'. Median time of "
+             f"the posterior mean and variance on {result['n_test']} test points, from a fresh model, "
+             f"single-threaded, over {config['repeats']} repeats; normalised by the NN prior's inference time "
+             f"on the same points ({nn * 1e3:.3f} ms).", "",
+             "| n | GP on n points (ms) | GP / NN | GP + NN prior (ms) | GP + NN prior / NN |", "|---|---|---|---|---|"]
+    for row in result["rows"]:
+        lines.append(f"| {row['n']} | {np.median(row['gp_s']) * 1e3:.2f} | {row['gp_over_nn']:.1f} | "
+                     f"{np.median(row['gp_nn_prior_s']) * 1e3:.2f} | {row['gp_nn_prior_over_nn']:.1f} |")
+    m = document["machine"]
+    lines += ["", f"Wall time {wall_s:.0f} s on {m['cpu_count']}-core {m['cpu']} (shared with other jobs). "
+              "Figure: `scaling.png`."]
+    paths["md"].write_text("\n".join(lines) + "\n")
+    return paths

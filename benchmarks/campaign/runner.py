@@ -1,0 +1,86 @@
+"""Run a scenario's (arm, run) grid as Dask tasks: a LocalCluster here, or any scheduler address.
+
+Each task carries only names and integers; the worker builds the scenario once (cached per process)
+and returns plain Python data. A failed task is recorded with its traceback instead of sinking the
+campaign.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import traceback
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from tqdm import tqdm
+
+from benchmarks.campaign.spec import Scenario, World
+
+
+@functools.cache
+def _world(scenario_name: str) -> World:
+    from benchmarks.campaign.scenarios import get_scenario
+
+    return get_scenario(scenario_name).build()
+
+
+def run_task(scenario_name: str, arm_label: str, run: int, steps: int, base_seed: int) -> dict[str, Any]:
+    """One Dask task: one BO run. Module level, so workers import it by name."""
+    from benchmarks.campaign.loop import run_one
+    from benchmarks.campaign.scenarios import get_scenario
+
+    scenario = get_scenario(scenario_name)
+    try:
+        return run_one(scenario, _world(scenario_name), scenario.arm(arm_label), run, steps, base_seed)
+    except Exception:  # noqa: BLE001 - reported in the results, the other runs go on
+        return {"arm": arm_label, "run": run, "error": traceback.format_exc()}
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A client of the given scheduler, or of a LocalCluster of single-threaded worker processes."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    # Worker processes inherit the environment: one BLAS/OpenMP thread each.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=40) as cluster, Client(cluster) as client:
+        yield client
+
+
+def run_campaign(
+    scenario: Scenario,
+    runs: int,
+    steps: int,
+    arms: Sequence[str] | None = None,
+    scheduler: str | None = None,
+    workers: int = 2,
+    base_seed: int = 0,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """All (arm, run) pairs; ``workers=0`` runs them here, one after the other, without Dask."""
+    labels = list(arms) if arms else [a.label for a in scenario.arms]
+    grid = [(label, run) for run in range(runs) for label in labels]  # runs interleaved across arms
+    bar = tqdm(total=len(grid), desc=scenario.name, unit="run", disable=not progress)
+    results: list[dict[str, Any]] = []
+    if workers == 0 and not scheduler:
+        for label, run in grid:
+            results.append(run_task(scenario.name, label, run, steps, base_seed))
+            bar.update()
+    else:
+        from distributed import as_completed
+
+        with dask_client(scheduler, workers) as client:
+            futures = [client.submit(run_task, scenario.name, label, run, steps, base_seed, pure=False)
+                       for label, run in grid]
+            for future in as_completed(futures):
+                results.append(future.result())
+                bar.update()
+    bar.close()
+    return sorted(results, key=lambda r: (labels.index(r["arm"]), r["run"]))

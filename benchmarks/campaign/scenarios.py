@@ -1,0 +1,209 @@
+"""The paper's figures as scenarios: injector (13-D, recovery, 9-D sim-to-machine) and AMIS transfer.
+
+Choices that the paper leaves open are made here and recorded in each world's ``notes`` (and so in
+the results JSON):
+
+- Ground truth of the simulation studies is the shipped ``injector`` surrogate, as in the paper
+  ("the original model is used to represent the objective function"). Its epoch variants are priors
+  of graded accuracy with respect to it, and the ideal prior is the truth model itself.
+- Runs start from 3 uniform random points drawn from the run seed (the same for every prior),
+  as the paper's 73-D study does; the sim-to-machine runs start from 3 points fixed for all runs,
+  as the LCLS experiment did.
+- The sim-to-machine "machine" is the nominal surrogate behind a documented mismatch
+  (ioc_sim.mismatch), measured with 2 % relative noise on the beam sizes.
+- AMIS runs start from one fixed point whose 16O transmission is below 5 %, as at ATLAS.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+
+import torch
+
+from benchmarks.campaign.spec import Arm, Scenario, World
+
+EPOCHS = (1, 2, 10)
+# the paper's laser and charge inputs, held at the model's defaults in the simulation studies
+LASER_AND_CHARGE = ("CAMR:IN20:186:R_DIST", "Pulse_length", "FBCK:BCI0:1:CHRG_S")
+
+
+def lcls_objective() -> tuple[str, dict[str, str]]:
+    """The paper's f in mm (the model's beam sizes are in µm)."""
+    from models.injector.channels import LCLS_OBJECTIVE, LCLS_OBJECTIVE_ALIASES, OBJECTIVE_UM_TO_MM
+
+    return f"({LCLS_OBJECTIVE}) * {OBJECTIVE_UM_TO_MM}", dict(LCLS_OBJECTIVE_ALIASES)
+
+
+def _problem(model, ranges: Mapping[str, tuple[float, float]], direction: str):
+    """Free variables: the ranged inputs with low < high. Pinned ones become constants."""
+    from service.engine import Objective, Problem, Variable
+
+    units = {c.name: c.unit for c in model.inputs}
+    free = {n: r for n, r in ranges.items() if r[0] < r[1]}
+    constants = {n: r[0] for n, r in ranges.items() if r[0] == r[1]}
+    variables = [Variable(name=n, unit=units[n], low=lo, high=hi) for n, (lo, hi) in free.items()]
+    return Problem(variables=variables, objective=Objective(name="f", direction=direction)), constants
+
+
+def _uniform(bounds: torch.Tensor, n: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return bounds[0] + (bounds[1] - bounds[0]) * torch.rand(n, bounds.shape[1], generator=g, dtype=torch.float64)
+
+
+@functools.cache
+def _shipped(name: str):
+    from models.io import load_shipped
+
+    return load_shipped(name).eval()
+
+
+def _injector_prior(name: str):
+    return _shipped("injector") if name == "ideal" else _shipped(name)
+
+
+def simulation_ranges() -> dict[str, tuple[float, float]]:
+    """The paper's simulation study: magnets and RF from its range table, laser and charge held fixed.
+
+    The paper's text fixes the laser spot size, pulse length and charge; its table also pins both
+    cavity amplitudes (58 and 70 MV), so 11 of the 13 magnet and RF settings are free.
+    """
+    from models.injector.channels import THIRTEEN_D_RANGES
+
+    return {n: r for n, r in THIRTEEN_D_RANGES.items() if n not in LASER_AND_CHARGE}
+
+
+def _thirteen_d() -> World:
+    truth = _shipped("injector")
+    problem, constants = _problem(truth, simulation_ranges(), "minimize")
+    expression, aliases = lcls_objective()
+    world = World(problem, truth, constants, aliases, expression, _injector_prior,
+                  initial_points=lambda seed: torch.empty(0))
+    bounds = world.bounds()
+    world.initial_points = lambda seed: _uniform(bounds, 3, seed)
+    world.notes.update(truth="shipped surrogate 'injector'", ideal_prior="the truth model itself",
+                       fixed="laser spot size, pulse length, charge at the model defaults; amplitudes pinned",
+                       initial="3 uniform random points per run seed", free_variables=len(problem.variables))
+    return world
+
+
+def _worst_prior_name(world: World) -> str:
+    """The least correlated epoch variant on a fixed random sample: the recovery study's prior."""
+    from benchmarks.campaign.machine import SimulatedMachine
+    from benchmarks.campaign.stats import pearson
+
+    x = _uniform(world.bounds(), 1000, seed=99)
+    truth = SimulatedMachine(world.machine, world.variable_names, world.constants, world.aliases, world.expression)
+    y = truth.true_objective(x).numpy()
+    with torch.no_grad():
+        r = {f"injector_epochs_{e}": pearson(world.objective_prior(_shipped(f"injector_epochs_{e}"))(x).numpy(), y)
+             for e in EPOCHS}
+    world.notes["recovery_candidates_r"] = r
+    return min(r, key=r.get)
+
+
+def _recovery() -> World:
+    world = _thirteen_d()
+    worst = _worst_prior_name(world)
+    world.notes["worst_prior"] = worst
+    world.load_prior = lambda name: _injector_prior(worst if name == "worst" else name)
+    return world
+
+
+def lcls_mismatch():
+    """The documented sim-to-machine mismatch: see benchmarks/results/sim-to-machine/table.md."""
+    from ioc_sim.mismatch import Mismatch
+
+    return Mismatch(
+        input_offset={"SOLN:IN20:121:BCTRL": 0.004, "QUAD:IN20:361:BCTRL": 0.25},
+        input_scale={"QUAD:IN20:425:BCTRL": 1.08, "QUAD:IN20:511:BCTRL": 0.93},
+        output_scale={"OTRS:IN20:571:XRMS": 1.15, "OTRS:IN20:571:YRMS": 0.9},
+    )
+
+
+def _sim_to_machine() -> World:
+    from ioc_sim.mismatch import MismatchedModel
+    from models.injector.channels import NINE_D_RANGES
+
+    nominal = _shipped("injector")
+    mismatch = lcls_mismatch()
+    machine = MismatchedModel(nominal, mismatch).eval()
+    problem, constants = _problem(nominal, NINE_D_RANGES, "minimize")
+    expression, aliases = lcls_objective()
+    world = World(problem, machine, constants, aliases, expression, lambda name: _shipped(name),
+                  initial_points=lambda seed: torch.empty(0))
+    fixed = _uniform(world.bounds(), 3, seed=2024)  # the same three points for every run
+    world.initial_points = lambda seed: fixed
+    world.notes.update(truth="MismatchedModel(shipped 'injector', lcls_mismatch())",
+                       mismatch=mismatch.model_dump(), prior="shipped 'injector' (nominal)",
+                       initial="3 fixed uniform random points (seed 2024), the same for every run")
+    return world
+
+
+def _amis() -> World:
+    from models.amis import AmisSimulator
+
+    machine = AmisSimulator("16O").eval()
+    ranges = {c.name: (c.low, c.high) for c in machine.inputs}
+    problem, constants = _problem(machine, ranges, "maximize")
+    world = World(problem, machine, constants, {"T": "transmission"}, "T", lambda name: _shipped(name),
+                  initial_points=lambda seed: torch.empty(0))
+    # one fixed start near zero transmission, as at ATLAS: the first of a fixed random sample below 5 %
+    from benchmarks.campaign.machine import SimulatedMachine
+
+    candidates = _uniform(world.bounds(), 2000, seed=7)
+    t = SimulatedMachine(machine, world.variable_names, constants, world.aliases, "T").true_objective(candidates)
+    start = candidates[torch.nonzero(t < 0.05)[0, 0]].unsqueeze(0)
+    world.initial_points = lambda seed: start
+    world.notes.update(truth='AmisSimulator("16O")', prior_training="14N (shipped amis_14N*)",
+                       initial={"point": start[0].tolist(), "transmission": float(t[t < 0.05][0])})
+    return world
+
+
+_CONST = Arm("constant prior")
+_CORR = {"kind": "correlation", "w0": 0.2, "initial": 1.0}
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario(
+            "imperfect-priors", "LCLS injector surrogate, magnets + RF phases (11 free), EI: priors of graded accuracy",
+            "Fig. 'LCLS BO with imperfect models'",
+            (_CONST, *(Arm(f"NN {e} epoch{'s' if e > 1 else ''}", f"injector_epochs_{e}") for e in EPOCHS),
+             Arm("ideal prior", "ideal")),
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _thirteen_d, 10, 30,
+        ),
+        Scenario(
+            "recovery", "Recovery from the least correlated prior (injector, 11 free, EI)",
+            "Fig. 'LCLS BO recovery'",
+            (_CONST, Arm("worst prior, raw", "worst"),
+             Arm("worst prior, linear flattening N=10", "worst", {"kind": "linear", "n_steps": 10}),
+             Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR)),
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30,
+        ),
+        Scenario(
+            "sim-to-machine", "9-D injector: nominal surrogate prior on a mismatched machine (EI)",
+            "Fig. 'LCLS BO with NN prior' (experiment)",
+            (_CONST, Arm("NN prior (nominal)", "injector"),
+             Arm("NN prior, recalibrated every 5 steps", "injector", recalibrate_every=5)),
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02, _sim_to_machine, 10, 20,
+        ),
+        Scenario(
+            "amis-transfer", "AMIS 16O machine, UCB β=2: priors trained on 14N",
+            "Figs. 'ATLAS NN prior' and 'ATLAS corr'",
+            (_CONST, Arm("14N prior", "amis_14N"),
+             *(Arm(f"14N prior, {e} epoch{'s' if e > 1 else ''}", f"amis_14N_epochs_{e}") for e in (1, 10, 100))),
+            {"kind": "ucb", "beta": 2.0}, True, "transmission", 0.02, _amis, 10, 20,
+        ),
+    )
+}
+
+BO_SCENARIOS = tuple(SCENARIOS)
+ALL_SCENARIOS = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer")
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise KeyError(f"unknown BO scenario {name!r}; choose from {', '.join(SCENARIOS)}") from None

@@ -1,0 +1,91 @@
+"""`heron bench SCENARIO`: run one of the paper's benchmark campaigns and write its results.
+
+    heron bench imperfect-priors --runs 10 --steps 30              # LocalCluster, 2 workers
+    heron bench recovery --runs 100 --steps 30 --scheduler tcp://head:8786
+    heron bench gp-scaling --runs 5                                 # repeats per n; --steps unused
+
+Results go to benchmarks/results/<scenario>/: results.json, a PNG, table.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer")
+GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--sizes: comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"--sizes: positive integers, got {text!r}")
+    return sizes
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", choices=SCENARIO_NAMES)
+    parser.add_argument("--runs", type=_positive, default=None,
+                        help="runs per prior (gp-scaling: timing repeats per n); default: the scenario's")
+    parser.add_argument("--steps", type=_positive, default=None, help="BO steps after the initial points")
+    parser.add_argument("--scheduler", default=None, help="Dask scheduler address; default: a LocalCluster here")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="LocalCluster worker processes, 1 thread each (0: run in this process, no Dask)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed; run i of every prior shares one seed")
+    parser.add_argument("--arms", default=None, help="comma-separated subset of the scenario's priors")
+    parser.add_argument("--sizes", type=_sizes, default=GP_SIZES, help="gp-scaling: training-set sizes n")
+    parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from service.logs import get_logger
+
+    log = get_logger("heron.bench")
+    out = Path(args.out) if args.out else None
+    started = time.perf_counter()
+    if args.scenario == "gp-scaling":
+        from benchmarks.campaign.gp_scaling import run_gp_scaling
+        from benchmarks.campaign.report import write_gp_scaling
+
+        repeats = args.runs or 5
+        result = run_gp_scaling(args.sizes, repeats, seed=args.seed)
+        paths = write_gp_scaling(result, {"sizes": list(args.sizes), "repeats": repeats, "seed": args.seed},
+                                 time.perf_counter() - started, out)
+        log.info("gp-scaling written", **{k: str(v) for k, v in paths.items()})
+        print(paths["md"].read_text())
+        return 0
+
+    from benchmarks.campaign.report import write_campaign
+    from benchmarks.campaign.runner import _world, run_campaign
+    from benchmarks.campaign.scenarios import get_scenario
+
+    scenario = get_scenario(args.scenario)
+    arms = args.arms.split(",") if args.arms else [a.label for a in scenario.arms]
+    for label in arms:
+        scenario.arm(label)  # unknown labels fail here, before any work is queued
+    if args.workers < 0:
+        raise SystemExit(f"--workers must be >= 0, got {args.workers}")
+    runs, steps = args.runs or scenario.default_runs, args.steps or scenario.default_steps
+    results = run_campaign(scenario, runs, steps, arms, args.scheduler, args.workers, args.seed)
+    wall_s = time.perf_counter() - started
+    config = {"runs": runs, "steps": steps, "arms": arms, "seed": args.seed, "workers": args.workers,
+              "scheduler": args.scheduler or "LocalCluster"}
+    paths = write_campaign(scenario, _world(scenario.name), results, config, wall_s, out)
+    errors = [r for r in results if "error" in r]
+    for r in errors[:3]:
+        log.error("run failed", arm=r["arm"], run=r["run"], traceback=r["error"])
+    log.info("campaign written", failed=len(errors), wall_s=round(wall_s, 1), **{k: str(v) for k, v in paths.items()})
+    print(paths["md"].read_text())
+    return 1 if errors else 0

@@ -1,0 +1,96 @@
+"""The campaign's building blocks, without the engine: statistics, seeds, the simulated machine, CLI."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from benchmarks import cli
+from benchmarks.campaign.machine import SimulatedMachine
+from benchmarks.campaign.spec import run_seed
+from benchmarks.campaign.stats import band, best_seen, mae, pearson
+from models.base import Channel, MachineModel
+
+
+class Square(MachineModel):
+    """y0 = a² + b, y1 = a, with a third input c that only the defaults fill."""
+
+    def __init__(self):
+        super().__init__(
+            [Channel(name=n, unit="", low=-2, high=2, default=d) for n, d in (("a", 0.5), ("b", 1.0), ("c", 7.0))],
+            [Channel(name=n, unit="", low=-10, high=10, default=0) for n in ("y0", "y1")],
+        )
+
+    def forward(self, x):
+        return torch.stack([x[..., 0] ** 2 + x[..., 1], x[..., 0] + 0 * x[..., 2]], dim=-1)
+
+
+def test_best_seen_follows_direction():
+    assert best_seen([3, 1, 2, 0.5], maximize=False) == [3, 1, 1, 0.5]
+    assert best_seen([0.1, 0.3, 0.2], maximize=True) == [0.1, 0.3, 0.3]
+
+
+def test_band_is_median_and_90_percent():
+    runs = np.arange(101, dtype=float)[:, None] * np.ones((1, 3))
+    b = band(runs)
+    assert b["median"] == [50.0] * 3 and b["low"] == [5.0] * 3 and b["high"] == [95.0] * 3
+
+
+def test_accuracy_metrics():
+    y = np.array([1.0, 2.0, 3.0, 4.0])
+    assert pearson(2 * y + 5, y) == pytest.approx(1.0)
+    assert pearson(-y, y) == pytest.approx(-1.0)
+    assert np.isnan(pearson(np.ones(4), y))
+    assert mae(y + 0.5, y) == pytest.approx(0.5)
+
+
+def test_run_seed_is_shared_by_arms_and_differs_by_run_and_scenario():
+    seeds = {run_seed("recovery", r) for r in range(100)}
+    assert len(seeds) == 100
+    assert run_seed("recovery", 3) == run_seed("recovery", 3)  # any arm, any process
+    assert run_seed("recovery", 3) != run_seed("imperfect-priors", 3)
+    assert run_seed("recovery", 3, base_seed=1) != run_seed("recovery", 3)
+
+
+def test_simulated_machine_fills_constants_and_defaults():
+    m = SimulatedMachine(Square(), ["a"], {"b": 2.0}, {"u": "y0", "v": "y1"}, "u - v")
+    got = m.measure({"a": 3.0})
+    assert got.inputs.tolist() == [3.0, 2.0, 7.0]
+    assert got.objective == pytest.approx(9 + 2 - 3)
+    x = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
+    assert m.true_objective(x).tolist() == pytest.approx([2.0, 2.0])
+
+
+def test_simulated_machine_noise_is_reproducible_per_seed():
+    def measurements(seed):
+        m = SimulatedMachine(Square(), ["a"], {}, {"u": "y0"}, "u", noise=0.05, seed=seed)
+        return [m.measure({"a": 1.0}).objective for _ in range(5)]
+
+    assert measurements(1) == measurements(1)
+    assert measurements(1) != measurements(2)
+    assert np.std(measurements(1)) > 0
+
+
+def test_simulated_machine_rejects_unknown_inputs():
+    with pytest.raises(KeyError, match="nope"):
+        SimulatedMachine(Square(), ["nope"], {}, {"u": "y0"}, "u")
+
+
+def _parse(*argv):
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_cli_validates_arguments(capsys):
+    args = _parse("recovery", "--runs", "3", "--steps", "4", "--workers", "1")
+    assert (args.scenario, args.runs, args.steps, args.workers) == ("recovery", 3, 4, 1)
+    assert _parse("gp-scaling", "--sizes", "10,20").sizes == (10, 20)
+    for bad in (["recovery", "--runs", "0"], ["no-such-scenario"], ["gp-scaling", "--sizes", "10,x"]):
+        with pytest.raises(SystemExit):
+            _parse(*bad)
+    err = capsys.readouterr().err
+    assert "--runs" in err and "must be at least 1" in err and "--sizes" in err

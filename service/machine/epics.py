@@ -1,0 +1,123 @@
+"""The machine over Channel Access (pyepics).
+
+Reads and puts are batched: every request goes out before any reply is awaited, so a read of 20
+channels costs about one round trip. A put is confirmed by reading the setpoint back, because
+pyepics reports a put the server refused as a success.
+
+pyepics keeps one CA context per process and is not safe to drive from many threads at once: use
+one EpicsMachine from one thread (the daemon's run thread).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from epics import ca
+
+from service.machine.base import Machine, Reading, Severity, WriteRefused
+
+
+def _scalar(value: object) -> float:
+    if isinstance(value, np.ndarray):
+        value = value.flat[0] if value.size else math.nan
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class EpicsMachine(Machine):
+    def __init__(
+        self,
+        *,
+        connect_timeout: float = 2.0,
+        get_timeout: float = 2.0,
+        put_timeout: float = 10.0,
+        confirm_rtol: float = 1e-9,
+        confirm_atol: float = 1e-12,
+    ):
+        self.connect_timeout = connect_timeout
+        self.get_timeout = get_timeout
+        self.put_timeout = put_timeout
+        self.confirm_rtol = confirm_rtol
+        self.confirm_atol = confirm_atol
+        self._chids: dict[str, object] = {}
+        self._seen: set[str] = set()  # channels that connected at least once
+        self._thread = threading.get_ident()
+
+    def _check_thread(self) -> None:
+        if threading.get_ident() != self._thread:
+            raise RuntimeError("EpicsMachine used from a thread other than the one that created it")
+
+    def _connected(self, names: Sequence[str]) -> dict[str, object]:
+        """Channels of `names` that are connected now. New ones get one connect wait, together."""
+        fresh = [n for n in names if n not in self._chids]
+        for n in fresh:
+            self._chids[n] = ca.create_channel(n, connect=False, auto_cb=False)
+        deadline = time.monotonic() + self.connect_timeout
+        for n in names:
+            chid = self._chids[n]
+            if n not in self._seen:
+                # never connected: wait (the searches for all fresh channels are already out)
+                ca.connect_channel(chid, timeout=max(0.01, deadline - time.monotonic()))
+            if ca.is_connected(chid):
+                self._seen.add(n)
+        return {n: self._chids[n] for n in names if ca.is_connected(self._chids[n])}
+
+    def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        self._check_thread()
+        chids = self._connected(names)
+        types = {n: ca.promote_type(c, use_time=True) for n, c in chids.items()}
+        for n, c in chids.items():
+            ca.get_with_metadata(c, ftype=types[n], wait=False)
+        out: dict[str, Reading] = {}
+        for n in names:
+            data = None
+            if n in chids:
+                data = ca.get_complete_with_metadata(chids[n], ftype=types[n], timeout=self.get_timeout)
+            if data is None:
+                out[n] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
+            else:
+                sev = int(data.get("severity", 0) or 0)
+                out[n] = Reading(
+                    _scalar(data["value"]), Severity(min(max(sev, 0), 3)), float(data.get("timestamp", 0.0) or 0.0)
+                )
+        return out
+
+    def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        self._check_thread()
+        chids = self._connected(list(setpoints))
+        missing = [n for n in setpoints if n not in chids]
+        if missing:
+            raise WriteRefused(f"cannot write {', '.join(missing)}: not connected")
+        done: dict[str, bool] = dict.fromkeys(setpoints, False)
+
+        def completed(pvname: str, data: str) -> None:
+            done[data] = True
+
+        for n, v in setpoints.items():
+            ca.put(chids[n], float(v), wait=False, callback=completed, callback_data=n)
+        deadline = time.monotonic() + self.put_timeout
+        while not all(done.values()):
+            if time.monotonic() > deadline:
+                late = [n for n, ok in done.items() if not ok]
+                raise WriteRefused(f"put to {', '.join(late)} did not complete within {self.put_timeout:g} s")
+            ca.poll(evt=1e-4, iot=0.01)
+        back = self.read(list(setpoints))
+        for n, v in setpoints.items():
+            rb = back[n]
+            if not rb.connected or abs(rb.value - v) > max(self.confirm_atol, self.confirm_rtol * abs(v)):
+                raise WriteRefused(f"{n}: wrote {v:.9g} but it reads back {rb.value:.9g} (refused by the IOC?)")
+
+    def close(self) -> None:
+        for chid in self._chids.values():
+            try:
+                ca.clear_channel(chid)
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                pass
+        self._chids.clear()
+        self._seen.clear()

@@ -1,0 +1,152 @@
+"""The guard: the only way the daemon writes to a machine.
+
+It sits below the optimizer and checks every write against hard bounds, the maximum travel per
+write and an allowlist of setpoints, honours dry run, and journals and logs each write (old value,
+new value, reason) before it reaches the machine. The wrapped machine is held privately and never
+handed out, so code above the guard has no object through which to write around it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from service.logs import get_logger
+from service.machine.base import Machine, MachineFault, Reading
+
+log = get_logger("heron.guard")
+
+
+@dataclass(frozen=True)
+class Limit:
+    """Where one setpoint may go: inside [low, high], at most `max_travel` per write."""
+
+    low: float
+    high: float
+    max_travel: float | None = None
+
+    def __post_init__(self) -> None:
+        if not self.low <= self.high:
+            raise ValueError(f"limit low {self.low} > high {self.high}")
+        if self.max_travel is not None and not self.max_travel > 0:
+            raise ValueError(f"max_travel must be > 0, got {self.max_travel}")
+
+
+@dataclass(frozen=True)
+class WriteRecord:
+    pv: str
+    old: float
+    new: float
+    reason: str
+    dry_run: bool
+    timestamp: float
+
+
+class GuardViolation(MachineFault):
+    """A write the guard refused; nothing was written."""
+
+
+Journal = Callable[[Sequence[WriteRecord]], None]
+
+
+class Guard(Machine):
+    def __init__(
+        self,
+        machine: Machine,
+        limits: Mapping[str, Limit],
+        *,
+        dry_run: bool = False,
+        journal: Journal | None = None,
+        max_ramp: int = 200,
+    ):
+        self.__machine = machine
+        self.max_ramp = max_ramp
+        self.limits = dict(limits)
+        self.dry_run = dry_run
+        self._journal = journal
+        self._dry_setpoints: dict[str, float] = {}  # what dry run "wrote", so ramps check travel from there
+
+    def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        return self.__machine.read(names)
+
+    def close(self) -> None:
+        self.__machine.close()
+
+    def current(self, names: Sequence[str]) -> dict[str, float]:
+        """Present setpoints (dry-run values where dry run moved them); fault if one is unreadable."""
+        r = self.__machine.read(names)
+        bad = [n for n in names if not r[n].usable]
+        if bad:
+            raise MachineFault(f"cannot read current setpoint of {', '.join(bad)}")
+        return {n: self._dry_setpoints.get(n, r[n].value) if self.dry_run else r[n].value for n in names}
+
+    def check(self, setpoints: Mapping[str, float], old: Mapping[str, float] | None) -> None:
+        """Raise GuardViolation unless every write is allowed, finite, in bounds and within travel.
+
+        With `old` None only the targets are checked, not the travel to them.
+        """
+        for pv, new in setpoints.items():
+            limit = self.limits.get(pv)
+            if limit is None:
+                raise GuardViolation(f"{pv} is not a setpoint of this run; refusing to write it")
+            if not math.isfinite(new):
+                raise GuardViolation(f"{pv}: refusing to write non-finite value {new}")
+            if not limit.low <= new <= limit.high:
+                raise GuardViolation(f"{pv}: {new:.9g} is outside its bounds [{limit.low:.9g}, {limit.high:.9g}]")
+            if old is not None and limit.max_travel is not None and abs(new - old[pv]) > limit.max_travel:
+                raise GuardViolation(
+                    f"{pv}: move {old[pv]:.9g} → {new:.9g} exceeds max travel {limit.max_travel:.9g} per write"
+                )
+
+    def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        setpoints = {pv: float(v) for pv, v in setpoints.items()}
+        unknown = [pv for pv in setpoints if pv not in self.limits]
+        if unknown:
+            raise GuardViolation(f"{', '.join(unknown)} not a setpoint of this run; refusing to write")
+        old = self.current(list(setpoints))
+        self.check(setpoints, old)
+        now = time.time()
+        records = [WriteRecord(pv, old[pv], new, reason, self.dry_run, now) for pv, new in setpoints.items()]
+        if self._journal is not None:
+            self._journal(records)  # committed before the machine is touched
+        for rec in records:
+            log.info("write", pv=rec.pv, old=rec.old, new=rec.new, reason=reason, dry_run=self.dry_run)
+        if self.dry_run:
+            self._dry_setpoints.update(setpoints)
+        else:
+            self.__machine.write(setpoints, reason)
+
+    def move(self, targets: Mapping[str, float], reason: str, between: Callable[[], object] | None = None) -> int:
+        """Go to `targets` in as few writes as max travel allows; `between` runs after each (settle).
+
+        Returns the number of writes. Every intermediate point lies on the straight line from the
+        present setpoints, so it stays inside any box that holds both ends.
+        """
+        targets = {pv: float(v) for pv, v in targets.items()}
+        self.check(targets, None)
+        old = self.current(list(targets))
+        n = max([1] + [math.ceil(abs(t - old[pv]) / self.limits[pv].max_travel) for pv, t in targets.items()
+                       if self.limits[pv].max_travel is not None])
+        if n > self.max_ramp:
+            raise GuardViolation(f"move needs {n} writes at the allowed max travel (more than {self.max_ramp}); refusing")
+        while not self._within_travel(old, path := self._ramp(old, targets, n)):
+            n += 1  # rounding put one step a hair over the limit
+        for k, point in enumerate(path, start=1):
+            self.write(point, reason if n == 1 else f"{reason} (ramp {k}/{n})")
+            if between is not None:
+                between()
+        return n
+
+    @staticmethod
+    def _ramp(old: Mapping[str, float], targets: Mapping[str, float], n: int) -> list[dict[str, float]]:
+        return [{pv: old[pv] + (t - old[pv]) * k / n for pv, t in targets.items()} for k in range(1, n)] + [dict(targets)]
+
+    def _within_travel(self, old: Mapping[str, float], path: list[dict[str, float]]) -> bool:
+        for a, b in zip([old, *path], path):
+            for pv, v in b.items():
+                travel = self.limits[pv].max_travel
+                if travel is not None and abs(v - a[pv]) > travel:
+                    return False
+        return True

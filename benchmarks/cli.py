@@ -22,6 +22,13 @@ def _positive(text: str) -> int:
     return value
 
 
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
 def _sizes(text: str) -> tuple[int, ...]:
     try:
         sizes = tuple(int(s) for s in text.split(","))
@@ -38,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="runs per prior (gp-scaling: timing repeats per n); default: the scenario's")
     parser.add_argument("--steps", type=_positive, default=None, help="BO steps after the initial points")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address; default: a LocalCluster here")
-    parser.add_argument("--workers", type=int, default=2,
+    parser.add_argument("--workers", type=_non_negative, default=2,
                         help="LocalCluster worker processes, 1 thread each (0: run in this process, no Dask)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; run i of every prior shares one seed")
     parser.add_argument("--arms", default=None, help="comma-separated subset of the scenario's priors")
@@ -75,8 +82,6 @@ def run(args: argparse.Namespace) -> int:
     arms = args.arms.split(",") if args.arms else [a.label for a in scenario.arms]
     for label in arms:
         scenario.arm(label)  # unknown labels fail here, before any work is queued
-    if args.workers < 0:
-        raise SystemExit(f"--workers must be >= 0, got {args.workers}")
     runs, steps = args.runs or scenario.default_runs, args.steps or scenario.default_steps
     results = run_campaign(scenario, runs, steps, arms, args.scheduler, args.workers, args.seed)
     wall_s = time.perf_counter() - started

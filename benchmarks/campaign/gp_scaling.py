@@ -11,6 +11,7 @@ are normalised by the NN's own inference time on the same 100 points. GP hyperpa
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -43,18 +44,31 @@ def _prior_mean(f: Callable[[torch.Tensor], torch.Tensor], lo: torch.Tensor, hi:
     return PriorMean()
 
 
-def _predict(x: torch.Tensor, y: torch.Tensor, x_test: torch.Tensor, mean=None) -> None:
-    """Build a GP on (x, y) and predict mean and variance at x_test, as a fresh model would."""
-    import gpytorch
+def _gp(x: torch.Tensor, y: torch.Tensor, mean=None):
+    """A fresh exact GP on (x, y) with fixed hyperparameters, in eval mode (nothing cached yet)."""
     from botorch.models import SingleTaskGP
 
-    model = SingleTaskGP(x, y.unsqueeze(-1), outcome_transform=None, mean_module=mean)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # subsets of standardised data are not exactly standardised
+        model = SingleTaskGP(x, y.unsqueeze(-1), outcome_transform=None, mean_module=mean)
     model.covar_module.lengthscale = 0.3
     model.likelihood.noise = 1e-3
-    model.eval()
-    with torch.no_grad(), gpytorch.settings.max_cholesky_size(10**6), gpytorch.settings.fast_pred_var(False):
-        post = model.posterior(x_test)
-        post.mean, post.variance  # noqa: B018 - evaluate both
+    return model.eval()
+
+
+def _prediction_times(make: Callable[[], Any], x_test: torch.Tensor, repeats: int) -> list[float]:
+    """Seconds for the posterior mean and variance at x_test, each time on a freshly built model."""
+    import gpytorch
+
+    out = []
+    for _ in range(repeats):
+        model = make()
+        with torch.no_grad(), gpytorch.settings.max_cholesky_size(10**6), gpytorch.settings.fast_pred_var(False):
+            t0 = time.perf_counter()
+            post = model.posterior(x_test)
+            post.mean, post.variance  # noqa: B018 - evaluate both
+            out.append(time.perf_counter() - t0)
+    return out
 
 
 def run_gp_scaling(sizes: Sequence[int], repeats: int, seed: int = 0, progress: bool = True) -> dict[str, Any]:
@@ -78,10 +92,11 @@ def run_gp_scaling(sizes: Sequence[int], repeats: int, seed: int = 0, progress: 
     with torch.no_grad():
         nn_s = _timed(lambda: f(lo + x_test * (hi - lo)), max(50, repeats))
     nn_median = float(np.median(nn_s))
+    _prediction_times(lambda: _gp(x_hist[:N_LOCAL], y_hist[:N_LOCAL], prior), x_test, 2)  # warm-up, not counted
     rows = []
     for n in tqdm(sizes, desc="gp-scaling", unit="n", disable=not progress):
-        plain = _timed(lambda: _predict(x_hist[:n], y_hist[:n], x_test), repeats)
-        with_prior = _timed(lambda: _predict(x_hist[:N_LOCAL], y_hist[:N_LOCAL], x_test, prior), repeats)
+        plain = _prediction_times(lambda: _gp(x_hist[:n], y_hist[:n]), x_test, repeats)
+        with_prior = _prediction_times(lambda: _gp(x_hist[:N_LOCAL], y_hist[:N_LOCAL], prior), x_test, repeats)
         rows.append({"n": n, "gp_s": plain, "gp_nn_prior_s": with_prior,
                      "gp_over_nn": float(np.median(plain)) / nn_median,
                      "gp_nn_prior_over_nn": float(np.median(with_prior)) / nn_median})

@@ -1,0 +1,39 @@
+"""The campaign machinery end to end (engine, shipped models, Dask), and one statistical claim."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.campaign.report import write_campaign
+from benchmarks.campaign.runner import _world, run_campaign
+from benchmarks.campaign.scenarios import get_scenario
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_smoke_campaign_on_a_local_cluster(tmp_path):
+    scenario = get_scenario("imperfect-priors")
+    arms = ["constant prior", "ideal prior"]
+    results = run_campaign(scenario, runs=2, steps=4, arms=arms, workers=1, progress=False)
+    assert [r.get("error") for r in results] == [None] * 4
+    assert [(r["arm"], r["run"]) for r in results] == [(a, i) for a in arms for i in range(2)]
+    for r in results:
+        assert len(r["best"]) == 5 and len(r["prior_w"]) == 4 and len(r["y"]) == r["n_initial"] + 4
+        assert np.all(np.diff(r["best"]) <= 0), "best seen of a minimisation never gets worse"
+    for run in range(2):  # common random numbers: every arm starts from the same initial points
+        starts = [r["x"][: r["n_initial"]] for r in results if r["run"] == run]
+        assert starts[0] == starts[1]
+
+    config = {"runs": 2, "steps": 4, "arms": arms, "seed": 0, "workers": 1, "scheduler": "LocalCluster"}
+    paths = write_campaign(scenario, _world(scenario.name), results, config, wall_s=1.0, out=tmp_path)
+    doc = json.loads(paths["json"].read_text())
+    assert doc["config"]["runs"] == 2 and doc["versions"]["torch"] and doc["machine"]["cpu_count"]
+    assert [row["arm"] for row in doc["summary"]] == arms
+    ideal = doc["summary"][1]
+    assert ideal["r"] == pytest.approx(1.0) and ideal["mae"] == pytest.approx(0.0, abs=1e-12)
+    assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = paths["md"].read_text()
+    assert all(f"| {a} |" in table for a in arms) and "median best @ 4" in table

@@ -14,7 +14,8 @@ from service.machine.base import (
     WriteRefused,
 )
 from service.machine.guard import Guard, GuardViolation, Limit, WriteRecord
-from service.machine.sim import SimMachine, default_readback
+from service.machine.naming import default_readback
+from service.machine.sim import SimMachine
 
 __all__ = [
     "Actuator",

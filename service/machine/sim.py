@@ -14,14 +14,7 @@ import torch
 
 from models.base import MachineModel
 from service.machine.base import Machine, Reading, Severity, WriteRefused
-
-
-def default_readback(setpoint: str) -> str:
-    """SLAC naming: `…:BCTRL` reads back as `…:BACT`, RF `…_PDES`/`…_ADES` as `…_PACT`/`…_AACT`."""
-    for sp, rb in ((":BCTRL", ":BACT"), ("_PDES", "_PACT"), ("_ADES", "_AACT")):
-        if setpoint.endswith(sp):
-            return setpoint[: -len(sp)] + rb
-    return setpoint + ":RBV"
+from service.machine.naming import default_readback
 
 
 class SimMachine(Machine):

@@ -1,0 +1,35 @@
+# The LCLS injector, 9 variables (the paper's experiment): solenoid, CQ01, SQ01 and the six main quads,
+# with the narrowed ranges of the paper's Table "LCLS Experimental Parameter Ranges". The objective is
+# f = sqrt(sx^2 + sy^2) + |sx - sy| of the OTR2 rms sizes (um), minimized, with the shipped NN
+# surrogate as the GP's prior mean and the correlation-adaptive prior weight.
+# Readbacks follow SLAC naming (…:BCTRL -> …:BACT). Tolerances are 1e-3 of each magnet's full range
+# (10x the simulated IOC's readback noise); one write moves a magnet by at most half its range here.
+name: injector_9d
+description: LCLS injector, 9-D, NN prior, EI
+variables:
+  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.479, high: 0.481, atol: 0.00012, rtol: 0.0, max_travel: 0.001}
+  - {name: "QUAD:IN20:121:BCTRL", unit: "kG", low: -0.015, high: 0.019, atol: 4.2e-05, rtol: 0.0, max_travel: 0.017}
+  - {name: "QUAD:IN20:122:BCTRL", unit: "kG", low: -0.021, high: 0.006, atol: 4.2e-05, rtol: 0.0, max_travel: 0.0135}
+  - {name: "QUAD:IN20:361:BCTRL", unit: "kG", low: -4.318, high: -2.08, atol: 0.0032, rtol: 0.0, max_travel: 1.12}
+  - {name: "QUAD:IN20:371:BCTRL", unit: "kG", low: 1.272, high: 3.846, atol: 0.0032, rtol: 0.0, max_travel: 1.29}
+  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -3.707, high: -1.081, atol: 0.0065, rtol: 0.0, max_travel: 1.31}
+  - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.078, high: 3.341, atol: 0.0086, rtol: 0.0, max_travel: 2.21}
+  - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: 0.034, high: 6.944, atol: 0.0086, rtol: 0.0, max_travel: 3.46}
+  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -5.479, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 2.2}
+objective:
+  name: total_size
+  pvs: {sx: "OTRS:IN20:571:XRMS", sy: "OTRS:IN20:571:YRMS"}
+  expression: sqrt(sx**2 + sy**2) + abs(sx - sy)
+  direction: minimize
+  shots: 3
+prior:
+  model: injector
+  weight: {kind: correlation, w0: 0.2, initial: 1.0}
+acquisition: {kind: ei}
+initial:
+  kind: random   # the paper's experiment: three random points
+  n: 3
+  seed: 0
+steps: 20
+end_action: set_best
+settle: {timeout: 30.0, poll: 0.05}

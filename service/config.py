@@ -1,0 +1,199 @@
+"""A run: which setpoints to tune, what to measure, which prior to use, and how to end.
+
+Loaded from YAML and validated with pydantic, so a mistake is reported by field before anything is
+written to the machine. Unknown keys are errors (a typo must not silently fall back to a default).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from service.engine import Acquisition, ExpectedImprovement, FixedWeight, WeightPolicy
+from service.expression import Expression, ExpressionError
+from service.machine.naming import default_readback
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VariableConfig(_Strict):
+    name: str = Field(description="the variable's name: the prior model's input of that name")
+    setpoint: str | None = Field(None, description="setpoint PV (default: the name)")
+    readback: str | None = Field(None, description="readback PV (default: by SLAC naming from the setpoint)")
+    unit: str = ""
+    low: float
+    high: float
+    atol: float = Field(0.0, ge=0, description="settled when |sp − rb| ≤ max(atol, rtol·|sp|)")
+    rtol: float = Field(1e-3, ge=0)
+    max_travel: float | None = Field(None, gt=0, description="largest change per write (None: any)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "VariableConfig":
+        if self.low > self.high:
+            raise ValueError(f"low {self.low} > high {self.high}")
+        return self
+
+    @property
+    def setpoint_pv(self) -> str:
+        return self.setpoint or self.name
+
+    @property
+    def readback_pv(self) -> str:
+        return self.readback or default_readback(self.setpoint_pv)
+
+
+class ObjectiveConfig(_Strict):
+    name: str = "objective"
+    pvs: dict[str, str] = Field(description="expression name → PV, e.g. sx: OTRS:IN20:571:XRMS")
+    expression: str
+    direction: Literal["minimize", "maximize"] = "minimize"
+    shots: int = Field(1, ge=1, description="samples averaged per evaluation")
+    shot_interval: float = Field(0.0, ge=0, description="seconds between samples")
+    max_retries: int = Field(3, ge=0, description="unusable samples in a row before a fault")
+
+    @model_validator(mode="after")
+    def _parses(self) -> "ObjectiveConfig":
+        if not self.pvs:
+            raise ValueError("pvs: name at least one PV")
+        try:
+            Expression(self.expression, self.pvs)
+        except ExpressionError as err:
+            raise ValueError(str(err)) from None
+        return self
+
+
+class PriorConfig(_Strict):
+    model: str | None = Field(None, description="shipped model name or model YAML path; None: constant prior")
+    trust: bool = Field(False, description="allow a pickled lume-torch model (runs code from the file)")
+    calibration: str | None = Field(None, description="calibration file fitted for this model")
+    outputs: dict[str, str] | None = Field(None, description="expression name → model output (default: objective.pvs)")
+    constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
+    weight: WeightPolicy = Field(default_factory=FixedWeight)
+    recalibrate_every: int | None = Field(None, ge=1, description="refit the calibration every k evaluations")
+
+
+class InitialConfig(_Strict):
+    kind: Literal["current", "random", "fixed"] = "current"
+    n: int = Field(1, ge=1, description="random: number of points")
+    box: dict[str, tuple[float, float]] | None = Field(None, description="random: per-variable (low, high)")
+    points: list[dict[str, float]] = Field(default_factory=list, description="fixed: the points")
+    seed: int = 0
+
+
+class AbortCondition(_Strict):
+    channel: str = Field(description="an objective name (e.g. transmission) or a PV")
+    below: float | None = None
+    above: float | None = None
+
+    @model_validator(mode="after")
+    def _has_limit(self) -> "AbortCondition":
+        if self.below is None and self.above is None:
+            raise ValueError("give below and/or above")
+        return self
+
+
+class SettleConfig(_Strict):
+    timeout: float = Field(30.0, gt=0, description="seconds for every readback to settle")
+    poll: float = Field(0.05, gt=0)
+    delay: float = Field(0.0, ge=0, description="extra wait after settling, before measuring")
+
+
+class RunConfig(_Strict):
+    name: str = ""
+    description: str = ""
+    variables: Annotated[list[VariableConfig], Field(min_length=1)]
+    objective: ObjectiveConfig
+    prior: PriorConfig = Field(default_factory=PriorConfig)
+    acquisition: Acquisition = Field(default_factory=ExpectedImprovement)
+    initial: InitialConfig = Field(default_factory=InitialConfig)
+    steps: int = Field(20, ge=0, description="optimization steps after the initial points")
+    abort: list[AbortCondition] = Field(default_factory=list)
+    end_action: Literal["restore", "set_best"] = "restore"
+    settle: SettleConfig = Field(default_factory=SettleConfig)
+    restore_timeout: float = Field(600.0, gt=0, description="seconds to keep trying to restore after a fault")
+    seed: int = 0
+
+    @field_validator("variables")
+    @classmethod
+    def _unique(cls, variables: list[VariableConfig]) -> list[VariableConfig]:
+        for what, key in (("name", lambda v: v.name), ("setpoint", lambda v: v.setpoint_pv)):
+            seen: set[str] = set()
+            for v in variables:
+                if key(v) in seen:
+                    raise ValueError(f"two variables with {what} {key(v)!r}")
+                seen.add(key(v))
+        return variables
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "RunConfig":
+        bounds = {v.name: (v.low, v.high) for v in self.variables}
+        if self.initial.kind == "fixed":
+            if not self.initial.points:
+                raise ValueError("initial.points: give at least one point for kind 'fixed'")
+            for i, p in enumerate(self.initial.points):
+                _inside(f"initial.points[{i}]", p, bounds, need_all=True)
+        if self.initial.kind == "random" and self.initial.box:
+            for name, (lo, hi) in self.initial.box.items():
+                _inside("initial.box", {name: lo}, bounds)
+                _inside("initial.box", {name: hi}, bounds)
+                if lo > hi:
+                    raise ValueError(f"initial.box: {name} low {lo} > high {hi}")
+        if self.prior.outputs is not None and set(self.prior.outputs) != set(self.objective.pvs):
+            raise ValueError(f"prior.outputs must name the objective's names {sorted(self.objective.pvs)}")
+        overlap = set(self.prior.constants) & set(bounds)
+        if overlap:
+            raise ValueError(f"prior.constants: {sorted(overlap)} are variables")
+        return self
+
+    @property
+    def setpoints(self) -> list[str]:
+        return [v.setpoint_pv for v in self.variables]
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "RunConfig":
+        """Load and validate; raise ConfigError with the file and every bad field named."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as err:
+            raise ConfigError(f"{path.name}: {err}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path.name}: expected a mapping of fields, got {type(data).__name__}")
+        data.setdefault("name", path.stem)
+        try:
+            return cls.model_validate(data)
+        except ValidationError as err:
+            raise ConfigError(f"{path.name}: {describe(err)}") from None
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+class ConfigError(ValueError):
+    """A run config that cannot be used; the message names the file and the fields."""
+
+
+def describe(err: ValidationError) -> str:
+    """One line per problem, `field.path: message`, short enough for the MSG PV."""
+    parts = []
+    for e in err.errors():
+        where = ".".join(str(p) for p in e["loc"]) or "config"
+        parts.append(f"{where}: {e['msg'].removeprefix('Value error, ')}")
+    return "; ".join(parts)
+
+
+def _inside(field: str, point: dict[str, float], bounds: dict[str, tuple[float, float]], need_all: bool = False) -> None:
+    unknown = set(point) - set(bounds)
+    if unknown:
+        raise ValueError(f"{field}: unknown variables {sorted(unknown)}")
+    if need_all and set(point) != set(bounds):
+        raise ValueError(f"{field}: missing variables {sorted(set(bounds) - set(point))}")
+    for name, value in point.items():
+        lo, hi = bounds[name]
+        if not lo <= value <= hi:
+            raise ValueError(f"{field}: {name} = {value} outside its bounds [{lo}, {hi}]")

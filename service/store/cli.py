@@ -1,0 +1,89 @@
+"""`heron runs list | show | export | plot`: look at what the daemon stored."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
+                        help="run store (default: $HERON_STORE or ./heron-runs.sqlite)")
+    sub = parser.add_subparsers(dest="action", required=True)
+    sub.add_parser("list", help="one line per run")
+    show = sub.add_parser("show", help="a run's config, snapshot, evaluations and writes")
+    show.add_argument("run", nargs="?", help="run id or unique prefix (default: latest)")
+    export = sub.add_parser("export", help="a run's evaluations as CSV or Parquet")
+    export.add_argument("run", nargs="?")
+    export.add_argument("--format", choices=["csv", "parquet"], default="csv")
+    export.add_argument("--out", help="file (default: <run id>.<format>)")
+    plot = sub.add_parser("plot", help="best-seen vs step, and prior prediction vs measurement (PNG)")
+    plot.add_argument("run", nargs="?")
+    plot.add_argument("--out", help="PNG (default: <run id>.png)")
+
+
+def _when(t: float | None) -> str:
+    return "-" if t is None else time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(t))
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.store.db import RunStore, evaluation_rows
+
+    if not os.path.exists(args.store):
+        print(f"no run store at {args.store}")
+        return 1
+    store = RunStore(args.store)
+    try:
+        if args.action == "list":
+            print(f"{'run':<24} {'config':<16} {'status':<12} {'evals':>5} {'best':>12}  started (UTC)")
+            for r in store.runs():
+                best = "-" if r.best_objective is None else f"{r.best_objective:.6g}"
+                print(f"{r.id:<24} {r.config_name:<16} {r.status:<12} {r.n_evaluations:>5} {best:>12}  {_when(r.started)}")
+            return 0
+        try:
+            rec = store.run(args.run)
+        except KeyError as err:
+            print(err.args[0])
+            return 1
+        evals = store.evaluations(rec.id)
+        if args.action == "show":
+            print(f"run {rec.id}  config {rec.config_name}  status {rec.status}  dry_run {rec.dry_run}")
+            print(f"started {_when(rec.started)}  ended {_when(rec.ended)}  resumed from {rec.resumed_from or '-'}")
+            print(f"message: {rec.message}")
+            print("snapshot:")
+            for pv, v in store.snapshot(rec.id).items():
+                print(f"  {pv} = {v:.9g}")
+            print(f"evaluations ({len(evals)}):")
+            for e in evals:
+                y = "-" if e.objective is None else f"{e.objective:.6g}"
+                w = "-" if e.prior_w is None else f"{e.prior_w:.2f}"
+                flags = f"  [{'; '.join(e.flags)}]" if e.flags else ""
+                print(f"  {e.idx:>3} {e.kind:<7} step {e.step:>3}  y {y:>12}  w {w}  {e.timings.get('total', 0):.2f} s{flags}")
+            print(f"writes: {len(store.writes(rec.id))}")
+            print("config:")
+            print("  " + rec.config_yaml.replace("\n", "\n  "))
+            return 0
+        if args.action == "export":
+            out = args.out or f"{rec.id}.{args.format}"
+            rows = evaluation_rows(evals)
+            import pyarrow as pa
+
+            table = pa.Table.from_pylist(rows)
+            if args.format == "csv":
+                import pyarrow.csv as pacsv
+
+                pacsv.write_csv(table, out)
+            else:
+                import pyarrow.parquet as pq
+
+                pq.write_table(table, out)
+            print(f"{len(rows)} evaluations → {out}")
+            return 0
+        from service.store.plot import plot_run
+
+        out = plot_run(rec, evals, args.out or f"{rec.id}.png")
+        print(f"plot → {out}")
+        return 0
+    finally:
+        store.close()

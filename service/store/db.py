@@ -1,0 +1,242 @@
+"""The run store: one SQLite file in WAL mode, written by the daemon, read by `heron runs`.
+
+Everything is committed as it happens (snapshot before the first write, each write before it reaches
+the machine, each evaluation before the next write), so a kill -9 loses at most the step under way.
+WAL lets `heron runs` read while the daemon writes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sqlite3
+import threading
+import time
+import uuid
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from service.machine.guard import WriteRecord
+
+DEFAULT_STORE = "heron-runs.sqlite"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id TEXT PRIMARY KEY, config_name TEXT NOT NULL, config_yaml TEXT NOT NULL,
+    started REAL NOT NULL, ended REAL, status TEXT NOT NULL, message TEXT NOT NULL DEFAULT '',
+    dry_run INTEGER NOT NULL DEFAULT 0, resumed_from TEXT, direction TEXT NOT NULL DEFAULT 'minimize'
+);
+CREATE TABLE IF NOT EXISTS snapshot (
+    run_id TEXT NOT NULL REFERENCES runs(id), pv TEXT NOT NULL, value REAL NOT NULL, PRIMARY KEY (run_id, pv)
+);
+CREATE TABLE IF NOT EXISTS writes (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT NOT NULL REFERENCES runs(id), t REAL NOT NULL,
+    pv TEXT NOT NULL, old REAL, new REAL NOT NULL, reason TEXT NOT NULL, dry_run INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS evaluations (
+    run_id TEXT NOT NULL REFERENCES runs(id), idx INTEGER NOT NULL, step INTEGER NOT NULL, kind TEXT NOT NULL,
+    t REAL NOT NULL, x TEXT NOT NULL, readbacks TEXT NOT NULL, channel_values TEXT NOT NULL, objective REAL,
+    severity TEXT NOT NULL, flags TEXT NOT NULL, observed INTEGER NOT NULL, prior_prediction REAL,
+    prior_w REAL, prior_r REAL, prior_mae REAL, timings TEXT NOT NULL, PRIMARY KEY (run_id, idx)
+);
+"""
+
+
+@dataclass
+class Evaluation:
+    idx: int
+    step: int  # optimization step; 0 for initial points
+    kind: str  # "initial" | "step"
+    x: dict[str, float]  # the variables as written (setpoints)
+    objective: float | None
+    observed: bool  # fed to the engine (False in dry run)
+    readbacks: dict[str, float] = field(default_factory=dict)
+    channel_values: dict[str, float] = field(default_factory=dict)  # objective and abort channels, shot means
+    severity: dict[str, int] = field(default_factory=dict)
+    flags: list[str] = field(default_factory=list)
+    prior_prediction: float | None = None
+    prior_w: float | None = None
+    prior_r: float | None = None
+    prior_mae: float | None = None
+    timings: dict[str, float] = field(default_factory=dict)  # seconds: suggest, write, settle, measure, store, observe, total
+    t: float = field(default_factory=time.time)
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    id: str
+    config_name: str
+    config_yaml: str
+    started: float
+    ended: float | None
+    status: str
+    message: str
+    dry_run: bool
+    resumed_from: str | None
+    direction: str
+    n_evaluations: int
+    best_objective: float | None
+
+
+def _finite(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+class RunStore:
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._lock = threading.Lock()
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")  # durable across a process kill; WAL keeps it consistent
+            self._db.execute("PRAGMA busy_timeout=5000")
+            self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        self._db.close()
+
+    def _tx(self, sql: str, rows: Iterable[tuple] | tuple = ()) -> None:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                if isinstance(rows, tuple):
+                    self._db.execute(sql, rows)
+                else:
+                    self._db.executemany(sql, rows)
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    # --- written by the daemon ---------------------------------------------------------------
+
+    def create_run(
+        self,
+        config_name: str,
+        config_yaml: str,
+        direction: str = "minimize",
+        dry_run: bool = False,
+        resumed_from: str | None = None,
+    ) -> str:
+        run_id = time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
+        self._tx(
+            "INSERT INTO runs (id, config_name, config_yaml, started, status, dry_run, resumed_from, direction)"
+            " VALUES (?,?,?,?,?,?,?,?)",
+            (run_id, config_name, config_yaml, time.time(), "running", int(dry_run), resumed_from, direction),
+        )
+        return run_id
+
+    def save_snapshot(self, run_id: str, values: Mapping[str, float]) -> None:
+        self._tx("INSERT INTO snapshot (run_id, pv, value) VALUES (?,?,?)", [(run_id, pv, float(v)) for pv, v in values.items()])
+
+    def log_writes(self, run_id: str, records: Iterable[WriteRecord]) -> None:
+        self._tx(
+            "INSERT INTO writes (run_id, t, pv, old, new, reason, dry_run) VALUES (?,?,?,?,?,?,?)",
+            [(run_id, r.timestamp, r.pv, _finite(r.old), r.new, r.reason, int(r.dry_run)) for r in records],
+        )
+
+    def add_evaluation(self, run_id: str, e: Evaluation) -> None:
+        self._tx(
+            "INSERT INTO evaluations VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            (
+                run_id, e.idx, e.step, e.kind, e.t, json.dumps(e.x), json.dumps(e.readbacks),
+                json.dumps(e.channel_values), _finite(e.objective), json.dumps(e.severity), json.dumps(e.flags),
+                int(e.observed), _finite(e.prior_prediction), _finite(e.prior_w), _finite(e.prior_r),
+                _finite(e.prior_mae), json.dumps(e.timings),
+            ),
+        )
+
+    def set_status(self, run_id: str, status: str, message: str = "", ended: bool = False) -> None:
+        self._tx(
+            "UPDATE runs SET status = ?, message = ?, ended = COALESCE(?, ended) WHERE id = ?",
+            (status, message, time.time() if ended else None, run_id),
+        )
+
+    def mark_interrupted(self) -> list[str]:
+        """Runs left 'running' by a daemon that died; called at start-up. Returns their ids."""
+        with self._lock:
+            ids = [r[0] for r in self._db.execute("SELECT id FROM runs WHERE status = 'running'")]
+        for run_id in ids:
+            self.set_status(run_id, "interrupted", "the daemon stopped during this run; RESUME or RESTORE it")
+        return ids
+
+    # --- read by anyone ----------------------------------------------------------------------
+
+    def runs(self) -> list[RunRecord]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT r.id, r.config_name, r.config_yaml, r.started, r.ended, r.status, r.message, r.dry_run,"
+                " r.resumed_from, r.direction, (SELECT COUNT(*) FROM evaluations e WHERE e.run_id = r.id)"
+                " FROM runs r ORDER BY r.started"
+            ).fetchall()
+        return [RunRecord(*row[:7], bool(row[7]), row[8], row[9], row[10], self._best(row[0], row[9])) for row in rows]
+
+    def _best(self, run_id: str, direction: str) -> float | None:
+        maximize = direction == "maximize"
+        with self._lock:
+            (best,) = self._db.execute(
+                f"SELECT {'MAX' if maximize else 'MIN'}(objective) FROM evaluations WHERE run_id = ? AND observed = 1",
+                (run_id,),
+            ).fetchone()
+        return best
+
+    def run(self, run_id: str | None = None) -> RunRecord:
+        """A run by id, or by unique id prefix; None: the latest."""
+        runs = self.runs()
+        if not runs:
+            raise KeyError("the store holds no runs")
+        if run_id is None:
+            return runs[-1]
+        hits = [r for r in runs if r.id.startswith(run_id)]
+        if len(hits) != 1:
+            raise KeyError(f"no run {run_id!r}" if not hits else f"{run_id!r} matches {len(hits)} runs")
+        return hits[0]
+
+    def snapshot(self, run_id: str) -> dict[str, float]:
+        with self._lock:
+            return dict(self._db.execute("SELECT pv, value FROM snapshot WHERE run_id = ?", (run_id,)).fetchall())
+
+    def writes(self, run_id: str) -> list[WriteRecord]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT pv, old, new, reason, dry_run, t FROM writes WHERE run_id = ? ORDER BY id", (run_id,)
+            ).fetchall()
+        return [WriteRecord(pv, math.nan if old is None else old, new, reason, bool(dry), t) for pv, old, new, reason, dry, t in rows]
+
+    def evaluations(self, run_id: str) -> list[Evaluation]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT idx, step, kind, x, objective, observed, readbacks, channel_values, severity, flags,"
+                " prior_prediction, prior_w, prior_r, prior_mae, timings, t FROM evaluations WHERE run_id = ? ORDER BY idx",
+                (run_id,),
+            ).fetchall()
+        return [
+            Evaluation(
+                idx=r[0], step=r[1], kind=r[2], x=json.loads(r[3]), objective=r[4], observed=bool(r[5]),
+                readbacks=json.loads(r[6]), channel_values=json.loads(r[7]), severity=json.loads(r[8]),
+                flags=json.loads(r[9]), prior_prediction=r[10], prior_w=r[11], prior_r=r[12], prior_mae=r[13],
+                timings=json.loads(r[14]), t=r[15],
+            )
+            for r in rows
+        ]
+
+
+def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]]:
+    """Flat rows for export: one column per variable, readback, channel and timing."""
+    rows = []
+    for e in evaluations:
+        d = asdict(e)
+        row: dict[str, object] = {k: d[k] for k in ("idx", "step", "kind", "t", "objective", "observed",
+                                                   "prior_prediction", "prior_w", "prior_r", "prior_mae")}
+        row.update({f"x:{k}": v for k, v in e.x.items()})
+        row.update({f"rb:{k}": v for k, v in e.readbacks.items()})
+        row.update({f"ch:{k}": v for k, v in e.channel_values.items()})
+        row.update({f"sev:{k}": v for k, v in e.severity.items()})
+        row.update({f"time:{k}": v for k, v in e.timings.items()})
+        row["flags"] = "; ".join(e.flags)
+        rows.append(row)
+    return rows

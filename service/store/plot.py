@@ -1,0 +1,58 @@
+"""A run at a glance: best-seen objective per evaluation, and the prior's prediction vs the measurement."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from service.store.db import Evaluation, RunRecord
+
+
+def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    obs = [e for e in evaluations if e.observed and e.objective is not None]
+    if not obs:
+        raise ValueError(f"run {run.id} has no measured evaluations to plot")
+    idx = np.array([e.idx for e in obs])
+    y = np.array([e.objective for e in obs])
+    best = np.maximum.accumulate(y) if run.direction == "maximize" else np.minimum.accumulate(y)
+    initial = np.array([e.kind == "initial" for e in obs])
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax1.plot(idx, best, "-", color="C0", lw=2, label="best seen")
+    ax1.plot(idx[~initial], y[~initial], "o", color="C0", alpha=0.5, ms=4, label="measured (step)")
+    ax1.plot(idx[initial], y[initial], "s", color="C2", ms=5, label="measured (initial)")
+    ax1.set_xlabel("evaluation")
+    ax1.set_ylabel(f"objective ({run.direction})")
+    ax1.set_title(f"{run.config_name}  ·  run {run.id}")
+    ax1.legend(loc="best", fontsize=8)
+    ax1.grid(alpha=0.3)
+
+    pred = [(e.prior_prediction, e.objective, e.idx) for e in obs if e.prior_prediction is not None]
+    if pred:
+        p, m, i = map(np.array, zip(*pred))
+        sc = ax2.scatter(p, m, c=i, cmap="viridis", s=18)
+        fig.colorbar(sc, ax=ax2, label="evaluation")
+        lo, hi = float(min(p.min(), m.min())), float(max(p.max(), m.max()))
+        ax2.plot([lo, hi], [lo, hi], "k--", lw=1, label="prediction = measurement")
+        last = obs[-1]
+        r = f"{last.prior_r:.2f}" if last.prior_r is not None else "n/a"
+        mae = f"{last.prior_mae:.3g}" if last.prior_mae is not None else "n/a"
+        ax2.set_title(f"prior vs machine: r = {r}, MAE = {mae}")
+        ax2.legend(loc="best", fontsize=8)
+    else:
+        ax2.text(0.5, 0.5, "constant prior: no predictions", ha="center", va="center", transform=ax2.transAxes)
+    ax2.set_xlabel("prior prediction")
+    ax2.set_ylabel("measured objective")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

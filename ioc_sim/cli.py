@@ -1,0 +1,65 @@
+"""``heron sim-ioc``: serve a simulated machine over Channel Access.
+
+The server port comes from ``EPICS_CA_SERVER_PORT`` and the interfaces from
+``EPICS_CAS_INTF_ADDR_LIST``, as for any caproto server.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from ioc_sim.machines import MACHINES
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--machine", choices=sorted(MACHINES), required=True)
+    parser.add_argument("--model", metavar="PATH", help="a lume-torch model YAML to serve instead of the default")
+    parser.add_argument("--trust-model", action="store_true", help="allow --model to unpickle code (lume-torch .pt)")
+    parser.add_argument("--species", help="AMIS: the ion species at start, and the one --model is for (default 14N)")
+    parser.add_argument("--mismatch", metavar="FILE", help="YAML of input/output offsets, scales and drift rates")
+    parser.add_argument("--noise", type=float, default=0.01, help="relative rms noise of each output (default 0.01)")
+    parser.add_argument("--readback-noise", type=float, default=1e-4, help="rms readback noise, fraction of range")
+    parser.add_argument("--slew", type=float, default=0.5, help="readback slew rate, ranges per second (default 0.5)")
+    parser.add_argument("--scan-rate", type=float, default=10.0, help="updates per second (default 10)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--prefix", default="", help="prepended to every PV name")
+    parser.add_argument("--list-pvs", action="store_true", help="print the PV names and exit")
+
+
+class _RefusedPuts(logging.Filter):
+    """caproto logs every refused put (a limit violation, a putter's ValueError) as an ERROR with a
+    traceback. For a simulated machine that is ordinary traffic: one warning line instead."""
+
+    def __init__(self, log):
+        super().__init__()
+        self.log = log
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if record.getMessage().startswith("Invalid write request") and isinstance(exc, (ValueError, KeyError)):
+            self.log.warning("put refused", reason=str(exc))
+            return False
+        return True
+
+
+def run(args: argparse.Namespace) -> int:
+    from caproto import AccessRights
+    from caproto.asyncio.server import run as serve
+
+    from ioc_sim.build import build_ioc_from_args
+    from service.logs import get_logger
+
+    log = get_logger("ioc_sim")
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("caproto").setLevel(logging.WARNING)  # its INFO is one line per client connect
+    logging.getLogger("caproto.circ").addFilter(_RefusedPuts(log))
+    ioc = build_ioc_from_args(args)
+    if args.list_pvs:
+        for name, pv in ioc.pvdb.items():
+            access = "RW" if pv.check_access("", "") & AccessRights.WRITE else "RO"
+            print(f"{name}\t{pv.data_type.name}\t{access}")
+        return 0
+    log.info("serving", machine=args.machine, pvs=len(ioc.pvdb), prefix=args.prefix)
+    serve(ioc.pvdb)
+    return 0

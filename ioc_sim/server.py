@@ -1,0 +1,340 @@
+"""The caproto soft-IOC that serves a :class:`~ioc_sim.plant.Plant` over Channel Access.
+
+The machine's PVs depend on the model, so the IOC's ``PVGroup`` class is generated from the plant's
+channels (:func:`build_ioc`); the simulator's own PVs are a fixed subgroup, ``SIM:<MACHINE>:``.
+
+Every PV whose alarm matters has its own ``alarm_group`` (caproto shares one alarm between the PVs of
+a group otherwise). Setpoints are ``ao`` records: their ``.DRVL``/``.DRVH`` (and ``.LOPR``/``.HOPR``)
+are the limits a put is checked against, and a put outside them is refused (caproto answers with an
+error and raises the setpoint's alarm to MAJOR/WRITE until the next accepted put).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Mapping
+
+from caproto import AlarmSeverity, AlarmStatus, ChannelType
+from caproto.server import PVGroup, PvpropertyString, SubGroup, pvproperty
+from caproto.server.server import PVGroupMeta
+
+from ioc_sim.machines import MachineSpec
+from ioc_sim.plant import Plant, SimSettings
+from models.base import Channel, MachineModel
+from service.logs import get_logger
+
+log = get_logger(__name__)
+
+MAX_HANG_S = 60.0
+
+
+def _on(value) -> bool:
+    return value in (True, 1, "On")
+
+
+class SimControl(PVGroup):
+    """``SIM:<MACHINE>:`` — the simulator's controls: faults, noise, reset and an update counter."""
+
+    tick = pvproperty(name="TICK", value=0, read_only=True, doc="counts the IOC's updates (scan)")
+    reset = pvproperty(name="RESET", value=0, doc="write 1: setpoints to defaults, faults cleared, noise as configured")
+    invalid = pvproperty(name="FAULT:INVALID", value=False, doc="On: every output has INVALID severity")
+    nan = pvproperty(name="FAULT:NAN", value=False, doc="On: every output reads NaN (no alarm)")
+    beam_loss = pvproperty(name="FAULT:BEAM_LOSS", value=False, doc="On: intensity outputs collapse, MAJOR/LOLO")
+    stuck = pvproperty(
+        name="FAULT:STUCK", value="", dtype=PvpropertyString, doc="setpoint name whose readback sticks; '' frees all"
+    )
+    hang = pvproperty(
+        name="FAULT:HANG", value=0.0, lower_ctrl_limit=0.0, upper_ctrl_limit=MAX_HANG_S, units="s",
+        doc="write N: the IOC stops answering for N seconds, then comes back",
+    )
+    output_noise = pvproperty(name="NOISE:OUTPUT", value=0.0, precision=4, doc="relative rms output noise")
+    readback_noise = pvproperty(name="NOISE:READBACK", value=0.0, precision=6, doc="rms readback noise / range")
+    slew = pvproperty(name="SLEW", value=0.0, precision=3, units="1/s", doc="readback slew, ranges per second")
+    drift_time = pvproperty(name="DRIFT:ELAPSED", value=0.0, read_only=True, precision=1, units="s")
+
+    @property
+    def plant(self) -> Plant:
+        return self.parent.plant
+
+    @tick.startup
+    async def tick(self, instance, async_lib):
+        await self.parent.run(async_lib)
+
+    @reset.putter
+    async def reset(self, instance, value):
+        if value:
+            await self.parent.reset()
+        return 0
+
+    @invalid.putter
+    async def invalid(self, instance, value):
+        self.plant.faults.invalid = _on(value)
+        log.warning("fault", fault="invalid", on=_on(value))
+
+    @nan.putter
+    async def nan(self, instance, value):
+        self.plant.faults.nan = _on(value)
+        log.warning("fault", fault="nan", on=_on(value))
+
+    @beam_loss.putter
+    async def beam_loss(self, instance, value):
+        self.plant.faults.beam_loss = _on(value)
+        log.warning("fault", fault="beam_loss", on=_on(value))
+
+    @stuck.putter
+    async def stuck(self, instance, value):
+        name = value.removeprefix(self.parent.prefix)
+        if name:
+            self.plant.stick(name)  # KeyError for an unknown name: the put is refused
+        else:
+            self.plant.faults.stuck.clear()
+        log.warning("fault", fault="stuck", setpoint=name or None)
+
+    @hang.putter
+    async def hang(self, instance, value):
+        if value > 0:
+            # After the put's reply has gone out, block the event loop: nothing answers, as with an
+            # IOC whose CPU is taken. Requests queue up and are served when it comes back.
+            asyncio.get_running_loop().call_later(0.05, self.parent.freeze, value)
+        return value
+
+    @output_noise.putter
+    async def output_noise(self, instance, value):
+        self.parent.update_settings(output_noise=value)
+
+    @readback_noise.putter
+    async def readback_noise(self, instance, value):
+        self.parent.update_settings(readback_noise=value)
+
+    @slew.putter
+    async def slew(self, instance, value):
+        self.parent.update_settings(slew=value)
+
+
+def _precision(channel: Channel) -> int:
+    span = channel.high - channel.low or abs(channel.default) or 1.0
+    return max(0, 3 - math.floor(math.log10(span)))
+
+
+async def _put_setpoint(group: "SimIoc", instance, value: float) -> float:
+    name = instance.pvname.removeprefix(group.prefix)
+    old = group.plant.put(name, value)  # ValueError: refused, value unchanged
+    log.info("put", pv=name, old=old, new=float(value))
+    await group.publish_trims()  # the trim starts with the put, before the next scan
+    return value
+
+
+# The ao record's drive limits are the setpoint's control limits, which caproto checks every put against.
+async def _get_drvh(fields, instance):
+    return fields.parent.upper_ctrl_limit
+
+
+async def _get_drvl(fields, instance):
+    return fields.parent.lower_ctrl_limit
+
+
+async def _put_drvh(fields, instance, value):
+    await fields.parent.write_metadata(upper_ctrl_limit=value)
+
+
+async def _put_drvl(fields, instance, value):
+    await fields.parent.write_metadata(lower_ctrl_limit=value)
+
+
+class SimIoc(PVGroup):
+    """Base of the generated IOC classes: the scan loop, reset, freeze and settings."""
+
+    def __init__(
+        self,
+        *args,
+        plant: Plant,
+        machine: MachineSpec,
+        species_models: Mapping[str, MachineModel] | None = None,
+        scan_period: float = 0.1,
+        **kwargs,
+    ):
+        self.plant = plant
+        self.machine = machine
+        self.species_models = dict(species_models or {})
+        self.scan_period = scan_period
+        super().__init__(*args, **kwargs)
+        n = len(plant.inputs)
+        self.setpoint_pvs = {i: getattr(self, f"sp{i}") for i in range(n) if hasattr(self, f"sp{i}")}
+        self.readback_pvs = {i: getattr(self, f"rb{i}") for i in range(n) if hasattr(self, f"rb{i}")}
+        self.trim_pvs = {i: getattr(self, f"trim{i}") for i in range(n) if hasattr(self, f"trim{i}")}
+        self.output_pvs = {c.name: getattr(self, f"out{j}") for j, c in enumerate(plant.model.outputs)}
+        self._updates = 0
+
+    # --- the scan ------------------------------------------------------------------------------
+
+    async def run(self, async_lib) -> None:
+        """Update readbacks and outputs every ``scan_period``. No exception may escape: it would end
+        the server. A failing update is logged once, and again when it recovers."""
+        try:
+            await self.publish_settings()
+            await self.publish()
+        except Exception:
+            log.exception("startup failed; the IOC keeps serving and retries at the next update")
+        last, failing = time.monotonic(), False
+        while True:
+            await async_lib.library.sleep(self.scan_period)
+            now = time.monotonic()
+            try:
+                self.plant.step(now - last)
+                await self.publish()
+            except Exception:
+                if not failing:
+                    log.exception("update failed")
+                failing = True
+            else:
+                if failing:
+                    log.info("update recovered")
+                failing = False
+            last = now
+
+    async def publish(self) -> None:
+        plant, stamp = self.plant, time.time()
+        for i, pv in self.readback_pvs.items():
+            await pv.write(float(plant.readbacks[i]), verify_value=False, timestamp=stamp)
+        await self.publish_trims()
+        for name, reading in plant.outputs().items():
+            await self.output_pvs[name].write(
+                reading.value,
+                verify_value=False,
+                timestamp=stamp,
+                status=AlarmStatus(reading.status),
+                severity=AlarmSeverity(reading.severity),
+            )
+        await self.sim.drift_time.write(plant.model.elapsed, verify_value=False)
+        self._updates += 1
+        await self.sim.tick.write(self._updates, verify_value=False)
+
+    async def publish_trims(self) -> None:
+        moving = self.plant.moving()
+        for i, pv in self.trim_pvs.items():
+            if pv.value != int(moving[i]):
+                await pv.write(int(moving[i]), verify_value=False)
+
+    async def publish_settings(self) -> None:
+        s, f = self.plant.settings, self.plant.faults
+        for pv, value in [
+            (self.sim.output_noise, s.output_noise),
+            (self.sim.readback_noise, s.readback_noise),
+            (self.sim.slew, s.slew),
+            (self.sim.invalid, "On" if f.invalid else "Off"),
+            (self.sim.nan, "On" if f.nan else "Off"),
+            (self.sim.beam_loss, "On" if f.beam_loss else "Off"),
+            (self.sim.stuck, ""),
+            (self.sim.hang, 0.0),
+        ]:
+            await pv.write(value, verify_value=False)
+
+    # --- simulator controls --------------------------------------------------------------------
+
+    async def reset(self) -> None:
+        if self.machine.species:
+            await self.set_species(self.machine.species[0])
+            await self.species.write(self.machine.species[0], verify_value=False)
+        self.plant.reset()
+        for i, pv in self.setpoint_pvs.items():
+            await pv.write(
+                float(self.plant.setpoints[i]),
+                verify_value=False,
+                status=AlarmStatus.NO_ALARM,
+                severity=AlarmSeverity.NO_ALARM,
+            )
+        await self.publish_settings()
+        await self.publish()
+        log.info("reset")
+
+    async def set_species(self, species: str) -> None:
+        self.plant.set_model(self.species_models[species])
+        log.info("species", species=species)
+
+    def update_settings(self, **changes) -> None:
+        """Change noise or slew; invalid values raise (pydantic) and the put is refused."""
+        self.plant.settings = SimSettings.model_validate({**self.plant.settings.model_dump(), **changes})
+        log.info("settings", **changes)
+
+    def freeze(self, seconds: float) -> None:
+        log.warning("fault", fault="hang", seconds=seconds)
+        time.sleep(seconds)  # deliberately blocks the event loop: the IOC answers nothing meanwhile
+        log.warning("fault cleared", fault="hang")
+        asyncio.get_running_loop().create_task(self.sim.hang.write(0.0, verify_value=False))
+
+
+async def _put_species(group: SimIoc, instance, value: str) -> str:
+    await group.set_species(value)
+    return value
+
+
+def build_ioc(
+    plant: Plant,
+    machine: MachineSpec,
+    *,
+    prefix: str = "",
+    species_models: Mapping[str, MachineModel] | None = None,
+    scan_period: float = 0.1,
+) -> SimIoc:
+    """An IOC serving ``plant`` under ``prefix``; ``species_models`` back the SPECIES selector."""
+    body: dict[str, object] = {}
+    for i, p in enumerate(plant.inputs):
+        c = p.channel
+        common = dict(dtype=float, value=c.default, precision=_precision(c), units=c.unit, doc=c.description or c.name)
+        if p.readback is None:  # measured only: one read-only PV
+            body[f"in{i}"] = pvproperty(name=p.setpoint, read_only=True, alarm_group=p.setpoint, **common)
+            continue
+        setpoint = pvproperty(
+            name=p.setpoint,
+            record="ao",
+            read_only=not p.writable,
+            put=_put_setpoint if p.writable else None,
+            alarm_group=p.setpoint,
+            upper_ctrl_limit=c.high,
+            lower_ctrl_limit=c.low,
+            **common,
+        )
+        setpoint.fields.drive_high_limit.getter(_get_drvh)
+        setpoint.fields.drive_low_limit.getter(_get_drvl)
+        setpoint.fields.drive_high_limit.putter(_put_drvh)
+        setpoint.fields.drive_low_limit.putter(_put_drvl)
+        body[f"sp{i}"] = setpoint
+        body[f"rb{i}"] = pvproperty(
+            name=p.readback,
+            read_only=True,
+            alarm_group=p.readback,
+            upper_disp_limit=c.high,
+            lower_disp_limit=c.low,
+            **common,
+        )
+        if p.trim:
+            body[f"trim{i}"] = pvproperty(
+                name=p.trim, value=0, read_only=True, alarm_group=p.trim, doc="non-zero while the magnet trims"
+            )
+    for j, c in enumerate(plant.model.outputs):
+        body[f"out{j}"] = pvproperty(
+            name=c.name,
+            value=c.default,
+            read_only=True,
+            alarm_group=c.name,
+            precision=_precision(c),
+            units=c.unit,
+            upper_disp_limit=c.high,
+            lower_disp_limit=c.low,
+            doc=c.description or c.name,
+        )
+    sim_prefix = f"SIM:{machine.name.upper()}:"
+    if machine.species:
+        body["species"] = pvproperty(
+            name=f"{sim_prefix}SPECIES",
+            dtype=ChannelType.ENUM,
+            enum_strings=machine.species,
+            value=machine.species[0],
+            put=_put_species,
+            doc="ion species the machine delivers",
+        )
+    body["sim"] = SubGroup(SimControl, prefix=sim_prefix)
+    cls = PVGroupMeta(f"{machine.name.title()}Ioc", (SimIoc,), body)
+    return cls(prefix, plant=plant, machine=machine, species_models=species_models, scan_period=scan_period)

@@ -118,6 +118,12 @@ class RunConfig(_Strict):
     restore_timeout: float = Field(600.0, gt=0, description="seconds to keep trying to restore after a fault")
     seed: int = 0
 
+    _source: Path | None = None  # the file it came from: relative model paths are resolved from there
+
+    @property
+    def source(self) -> Path | None:
+        return self._source
+
     @field_validator("variables")
     @classmethod
     def _unique(cls, variables: list[VariableConfig]) -> list[VariableConfig]:
@@ -166,9 +172,11 @@ class RunConfig(_Strict):
             raise ConfigError(f"{path.name}: expected a mapping of fields, got {type(data).__name__}")
         data.setdefault("name", path.stem)
         try:
-            return cls.model_validate(data)
+            cfg = cls.model_validate(data)
         except ValidationError as err:
             raise ConfigError(f"{path.name}: {describe(err)}") from None
+        cfg._source = path.resolve()
+        return cfg
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)

@@ -82,6 +82,27 @@ class Guard(Machine):
             raise MachineFault(f"cannot read current setpoint of {', '.join(bad)}")
         return {n: self._dry_setpoints.get(n, r[n].value) if self.dry_run else r[n].value for n in names}
 
+    def snapshot(self, names: Sequence[str]) -> dict[str, float]:
+        """Read the present setpoints and allow writes back to them (see `allow`)."""
+        values = self.current(names)
+        self.allow(values)
+        return values
+
+    def allow(self, values: Mapping[str, float]) -> None:
+        """Widen each setpoint's bounds just enough to include `values`, so a restore can return there.
+
+        A machine may start a run outside the optimization box; the place it was is known to be safe.
+        """
+        for pv, v in values.items():
+            lim = self.limits.get(pv)
+            if lim is None:
+                raise GuardViolation(f"{pv} is not a setpoint of this run")
+            if not math.isfinite(v):
+                raise GuardViolation(f"{pv}: cannot allow non-finite value {v}")
+            if not lim.low <= v <= lim.high:
+                log.info("bounds widened to the snapshot", pv=pv, value=v, low=lim.low, high=lim.high)
+                self.limits[pv] = Limit(min(lim.low, v), max(lim.high, v), lim.max_travel)
+
     def check(self, setpoints: Mapping[str, float], old: Mapping[str, float] | None) -> None:
         """Raise GuardViolation unless every write is allowed, finite, in bounds and within travel.
 

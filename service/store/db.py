@@ -150,6 +150,9 @@ class RunStore:
             ),
         )
 
+    def update_timings(self, run_id: str, idx: int, timings: Mapping[str, float]) -> None:
+        self._tx("UPDATE evaluations SET timings = ? WHERE run_id = ? AND idx = ?", (json.dumps(dict(timings)), run_id, idx))
+
     def set_status(self, run_id: str, status: str, message: str = "", ended: bool = False) -> None:
         self._tx(
             "UPDATE runs SET status = ?, message = ?, ended = COALESCE(?, ended) WHERE id = ?",

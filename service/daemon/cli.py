@@ -1,0 +1,86 @@
+"""`heron serve`: the optimizer daemon, run-control PVs over Channel Access.
+
+The CA environment (EPICS_CA_ADDR_LIST for the machine, EPICS_CA_SERVER_PORT for the PVs served
+here) is read by pyepics and caproto when they start, so set it before launching.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--prefix", default="HERON:", help="prefix of the run-control PVs (default HERON:)")
+    parser.add_argument("--configs", default="deploy/configs", help="folder of run config YAML files")
+    parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
+                        help="run store (SQLite; default $HERON_STORE or ./heron-runs.sqlite)")
+    parser.add_argument("--dry-run", action="store_true", help="start with DRY_RUN on")
+    parser.add_argument("--machine", default="epics",
+                        help="epics (default), or sim:injector / sim:amis for an in-process simulated machine")
+    parser.add_argument("--connect-timeout", type=float, default=2.0, help="seconds to wait for a machine PV")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import signal
+    from pathlib import Path
+
+    import sdnotify
+    from caproto.asyncio.server import run as serve
+
+    from service.daemon.runner import Runner
+    from service.daemon.server import RunControl
+    from service.logs import get_logger
+    from service.store import RunStore
+
+    log = get_logger("heron.daemon")
+    logging.getLogger("caproto").setLevel(logging.WARNING)
+    configs = Path(args.configs)
+    if not configs.is_dir():
+        log.error("no configs folder", path=str(configs))
+        return 2
+    notify = sdnotify.SystemdNotifier()  # a no-op when NOTIFY_SOCKET is unset (not under systemd)
+    runner = Runner(RunStore(args.store), configs, _machine_factory(args), dry_run=args.dry_run)
+    group = RunControl(
+        prefix=args.prefix, runner=runner,
+        on_ready=lambda: (notify.notify("READY=1"), log.info("ready", prefix=args.prefix, store=args.store)),
+        on_beat=lambda: notify.notify("WATCHDOG=1"),
+    )
+    runner.start()
+    # SIGTERM as SIGINT: both end the event loop, then the run (if any) is aborted and restored.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        serve(group.pvdb, interfaces=_interfaces())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        notify.notify("STOPPING=1")
+        log.info("shutting down: aborting any run and restoring its snapshot")
+        runner.close()
+        runner.store.close()
+    return 0
+
+
+def _interfaces() -> list[str]:
+    return os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "0.0.0.0").split()
+
+
+def _machine_factory(args: argparse.Namespace):
+    if args.machine == "epics":
+        from service.machine.epics import EpicsMachine
+
+        return lambda: EpicsMachine(connect_timeout=args.connect_timeout)
+    if args.machine in ("sim:injector", "sim:amis"):
+        from service.machine import SimMachine
+
+        if args.machine == "sim:injector":
+            from models.injector import InjectorSimulator
+
+            machine = SimMachine(InjectorSimulator())
+        else:
+            from models.amis import AmisSimulator
+
+            machine = SimMachine(AmisSimulator(species="16O"))
+        return lambda: machine  # one machine for the daemon's life, as a real one would be
+    raise SystemExit(f"--machine: unknown {args.machine!r}; use epics, sim:injector or sim:amis")

@@ -1,0 +1,120 @@
+"""The run-control PVs (ARCHITECTURE.md), served with caproto.
+
+Put handlers only ask the Runner (a quick check under a lock); a 10 Hz task copies the Runner's
+status into the PVs, and a 1 Hz heartbeat feeds the systemd watchdog. Nothing here blocks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from caproto import AlarmSeverity, AlarmStatus, ChannelType
+from caproto.server import PVGroup, pvproperty
+
+from service.daemon.runner import COMMANDS, STATES, Runner, Status
+from service.logs import get_logger
+
+log = get_logger("heron.daemon.pvs")
+
+MAX_VARS = 64
+PUBLISH_PERIOD = 0.1
+
+
+def _ro_double(name: str, doc: str, **kw) -> pvproperty:
+    return pvproperty(name=name, value=math.nan, read_only=True, doc=doc, precision=6, **kw)
+
+
+def _ro_wave(name: str, doc: str) -> pvproperty:
+    return pvproperty(name=name, value=[], dtype=float, max_length=MAX_VARS, read_only=True, doc=doc)
+
+
+class RunControl(PVGroup):
+    cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM,
+                     doc="momentary command; check CMD_SEQ to see it was accepted")
+    cmd_seq = pvproperty(name="CMD_SEQ", value=0, read_only=True, doc="increments on every accepted command")
+    config = pvproperty(name="CONFIG", value="", dtype=ChannelType.STRING, doc="run config name to START")
+    target_run = pvproperty(name="TARGET_RUN", value="", dtype=ChannelType.STRING,
+                            doc="run id (or prefix) for RESUME/RESTORE; empty: the latest run")
+    state = pvproperty(name="STATE", value="IDLE", enum_strings=STATES, dtype=ChannelType.ENUM, read_only=True,
+                       alarm_group="state", doc="FAULT is MAJOR")
+    msg = pvproperty(name="MSG", value="", max_length=256, string_encoding="utf-8", read_only=True,
+                     alarm_group="msg", doc="status line, and the reason for a refused command")
+    step = pvproperty(name="STEP", value=0, read_only=True)
+    max_steps = pvproperty(name="MAX_STEPS", value=0, read_only=True)
+    obj = _ro_double("OBJ", "last objective")
+    obj_best = _ro_double("OBJ_BEST", "best objective so far")
+    var_names = pvproperty(name="VAR_NAMES", value=[""], dtype=ChannelType.STRING, max_length=MAX_VARS, read_only=True)
+    var_values = _ro_wave("VAR_VALUES", "variables at the last evaluation")
+    var_best = _ro_wave("VAR_BEST", "variables at the best evaluation")
+    var_initial = _ro_wave("VAR_INITIAL", "variables at the start (the snapshot)")
+    prior_w = _ro_double("PRIOR_W", "prior weight used for the next suggestion")
+    prior_r = _ro_double("PRIOR_R", "Pearson r of prior vs measurements")
+    prior_mae = _ro_double("PRIOR_MAE", "mean |measurement − prior|")
+    step_time = _ro_double("STEP_TIME", "engine compute time of the last suggestion", units="s")
+    run_id = pvproperty(name="RUN_ID", value="", dtype=ChannelType.STRING, read_only=True)
+    heartbeat = pvproperty(name="HEARTBEAT", value=0, read_only=True, doc="+1 per second")
+    dry_run = pvproperty(name="DRY_RUN", value=False, doc="On: compute and log, never write (set while no run is active)")
+
+    def __init__(self, *args, runner: Runner, on_ready: Callable[[], None] = lambda: None,
+                 on_beat: Callable[[], None] = lambda: None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.runner = runner
+        self._on_ready = on_ready
+        self._on_beat = on_beat
+        self._shown: dict[str, object] = {}
+
+    @cmd.putter
+    async def cmd(self, instance, value):
+        if value != "NONE":
+            self.runner.command(value, self.config.value, self.target_run.value)
+            await self.publish()
+        return "NONE"
+
+    @dry_run.putter
+    async def dry_run(self, instance, value):
+        on = value in (True, 1, "On")
+        ok, _ = self.runner.set_dry_run(on)
+        await self.publish()
+        return on if ok else self.runner.status().dry_run
+
+    @heartbeat.startup
+    async def heartbeat(self, instance, async_lib):
+        # No exception may escape a startup task: it would shut the whole server down.
+        ticks = 0
+        self._on_ready()
+        while True:
+            try:
+                await self.publish()
+                ticks += 1
+                if ticks % round(1 / PUBLISH_PERIOD) == 0:
+                    await instance.write(instance.value + 1)
+                    self._on_beat()
+            except Exception:  # noqa: BLE001
+                log.exception("publishing status failed")
+            await async_lib.library.sleep(PUBLISH_PERIOD)
+
+    async def publish(self) -> None:
+        """Copy the runner's status into the PVs that changed."""
+        st: Status = self.runner.status()
+        values = {
+            "cmd_seq": st.cmd_seq, "msg": st.msg[:255], "step": st.step, "max_steps": st.max_steps, "obj": st.obj,
+            "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
+            "var_best": st.var_best, "var_initial": st.var_initial, "prior_w": st.prior_w, "prior_r": st.prior_r,
+            "prior_mae": st.prior_mae, "step_time": st.step_time, "run_id": st.run_id[:39], "dry_run": st.dry_run,
+        }
+        for name, value in values.items():
+            if _changed(self._shown.get(name), value):
+                await getattr(self, name).write(value, verify_value=False)
+                self._shown[name] = value
+        if self._shown.get("state") != st.state:
+            severity = AlarmSeverity.MAJOR_ALARM if st.state == "FAULT" else AlarmSeverity.NO_ALARM
+            status = AlarmStatus.STATE if st.state == "FAULT" else AlarmStatus.NO_ALARM
+            await self.state.write(st.state, severity=severity, status=status, verify_value=False)
+            self._shown["state"] = st.state
+
+
+def _changed(old: object, new: object) -> bool:
+    if isinstance(new, float) and isinstance(old, float):
+        return not (old == new or (math.isnan(old) and math.isnan(new)))
+    return old != new

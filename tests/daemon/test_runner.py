@@ -1,0 +1,139 @@
+"""The run loop over the in-process simulated machine: fast, no Channel Access."""
+
+import math
+import time
+
+import pytest
+import yaml
+
+from service.daemon.runner import Runner
+from service.machine import Reading, Severity, SimMachine
+from service.store import RunStore
+from tests.machine.toy import Bowl
+
+BOWL = {
+    "variables": [
+        {"name": "A:BCTRL", "low": -2.0, "high": 2.0, "atol": 1e-6, "max_travel": 1.5},
+        {"name": "B:BCTRL", "low": -2.0, "high": 2.0, "atol": 1e-6, "max_travel": 1.5},
+    ],
+    "objective": {"pvs": {"y": "Y"}, "expression": "y", "direction": "minimize"},
+    "prior": {"model": None},
+    "initial": {"kind": "fixed", "points": [{"A:BCTRL": -1.5, "B:BCTRL": -1.0}, {"A:BCTRL": -1.0, "B:BCTRL": 0.5}]},
+    "steps": 4,
+    "end_action": "restore",
+    "settle": {"timeout": 2.0, "poll": 0.001},
+}
+
+
+def wait_for(runner, states, timeout=60.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        st = runner.status()
+        if st.state in states:
+            return st
+        time.sleep(0.01)
+    raise AssertionError(f"state {runner.status().state} ({runner.status().msg}) never became {states}")
+
+
+@pytest.fixture
+def rig(tmp_path):
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    (configs / "bowl.yaml").write_text(yaml.safe_dump(BOWL))
+    machine = SimMachine(Bowl())
+    machine.write({"A:BCTRL": 0.3, "B:BCTRL": -0.2}, "operator's setting")
+    runner = Runner(RunStore(tmp_path / "runs.sqlite"), configs, lambda: machine)
+    runner.start()
+    yield runner, machine, configs
+    runner.close()
+
+
+def test_start_runs_to_done_improves_stores_everything_and_restores(rig):
+    runner, machine, _ = rig
+    assert runner.command("START", "bowl") == (True, "starting")
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    run = runner.store.run()
+    evals = runner.store.evaluations(run.id)
+    assert [e.kind for e in evals] == ["initial"] * 2 + ["step"] * 4 and run.status == "done"
+    assert min(e.objective for e in evals[2:]) < min(e.objective for e in evals[:2])
+    assert st.obj_best == min(e.objective for e in evals) and st.step == 4
+    assert runner.store.snapshot(run.id) == {"A:BCTRL": 0.3, "B:BCTRL": -0.2}
+    assert machine.read(["A:BCTRL", "B:BCTRL"]) == {
+        "A:BCTRL": Reading(0.3, timestamp=pytest.approx(time.time(), abs=5)),
+        "B:BCTRL": Reading(-0.2, timestamp=pytest.approx(time.time(), abs=5)),
+    }
+    writes = runner.store.writes(run.id)
+    assert writes[0].old == 0.3 and writes[0].reason.startswith("initial point") and writes[-1].reason.startswith("end action")
+    assert all(abs(w.new - w.old) <= 1.5 for w in writes)
+    assert all(e.timings["total"] >= e.timings["settle"] for e in evals)
+
+
+def test_commands_at_the_wrong_time_are_refused_with_a_reason(rig):
+    runner, machine, configs = rig
+    assert runner.command("STOP") == (False, "STOP refused: no run to stop (state IDLE)")
+    ok, msg = runner.command("START", "nope")
+    assert not ok and "no run config 'nope'" in msg and "bowl" in msg
+    ok, msg = runner.command("START", "../etc/passwd")
+    assert not ok and "not a path" in msg
+    bad = dict(BOWL, steps=-1, objective={**BOWL["objective"], "expression": "y +"})
+    (configs / "bad.yaml").write_text(yaml.safe_dump(bad))
+    ok, msg = runner.command("START", "bad")
+    assert not ok and "objective" in msg and "steps" in msg
+    assert runner.status().cmd_seq == 0 and machine.writes == 1  # the fixture's own write only
+
+
+def test_persistent_nan_faults_without_feeding_the_engine(rig):
+    runner, machine, _ = rig
+    machine.inject("Y", Reading(math.nan))
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"FAULT"})
+    time.sleep(0.2)
+    st = runner.status()
+    assert "unusable samples" in st.msg and "snapshot restored" in st.msg
+    assert runner.store.evaluations(runner.store.run().id) == []
+    assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3
+
+
+def test_major_alarm_faults_and_restores(rig):
+    runner, machine, _ = rig
+    machine.inject("Y", Reading(1.0, Severity.MAJOR))
+    assert runner.command("START", "bowl")[0]
+    st = wait_for(runner, {"FAULT"})
+    time.sleep(0.2)
+    st = runner.status()
+    assert "MAJOR alarm on Y" in st.msg and "snapshot restored" in st.msg
+    assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3
+
+
+def test_abort_restores_and_resume_continues_the_stored_run(rig):
+    runner, machine, _ = rig
+    machine.slew = 2.0  # slow enough to abort while settling
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"RUNNING"})
+    time.sleep(0.2)
+    assert runner.command("ABORT")[0]
+    st = wait_for(runner, {"IDLE"})
+    assert "snapshot restored" in st.msg
+    assert machine.read(["A:BCTRL", "B:BCTRL"])["B:BCTRL"].value == -0.2
+    run = runner.store.run()
+    assert run.status == "aborted"
+    before = len(runner.store.evaluations(run.id))
+    machine.slew = None
+    assert runner.command("RESUME")[0]
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    evals = runner.store.evaluations(run.id)
+    assert len(evals) > before and evals[-1].step == 4 and [e.idx for e in evals] == list(range(len(evals)))
+
+
+def test_dry_run_writes_nothing(rig):
+    runner, machine, _ = rig
+    assert runner.set_dry_run(True)[0]
+    assert runner.command("START", "bowl")[0]
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    run = runner.store.run()
+    assert machine.writes == 1 and run.dry_run
+    assert all(w.dry_run for w in runner.store.writes(run.id))
+    assert not any(e.observed for e in runner.store.evaluations(run.id))

@@ -1,0 +1,216 @@
+"""Training of the AMIS transmission surrogate (the paper's ATLAS model) and its accuracy variants.
+
+The network is the paper's: 5 currents → 20 tanh → 20 tanh → 1 sigmoid, MSE loss, Adam (lr 0.01)
+with ReduceLROnPlateau on a held-out tenth of the data. It learns from 3000 samples of the 14N
+simulator and is judged on 16O, the species it was not trained on, as at ATLAS: Pearson r and MAE
+of its transmission against the 16O simulator's. Variants stopped after 1, 10 and 100 epochs give
+priors of graded accuracy; each is trained from several random initialisations to report a spread.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from models.amis.simulator import AMIS_INPUTS, AMIS_OUTPUTS, AmisSimulator
+from models.io import save_model
+from models.nn import MLPSpec
+from models.surrogate import SurrogateModel
+from service.logs import get_logger
+
+log = get_logger(__name__)
+
+SPEC = MLPSpec(n_inputs=5, n_outputs=1, hidden=(20, 20), activation="tanh", output_activation="sigmoid")
+EPOCH_VARIANTS = (1, 10, 100)
+TRANSMISSION = next(c for c in AMIS_OUTPUTS if c.name == "transmission")
+
+
+@dataclass(frozen=True)
+class Settings:
+    n_train: int = 3000  # 14N samples, as in the paper
+    n_test: int = 2000  # 16O samples the accuracy is measured on
+    full_epochs: int = 400
+    restarts: int = 5
+    batch_size: int = 64
+    n_particles: int = 4000
+
+
+QUICK = Settings(n_train=300, n_test=200, full_epochs=20, restarts=2, n_particles=1000)
+
+
+@dataclass(frozen=True)
+class Accuracy:
+    r: float
+    mae: float
+
+
+def tuning_log(
+    species: str, n: int, seed: int, n_particles: int, steps: int = 100, progress: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` settings and transmissions logged by past tuning sessions on ``species``, like ATLAS's data.
+
+    Transmission is near zero over most of the current box, so uniform samples say little about the
+    peaks an operator tunes to; the paper's 3000 points came from experiments. So the data are the
+    log of ``n / steps`` greedy random-walk sessions, each from a uniform random start with its own
+    step size (4 to 15 A): every proposed setting is logged, better ones are kept.
+    """
+    g = torch.Generator().manual_seed(seed)
+    low = torch.tensor([c.low for c in AMIS_INPUTS], dtype=torch.float64)
+    high = torch.tensor([c.high for c in AMIS_INPUTS], dtype=torch.float64)
+    sessions = -(-n // steps)
+    simulator = AmisSimulator(species, n_particles=n_particles)
+    column = simulator.output_names.index("transmission")
+    current = low + (high - low) * torch.rand(sessions, len(AMIS_INPUTS), generator=g, dtype=torch.float64)
+    best = simulator(current)[:, column]
+    step = 4.0 + 11.0 * torch.rand(sessions, 1, generator=g, dtype=torch.float64)
+    xs, ys = [current], [best]
+    for _ in tqdm(range(steps - 1), desc=f"tuning log {species}", disable=not progress):
+        proposal = torch.minimum(torch.maximum(current + step * torch.randn(current.shape, generator=g,
+                                                                            dtype=torch.float64), low), high)
+        t = simulator(proposal)[:, column]
+        better = t >= best
+        current, best = torch.where(better.unsqueeze(-1), proposal, current), torch.where(better, t, best)
+        xs.append(proposal)
+        ys.append(t)
+    # session-major order, so a held-out tail is whole sessions, not neighbours of training points
+    x, y = torch.stack(xs, 1).reshape(-1, len(AMIS_INPUTS))[:n], torch.stack(ys, 1).reshape(-1)[:n]
+    return x, y.unsqueeze(-1)
+
+
+def new_surrogate(seed: int) -> SurrogateModel:
+    """An untrained surrogate whose network sees currents scaled to [-1, 1]."""
+    torch.manual_seed(seed)
+    low = torch.tensor([c.low for c in AMIS_INPUTS], dtype=torch.float64)
+    high = torch.tensor([c.high for c in AMIS_INPUTS], dtype=torch.float64)
+    return SurrogateModel(
+        AMIS_INPUTS,
+        [TRANSMISSION],
+        SPEC,
+        input_offset=(low + high) / 2,
+        input_scale=(high - low) / 2,
+        output_offset=torch.zeros(1),
+        output_scale=torch.ones(1),
+    )
+
+
+def fit(
+    model: SurrogateModel, x: torch.Tensor, y: torch.Tensor, epochs: int, seed: int, batch_size: int, progress: bool
+) -> list[float]:
+    """Adam + ReduceLROnPlateau on the last tenth of (x, y); returns the validation loss per epoch."""
+    g = torch.Generator().manual_seed(seed)
+    n_val = max(1, len(x) // 10)
+    x_train, y_train, x_val, y_val = x[:-n_val], y[:-n_val], x[-n_val:], y[-n_val:]
+    optimizer = torch.optim.Adam(model.net.parameters(), lr=0.01)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, factor=0.5, patience=10)
+    loss_fn = torch.nn.MSELoss()
+    history = []
+    bar = tqdm(range(epochs), desc=f"training ({epochs} epochs, seed {seed})", leave=False, disable=not progress)
+    for _ in bar:
+        model.train()
+        for batch in torch.randperm(len(x_train), generator=g).split(batch_size):
+            optimizer.zero_grad()
+            loss = loss_fn(model(x_train[batch]), y_train[batch])
+            loss.backward()
+            optimizer.step()
+        model.eval()
+        with torch.no_grad():
+            val = float(loss_fn(model(x_val), y_val))
+        scheduler.step(val)
+        history.append(val)
+        bar.set_postfix(val_mse=f"{val:.2e}", lr=optimizer.param_groups[0]["lr"])
+    return history
+
+
+def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> Accuracy:
+    with torch.no_grad():
+        p = model(x).reshape(-1)
+    t = y.reshape(-1)
+    r = float(torch.corrcoef(torch.stack([p, t]))[0, 1]) if p.std() > 0 else float("nan")
+    return Accuracy(r=r, mae=float((p - t).abs().mean()))
+
+
+def _spread(values: list[float]) -> tuple[float, float]:
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress: bool = True) -> dict:
+    """Train ``amis_14N`` and ``amis_14N_epochs_{1,10,100}`` into ``out_dir/<name>/``; returns the results.
+
+    The results (also written to ``out_dir/amis_14N/accuracy.json``, with a scatter plot beside it) hold each shipped model's accuracy on
+    16O and, per epoch variant, r and MAE as mean ± standard deviation over the restarts.
+    """
+    torch.set_num_threads(1)
+    settings = QUICK if quick else Settings()
+    out_dir = Path(out_dir)
+    x, y = tuning_log("14N", settings.n_train, seed, settings.n_particles, progress=progress)
+    x_test, y_test = tuning_log("16O", settings.n_test, seed + 1, settings.n_particles, progress=progress)
+    common = {"trained_on": "AmisSimulator('14N')", "n_train": settings.n_train, "seed": seed,
+              "evaluated_on": "AmisSimulator('16O')", "n_test": settings.n_test, "quick": quick}
+
+    def train_one(epochs: int, restart: int) -> tuple[SurrogateModel, Accuracy]:
+        model = new_surrogate(seed * 1000 + restart)
+        fit(model, x, y, epochs, seed * 1000 + restart, settings.batch_size, progress)
+        return model, accuracy(model, x_test, y_test)
+
+    results: dict = {"settings": asdict(settings), "seed": seed, "models": {}, "variants": {}}
+    models: dict[str, SurrogateModel] = {}
+    runs = [(e, k) for e in EPOCH_VARIANTS for k in range(settings.restarts)]
+    for epochs, restart in tqdm(runs, desc="epoch variants × restarts", disable=not progress):
+        model, acc = train_one(epochs, restart)
+        results["variants"].setdefault(str(epochs), []).append(asdict(acc))
+        if restart == 0:  # the shipped variant is the first restart: reproducible from the seed alone
+            name = f"amis_14N_epochs_{epochs}"
+            save_model(model, out_dir / name, metadata={**common, "epochs": epochs, "r_16O": acc.r, "mae_16O": acc.mae})
+            results["models"][name] = asdict(acc)
+            models[name] = model
+    model, acc = train_one(settings.full_epochs, 0)
+    models["amis_14N"] = model
+    save_model(model, out_dir / "amis_14N", metadata={**common, "epochs": settings.full_epochs,
+                                                      "r_16O": acc.r, "mae_16O": acc.mae,
+                                                      "r_14N": accuracy(model, x, y).r})
+    results["models"]["amis_14N"] = asdict(acc)
+    results["table"] = {
+        epochs: {
+            "r": _spread([a["r"] for a in accs]),
+            "mae": _spread([a["mae"] for a in accs]),
+        }
+        for epochs, accs in results["variants"].items()
+    }
+    (out_dir / "amis_14N" / "accuracy.json").write_text(json.dumps(results, indent=2))
+    plot_accuracy(models, x_test, y_test, out_dir / "amis_14N" / "accuracy.png")
+    log.info("amis_trained", out_dir=str(out_dir), table=results["table"], full=results["models"]["amis_14N"])
+    return results
+
+
+def format_table(results: dict) -> str:
+    """The paper's table: epochs, r ± spread, MAE ± spread (on 16O)."""
+    lines = ["| epochs | r (16O) | MAE (16O) |", "|---:|---:|---:|"]
+    for epochs, row in results["table"].items():
+        (r, dr), (m, dm) = row["r"], row["mae"]
+        lines.append(f"| {epochs} | {r:.2f} ± {dr:.2f} | {m:.3f} ± {dm:.3f} |")
+    return "\n".join(lines)
+
+
+def plot_accuracy(models: dict[str, SurrogateModel], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
+    """Predicted against simulated 16O transmission, one panel per shipped model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.4), sharey=True)
+    for ax, (name, model) in zip(axes, models.items()):
+        acc = accuracy(model, x, y)
+        with torch.no_grad():
+            ax.scatter(y.reshape(-1), model(x).reshape(-1), s=3, alpha=0.4)
+        ax.plot([0, 1], [0, 1], "k--", lw=0.8)
+        ax.set(title=f"{name}\nr = {acc.r:.2f}, MAE = {acc.mae:.3f}", xlabel="16O simulator", xlim=(0, 1), ylim=(0, 1))
+    axes[0].set_ylabel("14N-trained surrogate")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -64,9 +64,9 @@ class EpicsMachine(Machine):
             if n not in self._seen:
                 # never connected: wait (the searches for all fresh channels are already out)
                 ca.connect_channel(chid, timeout=max(0.01, deadline - time.monotonic()))
-            if ca.is_connected(chid):
+            if ca.isConnected(chid):
                 self._seen.add(n)
-        return {n: self._chids[n] for n in names if ca.is_connected(self._chids[n])}
+        return {n: self._chids[n] for n in names if ca.isConnected(self._chids[n])}
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
         self._check_thread()
@@ -114,10 +114,7 @@ class EpicsMachine(Machine):
                 raise WriteRefused(f"{n}: wrote {v:.9g} but it reads back {rb.value:.9g} (refused by the IOC?)")
 
     def close(self) -> None:
-        for chid in self._chids.values():
-            try:
-                ca.clear_channel(chid)
-            except Exception:  # noqa: BLE001 - best effort at shutdown
-                pass
+        # Channels are not cleared: pyepics caches them per name and hands a cleared one back to
+        # the next create_channel, which then never connects. Keeping them is cheap and reconnects.
         self._chids.clear()
         self._seen.clear()

@@ -1,0 +1,139 @@
+"""The simulated injector IOC and `heron serve` as two processes on this session's ports.
+
+Package scope: both stop when this folder's tests end, freeing the ports for other folders.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import epics
+import pytest
+import yaml
+from ca_helpers import ServerProcess, sim_ioc_argv
+
+from ioc_sim.control import SimControl
+
+PREFIX = "HT:"
+QUADS = ["QUAD:IN20:361:BCTRL", "QUAD:IN20:371:BCTRL", "QUAD:IN20:425:BCTRL"]
+# Where the "operator" leaves the machine before each test (inside the IOC's limits, off its defaults).
+OPERATOR = {"QUAD:IN20:361:BCTRL": -2.5, "QUAD:IN20:371:BCTRL": 2.4, "QUAD:IN20:425:BCTRL": -1.9}
+
+SMALL = {
+    "variables": [
+        {"name": QUADS[0], "unit": "kG", "low": -4.0, "high": -2.0, "atol": 0.01, "rtol": 0.0, "max_travel": 1.5},
+        {"name": QUADS[1], "unit": "kG", "low": 1.5, "high": 3.5, "atol": 0.01, "rtol": 0.0, "max_travel": 1.5},
+        {"name": QUADS[2], "unit": "kG", "low": -3.5, "high": -1.2, "atol": 0.01, "rtol": 0.0, "max_travel": 1.5},
+    ],
+    "objective": {
+        "name": "total_size",
+        "pvs": {"sx": "OTRS:IN20:571:XRMS", "sy": "OTRS:IN20:571:YRMS"},
+        "expression": "sqrt(sx**2 + sy**2) + abs(sx - sy)",
+        "direction": "minimize",
+        "shots": 1,
+        "max_retries": 100,  # 5 s of unusable samples in a row (retried every 0.05 s)
+    },
+    "initial": {"kind": "fixed", "points": [
+        {QUADS[0]: -3.9, QUADS[1]: 1.6, QUADS[2]: -3.4},
+        {QUADS[0]: -2.1, QUADS[1]: 3.4, QUADS[2]: -1.3},
+    ]},
+    "steps": 5,
+    "end_action": "restore",
+    "settle": {"timeout": 10.0, "poll": 0.02},
+    "restore_timeout": 60.0,
+}
+
+
+@pytest.fixture(scope="package")
+def configs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("configs")
+    (folder / "small.yaml").write_text(yaml.safe_dump(SMALL))
+    (folder / "long.yaml").write_text(yaml.safe_dump({**SMALL, "steps": 200}))
+    broken = {**SMALL, "steps": "many", "variables": [{**SMALL["variables"][0], "low": 5.0}]}
+    (folder / "broken.yaml").write_text(yaml.safe_dump(broken))
+    return folder
+
+
+@pytest.fixture(scope="package")
+def ioc(ca_ports):
+    argv = sim_ioc_argv("injector", "--slew", "5.0", "--readback-noise", "1e-5", "--noise", "0.002")
+    with ServerProcess(argv, ca_ports.server_env(ca_ports.ioc), ready_pv="SIM:INJECTOR:TICK") as server:
+        yield server
+
+
+@pytest.fixture(scope="package")
+def store_path(tmp_path_factory):
+    return tmp_path_factory.mktemp("store") / "runs.sqlite"
+
+
+@pytest.fixture(scope="package")
+def daemon(ca_ports, ioc, configs, store_path):
+    argv = [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", PREFIX,
+            "--configs", str(configs), "--store", str(store_path)]
+    with ServerProcess(argv, ca_ports.server_env(ca_ports.daemon), ready_pv=PREFIX + "HEARTBEAT") as server:
+        yield server
+
+
+@pytest.fixture
+def machine(ioc, daemon):
+    """The IOC reset and set to the operator's values; the daemon idle."""
+    if not ioc.alive:
+        ioc.start()
+    if not daemon.alive:
+        daemon.start()
+    wait_state({"IDLE", "DONE", "FAULT"}, timeout=60)
+    sim = SimControl("injector")
+    sim.reset()
+    for pv, v in OPERATOR.items():
+        assert epics.caput(pv, v, wait=True, timeout=5) == 1
+    settle_readbacks()
+    return sim
+
+
+def settle_readbacks(timeout=10.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if all(abs(epics.caget(q.replace("BCTRL", "BACT"), use_monitor=False) - epics.caget(q, use_monitor=False)) < 0.01 for q in QUADS):
+            return
+        time.sleep(0.05)
+    raise AssertionError("IOC readbacks did not settle")
+
+
+def get(name, **kw):
+    return epics.caget(PREFIX + name, use_monitor=False, timeout=5, **kw)
+
+
+def state() -> str:
+    return get("STATE", as_string=True)
+
+
+def msg() -> str:
+    return get("MSG", as_string=True) or ""
+
+
+def command(cmd: str, config: str | None = None) -> int:
+    """Write CMD; return how much CMD_SEQ advanced (0: refused, the reason is in MSG)."""
+    before = get("CMD_SEQ")
+    if config is not None:
+        assert epics.caput(PREFIX + "CONFIG", config, wait=True, timeout=5) == 1
+    assert epics.caput(PREFIX + "CMD", cmd, wait=True, timeout=5) == 1  # 1 even when refused: check CMD_SEQ
+    return get("CMD_SEQ") - before
+
+
+def wait_state(states, timeout=90.0, poll=0.05) -> str:
+    t0 = time.monotonic()
+    last = None
+    while time.monotonic() - t0 < timeout:
+        try:
+            last = state()
+        except Exception:  # noqa: BLE001 - the daemon may be restarting
+            last = None
+        if last in states:
+            return last
+        time.sleep(poll)
+    raise AssertionError(f"STATE {last} ({msg() if last else 'no answer'}) never became one of {states}")
+
+
+def setpoints() -> dict[str, float]:
+    return {q: epics.caget(q, use_monitor=False, timeout=5) for q in QUADS}

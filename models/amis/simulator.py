@@ -57,7 +57,8 @@ class AmisSimulator(MachineModel):
 
     The ensemble is drawn once per instance, so transmission is a deterministic function of the
     currents (a measurement adds noise elsewhere). Its resolution is 1 / (particles past the
-    entrance collimator).
+    entrance collimator). A count of particles is piecewise constant, so the simulator gives no
+    gradient; the surrogate does.
     """
 
     def __init__(self, species: str = "14N", n_particles: int = 4000, seed: int = 0, chunk: int = 1024):
@@ -76,12 +77,8 @@ class AmisSimulator(MachineModel):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch = x.shape[:-1]
         currents = x.detach().reshape(-1, len(self.inputs)).to(torch.float64)
-        transmission = torch.cat(
-            [
-                track(self.particles, self.species.rigidity, part, LATTICE[1:]).double().mean(-1)
-                for part in currents.split(self.chunk)
-            ]
-        ) if currents.shape[0] else currents.new_zeros(0)
+        parts = [track(self.particles, self.species.rigidity, part, LATTICE[1:]) for part in currents.split(self.chunk)]
+        transmission = torch.cat([alive.double().mean(-1) for alive in parts]) if parts else currents.new_zeros(0)
         fc1 = torch.full_like(transmission, self.fc1_current)
         y = torch.stack([fc1, fc1 * transmission, transmission], dim=-1)
         return y.reshape(*batch, len(self.outputs))

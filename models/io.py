@@ -68,7 +68,7 @@ class _HeronBlock(BaseModel):
 
 
 def _describe(err: ValidationError, prefix: str) -> str:
-    """pydantic's errors as 'prefix.field: message', one per line, so the field is named in full."""
+    """pydantic's errors as 'prefix.field: message', joined by '; ', so the field is named in full."""
     return "; ".join(
         f"{'.'.join([prefix, *map(str, e['loc'])])}: {e['msg']}" for e in err.errors(include_url=False)
     )
@@ -90,8 +90,9 @@ def _variables(channels: tuple[Channel, ...]) -> dict[str, dict[str, Any]]:
     }
 
 
-def _affine_state(offset: torch.Tensor, scale: torch.Tensor) -> dict[str, torch.Tensor]:
-    return AffineInputTransform(len(offset), coefficient=scale.clone(), offset=offset.clone()).state_dict()
+def _affine(offset: torch.Tensor, scale: torch.Tensor) -> AffineInputTransform:
+    """lume-torch's transformer for ``(x - offset) / scale`` in front, ``y · scale + offset`` behind."""
+    return AffineInputTransform(len(offset), coefficient=scale.clone(), offset=offset.clone())
 
 
 def save_model(
@@ -107,8 +108,8 @@ def save_model(
         raise ValueError(f"network dtype {dtype} is neither float32 nor float64")
     files = {"model": "model.pt", "input": "input_transformer.pt", "output": "output_transformer.pt"}
     torch.save(model.net.state_dict(), directory / files["model"])
-    torch.save(_affine_state(model.input_offset, model.input_scale), directory / files["input"])
-    torch.save(_affine_state(model.output_offset, model.output_scale), directory / files["output"])
+    torch.save(_affine(model.input_offset, model.input_scale).state_dict(), directory / files["input"])
+    torch.save(_affine(model.output_offset, model.output_scale).state_dict(), directory / files["output"])
     heron = _HeronBlock(
         format=FORMAT,
         architecture=model.spec,
@@ -138,17 +139,14 @@ def to_lume_torch(model: SurrogateModel):
     """The same model as a lume-torch ``TorchModel`` (in memory), for tools built on lume-torch."""
     from lume_torch.models import TorchModel
 
-    def affine(offset: torch.Tensor, scale: torch.Tensor) -> AffineInputTransform:
-        return AffineInputTransform(len(offset), coefficient=scale.clone(), offset=offset.clone())
-
     net = build_mlp(model.spec)
     net.load_state_dict(model.net.state_dict())
     return TorchModel(
         model=net,
         input_variables=_variables(model.inputs),
         output_variables=_variables(model.outputs),
-        input_transformers=[affine(model.input_offset, model.input_scale)],
-        output_transformers=[affine(model.output_offset, model.output_scale)],
+        input_transformers=[_affine(model.input_offset, model.input_scale)],
+        output_transformers=[_affine(model.output_offset, model.output_scale)],
         precision=_PRECISION[next(model.net.parameters()).dtype],
     )
 
@@ -220,7 +218,7 @@ def _state_dict(directory: Path, name: Any, field: str) -> dict[str, torch.Tenso
         raise ValueError(f"{field} file {file} is not a state dict loadable with weights_only=True: {err}") from err
 
 
-def _affine(directory: Path, config: Mapping[str, Any], field: str, d: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _load_affine(directory: Path, config: Mapping[str, Any], field: str, d: int) -> tuple[torch.Tensor, torch.Tensor]:
     files = config.get(field)
     if not isinstance(files, list) or len(files) != 1:
         raise ValueError(f"field '{field}' must list exactly one AffineInputTransform file, got {files!r}")
@@ -242,22 +240,23 @@ def _load_heron(path: Path, config: dict[str, Any]) -> SurrogateModel:
         raise ValueError(f"{path}: precision {precision!r} is neither 'single' nor 'double'")
     inputs = _channels(config["input_variables"], path, "input_variables")
     outputs = _channels(config["output_variables"], path, "output_variables")
-    in_offset, in_scale = _affine(path.parent, config, "input_transformers", len(inputs))
-    out_offset, out_scale = _affine(path.parent, config, "output_transformers", len(outputs))
+    in_offset, in_scale = _load_affine(path.parent, config, "input_transformers", len(inputs))
+    out_offset, out_scale = _load_affine(path.parent, config, "output_transformers", len(outputs))
     model = SurrogateModel(inputs, outputs, heron.architecture, in_offset, in_scale, out_offset, out_scale)
     model.net.to(_DTYPE[precision])
     try:
         model.net.load_state_dict(_state_dict(path.parent, config["model"], "model"))
     except RuntimeError as err:
         raise ValueError(f"{path}: model weights do not fit the architecture {heron.architecture}: {err}") from err
-    return model.eval()
+    return model.eval().requires_grad_(False)  # loaded to be used: a prior's weights take no gradient
 
 
 def load_model(path: str | Path, trust: bool = False) -> MachineModel:
     """Load a model YAML: Heron's own (state dicts only) or any lume-torch TorchModel with scalar variables.
 
     Another lab's lume-torch files are pickles; unpickling executes code from the file, so they load
-    only with ``trust=True``. Heron's own files never need it.
+    only with ``trust=True``. Heron's own files never need it. The model comes back frozen, in eval
+    mode: ``requires_grad_(True)`` it to train further.
     """
     path = Path(path)
     config = _read_yaml(path)

@@ -73,6 +73,7 @@ def test_heron_round_trip_uses_state_dicts_only(tmp_path, dtype, weights_only_lo
     assert loaded.inputs == model.inputs and loaded.outputs == model.outputs
     assert next(loaded.net.parameters()).dtype == dtype
     assert not loaded.training  # dropout off after loading
+    assert not any(p.requires_grad for p in loaded.parameters())  # frozen, as a prior must be
     x = _x()
     torch.testing.assert_close(loaded(x), model(x), rtol=0, atol=0)
     assert len(weights_only_loads) == 3  # network + two transformers, all weights_only
@@ -142,6 +143,7 @@ def test_trusted_lume_model_is_a_machine_model(tmp_path):
     model = io.load_model(path, trust=True)
 
     assert isinstance(model, io.LumeTorchModel)
+    assert not any(p.requires_grad for p in model.parameters())
     assert model.input_names == ["QUAD:A", "QUAD:B"] and model.output_names == ["transmission"]
     assert (model.inputs[0].unit, model.inputs[0].low, model.inputs[0].high, model.inputs[0].default) == ("A", -4, 4, 1)
     x = torch.tensor([[[0.5, 1.5], [-2.0, 0.1], [3.0, 1.9]]] * 2, dtype=torch.float64, requires_grad=True)  # 2x3x2

@@ -48,6 +48,7 @@ class CalibrationReport(BaseModel):
     n_samples: int
     outputs: list[str]
     loss: str
+    l2: float
     loss_before: float  # mean squared error over the fitted outputs (or their logs), each over its std
     loss_after: float
     mae_before: dict[str, float]  # PV units
@@ -174,6 +175,7 @@ class CalibratedModel(MachineModel):
         steps: int = 100,
         lr: float = 0.01,
         loss: Literal["mse", "log"] = "mse",
+        l2: float = 0.0,
     ) -> CalibrationReport:
         """Fit the calibration terms to measured pairs and return a report (also kept as ``.report``).
 
@@ -197,6 +199,8 @@ class CalibratedModel(MachineModel):
         measured = torch.isfinite(y)
         if measured.sum(0).min() < 2:
             raise ValueError("every fitted output needs at least 2 finite measurements")
+        if l2 < 0:
+            raise ValueError(f"l2 must be >= 0, got {l2}")
         if loss not in ("mse", "log"):
             raise ValueError(f"loss {loss!r}: choose 'mse' or 'log'")
         if loss == "log" and (y[measured] <= 0).any():
@@ -218,11 +222,14 @@ class CalibratedModel(MachineModel):
                   if getattr(self, name.replace("_raw", "_mask")).any()]
         if not params:
             raise ValueError("nothing to fit: no input or output term is selected for calibration")
+        def objective() -> torch.Tensor:
+            return loss_and_mae()[0] + l2 * sum((p * p).sum() for p in params)
+
         start = time.perf_counter()
         for p in params:
             p.requires_grad_(True)
         try:
-            iterations = self._optimize(params, lambda: loss_and_mae()[0], optimizer, steps, lr)
+            iterations = self._optimize(params, objective, optimizer, steps, lr)
         finally:
             for p in params:
                 p.requires_grad_(False)  # used as a prior, the calibration takes no gradient
@@ -232,6 +239,7 @@ class CalibratedModel(MachineModel):
         self.report = CalibrationReport(
             optimizer=optimizer,
             loss=loss,
+            l2=l2,
             n_samples=x.shape[0],
             outputs=names,
             loss_before=float(loss_before),

@@ -76,6 +76,23 @@ def test_output_terms_adam_and_missing_measurements(amis):
     assert report.mae_after["transmission"] < 0.2 * report.mae_before["transmission"]
 
 
+def test_l2_holds_terms_near_identity_when_data_are_few(amis):
+    g = torch.Generator().manual_seed(1)
+    x = AMIS_BEST + 30 * (torch.rand(4, 5, generator=g, dtype=torch.float64) - 0.5)  # 4 samples, 10 terms
+    with torch.no_grad():
+        y = amis(x + 2.0)
+    free = CalibratedModel(amis).fit(x, y, steps=50)
+    held = CalibratedModel(amis).fit(x, y, steps=50, l2=10.0)
+
+    def norm(report) -> float:  # what l2 penalizes: offsets in spans (100 A), scales as relative change
+        return sum((t.offset / 100) ** 2 + (t.scale - 1) ** 2 for t in report.inputs_fitted.values())
+
+    assert norm(held) < 0.8 * norm(free)  # measured: 0.63
+    assert held.loss_after < 0.01 * held.loss_before  # still fits what the data say
+    with pytest.raises(ValueError, match="l2 must be >= 0"):
+        CalibratedModel(amis).fit(x, y, l2=-1.0)
+
+
 def test_identity_at_start_frozen_base_and_usable_as_prior(amis):
     cal = CalibratedModel(amis, output_offsets=["transmission"])
     x = (AMIS_BEST + torch.randn(4, 3, 5, dtype=torch.float64)).requires_grad_(True)  # batch × q × d

@@ -16,11 +16,27 @@ def _calibrated_prior(world: World, base: Any, history: list[Measurement]) -> An
     """Refit offset/scale calibration layers of the nominal model on this run's own measurements."""
     from models.calibration import CalibratedModel
 
-    calibrated = CalibratedModel(base)
+    calibrated = CalibratedModel(base, **world.calibration["terms"])
+    fit = dict(world.calibration["fit"])
+    names = fit.get("output_names") or base.output_names
     x = torch.stack([m.inputs for m in history])
-    y = torch.stack([m.outputs for m in history])
-    calibrated.fit(x, y)
+    y = torch.stack([m.outputs for m in history])[:, [world.machine.output_names.index(n) for n in names]]
+    calibrated.fit(x, y, **fit)
     return world.objective_prior(calibrated)
+
+
+def _within_bounds(world: World, setpoints: dict[str, float]) -> tuple[dict[str, float], int]:
+    """Clip float round-off (≤ 1e-9 of the range) at the bounds, so that observe() accepts the point;
+    a larger excursion is the engine's error and raises. Returns the setpoints and 1 if any moved."""
+    moved = 0
+    for v in world.problem.variables:
+        value, tol = setpoints[v.name], 1e-9 * (v.high - v.low)
+        if not v.low - tol <= value <= v.high + tol:
+            raise ValueError(f"engine suggested {v.name} = {value}, outside [{v.low}, {v.high}]")
+        clipped = min(max(value, v.low), v.high)
+        moved |= clipped != value
+        setpoints[v.name] = clipped
+    return setpoints, int(moved)
 
 
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
@@ -47,7 +63,9 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
     )
     names = world.variable_names
     history: list[Measurement] = []
-    trace: dict[str, list] = {k: [] for k in ("prior_r", "prior_mae", "prior_w", "suggest_s", "fit_s", "acq_s")}
+    trace: dict[str, list] = {k: [] for k in ("prior_r", "prior_mae", "prior_w", "suggest_s", "fit_s", "acq_s",
+                                              "fit_ok")}
+    clipped = 0
     started = time.perf_counter()
 
     for x0 in world.initial_points(seed):
@@ -60,12 +78,13 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         if arm.recalibrate_every and step > 1 and (step - 1) % arm.recalibrate_every == 0:
             engine.set_prior(_calibrated_prior(world, base_prior, history))
         t0 = time.perf_counter()
-        setpoints = engine.suggest()
+        setpoints, moved = _within_bounds(world, engine.suggest())
         trace["suggest_s"].append(time.perf_counter() - t0)
+        clipped += moved
         history.append(machine.measure(setpoints))
         engine.observe(setpoints, history[-1].objective)
         state = engine.state
-        for key in ("prior_r", "prior_mae", "prior_w", "fit_s", "acq_s"):
+        for key in ("prior_r", "prior_mae", "prior_w", "fit_s", "acq_s", "fit_ok"):
             trace[key].append(getattr(state, key))
 
     ys = [m.objective for m in history]
@@ -79,6 +98,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         "y": ys,
         "best": best,
         "x": [m.inputs[machine.columns].tolist() for m in history],
+        "clipped_suggestions": clipped,
         "wall_s": time.perf_counter() - started,
         **trace,
     }

@@ -11,6 +11,7 @@ import contextlib
 import functools
 import os
 import traceback
+import warnings
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -26,11 +27,24 @@ def _world(scenario_name: str) -> World:
     return get_scenario(scenario_name).build()
 
 
+@functools.cache
+def _quiet_worker() -> None:
+    """Workers log warnings only and keep BoTorch's optimizer warnings off the progress bar: a failed
+    GP fit is recorded per step (``fit_ok``) instead."""
+    from service.logs import configure_logging
+
+    configure_logging(level=os.environ.get("HERON_BENCH_LOG_LEVEL", "WARNING"))
+    warnings.filterwarnings("ignore", module="botorch")
+    warnings.filterwarnings("ignore", module="gpytorch")
+    warnings.filterwarnings("ignore", module="linear_operator")
+
+
 def run_task(scenario_name: str, arm_label: str, run: int, steps: int, base_seed: int) -> dict[str, Any]:
     """One Dask task: one BO run. Module level, so workers import it by name."""
     from benchmarks.campaign.loop import run_one
     from benchmarks.campaign.scenarios import get_scenario
 
+    _quiet_worker()
     scenario = get_scenario(scenario_name)
     try:
         return run_one(scenario, _world(scenario_name), scenario.arm(arm_label), run, steps, base_seed)

@@ -134,7 +134,12 @@ def _sim_to_machine() -> World:
                   initial_points=lambda seed: torch.empty(0))
     fixed = _uniform(world.bounds(), 3, seed=2024)  # the same three points for every run
     world.initial_points = lambda seed: fixed
-    world.notes.update(truth="MismatchedModel(shipped 'injector', lcls_mismatch())",
+    # what an operator would recalibrate from beam sizes alone: an offset per tuned magnet and the
+    # screens' scales, pulled towards identity because a run has few points
+    world.calibration = {"terms": {"input_offsets": list(NINE_D_RANGES), "input_scales": [],
+                                   "output_scales": list(aliases.values())},
+                         "fit": {"output_names": list(aliases.values()), "loss": "log", "l2": 1e-2}}
+    world.notes.update(truth="MismatchedModel(shipped 'injector', lcls_mismatch())", calibration=world.calibration,
                        mismatch=mismatch.model_dump(), prior="shipped 'injector' (nominal)",
                        initial="3 fixed uniform random points (seed 2024), the same for every run")
     return world

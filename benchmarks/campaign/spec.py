@@ -43,6 +43,8 @@ class World:
     load_prior: Callable[[str], MachineModel]
     initial_points: Callable[[int], torch.Tensor]  # run seed → [n_initial, n_variables]
     notes: dict[str, Any] = field(default_factory=dict)  # documented choices, copied into the JSON
+    # online recalibration: CalibratedModel terms (``terms``) and CalibratedModel.fit keywords (``fit``)
+    calibration: dict[str, dict[str, Any]] = field(default_factory=lambda: {"terms": {}, "fit": {}})
 
     @property
     def variable_names(self) -> list[str]:

@@ -77,6 +77,8 @@ def _span(c: Channel) -> float:
 
 
 def _mask(channels: Sequence[Channel], names: Iterable[str] | None, default: Iterable[str], what: str) -> torch.Tensor:
+    if isinstance(names, str):
+        raise TypeError(f"{what}: give a list of channel names, not the string {names!r}")
     names = list(default if names is None else names)
     known = [c.name for c in channels]
     unknown = sorted(set(names) - set(known))

@@ -1,10 +1,11 @@
 """Training of the AMIS transmission surrogate (the paper's ATLAS model) and its accuracy variants.
 
 The network is the paper's: 5 currents → 20 tanh → 20 tanh → 1 sigmoid, MSE loss, Adam (lr 0.01)
-with ReduceLROnPlateau on a held-out tenth of the data. It learns from 3000 samples of the 14N
-simulator and is judged on 16O, the species it was not trained on, as at ATLAS: Pearson r and MAE
-of its transmission against the 16O simulator's. Variants stopped after 1, 10 and 100 epochs give
-priors of graded accuracy; each is trained from several random initialisations to report a spread.
+with ReduceLROnPlateau on a held-out tenth of the data, batches of 64. It learns from 3000 samples
+of the 14N simulator, logged by simulated tuning sessions (see :func:`tuning_log`), and is judged on
+a 16O tuning log, the species it was not trained on, as at ATLAS: Pearson r and MAE of its
+transmission against the 16O simulator's. Variants stopped after 1, 10 and 100 epochs give priors
+of graded accuracy; each is trained from several random initialisations to report a spread.
 """
 
 from __future__ import annotations
@@ -141,8 +142,9 @@ def _spread(values: list[float]) -> tuple[float, float]:
 def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress: bool = True) -> dict:
     """Train ``amis_14N`` and ``amis_14N_epochs_{1,10,100}`` into ``out_dir/<name>/``; returns the results.
 
-    The results (also written to ``out_dir/amis_14N/accuracy.json``, with a scatter plot beside it) hold each shipped model's accuracy on
-    16O and, per epoch variant, r and MAE as mean ± standard deviation over the restarts.
+    The results (also in ``out_dir/amis_14N/accuracy.json``, with a scatter plot ``accuracy.png``)
+    hold each shipped model's accuracy on 16O and, per epoch variant (``results["table"]``), r and
+    MAE as (mean, standard deviation) over the restarts.
     """
     torch.set_num_threads(1)
     settings = QUICK if quick else Settings()
@@ -172,7 +174,7 @@ def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress
     models["amis_14N"] = model
     save_model(model, out_dir / "amis_14N", metadata={**common, "epochs": settings.full_epochs,
                                                       "r_16O": acc.r, "mae_16O": acc.mae,
-                                                      "r_14N": accuracy(model, x, y).r})
+                                                      "r_14N_train": accuracy(model, x, y).r})
     results["models"]["amis_14N"] = asdict(acc)
     results["table"] = {
         epochs: {

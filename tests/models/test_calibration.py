@@ -132,6 +132,8 @@ def test_save_and_load_beside_the_model(tmp_path, injector, amis):
 def test_bad_arguments_name_the_problem(amis):
     with pytest.raises(ValueError, match=r"input_offsets: unknown channels \['Q9'\]"):
         CalibratedModel(amis, input_offsets=["Q9"])
+    with pytest.raises(TypeError, match="list of channel names"):
+        CalibratedModel(amis, output_scales="transmission")
     cal = CalibratedModel(amis, input_offsets=[], input_scales=[])
     x = AMIS_BEST.repeat(5, 1)
     with pytest.raises(ValueError, match="nothing to fit"):

@@ -5,11 +5,11 @@
 name: amis
 description: AMIS transmission, 5 quads, 14N-trained NN prior, UCB
 variables:
-  - {name: "AMIS:Q1:CURRENT", unit: A, low: 0.0, high: 120.0, atol: 0.12, rtol: 0.0, max_travel: 40.0}
-  - {name: "AMIS:Q2:CURRENT", unit: A, low: 0.0, high: 120.0, atol: 0.12, rtol: 0.0, max_travel: 40.0}
-  - {name: "AMIS:Q3:CURRENT", unit: A, low: 0.0, high: 120.0, atol: 0.12, rtol: 0.0, max_travel: 40.0}
-  - {name: "AMIS:Q4:CURRENT", unit: A, low: 0.0, high: 120.0, atol: 0.12, rtol: 0.0, max_travel: 40.0}
-  - {name: "AMIS:Q5:CURRENT", unit: A, low: 0.0, high: 120.0, atol: 0.12, rtol: 0.0, max_travel: 40.0}
+  - {name: "AMIS:Q1:CURRENT", unit: A, low: 0.0, high: 100.0, atol: 0.1, rtol: 0.0, max_travel: 35.0}
+  - {name: "AMIS:Q2:CURRENT", unit: A, low: 0.0, high: 100.0, atol: 0.1, rtol: 0.0, max_travel: 35.0}
+  - {name: "AMIS:Q3:CURRENT", unit: A, low: 0.0, high: 100.0, atol: 0.1, rtol: 0.0, max_travel: 35.0}
+  - {name: "AMIS:Q4:CURRENT", unit: A, low: 0.0, high: 100.0, atol: 0.1, rtol: 0.0, max_travel: 35.0}
+  - {name: "AMIS:Q5:CURRENT", unit: A, low: 0.0, high: 100.0, atol: 0.1, rtol: 0.0, max_travel: 35.0}
 objective:
   name: transmission
   pvs: {transmission: transmission}

@@ -244,7 +244,7 @@ class Runner:
                 t0 = time.perf_counter()
                 x = ctx.engine.suggest(None if ctx.engine.state.n_observations else current)
                 ctx.step += 1
-                self._evaluate(ctx, x, "step", suggest_s=time.perf_counter() - t0)
+                self._evaluate(ctx, x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - ctx.t_end)
         except _Stop:
             pass
         except Cancelled:
@@ -282,7 +282,11 @@ class Runner:
     def _settle(self, cfg: RunConfig) -> float:
         return self._guard.settle(build.actuators_of(cfg), cfg.settle.timeout, cfg.settle.poll, cancelled=self._abort.is_set)
 
-    def _evaluate(self, ctx: "_RunContext", x: Mapping[str, float], kind: str, suggest_s: float = 0.0, move: bool = True) -> None:
+    def _evaluate(
+        self, ctx: "_RunContext", x: Mapping[str, float], kind: str, suggest_s: float = 0.0, move: bool = True,
+        between_s: float = 0.0,
+    ) -> None:
+        """Move to x, settle, measure, observe, store. `between_s`: bookkeeping since the last one."""
         cfg, guard = ctx.cfg, self._guard
         t0 = time.perf_counter()
         settle_s = 0.0
@@ -326,7 +330,8 @@ class Runner:
         )
         self.store.add_evaluation(ctx.run_id, e)
         e.timings["store"] = time.perf_counter() - t_observed
-        e.timings["total"] = time.perf_counter() - t0 + suggest_s
+        e.timings["between"] = between_s
+        e.timings["total"] = time.perf_counter() - t0 + suggest_s + between_s
         self.store.update_timings(ctx.run_id, e.idx, e.timings)
         ctx.idx += 1
         ctx.track(e)
@@ -338,6 +343,7 @@ class Runner:
         )
         log.info("evaluation", run_id=ctx.run_id, idx=e.idx, step=ctx.step, objective=m.objective, observed=observed,
                  prior_w=st.prior_w, prior_r=st.prior_r, timings=e.timings)
+        ctx.t_end = time.perf_counter()
 
     def _check_abort_conditions(self, cfg: RunConfig, m: Measurement) -> None:
         for a in cfg.abort:
@@ -435,6 +441,7 @@ class _RunContext:
         self.watch = [v.readback_pv for v in cfg.variables] + self.channels
         self.idx = 0
         self.step = 0
+        self.t_end = time.perf_counter()  # when the last evaluation was done
         self.best_x: dict[str, float] | None = None
         self.best_y: float | None = None
 

@@ -1,8 +1,10 @@
 """The machine over Channel Access (pyepics).
 
-Reads and puts are batched: every request goes out before any reply is awaited, so a read of 20
-channels costs about one round trip. A put is confirmed by reading the setpoint back, because
-pyepics reports a put the server refused as a success.
+Channels are created and connected together, then read one request at a time. Measured against the
+simulated IOC on loopback, issuing all gets before awaiting any took ~45 ms for 8 channels (the
+replies stall on TCP delayed-ACK/Nagle), one at a time took ~2-3 ms. Puts go one by one with put
+completion, and each is confirmed by reading the setpoint back, because pyepics reports a put the
+server refused as a success.
 
 pyepics keeps one CA context per process and is not safe to drive from many threads at once: use
 one EpicsMachine from one thread (the daemon's run thread).
@@ -71,14 +73,12 @@ class EpicsMachine(Machine):
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
         self._check_thread()
         chids = self._connected(names)
-        types = {n: ca.promote_type(c, use_time=True) for n, c in chids.items()}
-        for n, c in chids.items():
-            ca.get_with_metadata(c, ftype=types[n], wait=False)
         out: dict[str, Reading] = {}
         for n in names:
             data = None
             if n in chids:
-                data = ca.get_complete_with_metadata(chids[n], ftype=types[n], timeout=self.get_timeout)
+                c = chids[n]
+                data = ca.get_with_metadata(c, ftype=ca.promote_type(c, use_time=True), timeout=self.get_timeout)
             if data is None:
                 out[n] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
             else:
@@ -94,19 +94,9 @@ class EpicsMachine(Machine):
         missing = [n for n in setpoints if n not in chids]
         if missing:
             raise WriteRefused(f"cannot write {', '.join(missing)}: not connected")
-        done: dict[str, bool] = dict.fromkeys(setpoints, False)
-
-        def completed(pvname: str, data: str) -> None:
-            done[data] = True
-
         for n, v in setpoints.items():
-            ca.put(chids[n], float(v), wait=False, callback=completed, callback_data=n)
-        deadline = time.monotonic() + self.put_timeout
-        while not all(done.values()):
-            if time.monotonic() > deadline:
-                late = [n for n, ok in done.items() if not ok]
-                raise WriteRefused(f"put to {', '.join(late)} did not complete within {self.put_timeout:g} s")
-            ca.poll(evt=1e-4, iot=0.01)
+            if ca.put(chids[n], float(v), wait=True, timeout=self.put_timeout) < 0:
+                raise WriteRefused(f"put to {n} did not complete within {self.put_timeout:g} s")
         back = self.read(list(setpoints))
         for n, v in setpoints.items():
             rb = back[n]

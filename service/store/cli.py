@@ -28,7 +28,7 @@ def _when(t: float | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.store.db import RunStore, evaluation_rows
+    from service.store.db import RunStore, evaluation_rows, overhead_s
 
     if not os.path.exists(args.store):
         print(f"no run store at {args.store}")
@@ -61,6 +61,13 @@ def run(args: argparse.Namespace) -> int:
                 flags = f"  [{'; '.join(e.flags)}]" if e.flags else ""
                 print(f"  {e.idx:>3} {e.kind:<7} step {e.step:>3}  y {y:>12}  w {w}  {e.timings.get('total', 0):.2f} s{flags}")
             print(f"writes: {len(store.writes(rec.id))}")
+            steps = [e for e in evals if e.kind == "step" and overhead_s(e) is not None]
+            if steps:
+                over = sorted(1e3 * overhead_s(e) for e in steps)
+                part = {k: sorted(1e3 * e.timings.get(k, 0.0) for e in steps)[len(steps) // 2] for k in ("write", "measure", "store")}
+                print(f"overhead per step beyond settling and engine compute: median {over[len(over) // 2]:.1f} ms, "
+                      f"max {over[-1]:.1f} ms over {len(over)} steps (medians: write {part['write']:.1f}, "
+                      f"measure {part['measure']:.1f}, store {part['store']:.1f} ms)")
             print("config:")
             print("  " + rec.config_yaml.replace("\n", "\n  "))
             return 0

@@ -243,3 +243,11 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
         row["flags"] = "; ".join(e.flags)
         rows.append(row)
     return rows
+
+
+def overhead_s(e: Evaluation) -> float | None:
+    """Seconds of a step beyond settling and engine compute: writes, reads, the store, bookkeeping."""
+    t = e.timings
+    if "total" not in t:
+        return None
+    return t["total"] - t.get("settle", 0.0) - t.get("suggest", 0.0) - t.get("observe", 0.0)

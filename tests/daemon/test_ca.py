@@ -3,7 +3,10 @@
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -120,3 +123,12 @@ def test_daemon_killed_mid_run_keeps_every_committed_evaluation(machine, daemon,
     assert command("RESTORE") == 1
     assert wait_state({"IDLE", "FAULT"}) == "IDLE" and "snapshot restored" in msg(), msg()
     assert setpoints() == OPERATOR
+
+
+def test_container_health_check_reads_the_heartbeat(machine):
+    script = Path(__file__).parents[2] / "deploy" / "container" / "healthcheck.py"
+    ok = subprocess.run([sys.executable, str(script)], env={**os.environ, "HERON_PREFIX": "HT:"}, timeout=30)
+    assert ok.returncode == 0
+    bad = subprocess.run([sys.executable, str(script)], env={**os.environ, "HERON_PREFIX": "NOBODY:"}, timeout=30,
+                         capture_output=True, text=True)
+    assert bad.returncode == 1 and "no answer" in bad.stderr

@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(VENV)/bin/heron demo
 
+# One thread per process: the suite starts servers in subprocesses, and torch's thread pools
+# thrash on a 2-core machine (measured 10x slower for small fits under load).
 test: $(STAMP)
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q
 
 clean:
 	rm -rf $(VENV) .pytest_cache

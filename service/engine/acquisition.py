@@ -1,0 +1,131 @@
+"""Acquisition functions, and their optimization inside bounds ∩ the max-travel box.
+
+Optimization runs on the unit cube of the variables' bounds, where L-BFGS-B is well scaled whatever
+the units. The prior is cheap and differentiable, so its own optima within the box are found first
+and always start one of the acquisition's local searches: a perfect prior lands on its optimum in
+one step, however small the raw-sample budget.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated, Literal
+
+import torch
+from botorch.acquisition import AcquisitionFunction, PosteriorMean
+from botorch.acquisition import analytic
+from botorch.models.deterministic import GenericDeterministicModel
+from botorch.models.model import Model
+from botorch.optim import optimize_acqf
+from botorch.optim.initializers import gen_batch_initial_conditions
+from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor
+
+
+class ExpectedImprovement(BaseModel):
+    """Analytic log expected improvement (q = 1) over the best observation."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["ei"] = "ei"
+
+    def build(self, model: Model, best_f: float) -> AcquisitionFunction:
+        return analytic.LogExpectedImprovement(model, best_f=best_f)
+
+
+class UpperConfidenceBound(BaseModel):
+    """μ + sqrt(beta)·σ (BoTorch's convention for beta)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["ucb"] = "ucb"
+    beta: float = Field(2.0, ge=0.0)
+
+    def build(self, model: Model, best_f: float) -> AcquisitionFunction:
+        return analytic.UpperConfidenceBound(model, beta=self.beta)
+
+
+Acquisition = Annotated[ExpectedImprovement | UpperConfidenceBound, Field(discriminator="kind")]
+
+
+class OptimizerSettings(BaseModel):
+    """Budgets of the acquisition and prior optimizers (what suggest() costs)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    raw_samples: int = Field(128, gt=0)
+    num_restarts: int = Field(4, gt=0)
+    prior_raw_samples: int = Field(256, gt=0)
+    prior_restarts: int = Field(2, gt=0)
+    maxiter: int = Field(100, gt=0)
+
+
+class UnitCube:
+    """The affine map between the variables' bounds and the unit cube."""
+
+    def __init__(self, bounds: Tensor):
+        self.lower, self.span = bounds[0], bounds[1] - bounds[0]
+
+    def to_unit(self, x: Tensor) -> Tensor:
+        return (x - self.lower) / self.span
+
+    def from_unit(self, u: Tensor) -> Tensor:
+        return self.lower + u * self.span
+
+
+class _OnUnitCube(AcquisitionFunction):
+    def __init__(self, acq: AcquisitionFunction, cube: UnitCube):
+        super().__init__(model=acq.model)
+        self.acq, self.cube = acq, cube
+
+    def forward(self, X: Tensor) -> Tensor:
+        return self.acq(self.cube.from_unit(X))
+
+
+def prior_optima(
+    maximand: Callable[[Tensor], Tensor], box: Tensor, cube: UnitCube, settings: OptimizerSettings, seed: int
+) -> Tensor:
+    """Local maxima of the prior's maximand within `box` (2 x d, physical): `prior_restarts x d`."""
+    model = GenericDeterministicModel(lambda u: maximand(cube.from_unit(u)).unsqueeze(-1), num_outputs=1)
+    candidates, _ = optimize_acqf(
+        PosteriorMean(model),
+        bounds=cube.to_unit(box),
+        q=1,
+        num_restarts=settings.prior_restarts,
+        raw_samples=settings.prior_raw_samples,
+        options={"seed": seed, "maxiter": settings.maxiter},
+        return_best_only=False,
+    )
+    return _inside(cube.from_unit(candidates.squeeze(-2)), box)
+
+
+def maximize(
+    acq: AcquisitionFunction, box: Tensor, cube: UnitCube, seeds: Tensor, settings: OptimizerSettings, seed: int
+) -> Tensor:
+    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw samples."""
+    on_cube = _OnUnitCube(acq, cube)
+    unit_box = cube.to_unit(box)
+    starts = gen_batch_initial_conditions(
+        on_cube,
+        bounds=unit_box,
+        q=1,
+        num_restarts=settings.num_restarts,
+        raw_samples=settings.raw_samples,
+        options={"seed": seed},
+    )
+    if len(seeds):
+        starts = torch.cat([starts, cube.to_unit(seeds).unsqueeze(-2)])
+    candidate, _ = optimize_acqf(
+        on_cube,
+        bounds=unit_box,
+        q=1,
+        num_restarts=len(starts),
+        batch_initial_conditions=starts,
+        options={"maxiter": settings.maxiter},
+    )
+    return _inside(cube.from_unit(candidate.squeeze(-2)), box)
+
+
+def _inside(x: Tensor, box: Tensor) -> Tensor:
+    # Mapping back from the unit cube may overshoot a bound by one rounding step.
+    return torch.minimum(torch.maximum(x, box[0]), box[1])

@@ -1,0 +1,114 @@
+"""Building and fitting the GP: SingleTaskGP in float64, Normalize on the bounds, Standardize outcomes."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import torch
+from botorch.exceptions.warnings import OptimizationWarning
+from botorch.models import SingleTaskGP
+from botorch.models.transforms.input import Normalize
+from botorch.models.transforms.outcome import Standardize
+from botorch.optim.fit import fit_gpytorch_mll_scipy
+from botorch.optim.core import OptimizationStatus
+from gpytorch.mlls import ExactMarginalLogLikelihood
+from pydantic import BaseModel, ConfigDict, Field
+from torch import Tensor
+
+from service.engine.prior import PriorMean
+
+Hyperparameters = dict[str, Tensor]
+
+
+class FitSettings(BaseModel):
+    """L-BFGS-B budget of a hyperparameter fit. Warm starts converge in few iterations; the loose
+    ftol changes the MLL in its 4th digit and the fit time by 3-10x (measured at d = 13)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    maxiter: int = Field(100, gt=0)
+    ftol: float = Field(1e-6, gt=0)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    ok: bool
+    message: str
+    seconds: float
+
+
+def build_gp(
+    train_x: Tensor,
+    train_y: Tensor,
+    bounds: Tensor,
+    prior: Callable[[Tensor], Tensor] | None = None,
+    weight: float = 0.0,
+) -> SingleTaskGP:
+    """A GP on `train_x` `[*batch, n, d]` (physical) and `train_y` `[*batch, n]` (to be maximized).
+
+    `prior` maps physical `[..., d]` to `[...]` in the units of `train_y`. Without it, or at weight 0,
+    the mean is BoTorch's plain ConstantMean: the constant-prior baseline. Both name the constant
+    `mean_module.raw_constant`, so hyperparameters carry over when w reaches 0.
+    """
+    batch_shape = train_x.shape[:-2]
+    normalize = Normalize(train_x.shape[-1], bounds=bounds)
+    standardize = Standardize(m=1, batch_shape=batch_shape)
+    mean = None
+    if prior is not None and weight > 0:
+        mean = PriorMean(prior, normalize, standardize, weight, batch_shape=batch_shape)
+    model = SingleTaskGP(
+        train_x, train_y.unsqueeze(-1), mean_module=mean, input_transform=normalize, outcome_transform=standardize
+    )
+    if mean is not None:
+        mean.remember(normalize.transform(train_x))
+    return model
+
+
+def hyperparameters(model: SingleTaskGP) -> Hyperparameters:
+    return {name: p.detach().clone() for name, p in model.named_parameters()}
+
+
+def load_hyperparameters(model: SingleTaskGP, values: Mapping[str, Tensor]) -> None:
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name in values and values[name].shape == p.shape:
+                p.copy_(values[name])
+
+
+def fit_gp(model: SingleTaskGP, settings: FitSettings, start: Mapping[str, Tensor] | None = None) -> FitResult:
+    """Maximize the marginal likelihood from `start` (warm start) or the model's initial values.
+
+    One L-BFGS-B run, no random restarts: from a warm start they cost time and rarely help. If the fit
+    fails, the model keeps the hyperparameters it started from and the result says so.
+    """
+    t0 = time.perf_counter()
+    if start is not None:
+        load_hyperparameters(model, start)
+    before = hyperparameters(model)
+    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+    mll.train()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", OptimizationWarning)
+            result = fit_gpytorch_mll_scipy(mll, options={"maxiter": settings.maxiter, "ftol": settings.ftol})
+        problem = _problem(result.status, result.fval, model, caught)
+    except Exception as err:  # a failed fit must never leave a half-fitted model behind
+        problem = f"{type(err).__name__}: {err}"
+    if problem is not None:
+        load_hyperparameters(model, before)
+    mll.eval()
+    if problem is not None:
+        kept = "the previous step's hyperparameters" if start is not None else "the initial hyperparameters"
+        return FitResult(False, f"fit failed ({problem}); kept {kept}", time.perf_counter() - t0)
+    return FitResult(True, f"{result.status.name.lower()} after {result.step} iterations", time.perf_counter() - t0)
+
+
+def _problem(status: OptimizationStatus, fval: float, model: SingleTaskGP, caught: list) -> str | None:
+    if status not in (OptimizationStatus.SUCCESS, OptimizationStatus.STOPPED):
+        return f"optimizer status {status.name}: " + "; ".join(str(w.message) for w in caught)
+    if not torch.isfinite(torch.as_tensor(fval)) or not all(p.isfinite().all() for p in model.parameters()):
+        return "non-finite marginal likelihood or hyperparameters"
+    return None

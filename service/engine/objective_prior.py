@@ -1,0 +1,71 @@
+"""A prior built from a machine model: variables feed its inputs, an expression combines its outputs.
+
+For the LCLS injector the model predicts beam sizes and the objective is
+f = sqrt(sx**2 + sy**2) + abs(sx - sy) with sx, sy aliases of the two OTR outputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Protocol
+
+import torch
+from torch import Tensor, nn
+
+from service.expression import Expression
+
+
+class _MachineModelLike(Protocol):
+    input_names: list[str]
+    output_names: list[str]
+
+    def __call__(self, x: Tensor) -> Tensor: ...
+    def defaults(self, dtype: torch.dtype = torch.float64) -> Tensor: ...
+
+
+class ObjectivePrior(nn.Module):
+    """Maps `[..., len(variable_names)]` in physical units to the objective `[...]`.
+
+    Model inputs named like a variable take that variable; `constants` fill others; the rest take
+    the model's defaults. `aliases` maps expression names to model output names.
+    """
+
+    def __init__(
+        self,
+        model: _MachineModelLike,
+        variable_names: Sequence[str],
+        constants: Mapping[str, float],
+        aliases: Mapping[str, str],
+        expression: str,
+    ):
+        super().__init__()
+        inputs, outputs = list(model.input_names), list(model.output_names)
+        self.model = model
+        self.variable_names = tuple(variable_names)
+        _require_known("variable", self.variable_names, inputs, "inputs")
+        _require_known("constant", constants, inputs, "inputs")
+        _require_known("alias target", aliases.values(), outputs, "outputs")
+        both = sorted(set(self.variable_names) & set(constants))
+        if both:
+            raise ValueError(f"{both} given both as variables and as constants")
+        self.expression = Expression(expression, aliases)
+        self._output_index = {alias: outputs.index(name) for alias, name in aliases.items()}
+        base = model.defaults(torch.float64).clone()
+        for name, value in constants.items():
+            base[inputs.index(name)] = float(value)
+        self.register_buffer("base_input", base)
+        self.register_buffer("variable_index", torch.tensor([inputs.index(n) for n in self.variable_names]))
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.shape[-1] != len(self.variable_names):
+            raise ValueError(f"expected {len(self.variable_names)} variables in the last dimension, got {x.shape[-1]}")
+        full = self.base_input.expand(*x.shape[:-1], -1).clone()
+        full[..., self.variable_index] = x.to(full.dtype)
+        y = self.model(full)
+        return self.expression({alias: y[..., i] for alias, i in self._output_index.items()})
+
+
+def _require_known(kind: str, names, known: list[str], where: str) -> None:
+    unknown = sorted(set(names) - set(known))
+    if unknown:
+        raise ValueError(f"{kind} names {unknown} are not model {where}; the model has {known}")

@@ -1,0 +1,85 @@
+"""How much of the NN prior the GP uses: m'(x) = w·m(x) + (1 − w)·c, with c the GP's trainable constant.
+
+The policies are the seed paper's recovery methods. Each maps the prior's track record so far
+(`PriorQuality`) to w in [0, 1].
+
+"Step" is the number of observations the engine holds, initial points included: the suggestion
+made after n observations is step n. So LinearFlattening(n_steps=10) uses the full prior for the
+first suggestion from no data and a flat prior from the 10th observation on. Counting observations,
+not calls, makes w a function of the data alone, so an engine rebuilt from stored evaluations has
+the same w.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+
+@dataclass(frozen=True)
+class PriorQuality:
+    """The prior's accuracy on the evaluations so far (the paper's Pearson r and MAE)."""
+
+    step: int
+    r: float | None  # None while undefined: fewer than 3 points, or zero variance
+    mae: float | None  # None without data
+
+    @classmethod
+    def of(cls, predictions: Sequence[float], observations: Sequence[float]) -> "PriorQuality":
+        m = np.asarray(predictions, dtype=np.float64)
+        y = np.asarray(observations, dtype=np.float64)
+        if m.shape != y.shape:
+            raise ValueError(f"{m.size} predictions for {y.size} observations")
+        return cls(step=y.size, r=pearson(m, y), mae=float(np.mean(np.abs(y - m))) if y.size else None)
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float | None:
+    if a.size < 3 or np.all(a == a[0]) or np.all(b == b[0]):
+        return None
+    da, db = a - a.mean(), b - b.mean()
+    r = float(np.dot(da, db) / np.sqrt(np.dot(da, da) * np.dot(db, db)))
+    return min(1.0, max(-1.0, r))  # rounding may step just outside [-1, 1]
+
+
+class FixedWeight(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["fixed"] = "fixed"
+    w: float = Field(1.0, ge=0.0, le=1.0)
+
+    def weight(self, quality: PriorQuality) -> float:
+        return self.w
+
+
+class LinearFlattening(BaseModel):
+    """w = max(0, 1 − step / n_steps): the prior fades out linearly and is flat from step n_steps on."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["linear"] = "linear"
+    n_steps: int = Field(10, gt=0)
+
+    def weight(self, quality: PriorQuality) -> float:
+        return max(0.0, 1.0 - quality.step / self.n_steps)
+
+
+class CorrelationAdaptive(BaseModel):
+    """w = clip(r − w0, 0, 1); `initial` until r is defined."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["correlation"] = "correlation"
+    w0: float = Field(0.2, ge=0.0, le=1.0)
+    initial: float = Field(1.0, ge=0.0, le=1.0)
+
+    def weight(self, quality: PriorQuality) -> float:
+        if quality.r is None:
+            return self.initial
+        return min(1.0, max(0.0, quality.r - self.w0))
+
+
+WeightPolicy = Annotated[FixedWeight | LinearFlattening | CorrelationAdaptive, Field(discriminator="kind")]

@@ -1,0 +1,136 @@
+"""The NN prior inside the GP: how any torch module in physical units becomes a GPyTorch mean.
+
+The prior-mean contract (ARCHITECTURE.md): the module sees physical units in problem order, fixed
+variables included; it always runs in eval mode (dropout off), also while the GP is fitted in
+train mode; its weights get no gradient; its output is put through the GP's own outcome transform,
+so that prior and data live in one space.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import torch
+from botorch.models.transforms.input import Normalize
+from botorch.models.transforms.outcome import Standardize
+from gpytorch.means import ConstantMean
+from torch import Tensor, nn
+
+from service.engine.problem import Problem
+
+
+class PriorFunction:
+    """A prior module as the engine calls it. Deliberately not an `nn.Module`: the GP must not
+    register the prior's weights (the hyperparameter fit would see them) nor switch its mode."""
+
+    def __init__(self, module: nn.Module, problem: Problem):
+        if not isinstance(module, nn.Module):
+            raise TypeError(f"prior must be a torch.nn.Module, got {type(module).__name__}")
+        self.module = module
+        self.sign = problem.objective.sign
+        self._held = problem.held_values()
+        self._free = torch.tensor(problem.free)
+        self._all_free = len(problem.free) == len(problem.variables)
+        self._dtype = _input_dtype(module)
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """Objective values `[...]` at `x` `[..., n_variables]` in physical units, float64."""
+        params = {name: p.detach() for name, p in self.module.named_parameters()}
+        buffers = dict(self.module.named_buffers())
+        with _eval_mode(self.module):
+            y = torch.func.functional_call(self.module, (params, buffers), (x.to(self._dtype),))
+        if y.shape == (*x.shape[:-1], 1):
+            y = y.squeeze(-1)
+        if y.shape != x.shape[:-1]:
+            raise ValueError(
+                f"prior maps inputs {tuple(x.shape)} to {tuple(y.shape)}; expected {tuple(x.shape[:-1])}: "
+                "one objective value per point"
+            )
+        return y.to(torch.float64)
+
+    def maximand(self, x_free: Tensor) -> Tensor:
+        """`sign · m(x)` on the free variables, fixed ones filled in: what BoTorch maximizes."""
+        return self.sign * self(self.fill(x_free))
+
+    def fill(self, x_free: Tensor) -> Tensor:
+        if self._all_free:
+            return x_free
+        x = self._held.to(x_free).expand(*x_free.shape[:-1], -1).clone()
+        x[..., self._free] = x_free
+        return x
+
+
+class PriorMean(ConstantMean):
+    """m'(x) = w · T(m(x)) + (1 − w) · c, with T the GP's Standardize and c its trainable constant.
+
+    Inputs arrive normalized; the GP's own Normalize is undone before the prior. Both transforms are
+    the model's own objects, held in a tuple so that they are not registered twice.
+    """
+
+    def __init__(
+        self,
+        prior: Callable[[Tensor], Tensor],
+        normalize: Normalize,
+        standardize: Standardize,
+        weight: float,
+        batch_shape: torch.Size = torch.Size(),
+    ):
+        super().__init__(batch_shape=batch_shape)
+        self._prior = prior
+        self._transforms = (normalize, standardize)
+        self.register_buffer("weight", torch.tensor(float(weight), dtype=torch.float64))
+        self._memo: tuple[Tensor, Tensor] | None = None
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.weight * self.standardized_prior(x) + (1 - self.weight) * super().forward(x)
+
+    def standardized_prior(self, x: Tensor) -> Tensor:
+        _, standardize = self._transforms
+        return (self._prior_at(x) - standardize.means[..., 0]) / standardize.stdvs[..., 0]
+
+    def remember(self, train_x: Tensor) -> None:
+        """Evaluate the prior once at the (normalized) training inputs.
+
+        GPyTorch evaluates the mean on [training inputs; test inputs] at every posterior call, so
+        without this the NN would rerun on all n training points for every acquisition evaluation.
+        """
+        with torch.no_grad():
+            self._memo = (train_x, self._evaluate(train_x))
+
+    def _prior_at(self, x: Tensor) -> Tensor:
+        if self._memo is not None:
+            key, value = self._memo
+            n = key.shape[-2]
+            if x.shape[-2] >= n and bool((x[..., :n, :] == key).all()):
+                head = value.expand(*x.shape[:-2], n)
+                if x.shape[-2] == n:  # the training inputs alone: every step of the hyperparameter fit
+                    return head
+                return torch.cat([head, self._evaluate(x[..., n:, :])], dim=-1)
+        return self._evaluate(x)
+
+    def _evaluate(self, x: Tensor) -> Tensor:
+        normalize, _ = self._transforms
+        return self._prior(normalize.untransform(x))
+
+
+def _input_dtype(module: nn.Module) -> torch.dtype:
+    """float64 unless the module holds only lower-precision tensors (a float32 network): then its dtype."""
+    dtypes = {t.dtype for t in [*module.parameters(), *module.buffers()] if t.is_floating_point()}
+    return dtypes.pop() if len(dtypes) == 1 else torch.float64
+
+
+@contextmanager
+def _eval_mode(module: nn.Module) -> Iterator[None]:
+    """Eval mode for the call, then every submodule's own mode back (a calibration wrapper may train
+    its offset layers while its frozen NN stays in eval)."""
+    modes = [(m, m.training) for m in module.modules()]
+    if not any(training for _, training in modes):
+        yield
+        return
+    module.eval()
+    try:
+        yield
+    finally:
+        for m, training in modes:
+            m.training = training

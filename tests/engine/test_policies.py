@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+import scipy.stats
+from pydantic import TypeAdapter, ValidationError
+
+from service.engine import CorrelationAdaptive, FixedWeight, LinearFlattening, PriorQuality, WeightPolicy
+
+
+def test_linear_flattening_formula():
+    policy = LinearFlattening(n_steps=10)
+    weights = [policy.weight(PriorQuality(step=s, r=None, mae=None)) for s in range(13)]
+    assert weights == [max(0.0, 1 - s / 10) for s in range(13)]
+    assert weights[0] == 1.0 and weights[5] == 0.5 and weights[10] == 0.0 and weights[12] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("r", "w0", "initial", "expected"),
+    [(None, 0.2, 0.7, 0.7), (0.9, 0.2, 1.0, 0.7), (0.1, 0.2, 1.0, 0.0), (-0.8, 0.2, 1.0, 0.0), (1.0, 0.0, 0.3, 1.0)],
+)
+def test_correlation_adaptive_formula(r, w0, initial, expected):
+    w = CorrelationAdaptive(w0=w0, initial=initial).weight(PriorQuality(step=5, r=r, mae=0.1))
+    assert w == pytest.approx(expected, abs=1e-15)
+
+
+def test_fixed_weight_and_union_parsing():
+    assert FixedWeight(w=0.3).weight(PriorQuality(step=99, r=-1.0, mae=5.0)) == 0.3
+    adapter = TypeAdapter(WeightPolicy)
+    assert adapter.validate_python({"kind": "linear", "n_steps": 4}) == LinearFlattening(n_steps=4)
+    assert adapter.validate_python({"kind": "correlation"}) == CorrelationAdaptive(w0=0.2, initial=1.0)
+    with pytest.raises(ValidationError, match="n_steps"):
+        adapter.validate_python({"kind": "linear", "n_steps": 0})
+    with pytest.raises(ValidationError, match="kind"):
+        adapter.validate_python({"kind": "cosine"})
+
+
+def test_r_and_mae_match_scipy_and_numpy():
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=17)
+    y = 0.6 * m + rng.normal(scale=0.5, size=17)
+    q = PriorQuality.of(m.tolist(), y.tolist())
+    assert q.step == 17
+    assert q.r == pytest.approx(scipy.stats.pearsonr(m, y).statistic, abs=1e-12)
+    assert q.mae == pytest.approx(np.mean(np.abs(y - m)), abs=1e-12)
+    assert PriorQuality.of((-m).tolist(), y.tolist()).r == pytest.approx(-q.r, abs=1e-12)
+
+
+def test_r_undefined_before_three_points_or_without_variance():
+    assert PriorQuality.of([1.0, 2.0], [1.0, 3.0]).r is None
+    assert PriorQuality.of([1.0, 1.0, 1.0], [1.0, 2.0, 3.0]).r is None
+    assert PriorQuality.of([1.0, 2.0, 3.0], [5.0, 5.0, 5.0]).r is None
+    assert PriorQuality.of([1.0, 2.0, 3.0], [1.0, 2.0, 4.0]).r is not None
+    assert PriorQuality.of([], []).mae is None

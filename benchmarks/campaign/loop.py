@@ -25,29 +25,13 @@ def _calibrated_prior(world: World, base: Any, history: list[Measurement]) -> An
     return world.objective_prior(calibrated)
 
 
-def _within_bounds(world: World, setpoints: dict[str, float]) -> tuple[dict[str, float], int]:
-    """Clip float round-off (≤ 1e-9 of the range) at the bounds, so that observe() accepts the point;
-    a larger excursion is the engine's error and raises. Returns the setpoints and 1 if any moved."""
-    moved = 0
-    for v in world.problem.variables:
-        value, tol = setpoints[v.name], 1e-9 * (v.high - v.low)
-        if not v.low - tol <= value <= v.high + tol:
-            raise ValueError(f"engine suggested {v.name} = {value}, outside [{v.low}, {v.high}]")
-        clipped = min(max(value, v.low), v.high)
-        moved |= clipped != value
-        setpoints[v.name] = clipped
-    return setpoints, int(moved)
-
-
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
     """Initial points, then ``steps`` suggest → measure → observe cycles.
 
     Everything random in a run (initial points, measurement noise, the engine's own seed) comes from
     the run seed, which does not depend on the arm.
     """
-    from pydantic import TypeAdapter
-
-    from service.engine import Acquisition, Engine, WeightPolicy
+    from service.engine import Engine
 
     torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism
     seed = run_seed(scenario.name, run, base_seed)
@@ -57,15 +41,14 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
     engine = Engine(
         world.problem,
         prior=None if base_prior is None else world.objective_prior(base_prior),
-        weight=TypeAdapter(WeightPolicy).validate_python(dict(arm.weight)),
-        acquisition=TypeAdapter(Acquisition).validate_python(dict(scenario.acquisition)),
+        weight=dict(arm.weight),
+        acquisition=dict(scenario.acquisition),
         seed=seed,
     )
     names = world.variable_names
     history: list[Measurement] = []
     trace: dict[str, list] = {k: [] for k in ("prior_r", "prior_mae", "prior_w", "suggest_s", "fit_s", "acq_s",
                                               "fit_ok")}
-    clipped = 0
     started = time.perf_counter()
 
     for x0 in world.initial_points(seed):
@@ -78,9 +61,8 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         if arm.recalibrate_every and step > 1 and (step - 1) % arm.recalibrate_every == 0:
             engine.set_prior(_calibrated_prior(world, base_prior, history))
         t0 = time.perf_counter()
-        setpoints, moved = _within_bounds(world, engine.suggest())
+        setpoints = engine.suggest()
         trace["suggest_s"].append(time.perf_counter() - t0)
-        clipped += moved
         history.append(machine.measure(setpoints))
         engine.observe(setpoints, history[-1].objective)
         state = engine.state
@@ -98,7 +80,6 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         "y": ys,
         "best": best,
         "x": [m.inputs[machine.columns].tolist() for m in history],
-        "clipped_suggestions": clipped,
         "wall_s": time.perf_counter() - started,
         **trace,
     }

@@ -29,7 +29,7 @@ def build(
     if not scan_rate > 0:
         raise ValueError(f"--scan-rate must be positive, got {scan_rate}")
     species = species or (spec.species[0] if spec.species else None)
-    chosen = load_path(model, trust_model) if model else load_default(spec, species)
+    chosen = load_path(spec, model, trust_model, species) if model else load_default(spec, species)
     species_models = {s: chosen if s == species else load_default(spec, s) for s in spec.species}
     plant = Plant(
         species_models[spec.species[0]] if spec.species else chosen,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 
 from ioc_sim.machines import MACHINES
 
@@ -60,6 +61,15 @@ def run(args: argparse.Namespace) -> int:
             access = "RW" if pv.check_access("", "") & AccessRights.WRITE else "RO"
             print(f"{name}\t{pv.data_type.name}\t{access}")
         return 0
+    # SIGINT and SIGTERM both shut down cleanly, even when started where SIGINT is ignored (a
+    # background job of a non-interactive shell passes SIG_IGN on to its children).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _interrupt)
     log.info("serving", machine=args.machine, pvs=len(ioc.pvdb), prefix=args.prefix)
     serve(ioc.pvdb)
+    log.info("stopped")
     return 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt

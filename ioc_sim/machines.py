@@ -9,9 +9,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from models.base import MachineModel
 from service.logs import get_logger
+
+if TYPE_CHECKING:  # torch is imported only once a model is loaded: `heron --help` stays fast
+    from models.base import MachineModel
 
 log = get_logger(__name__)
 
@@ -51,6 +54,15 @@ MACHINES = {m.name: m for m in (INJECTOR, AMIS)}
 _SIMULATORS: dict[str, Callable[[str | None], MachineModel]] = {"injector": _injector_simulator, "amis": _amis_simulator}
 
 
+def _complete(machine: MachineSpec, model: MachineModel, species: str | None) -> MachineModel:
+    if machine.name == "amis" and model.output_names == ["transmission"]:
+        from ioc_sim.beam_currents import WithBeamCurrents
+        from models.amis import AmisSimulator
+
+        return WithBeamCurrents(model, AmisSimulator(species=species or "14N").fc1_current)
+    return model
+
+
 def shipped_name(machine: MachineSpec, species: str | None = None) -> str:
     return f"{machine.name}_{species}" if species else machine.name
 
@@ -62,14 +74,14 @@ def load_default(machine: MachineSpec, species: str | None = None) -> MachineMod
     name = shipped_name(machine, species)
     if shipped_path(name).exists():
         log.info("model", machine=machine.name, species=species, source=f"shipped:{name}")
-        return load_shipped(name)
+        return _complete(machine, load_shipped(name), species)
     log.info("model", machine=machine.name, species=species, source="simulator", reason=f"{name} not shipped yet")
     return _SIMULATORS[machine.name](species)
 
 
-def load_path(path: str | Path, trust: bool) -> MachineModel:
-    """Any lume-torch model YAML (Heron's own, or another lab's with ``trust``)."""
+def load_path(machine: MachineSpec, path: str | Path, trust: bool, species: str | None = None) -> MachineModel:
+    """Any lume-torch model YAML of ``machine`` (Heron's own, or another lab's with ``trust``)."""
     from models.io import load_model
 
-    log.info("model", source=str(path), trust=trust)
-    return load_model(path, trust=trust)
+    log.info("model", machine=machine.name, species=species, source=str(path), trust=trust)
+    return _complete(machine, load_model(path, trust=trust), species)

@@ -57,18 +57,30 @@ class ServerProcess:
         self.process: subprocess.Popen | None = None
 
     def start(self, timeout: float = 60.0) -> "ServerProcess":
+        return self.launch().wait_ready(timeout)
+
+    def launch(self) -> "ServerProcess":
+        """Start the process without waiting: launch several, then ``wait_ready`` each, to start them together."""
         with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(self.argv, env=self.env, stdout=log, stderr=subprocess.STDOUT)
-        if not wait_for_pv(self.ready_pv, timeout, self.process):
-            self.stop()
-            raise RuntimeError(f"{self.argv} did not serve {self.ready_pv} within {timeout} s:\n{self.log_tail()}")
         return self
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """SIGINT (the server's clean shutdown), then SIGKILL after ``timeout``."""
+    def wait_ready(self, timeout: float = 60.0) -> "ServerProcess":
+        if not wait_for_pv(self.ready_pv, timeout, self.process):
+            code = self.process.poll()
+            self.stop()
+            why = f"exited with code {code}" if code is not None else f"did not serve {self.ready_pv} within {timeout} s"
+            raise RuntimeError(f"{self.argv} {why}:\n{self.log_tail()}")
+        return self
+
+    def stop(self, timeout: float = 5.0, sig: int = signal.SIGTERM) -> None:
+        """``sig`` (a clean shutdown for Heron's servers), then SIGKILL after ``timeout``.
+
+        SIGTERM by default: a test run from a non-interactive shell's background job inherits SIGINT
+        as ignored, and so do its children, unless the server restores the handler."""
         if self.process is None or self.process.poll() is not None:
             return
-        self.process.send_signal(signal.SIGINT)
+        self.process.send_signal(sig)
         try:
             self.process.wait(timeout)
         except subprocess.TimeoutExpired:

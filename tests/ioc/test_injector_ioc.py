@@ -50,6 +50,10 @@ def settled(names=(QE01,)) -> bool:
 
 
 def test_every_input_and_output_is_served_with_the_models_limits(injector):
+    fields = [".DRVL", ".DRVH", ".LOPR", ".HOPR", ".PREC", ""]
+    names = [p.setpoint + f for p in PVS for f in fields] + [p.readback for p in PVS if p.readback]
+    for name in names + [c.name for c in INJECTOR_OUTPUTS]:
+        epics.get_pv(name, form="time")  # all searches go out together; the reads below wait for theirs
     for p in PVS:
         c = p.channel
         assert get(p.setpoint) == pytest.approx(c.default)

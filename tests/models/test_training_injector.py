@@ -1,0 +1,90 @@
+"""`heron train injector`: reproducible data and fits, the saved artifacts, and the shipped models' accuracy."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from models.injector import INJECTOR_INPUTS, InjectorSimulator
+from models.io import load_model, shipped_path
+from models.training.data import simulate, sobol_inputs, uniform_inputs
+from models.training.fit import FitConfig, fit
+from models.training.injector import INJECTOR_SPEC, new_surrogate, objective_mm
+from models.training.metrics import mae, pearson, spread
+from service.cli import main
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    # the training loops are small-matrix work: on a shared 2-core box a second thread only contends
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_metrics():
+    a = torch.tensor([1.0, 2.0, 4.0])
+    assert pearson(a, 3 * a + 1) == pytest.approx(1.0)
+    assert pearson(a, -a) == pytest.approx(-1.0)
+    assert mae(a, a + 0.5) == pytest.approx(0.5)
+    assert spread([1.0, 3.0]) == pytest.approx((2.0, 2**0.5))
+    assert spread([1.0]) == (1.0, 0.0)
+
+
+def test_data_and_fit_are_reproducible_from_the_seed():
+    x1, x2 = sobol_inputs(INJECTOR_INPUTS, 64, seed=3), sobol_inputs(INJECTOR_INPUTS, 64, seed=3)
+    torch.testing.assert_close(x1, x2)
+    assert not torch.equal(x1, sobol_inputs(INJECTOR_INPUTS, 64, seed=4))
+    fixed = [i for i, c in enumerate(INJECTOR_INPUTS) if c.fixed]
+    assert (x1[:, fixed] == torch.tensor([INJECTOR_INPUTS[i].low for i in fixed], dtype=torch.float64)).all()
+    y = simulate(InjectorSimulator(), x1, progress=False)
+    weights = []
+    for _ in range(2):
+        model = new_surrogate(y, seed=5)
+        fit(model, x1, y, FitConfig(epochs=2, batch_size=16, relative_weight=0.05), progress=False)
+        weights.append(torch.cat([p.flatten() for p in model.net.parameters()]))
+    torch.testing.assert_close(weights[0], weights[1], rtol=0, atol=0)
+
+
+def test_fit_learns():
+    x = sobol_inputs(INJECTOR_INPUTS, 256, seed=0)
+    y = simulate(InjectorSimulator(), x, progress=False)
+    model = new_surrogate(y, seed=0)
+    history = fit(model, x, y, FitConfig(epochs=10, batch_size=32), progress=False)
+    assert history[-1] < 0.8 * history[0]  # measured 0.69–0.76 over initial-weight seeds 0–2
+
+
+def test_state_dict_is_small():
+    n = sum(p.numel() for p in new_surrogate(torch.ones(4, 5, dtype=torch.float64), 0).net.parameters())
+    assert n * 4 < 1_000_000  # float32 bytes
+    assert len(INJECTOR_SPEC.hidden) == 9 and max(INJECTOR_SPEC.hidden) == 300
+
+
+def test_quick_train_command_writes_loadable_models_and_the_table(tmp_path, capsys):
+    assert main(["train", "injector", "--quick", "--no-progress", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "| epochs | r ± spread |" in printed
+    report = json.loads((tmp_path / "injector" / "accuracy.json").read_text())
+    assert [row["epochs"] for row in report["variants"]] == [1, 2]
+    assert (tmp_path / "injector" / "accuracy.md").read_text().startswith("# Injector surrogates")
+    x = uniform_inputs(INJECTOR_INPUTS, 8, seed=9)
+    for name in ("injector", "injector_epochs_1", "injector_epochs_2"):
+        model = load_model(tmp_path / name / "model.yaml")
+        assert model.input_names == [c.name for c in INJECTOR_INPUTS]
+        assert model(x).shape == (8, 5)
+
+
+@pytest.mark.skipif(not shipped_path("injector").exists(), reason="injector not shipped yet")
+def test_shipped_models_have_the_accuracy_their_table_claims():
+    # a fresh held-out sample (a seed training never used); margins measured on it
+    x = uniform_inputs(INJECTOR_INPUTS, 400, seed=12345)
+    f = objective_mm(simulate(InjectorSimulator(), x, progress=False))
+    r = {}
+    for name in ("injector", "injector_epochs_1", "injector_epochs_2", "injector_epochs_10"):
+        with torch.no_grad():
+            r[name] = pearson(objective_mm(load_model(shipped_path(name))(x)), f)
+    assert r["injector"] > 0.9
+    assert r["injector_epochs_1"] < r["injector_epochs_10"] < r["injector"]

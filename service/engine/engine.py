@@ -137,20 +137,26 @@ class Engine:
             self._fit = FitResult(True, "no data to fit", 0.0)
         model = self._fitted() if self._y else None
         t0 = time.perf_counter()
+        # BoTorch draws its restart points from the global RNG: seed it per step, and leave the caller's alone.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            x_free = self._maximize(model, box, w, seed)
+        self._acq_s = time.perf_counter() - t0
+        _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
+        return self.problem.as_dict(self._fill(x_free))
+
+    def _maximize(self, model: SingleTaskGP | None, box: Tensor, w: float, seed: int) -> Tensor:
         seeds = torch.empty(0, len(self._free), dtype=torch.float64)
         if self._prior is not None and w > 0:
             seeds = prior_optima(self._prior.maximand, box, self._cube, self.settings.optimizer, seed)
         if model is not None:
             acq = self.acquisition.build(model, best_f=max(self._internal_y()))
-            x_free = maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed)
-        elif len(seeds):  # no data: the posterior is the prior, so its optimum is the best guess
-            x_free = seeds[self._prior.maximand(seeds).argmax()]
-        else:
-            u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
-            x_free = box[0] + u * (box[1] - box[0])
-        self._acq_s = time.perf_counter() - t0
-        _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
-        return self.problem.as_dict(self._fill(x_free))
+            return maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed)
+        if len(seeds):  # no data: the posterior is the prior, so its optimum is the best guess
+            with torch.no_grad():
+                return seeds[self._prior.maximand(seeds).argmax()]
+        u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
+        return box[0] + u * (box[1] - box[0])
 
     # --- inspect ----------------------------------------------------------------------------------
 

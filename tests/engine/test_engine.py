@@ -185,6 +185,16 @@ def test_first_suggestion_without_data(problem3):
     problem3.point(a)
 
 
+def test_suggestions_depend_on_the_seed_only(problem3):
+    a, b = (_observed(Engine(problem3, prior=Quadratic(CENTRE + 0.3), seed=9, settings=FAST), 4) for _ in range(2))
+    torch.manual_seed(1)
+    first = a.suggest()
+    torch.manual_seed(2)
+    state = torch.random.get_rng_state()
+    assert b.suggest() == first
+    assert torch.equal(torch.random.get_rng_state(), state)  # and the caller's random stream is untouched
+
+
 def test_fixed_variables_are_held_and_not_optimized():
     problem = Problem(
         variables=[Variable(name="a", low=-1, high=1), Variable(name="b", low=-1, high=1, fixed=0.7),

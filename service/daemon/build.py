@@ -115,3 +115,29 @@ def load_config(configs: Path, name: str) -> RunConfig:
         known = sorted(p.stem for p in configs.glob("*.yaml"))
         raise ConfigError(f"no run config {name!r} in {configs}; known: {', '.join(known) or 'none'}")
     return RunConfig.from_yaml(path)
+
+
+def recalibrate(cfg: RunConfig, model: nn.Module, evaluations: Sequence) -> tuple[nn.Module, object]:
+    """Refit the prior's calibration from this run's evaluations; return (new objective prior, report).
+
+    Input offsets of the tuned variables are fitted (scales and outputs stay), with an l2 pull towards
+    no change, since a run has only a handful of points.
+    """
+    import torch
+
+    from models.calibration import CalibratedModel
+
+    base = model.base if isinstance(model, CalibratedModel) else model
+    variables = [v.name for v in cfg.variables if v.name in base.input_names]
+    calibrated = CalibratedModel(base, input_offsets=variables, input_scales=[])
+    aliases = cfg.prior.outputs or cfg.objective.pvs
+    outputs = [aliases[a] for a in cfg.objective.pvs]
+    defaults = {c.name: c.default for c in base.inputs}
+    used = [e for e in evaluations if e.observed]
+    x = torch.tensor(
+        [[e.x.get(n, cfg.prior.constants.get(n, defaults[n])) for n in base.input_names] for e in used], dtype=torch.float64
+    )
+    y = torch.tensor([[e.channel_values[cfg.objective.pvs[a]] for a in cfg.objective.pvs] for e in used], dtype=torch.float64)
+    loss = "log" if bool((y > 0).all()) else "mse"
+    report = calibrated.fit(x, y, output_names=outputs, loss=loss, l2=10.0, steps=50)
+    return objective_prior(cfg, calibrated), report

@@ -222,6 +222,7 @@ class Runner:
         self._run_id = run_id
         pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
         ctx = _RunContext(cfg, run_id, snapshot_sp, build.engine_of(cfg, prior_model, pairs), dry_run)
+        ctx.prior_model = prior_model
         ctx.idx = len(done)
         ctx.step = max((e.step for e in done), default=0)
         for e in done:
@@ -335,6 +336,9 @@ class Runner:
         self.store.update_timings(ctx.run_id, e.idx, e.timings)
         ctx.idx += 1
         ctx.track(e)
+        every = cfg.prior.recalibrate_every
+        if every and ctx.prior_model is not None and observed and ctx.n_observed % every == 0:
+            self._recalibrate(ctx)
         self._set(
             step=ctx.step, obj=m.objective, obj_best=_nan(ctx.best_y), var_values=[x[v.name] for v in cfg.variables],
             var_best=ctx.best_list(), prior_w=_nan(st.prior_w), prior_r=_nan(st.prior_r), prior_mae=_nan(st.prior_mae),
@@ -344,6 +348,19 @@ class Runner:
         log.info("evaluation", run_id=ctx.run_id, idx=e.idx, step=ctx.step, objective=m.objective, observed=observed,
                  prior_w=st.prior_w, prior_r=st.prior_r, timings=e.timings)
         ctx.t_end = time.perf_counter()
+
+    def _recalibrate(self, ctx: "_RunContext") -> None:
+        """Online recalibration: refit the prior's calibration on this run's data, swap the prior."""
+        try:
+            prior, report = build.recalibrate(ctx.cfg, ctx.prior_model, ctx.evaluations)
+        except (ValueError, RuntimeError) as err:  # too few points, a failed fit: keep the prior as it was
+            log.warning("recalibration failed; prior unchanged", run_id=ctx.run_id, error=str(err))
+            return
+        ctx.engine.set_prior(prior)
+        log.info("prior recalibrated", run_id=ctx.run_id, n=report.n_samples, loss_before=report.loss_before,
+                 loss_after=report.loss_after, seconds=report.seconds)
+        self._set(msg=f"run {ctx.run_id}: prior recalibrated on {report.n_samples} points "
+                      f"(loss {report.loss_before:.3g} → {report.loss_after:.3g})")
 
     def _check_abort_conditions(self, cfg: RunConfig, m: Measurement) -> None:
         for a in cfg.abort:
@@ -444,10 +461,15 @@ class _RunContext:
         self.t_end = time.perf_counter()  # when the last evaluation was done
         self.best_x: dict[str, float] | None = None
         self.best_y: float | None = None
+        self.evaluations: list[Evaluation] = []
+        self.n_observed = 0
+        self.prior_model = None  # the machine model behind the prior, for online recalibration
 
     def track(self, e: Evaluation) -> None:
+        self.evaluations.append(e)
         if e.objective is None or not e.observed:
             return
+        self.n_observed += 1
         better = self.best_y is None or (e.objective > self.best_y if self.cfg.objective.direction == "maximize" else e.objective < self.best_y)
         if better:
             self.best_x, self.best_y = dict(e.x), e.objective

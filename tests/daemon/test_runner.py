@@ -137,3 +137,43 @@ def test_dry_run_writes_nothing(rig):
     assert machine.writes == 1 and run.dry_run
     assert all(w.dry_run for w in runner.store.writes(run.id))
     assert not any(e.observed for e in runner.store.evaluations(run.id))
+
+
+def test_online_recalibration_swaps_in_a_refitted_prior(tmp_path):
+    import torch
+
+    from models.amis import AmisSimulator
+    from models.io import load_shipped
+    from service.daemon.build import objective_prior
+    from service.config import RunConfig
+
+    quads = [f"AMIS:Q{i}:CURRENT" for i in range(1, 6)]
+    amis = {
+        "variables": [{"name": q, "low": 0.0, "high": 100.0, "atol": 1e-6, "max_travel": 35.0} for q in quads],
+        "objective": {"pvs": {"t": "transmission"}, "expression": "t", "direction": "maximize"},
+        "prior": {"model": "amis_14N", "recalibrate_every": 2},
+        "acquisition": {"kind": "ucb", "beta": 2.0},
+        "initial": {"kind": "random", "n": 2, "seed": 1},
+        "steps": 2,
+    }
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    (configs / "amis.yaml").write_text(yaml.safe_dump(amis))
+    machine = SimMachine(AmisSimulator(species="16O"))  # the 14N prior meets a 16O beam
+    runner = Runner(RunStore(tmp_path / "runs.sqlite"), configs, lambda: machine)
+    runner.start()
+    try:
+        assert runner.command("START", "amis")[0]
+        st = wait_for(runner, {"DONE", "FAULT"}, timeout=120)
+        assert st.state == "DONE", st.msg
+    finally:
+        runner.close()
+    evals = runner.store.evaluations(runner.store.run().id)
+    assert len(evals) == 4
+    cfg = RunConfig.model_validate(amis)
+    nominal = objective_prior(cfg, load_shipped("amis_14N"))
+    with torch.no_grad():
+        before = [float(nominal(torch.tensor([[e.x[q] for q in quads]], dtype=torch.float64))) for e in evals]
+    # the first two predictions come from the shipped prior; after the refit at 2 points they differ
+    assert [e.prior_prediction for e in evals[:2]] == pytest.approx(before[:2], rel=1e-9)
+    assert all(abs(e.prior_prediction - b) > 1e-6 for e, b in zip(evals[2:], before[2:]))

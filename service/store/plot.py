@@ -32,6 +32,8 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
     ax1.set_title(f"{run.config_name}  ·  run {run.id}")
     ax1.legend(loc="best", fontsize=8)
     ax1.grid(alpha=0.3)
+    if _spans_decades(y):
+        ax1.set_yscale("log")
 
     pred = [(e.prior_prediction, e.objective, e.idx) for e in obs if e.prior_prediction is not None]
     if pred:
@@ -45,6 +47,9 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
         mae = f"{last.prior_mae:.3g}" if last.prior_mae is not None else "n/a"
         ax2.set_title(f"prior vs machine: r = {r}, MAE = {mae}")
         ax2.legend(loc="best", fontsize=8)
+        if _spans_decades(np.concatenate([p, m])):
+            ax2.set_xscale("log")
+            ax2.set_yscale("log")
     else:
         ax2.text(0.5, 0.5, "constant prior: no predictions", ha="center", va="center", transform=ax2.transAxes)
     ax2.set_xlabel("prior prediction")
@@ -56,3 +61,8 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _spans_decades(v: np.ndarray) -> bool:
+    """Beam sizes from a random start span decades: a log axis shows the end of the run too."""
+    return bool(np.all(v > 0) and v.max() / v.min() > 100)

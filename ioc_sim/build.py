@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from ioc_sim.machines import MACHINES, load_default, load_path
 from ioc_sim.mismatch import Mismatch
 from ioc_sim.plant import Plant, SimSettings
@@ -41,10 +43,18 @@ def build(
     return build_ioc(plant, spec, prefix=prefix, species_models=species_models, scan_period=1.0 / scan_rate)
 
 
+_FLAGS = {"output_noise": "--noise", "readback_noise": "--readback-noise", "slew": "--slew"}
+
+
 def build_ioc_from_args(args: argparse.Namespace) -> SimIoc:
-    settings = SimSettings(
-        output_noise=args.noise, readback_noise=args.readback_noise, slew=args.slew, seed=args.seed
-    )
+    try:
+        settings = SimSettings(
+            output_noise=args.noise, readback_noise=args.readback_noise, slew=args.slew, seed=args.seed
+        )
+    except ValidationError as e:
+        raise ValueError(
+            "; ".join(f"{_FLAGS.get(str(err['loc'][0]), err['loc'][0])}: {err['msg']}" for err in e.errors())
+        ) from None
     return build(
         args.machine,
         model=args.model,

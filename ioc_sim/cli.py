@@ -55,7 +55,11 @@ def run(args: argparse.Namespace) -> int:
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         logging.getLogger("caproto").setLevel(logging.WARNING)  # its INFO is one line per client connect
     logging.getLogger("caproto.circ").addFilter(_RefusedPuts(log))
-    ioc = build_ioc_from_args(args)
+    try:
+        ioc = build_ioc_from_args(args)
+    except (ValueError, KeyError, OSError) as e:  # bad flags, mismatch file or model file
+        log.error("cannot start the IOC", error=str(e))
+        return 2
     if args.list_pvs:
         for name, pv in ioc.pvdb.items():
             access = "RW" if pv.check_access("", "") & AccessRights.WRITE else "RO"

@@ -78,14 +78,17 @@ def test_readback_follows_setpoint_at_the_slew_rate_while_trim_status_is_set(inj
     injector.set_slew(1.0)  # ranges per second
     c = next(c for c in INJECTOR_INPUTS if c.name == QE01)
     target = c.low + 0.1 * (c.high - c.low)
-    expected_s = abs(target - c.default) / (c.high - c.low)  # 0.73 s at 1 range/s
+    expected_s = abs(target - c.default) / (c.high - c.low)  # 0.9 s at 1 range/s
+    start = time.monotonic()
     assert epics.caput(QE01, target, wait=True) == 1
     assert get(QE01) == pytest.approx(target)
-    assert get(QE01_TRIM) != 0
-    midway = get(QE01_BACT)
-    assert min(target, c.default) < midway < max(target, c.default)
-    took = wait_until(lambda: get(QE01_TRIM) == 0)
-    assert took == pytest.approx(expected_s, abs=0.35)  # scan period 0.1 s plus CA and a loaded CI box
+    assert get(QE01_TRIM) != 0  # set by the put itself, before the next scan
+    injector.wait_updates(2)
+    assert target < get(QE01_BACT) < c.default  # on its way
+    wait_until(lambda: get(QE01_TRIM) == 0)
+    took = time.monotonic() - start
+    # Not before the slew allows (less one scan period); the upper margin is for a loaded CI box.
+    assert expected_s - 0.15 < took < expected_s + 1.5
     span = c.high - c.low
     assert get(QE01_BACT) == pytest.approx(target, abs=6e-4 * span)  # 6σ of the readback noise
 
@@ -172,8 +175,9 @@ def test_nan_fault_gives_nan_readings_without_alarm(injector):
 
 
 def test_a_stuck_readback_stays_while_others_follow(injector):
-    frozen = get(QE01_BACT)
     injector.stick(QE01)
+    injector.wait_updates(1)
+    frozen = get(QE01_BACT)
     epics.caput(QE01, -3.0, wait=True)
     epics.caput(QE02, 3.0, wait=True)
     wait_until(lambda: settled([QE02]))
@@ -203,7 +207,9 @@ def test_reset_restores_defaults_and_clears_faults(injector):
     epics.caput(QE01, -5.0, wait=True)
     injector.fault("invalid")
     injector.set_noise(output=0.2)
+    drifted = get("SIM:INJECTOR:DRIFT:ELAPSED")
     injector.reset()
+    assert get("SIM:INJECTOR:DRIFT:ELAPSED") < min(drifted, 1.0)  # the drift clock restarts
     assert get(QE01) == pytest.approx(-1.0808)
     assert get(QE01_BACT) == pytest.approx(-1.0808, abs=1e-2)
     assert read(XRMS)["severity"] == 0

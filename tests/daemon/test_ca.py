@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import epics
 import pytest
 
 from service.store import RunStore
@@ -16,12 +17,29 @@ from tests.daemon.conftest import OPERATOR, command, get, msg, setpoints, state,
 pytestmark = pytest.mark.timeout(180)
 
 
-def wait_evaluations(store_path, n, timeout=60.0):
+def start(config, store_path, timeout=60.0) -> str:
+    """START `config`; return the id of the new run once the daemon has stored it."""
+    store = RunStore(store_path)
+    before = {r.id for r in store.runs()}
+    assert command("START", config) == 1
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < timeout:
+            new = [r.id for r in store.runs() if r.id not in before]
+            if new:
+                return new[0]
+            time.sleep(0.05)
+    finally:
+        store.close()
+    raise AssertionError(f"no new run within {timeout} s: {msg()}")
+
+
+def wait_evaluations(store_path, run_id, n, timeout=60.0):
     store = RunStore(store_path)
     t0 = time.monotonic()
     try:
         while time.monotonic() - t0 < timeout:
-            run = store.run()
+            run = store.run(run_id)
             if run.n_evaluations >= n:
                 return run
             time.sleep(0.05)
@@ -31,10 +49,10 @@ def wait_evaluations(store_path, n, timeout=60.0):
 
 
 def test_start_runs_to_done_with_improvement_and_data_in_the_store(machine, store_path):
-    assert command("START", "small") == 1
+    run_id = start("small", store_path)
     assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
     store = RunStore(store_path)
-    run = store.run()
+    run = store.run(run_id)
     evals = store.evaluations(run.id)
     assert run.status == "done" and run.id == get("RUN_ID") and len(evals) == 2 + 5
     assert min(e.objective for e in evals[2:]) < min(e.objective for e in evals[:2])
@@ -47,13 +65,13 @@ def test_start_runs_to_done_with_improvement_and_data_in_the_store(machine, stor
 
 
 def test_abort_mid_run_restores_the_snapshot_exactly(machine, store_path):
-    assert command("START", "long") == 1
-    wait_evaluations(store_path, 3)
+    run_id = start("long", store_path)
+    wait_evaluations(store_path, run_id, 3)
     assert command("ABORT") == 1
     assert wait_state({"IDLE", "FAULT"}) == "IDLE", msg()
     assert "snapshot restored" in msg()
     assert setpoints() == OPERATOR  # exactly the values read at the start
-    assert RunStore(store_path).run().status == "aborted"
+    assert RunStore(store_path).run(run_id).status == "aborted"
 
 
 def test_malformed_config_is_refused_with_a_clear_msg_and_nothing_written(machine, store_path):
@@ -68,12 +86,12 @@ def test_malformed_config_is_refused_with_a_clear_msg_and_nothing_written(machin
 
 
 def test_invalid_and_nan_readings_are_retried_never_fed_to_the_gp(machine, store_path):
-    assert command("START", "small") == 1
+    run_id = start("small", store_path)
     # Each fault stays on from before a step's write until 1 s after it, so that step's measurement
     # meets it (well inside the 5 s retry budget); the next evaluation is awaited before the next fault.
     store = RunStore(store_path)
     for fault in ("invalid", "nan"):
-        run = wait_evaluations(store_path, 3)
+        run = wait_evaluations(store_path, run_id, 3)
         n, n_writes = run.n_evaluations, len(store.writes(run.id))
         machine.fault(fault)
         t0 = time.monotonic()
@@ -81,37 +99,39 @@ def test_invalid_and_nan_readings_are_retried_never_fed_to_the_gp(machine, store
             time.sleep(0.02)
         time.sleep(1.0)
         machine.fault(fault, on=False)
-        wait_evaluations(store_path, n + 1)
+        wait_evaluations(store_path, run_id, n + 1)
     assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
-    evals = store.evaluations(store.run().id)
+    evals = store.evaluations(run_id)
     assert all(e.objective is not None and math.isfinite(e.objective) and e.observed for e in evals)
     hit = [e for e in evals if any(f.startswith("discarded sample: OTRS:IN20:571:XRMS") for f in e.flags)]
     assert {e.severity["OTRS:IN20:571:XRMS"] for e in hit} == {3, 0}  # INVALID, and NaN without an alarm
 
 
 def test_ioc_killed_mid_run_faults_then_restores_when_it_returns(machine, ioc, daemon, store_path):
-    assert command("START", "long") == 1
-    wait_evaluations(store_path, 3)
+    run_id = start("long", store_path)
+    wait_evaluations(store_path, run_id, 3)
     ioc.process.kill()
     ioc.process.wait()
     assert wait_state({"FAULT"}, timeout=60) == "FAULT"
     assert "FAULT" in msg() and daemon.alive
+    meta = epics.PV("HT:STATE").get_with_metadata(form="time", use_monitor=False, timeout=5)
+    assert meta["severity"] == 2  # MAJOR
     ioc.start()  # a fresh IOC: every setpoint back at its default
     t0 = time.monotonic()
     while "snapshot restored" not in msg() and time.monotonic() - t0 < 60:
         time.sleep(0.1)
     assert "snapshot restored" in msg(), msg()
     assert setpoints() == OPERATOR and daemon.alive
-    assert RunStore(store_path).run().status == "fault"
+    assert RunStore(store_path).run(run_id).status == "fault"
 
 
 def test_daemon_killed_mid_run_keeps_every_committed_evaluation(machine, daemon, store_path):
-    assert command("START", "long") == 1
-    wait_evaluations(store_path, 3)
+    run_id = start("long", store_path)
+    wait_evaluations(store_path, run_id, 3)
     os.kill(daemon.process.pid, signal.SIGKILL)
     daemon.process.wait()
     store = RunStore(store_path)
-    run = store.run()
+    run = store.run(run_id)
     committed = store.evaluations(run.id)
     assert len(committed) >= 3
     daemon.start()

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from service.daemon.runner import Runner
-from service.machine import Reading, Severity, SimMachine
+from service.machine import Machine, Reading, Severity, SimMachine
 from service.store import RunStore
 from tests.machine.toy import Bowl
 
@@ -67,6 +67,8 @@ def test_start_runs_to_done_improves_stores_everything_and_restores(rig):
     assert writes[0].old == 0.3 and writes[0].reason.startswith("initial point") and writes[-1].reason.startswith("end action")
     assert all(abs(w.new - w.old) <= 1.5 for w in writes)
     assert all(e.timings["total"] >= e.timings["settle"] for e in evals)
+    # the runner holds no machine but through a guard (and none at all between runs)
+    assert not [v for v in vars(runner).values() if isinstance(v, Machine)]
 
 
 def test_commands_at_the_wrong_time_are_refused_with_a_reason(rig):

@@ -95,6 +95,11 @@ class MismatchedModel(MachineModel):
         self.register_buffer("output_drift", _vector(mismatch.output_drift, outs, 0.0))
         self.elapsed = 0.0  # seconds of drift so far
 
+    @property
+    def drifts(self) -> bool:
+        """Whether the output depends on the time advanced."""
+        return bool(self.input_drift.any() or self.output_drift.any())
+
     def advance(self, dt: float) -> None:
         """Let the machine drift for ``dt`` seconds."""
         if dt < 0 or not math.isfinite(dt):

@@ -175,7 +175,7 @@ class Plant:
         return readings
 
     def _evaluate(self) -> np.ndarray:
-        key = (self.positions.tobytes(), self.model.elapsed, id(self.model))
+        key = (self.positions.tobytes(), self.model.elapsed if self.model.drifts else 0.0, id(self.model))
         if self._cache is None or self._cache[0] != key:
             with torch.no_grad():
                 y = self.model(torch.from_numpy(self.positions)).numpy()

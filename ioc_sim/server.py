@@ -34,7 +34,7 @@ def _on(value) -> bool:
     return value in (True, 1, "On")
 
 
-class SimControl(PVGroup):
+class SimControlGroup(PVGroup):
     """``SIM:<MACHINE>:`` — the simulator's controls: faults, noise, reset and an update counter."""
 
     tick = pvproperty(name="TICK", value=0, read_only=True, doc="counts the IOC's updates (scan)")
@@ -335,6 +335,6 @@ def build_ioc(
             put=_put_species,
             doc="ion species the machine delivers",
         )
-    body["sim"] = SubGroup(SimControl, prefix=sim_prefix)
+    body["sim"] = SubGroup(SimControlGroup, prefix=sim_prefix)
     cls = PVGroupMeta(f"{machine.name.title()}Ioc", (SimIoc,), body)
     return cls(prefix, plant=plant, machine=machine, species_models=species_models, scan_period=scan_period)

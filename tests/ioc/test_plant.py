@@ -139,3 +139,22 @@ def test_an_exception_in_an_update_is_reported_and_the_scan_goes_on(capsys):
     captured = capsys.readouterr()
     assert "update failed" in captured.out + captured.err
     assert torch.isfinite(torch.tensor(ioc.output_pvs["y0"].value))
+
+
+class Counting(Linear):
+    calls = 0
+
+    def forward(self, x):
+        Counting.calls += 1
+        return super().forward(x)
+
+
+@pytest.mark.parametrize("drift, evaluations", [({}, 1), ({"input_drift": {"a": 0.01}}, 10)])
+def test_at_rest_the_model_is_evaluated_once_unless_it_drifts(drift, evaluations):
+    # The IOC's event loop must stay free for requests: a slow simulator should not run every scan.
+    Counting.calls = 0
+    plant = Plant(Counting(), settings=SimSettings(), mismatch=Mismatch(**drift))
+    for _ in range(10):
+        plant.step(0.1)
+        plant.outputs()
+    assert Counting.calls == evaluations

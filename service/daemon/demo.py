@@ -50,12 +50,14 @@ def _ca_env(ports: list[int]) -> dict[str, str]:
     }
 
 
-def _prior_model() -> tuple[str, str]:
+def _prior_model() -> tuple[str | None, str]:
     from models.io import shipped_path
 
     if shipped_path("injector").exists():
-        return "injector", "the shipped NN surrogate (models/shipped/injector)"
-    return "sim:injector", "the injector simulator (the NN surrogate is not shipped yet)"
+        return "injector", "NN prior: the shipped injector surrogate (models/shipped/injector)"
+    # The simulator itself would be a prior too, but at ~1 s per evaluation far too slow for the
+    # acquisition optimizer; the constant prior keeps the demo short.
+    return None, "constant prior (no injector surrogate shipped; `heron train injector` makes one)"
 
 
 class _Process:

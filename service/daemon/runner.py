@@ -228,7 +228,7 @@ class Runner:
         for e in done:
             ctx.track(e)
         self._set(
-            state="RUNNING", run_id=run_id, step=ctx.step, max_steps=cfg.steps, var_names=names,
+            state="STOPPING" if self._stop.is_set() else "RUNNING", run_id=run_id, step=ctx.step, max_steps=cfg.steps, var_names=names,
             var_initial=[snapshot_sp[v.setpoint_pv] for v in cfg.variables], var_values=[current[n] for n in names],
             obj=math.nan, obj_best=_nan(ctx.best_y), var_best=ctx.best_list(), prior_w=math.nan, prior_r=math.nan,
             prior_mae=math.nan, step_time=math.nan,
@@ -238,8 +238,8 @@ class Runner:
         try:
             if not done:
                 for point in self._initial_points(cfg, current):
-                    self._evaluate(ctx, point, "initial", move=point is not current)
                     self._between_steps()
+                    self._evaluate(ctx, point, "initial", move=point is not current)
             while ctx.step < cfg.steps:
                 self._between_steps()
                 t0 = time.perf_counter()

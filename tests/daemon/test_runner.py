@@ -179,3 +179,19 @@ def test_online_recalibration_swaps_in_a_refitted_prior(tmp_path):
     # the first two predictions come from the shipped prior; after the refit at 2 points they differ
     assert [e.prior_prediction for e in evals[:2]] == pytest.approx(before[:2], rel=1e-9)
     assert all(abs(e.prior_prediction - b) > 1e-6 for e, b in zip(evals[2:], before[2:]))
+
+
+def test_stop_finishes_the_evaluation_under_way_then_applies_the_end_action(rig):
+    runner, machine, _ = rig
+    machine.slew = 4.0
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"RUNNING"})
+    assert runner.command("STOP") == (True, "stopping after the evaluation under way")
+    assert runner.command("START", "bowl")[0] is False  # busy
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE" and "stopped" in st.msg and "snapshot restored" in st.msg
+    run = runner.store.run()
+    evals = runner.store.evaluations(run.id)
+    assert run.status == "stopped" and 1 <= len(evals) < 6
+    assert all(e.objective is not None for e in evals)  # the interrupted one was finished, not dropped
+    assert machine.read(["B:BCTRL"])["B:BCTRL"].value == -0.2

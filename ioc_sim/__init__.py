@@ -9,7 +9,7 @@
   ``…:BCTRL`` → ``…:BACT`` and the trim status ``…:STATCTRLSUB.T`` (non-zero while it moves),
   ``…_PDES``/``…_ADES`` → ``…_S_PV``/``…_S_AV``, any other name → ``…_RBV``;
 - fixed inputs (the LCLS RF amplitudes) as the same pair, setpoint read-only; inputs the machine only
-  measures (the LCLS laser and charge) as one RO PV;
+  measures (the LCLS laser and charge) as one RO PV (``--tune-measured``: as a pair, e.g. for the 13-D problem);
 - every model output (RO), computed from the model at the readbacks each scan (``--scan-rate``) with
   relative noise ``--noise``, its own alarm: MINOR outside the model's range;
 - ``SIM:<MACHINE>:`` controls: ``RESET``, ``FAULT:INVALID|NAN|BEAM_LOSS`` (Off/On),

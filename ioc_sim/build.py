@@ -23,8 +23,10 @@ def build(
     settings: SimSettings = SimSettings(),
     prefix: str = "",
     scan_rate: float = 10.0,
+    tune_measured: bool = False,
 ) -> SimIoc:
-    """The IOC of ``machine``. ``model`` replaces the default model (of ``species``, for AMIS)."""
+    """The IOC of ``machine``. ``model`` replaces the default model (of ``species``, for AMIS).
+    ``tune_measured`` serves the inputs the machine only measures as setpoints too."""
     spec = MACHINES[machine]
     if species is not None and species not in spec.species:
         raise ValueError(f"--species {species!r}: {machine} has species {list(spec.species) or 'none'}")
@@ -37,7 +39,7 @@ def build(
         species_models[spec.species[0]] if spec.species else chosen,
         mismatch=mismatch,
         settings=settings,
-        read_only_inputs=spec.read_only_inputs,
+        read_only_inputs=frozenset() if tune_measured else spec.read_only_inputs,
         beam_loss_outputs=spec.beam_loss_outputs,
     )
     return build_ioc(plant, spec, prefix=prefix, species_models=species_models, scan_period=1.0 / scan_rate)
@@ -64,4 +66,5 @@ def build_ioc_from_args(args: argparse.Namespace) -> SimIoc:
         settings=settings,
         prefix=args.prefix,
         scan_rate=args.scan_rate,
+        tune_measured=args.tune_measured,
     )

@@ -18,6 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", metavar="PATH", help="a lume-torch model YAML to serve instead of the default")
     parser.add_argument("--trust-model", action="store_true", help="allow --model to unpickle code (lume-torch .pt)")
     parser.add_argument("--species", help="AMIS: the ion species at start, and the one --model is for (default 14N)")
+    parser.add_argument(
+        "--tune-measured",
+        action="store_true",
+        help="serve the inputs the machine only measures (LCLS laser) as setpoints, e.g. for the 13-D problem",
+    )
     parser.add_argument("--mismatch", metavar="FILE", help="YAML of input/output offsets, scales and drift rates")
     parser.add_argument("--noise", type=float, default=0.01, help="relative rms noise of each output (default 0.01)")
     parser.add_argument("--readback-noise", type=float, default=1e-4, help="rms readback noise, fraction of range")

@@ -42,6 +42,13 @@ def test_list_pvs_tells_read_only_from_writable(capsys):
     assert rows["transmission"] == "RO" and rows["SIM:AMIS:FAULT:INVALID"] == "RW"
 
 
+def test_tune_measured_makes_the_laser_a_setpoint_with_a_readback(capsys):
+    assert main(["sim-ioc", "--machine", "injector", "--list-pvs", "--tune-measured"]) == 0
+    rows = dict(line.split("\t")[0::2] for line in capsys.readouterr().out.splitlines() if "\t" in line)
+    assert rows["CAMR:IN20:186:R_DIST"] == "RW" and rows["CAMR:IN20:186:R_DIST_RBV"] == "RO"
+    assert rows["FBCK:BCI0:1:CHRG_S"] == "RO"  # fixed in the model: still read-only
+
+
 def test_a_mismatch_naming_unknown_channels_is_refused():
     with pytest.raises(ValueError, match=r"mismatch.input_offset: unknown channels \['Q9'\]"):
         build("amis", mismatch=Mismatch(input_offset={"Q9": 1.0}))

@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arms", default=None, help="comma-separated subset of the scenario's priors")
     parser.add_argument("--sizes", type=_sizes, default=GP_SIZES, help="gp-scaling: training-set sizes n")
     parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
+    parser.add_argument("--replot", action="store_true",
+                        help="redraw the PNG and table from the scenario's results.json; run nothing")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
     log = get_logger("heron.bench")
     out = Path(args.out) if args.out else None
     started = time.perf_counter()
+    if args.replot:
+        return _replot(args.scenario, out)
     if args.scenario == "gp-scaling":
         from benchmarks.campaign.gp_scaling import run_gp_scaling
         from benchmarks.campaign.report import write_gp_scaling
@@ -94,3 +98,22 @@ def run(args: argparse.Namespace) -> int:
     log.info("campaign written", failed=len(errors), wall_s=round(wall_s, 1), **{k: str(v) for k, v in paths.items()})
     print(paths["md"].read_text())
     return 1 if errors else 0
+
+
+def _replot(scenario_name: str, out) -> int:
+    import json
+
+    from benchmarks.campaign.report import RESULTS, render_campaign
+
+    folder = (out or RESULTS) / scenario_name
+    document = json.loads((folder / "results.json").read_text())
+    if scenario_name == "gp-scaling":
+        from benchmarks.campaign.plotting import plot_scaling
+
+        plot_scaling(document, folder / "scaling.png")
+        return 0
+    from benchmarks.campaign.scenarios import get_scenario
+
+    paths = render_campaign(get_scenario(scenario_name), document, folder)
+    print(paths["md"].read_text())
+    return 0

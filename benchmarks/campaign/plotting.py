@@ -10,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from benchmarks.campaign.stats import band  # noqa: E402
 
@@ -33,6 +34,7 @@ def plot_best_seen(
                 lw=1.8, label=f"{label} (n={len(runs)})")
         ax.fill_between(steps, summary["low"], summary["high"], color=colour, alpha=0.18, lw=0)
     ax.set_xlabel("step")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel(ylabel)
     if logy:
         ax.set_yscale("log")

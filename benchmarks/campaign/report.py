@@ -118,17 +118,24 @@ def write_campaign(
         "errors": [r for r in runs if "error" in r],
         "runs": [r for r in runs if "error" not in r],
     }
-    paths = {"json": out / "results.json", "png": out / "best_seen.png", "md": out / "table.md"}
-    paths["json"].write_text(json.dumps(document, indent=1, allow_nan=True))
+    (out / "results.json").write_text(json.dumps(document, indent=1, allow_nan=True))
+    return {"json": out / "results.json", **render_campaign(scenario, document, out)}
+
+
+def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> dict[str, Path]:
+    """The PNG and the markdown table of a campaign's results document (also: `heron bench --replot`)."""
+    config, steps = document["config"], document["config"]["steps"]
+    paths = {"png": out / "best_seen.png", "md": out / "table.md"}
     curves = {a.label: [r["best"] for r in document["runs"] if r["arm"] == a.label] for a in scenario.arms}
     curves = {k: v for k, v in curves.items() if v}
     plot_best_seen(curves, [a.label for a in scenario.arms if a.constant],
                    f"{scenario.title}\n({config['runs']} runs × {steps} steps)",
                    scenario.objective_label, paths["png"])
+    machine, wall_s = document["machine"], document["wall_s"]
     extra = (f"{config['runs']} runs × {steps} steps, {config['workers']} Dask workers, wall time "
-             f"{wall_s / 60:.1f} min on {document['machine']['cpu_count']}-core {document['machine']['cpu']} "
+             f"{wall_s / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "
              f"(shared). Step 0 is the best of the initial points. Figure: `best_seen.png`.")
-    paths["md"].write_text(markdown_table(scenario, rows, steps, extra))
+    paths["md"].write_text(markdown_table(scenario, document["summary"], steps, extra))
     return paths
 
 

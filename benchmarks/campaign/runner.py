@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import os
 import traceback
 import warnings
@@ -63,6 +64,7 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
         return
     # Worker processes inherit the environment: one BLAS/OpenMP thread each.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # cluster start-up chatter
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                       silence_logs=40) as cluster, Client(cluster) as client:
         yield client

@@ -122,11 +122,16 @@ class Guard(Machine):
                 )
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        self._write(setpoints, reason, None)
+
+    def _write(self, setpoints: Mapping[str, float], reason: str, old: Mapping[str, float] | None) -> None:
+        """`old`: the present setpoints if just read (by `move`), else they are read here."""
         setpoints = {pv: float(v) for pv, v in setpoints.items()}
         unknown = [pv for pv in setpoints if pv not in self.limits]
         if unknown:
             raise GuardViolation(f"{', '.join(unknown)} not a setpoint of this run; refusing to write")
-        old = self.current(list(setpoints))
+        if old is None:
+            old = self.current(list(setpoints))
         self.check(setpoints, old)
         now = time.time()
         records = [WriteRecord(pv, old[pv], new, reason, self.dry_run, now) for pv, new in setpoints.items()]
@@ -155,7 +160,9 @@ class Guard(Machine):
         while not self._within_travel(old, path := self._ramp(old, targets, n)):
             n += 1  # rounding put one step a hair over the limit
         for k, point in enumerate(path, start=1):
-            self.write(point, reason if n == 1 else f"{reason} (ramp {k}/{n})")
+            # the first step's travel is checked against the values read just above; later steps
+            # (after `between`, which may take seconds) read the machine again
+            self._write(point, reason if n == 1 else f"{reason} (ramp {k}/{n})", old if k == 1 else None)
             if between is not None:
                 between()
         return n

@@ -15,14 +15,14 @@ pytestmark = pytest.mark.timeout(240)
 
 
 def test_smoke_campaign_on_a_local_cluster(tmp_path):
-    scenario = get_scenario("imperfect-priors")
-    arms = ["constant prior", "ideal prior"]
+    scenario = get_scenario("amis-transfer")
+    arms = ["constant prior", "14N prior"]
     results = run_campaign(scenario, runs=2, steps=4, arms=arms, workers=1, progress=False)
     assert [r.get("error") for r in results] == [None] * 4
     assert [(r["arm"], r["run"]) for r in results] == [(a, i) for a in arms for i in range(2)]
     for r in results:
         assert len(r["best"]) == 5 and len(r["prior_w"]) == 4 and len(r["y"]) == r["n_initial"] + 4
-        assert np.all(np.diff(r["best"]) <= 0), "best seen of a minimisation never gets worse"
+        assert np.all(np.diff(r["best"]) >= 0), "best seen of a maximisation never gets worse"
     for run in range(2):  # common random numbers: every arm starts from the same initial points
         starts = [r["x"][: r["n_initial"]] for r in results if r["run"] == run]
         assert starts[0] == starts[1]
@@ -32,8 +32,19 @@ def test_smoke_campaign_on_a_local_cluster(tmp_path):
     doc = json.loads(paths["json"].read_text())
     assert doc["config"]["runs"] == 2 and doc["versions"]["torch"] and doc["machine"]["cpu_count"]
     assert [row["arm"] for row in doc["summary"]] == arms
-    ideal = doc["summary"][1]
-    assert ideal["r"] == pytest.approx(1.0) and ideal["mae"] == pytest.approx(0.0, abs=1e-12)
+    assert "r" not in doc["summary"][0] and -1 <= doc["summary"][1]["r"] <= 1 and doc["summary"][1]["mae"] > 0
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = paths["md"].read_text()
     assert all(f"| {a} |" in table for a in arms) and "median best @ 4" in table
+
+
+def test_the_14N_prior_beats_the_constant_prior_at_step_5_on_16O():
+    """The paper's ATLAS result. Measured on the 10-run campaign (benchmarks/results/amis-transfer):
+    best transmission at step 5 was 0.78-0.82 with the 14N prior in every run and 0.00-0.08 with the
+    constant prior; the thresholds below leave a wide margin on both sides."""
+    scenario = get_scenario("amis-transfer")
+    results = run_campaign(scenario, runs=3, steps=5, arms=["constant prior", "14N prior"], workers=0,
+                           progress=False)
+    at_5 = {arm: [r["best"][5] for r in results if r["arm"] == arm] for arm in ("constant prior", "14N prior")}
+    assert max(at_5["constant prior"]) < 0.25, at_5
+    assert min(at_5["14N prior"]) > 0.5, at_5

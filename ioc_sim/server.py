@@ -239,11 +239,14 @@ class SimIoc(PVGroup):
             await self.species.write(self.machine.species[0], verify_value=False)
         self.plant.reset()
         for i, pv in self.setpoint_pvs.items():
+            channel = self.plant.inputs[i].channel
             await pv.write(
                 float(self.plant.setpoints[i]),
                 verify_value=False,
                 status=AlarmStatus.NO_ALARM,
                 severity=AlarmSeverity.NO_ALARM,
+                upper_ctrl_limit=channel.high,  # undo any change of .DRVH/.DRVL
+                lower_ctrl_limit=channel.low,
             )
         await self.publish_settings()
         await self.publish()

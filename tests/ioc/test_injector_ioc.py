@@ -142,6 +142,8 @@ def test_narrowing_drvh_narrows_what_a_put_may_do(injector):
     assert get(QE02) == pytest.approx(-0.1794)
     epics.caput(QE02, 2.9, wait=True)
     assert get(QE02) == 2.9
+    injector.reset()
+    assert get(QE02 + ".DRVH") == 7.56
 
 
 def test_fixed_and_measured_inputs_refuse_puts(injector):

@@ -11,7 +11,8 @@
 - fixed inputs (the LCLS RF amplitudes) as the same pair, setpoint read-only; inputs the machine only
   measures (the LCLS laser and charge) as one RO PV (``--tune-measured``: as a pair, e.g. for the 13-D problem);
 - every model output (RO), computed from the model at the readbacks each scan (``--scan-rate``) with
-  relative noise ``--noise``, its own alarm: MINOR outside the model's range;
+  relative noise ``--noise``, its own alarm: MINOR outside the model's range, INVALID where the
+  model gives NaN;
 - ``SIM:<MACHINE>:`` controls: ``RESET``, ``FAULT:INVALID|NAN|BEAM_LOSS`` (Off/On),
   ``FAULT:STUCK`` (a setpoint name; '' frees), ``FAULT:HANG`` (s), ``NOISE:OUTPUT``,
   ``NOISE:READBACK``, ``SLEW``, ``TICK`` and ``DRIFT:ELAPSED`` (RO); AMIS also ``SPECIES`` (14N/16O).

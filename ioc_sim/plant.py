@@ -40,6 +40,7 @@ class Status(IntEnum):
     LOLO = 5
     LOW = 6
     COMM = 9
+    CALC = 12
 
 
 @dataclass(frozen=True)
@@ -161,7 +162,9 @@ class Plant:
         readings = {}
         for channel, value in zip(self.model.outputs, noisy):
             severity, status = Severity.NO_ALARM, Status.NO_ALARM
-            if self.faults.beam_loss and channel.name in self.beam_loss_outputs:
+            if not math.isfinite(value):  # the model itself failed here
+                severity, status = Severity.INVALID, Status.CALC
+            elif self.faults.beam_loss and channel.name in self.beam_loss_outputs:
                 value *= BEAM_LOSS_RESIDUAL
                 severity, status = Severity.MAJOR, Status.LOLO
             elif channel.low < channel.high and not channel.low <= value <= channel.high:

@@ -92,6 +92,21 @@ def test_outputs_outside_the_models_range_are_minor():
     assert Plant(Linear(), settings=QUIET).outputs()["y0"].severity == Severity.NO_ALARM
 
 
+class NanAbove(Linear):
+    def forward(self, x):
+        y = super().forward(x)
+        return torch.where(x[..., :1] > 5, torch.nan, y)
+
+
+def test_a_nan_from_the_model_itself_is_invalid():
+    plant = Plant(NanAbove(), settings=QUIET)
+    assert plant.outputs()["y0"].severity == Severity.NO_ALARM
+    plant.put("a", 6.0)
+    plant.step(1.0)
+    y0 = plant.outputs()["y0"]
+    assert math.isnan(y0.value) and (y0.severity, y0.status) == (Severity.INVALID, Status.CALC)
+
+
 def test_a_stuck_readback_and_its_magnet_stay_put():
     plant = Plant(Linear(), settings=QUIET)
     plant.stick("a")

@@ -113,7 +113,9 @@ class Runner:
                 self._busy = True
                 self._stop.clear()
                 self._abort.clear()
-                self._status.state, self._status.msg = ("RESTORING", "restoring") if cmd == "RESTORE" else ("STARTING", f"{cmd.lower()}ing")
+                self._status.state, self._status.msg = {
+                    "START": ("STARTING", "starting"), "RESUME": ("STARTING", "resuming"), "RESTORE": ("RESTORING", "restoring"),
+                }[cmd]
                 self._jobs.put(job)
             return True, self._status.msg
 
@@ -200,28 +202,29 @@ class Runner:
     def _start(self, cfg: RunConfig, dry_run: bool, resume: str | None = None) -> None:
         guard = self._guard
         names = [v.name for v in cfg.variables]
-        try:
+        try:  # everything that can fail before the first write: a failure here refuses the start
             current_sp = guard.snapshot(cfg.setpoints)
             self._check_connected(cfg)
             prior_model = build.load_prior_model(cfg)
-        except (MachineFault, ConfigError, OSError) as err:
+            done = self.store.evaluations(resume) if resume else []
+            pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
+            engine = build.engine_of(cfg, prior_model, pairs)
+        except Exception as err:  # noqa: BLE001
+            log.exception("start refused")
             self._set(state="IDLE", msg=f"start refused: {err}; nothing was written"[:255])
             return
         current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
         if resume is None:
             run_id = self.store.create_run(cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run)
             self.store.save_snapshot(run_id, current_sp)
-            done: list[Evaluation] = []
             snapshot_sp = current_sp
         else:
             run_id = resume
             snapshot_sp = self.store.snapshot(run_id)
             guard.allow(snapshot_sp)
-            done = self.store.evaluations(run_id)
             self.store.set_status(run_id, "running", "resumed")
         self._run_id = run_id
-        pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
-        ctx = _RunContext(cfg, run_id, snapshot_sp, build.engine_of(cfg, prior_model, pairs), dry_run)
+        ctx = _RunContext(cfg, run_id, snapshot_sp, engine, dry_run)
         ctx.prior_model = prior_model
         ctx.idx = len(done)
         ctx.step = max((e.step for e in done), default=0)

@@ -55,8 +55,10 @@ class OptimizerSettings(BaseModel):
 
     raw_samples: int = Field(128, gt=0)
     num_restarts: int = Field(4, gt=0)
-    prior_raw_samples: int = Field(256, gt=0)
-    prior_restarts: int = Field(2, gt=0)
+    # The prior is cheap: search it widely, so that its global optimum is among the seeds (with 256
+    # samples and 2 restarts a perfect Hartmann-6 prior led to its second-best minimum in 1 of 6 runs).
+    prior_raw_samples: int = Field(512, gt=0)
+    prior_restarts: int = Field(4, gt=0)
     maxiter: int = Field(100, gt=0)
 
 
@@ -95,8 +97,9 @@ def prior_optima(
         raw_samples=settings.prior_raw_samples,
         options={"seed": seed, "maxiter": settings.maxiter},
         return_best_only=False,
+        retry_on_optimization_warning=False,  # see maximize()
     )
-    return _inside(cube.from_unit(candidates.squeeze(-2)), box)
+    return inside(cube.from_unit(candidates.squeeze(-2)), box)
 
 
 def maximize(
@@ -122,10 +125,13 @@ def maximize(
         num_restarts=len(starts),
         batch_initial_conditions=starts,
         options={"maxiter": settings.maxiter},
+        # A line search that ends abnormally (usual on a float32 network's surface) still returns its
+        # best point, and the best start wins anyway: no retry, no warning to the operator.
+        retry_on_optimization_warning=False,
     )
-    return _inside(cube.from_unit(candidate.squeeze(-2)), box)
+    return inside(cube.from_unit(candidate.squeeze(-2)), box)
 
 
-def _inside(x: Tensor, box: Tensor) -> Tensor:
-    # Mapping back from the unit cube may overshoot a bound by one rounding step.
-    return torch.minimum(torch.maximum(x, box[0]), box[1])
+def inside(x: Tensor, box: Tensor) -> Tensor:
+    """x clamped into box: mapping back from the unit cube may overshoot a bound by a rounding step."""
+    return torch.clamp(x, box[0], box[1])

@@ -19,6 +19,7 @@ from service.engine.acquisition import (
     ExpectedImprovement,
     OptimizerSettings,
     UnitCube,
+    inside,
     maximize,
     prior_optima,
 )
@@ -156,7 +157,7 @@ class Engine:
             with torch.no_grad():
                 return seeds[self._prior.maximand(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
-        return box[0] + u * (box[1] - box[0])
+        return inside(box[0] + u * (box[1] - box[0]), box)
 
     # --- inspect ----------------------------------------------------------------------------------
 

@@ -22,8 +22,8 @@ CONFIG = "injector_9d"
 REPO = Path(__file__).resolve().parents[2]
 # The "machine" differs from what the prior learned, as the real injector differs from simulation.
 MISMATCH = {
-    "input_offset": {"SOLN:IN20:121:BCTRL": 0.0004, "QUAD:IN20:525:BCTRL": 0.15},
-    "output_scale": {"OTRS:IN20:571:XRMS": 1.08, "OTRS:IN20:571:YRMS": 0.95},
+    "input_offset": {"SOLN:IN20:121:BCTRL": 0.0001, "QUAD:IN20:525:BCTRL": 0.05},
+    "output_scale": {"OTRS:IN20:571:XRMS": 1.05, "OTRS:IN20:571:YRMS": 0.97},
 }
 
 

@@ -65,4 +65,4 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
 
 def _spans_decades(v: np.ndarray) -> bool:
     """Beam sizes from a random start span decades: a log axis shows the end of the run too."""
-    return bool(np.all(v > 0) and v.max() / v.min() > 100)
+    return bool(np.all(v > 0) and v.max() / v.min() > 10)

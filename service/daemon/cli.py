@@ -24,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
     import signal
+    import warnings
     from pathlib import Path
 
     import sdnotify
@@ -36,6 +37,9 @@ def run(args: argparse.Namespace) -> int:
 
     log = get_logger("heron.daemon")
     logging.getLogger("caproto").setLevel(logging.WARNING)
+    # Python warnings (e.g. from the acquisition optimizer) as JSON log lines too, one per event.
+    warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: log.warning(
+        "python warning", category=category.__name__, message=str(message), where=f"{filename}:{lineno}")
     configs = Path(args.configs)
     if not configs.is_dir():
         log.error("no configs folder", path=str(configs))

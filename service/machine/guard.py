@@ -12,6 +12,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 
 from service.logs import get_logger
 from service.machine.base import Machine, MachineFault, Reading
@@ -63,10 +64,15 @@ class Guard(Machine):
     ):
         self.__machine = machine
         self.max_ramp = max_ramp
-        self.limits = dict(limits)
+        self._limits = dict(limits)
         self.dry_run = dry_run
         self._journal = journal
         self._dry_setpoints: dict[str, float] = {}  # what dry run "wrote", so ramps check travel from there
+
+    @property
+    def limits(self) -> Mapping[str, Limit]:
+        """Read-only: only `allow` widens them."""
+        return MappingProxyType(self._limits)
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
         return self.__machine.read(names)
@@ -94,14 +100,14 @@ class Guard(Machine):
         A machine may start a run outside the optimization box; the place it was is known to be safe.
         """
         for pv, v in values.items():
-            lim = self.limits.get(pv)
+            lim = self._limits.get(pv)
             if lim is None:
                 raise GuardViolation(f"{pv} is not a setpoint of this run")
             if not math.isfinite(v):
                 raise GuardViolation(f"{pv}: cannot allow non-finite value {v}")
             if not lim.low <= v <= lim.high:
                 log.info("bounds widened to the snapshot", pv=pv, value=v, low=lim.low, high=lim.high)
-                self.limits[pv] = Limit(min(lim.low, v), max(lim.high, v), lim.max_travel)
+                self._limits[pv] = Limit(min(lim.low, v), max(lim.high, v), lim.max_travel)
 
     def check(self, setpoints: Mapping[str, float], old: Mapping[str, float] | None) -> None:
         """Raise GuardViolation unless every write is allowed, finite, in bounds and within travel.
@@ -109,7 +115,7 @@ class Guard(Machine):
         With `old` None only the targets are checked, not the travel to them.
         """
         for pv, new in setpoints.items():
-            limit = self.limits.get(pv)
+            limit = self._limits.get(pv)
             if limit is None:
                 raise GuardViolation(f"{pv} is not a setpoint of this run; refusing to write it")
             if not math.isfinite(new):
@@ -127,7 +133,7 @@ class Guard(Machine):
     def _write(self, setpoints: Mapping[str, float], reason: str, old: Mapping[str, float] | None) -> None:
         """`old`: the present setpoints if just read (by `move`), else they are read here."""
         setpoints = {pv: float(v) for pv, v in setpoints.items()}
-        unknown = [pv for pv in setpoints if pv not in self.limits]
+        unknown = [pv for pv in setpoints if pv not in self._limits]
         if unknown:
             raise GuardViolation(f"{', '.join(unknown)} not a setpoint of this run; refusing to write")
         if old is None:
@@ -153,8 +159,8 @@ class Guard(Machine):
         targets = {pv: float(v) for pv, v in targets.items()}
         self.check(targets, None)
         old = self.current(list(targets))
-        n = max([1] + [math.ceil(abs(t - old[pv]) / self.limits[pv].max_travel) for pv, t in targets.items()
-                       if self.limits[pv].max_travel is not None])
+        n = max([1] + [math.ceil(abs(t - old[pv]) / self._limits[pv].max_travel) for pv, t in targets.items()
+                       if self._limits[pv].max_travel is not None])
         if n > self.max_ramp:
             raise GuardViolation(f"move needs {n} writes at the allowed max travel (more than {self.max_ramp}); refusing")
         while not self._within_travel(old, path := self._ramp(old, targets, n)):
@@ -174,7 +180,7 @@ class Guard(Machine):
     def _within_travel(self, old: Mapping[str, float], path: list[dict[str, float]]) -> bool:
         for a, b in zip([old, *path], path):
             for pv, v in b.items():
-                travel = self.limits[pv].max_travel
+                travel = self._limits[pv].max_travel
                 if travel is not None and abs(v - a[pv]) > travel:
                     return False
         return True

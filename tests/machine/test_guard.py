@@ -90,3 +90,17 @@ def test_journal_is_written_before_the_machine():
     guard = Guard(Watching({"A": 0.0}), {"A": Limit(-1, 1)}, journal=lambda recs: order.append(("journal", recs[0].old, recs[0].new, recs[0].reason)))
     guard.write({"A": 0.5}, "why")
     assert order == [("journal", 0.0, 0.5, "why"), "machine"]
+
+
+def test_a_start_outside_the_bounds_can_be_restored_but_not_exceeded():
+    machine = Recorder({"A": 3.0})  # the operator left A outside the optimization box [-1, 1]
+    guard = Guard(machine, {"A": Limit(-1, 1, 1.5)})
+    snapshot = guard.snapshot(["A"])
+    assert guard.limits["A"] == Limit(-1, 3.0, 1.5)
+    guard.move({"A": 0.0}, "optimize")
+    guard.move(snapshot, "restore")
+    assert machine.values["A"] == 3.0
+    with pytest.raises(GuardViolation, match="outside its bounds"):
+        guard.write({"A": 3.1}, "beyond the snapshot")
+    with pytest.raises(TypeError):
+        guard.limits["A"] = Limit(-10, 10)  # no widening but through allow()

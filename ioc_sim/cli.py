@@ -51,9 +51,9 @@ class _RefusedPuts(logging.Filter):
 
 def run(args: argparse.Namespace) -> int:
     from caproto import AccessRights
-    from caproto.asyncio.server import run as serve
 
     from ioc_sim.build import build_ioc_from_args
+    from ioc_sim.server import serve
     from service.logs import get_logger
 
     log = get_logger("ioc_sim")

@@ -24,7 +24,7 @@ _FAULT_PV = {"invalid": "FAULT:INVALID", "nan": "FAULT:NAN", "beam_loss": "FAULT
 
 
 class SimControl:
-    def __init__(self, machine: str, prefix: str = "", timeout: float = 2.0):
+    def __init__(self, machine: str, prefix: str = "", timeout: float = 5.0):
         self.base = f"{prefix}SIM:{machine.upper()}:"
         self.timeout = timeout
 

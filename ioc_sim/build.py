@@ -36,13 +36,15 @@ def build(
     chosen = load_path(spec, model, trust_model, species) if model else load_default(spec, species)
     species_models = {s: chosen if s == species else load_default(spec, s) for s in spec.species}
     plant = Plant(
-        species_models[spec.species[0]] if spec.species else chosen,
+        chosen,
         mismatch=mismatch,
         settings=settings,
         read_only_inputs=frozenset() if tune_measured else spec.read_only_inputs,
         beam_loss_outputs=spec.beam_loss_outputs,
     )
-    return build_ioc(plant, spec, prefix=prefix, species_models=species_models, scan_period=1.0 / scan_rate)
+    return build_ioc(
+        plant, spec, prefix=prefix, species=species, species_models=species_models, scan_period=1.0 / scan_rate
+    )
 
 
 _FLAGS = {"output_noise": "--noise", "readback_noise": "--readback-noise", "slew": "--slew"}

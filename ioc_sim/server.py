@@ -153,12 +153,14 @@ class SimIoc(PVGroup):
         *args,
         plant: Plant,
         machine: MachineSpec,
+        species: str | None = None,
         species_models: Mapping[str, MachineModel] | None = None,
         scan_period: float = 0.1,
         **kwargs,
     ):
         self.plant = plant
         self.machine = machine
+        self.start_species = species  # what the plant's model is, and what a reset returns to
         self.species_models = dict(species_models or {})
         self.scan_period = scan_period
         super().__init__(*args, **kwargs)
@@ -236,9 +238,9 @@ class SimIoc(PVGroup):
     # --- simulator controls --------------------------------------------------------------------
 
     async def reset(self) -> None:
-        if self.machine.species:
-            await self.set_species(self.machine.species[0])
-            await self.species.write(self.machine.species[0], verify_value=False)
+        if self.start_species:
+            await self.set_species(self.start_species)
+            await self.species.write(self.start_species, verify_value=False)
         self.plant.reset()
         for i, pv in self.setpoint_pvs.items():
             channel = self.plant.inputs[i].channel
@@ -280,10 +282,12 @@ def build_ioc(
     machine: MachineSpec,
     *,
     prefix: str = "",
+    species: str | None = None,
     species_models: Mapping[str, MachineModel] | None = None,
     scan_period: float = 0.1,
 ) -> SimIoc:
-    """An IOC serving ``plant`` under ``prefix``; ``species_models`` back the SPECIES selector."""
+    """An IOC serving ``plant`` under ``prefix``. ``species_models`` back the SPECIES selector;
+    ``species`` is the one ``plant`` starts with."""
     body: dict[str, object] = {}
     for i, p in enumerate(plant.inputs):
         c = p.channel
@@ -336,13 +340,15 @@ def build_ioc(
             name=f"{sim_prefix}SPECIES",
             dtype=ChannelType.ENUM,
             enum_strings=machine.species,
-            value=machine.species[0],
+            value=species or machine.species[0],
             put=_put_species,
             doc="ion species the machine delivers",
         )
     body["sim"] = SubGroup(SimControlGroup, prefix=sim_prefix)
     cls = PVGroupMeta(f"{machine.name.title()}Ioc", (SimIoc,), body)
-    return cls(prefix, plant=plant, machine=machine, species_models=species_models, scan_period=scan_period)
+    return cls(
+        prefix, plant=plant, machine=machine, species=species, species_models=species_models, scan_period=scan_period
+    )
 
 
 class NoDelayContext(Context):

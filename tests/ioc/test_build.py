@@ -49,6 +49,12 @@ def test_tune_measured_makes_the_laser_a_setpoint_with_a_readback(capsys):
     assert rows["FBCK:BCI0:1:CHRG_S"] == "RO"  # fixed in the model: still read-only
 
 
+def test_species_picks_the_model_served_at_start():
+    ioc = build("amis", species="16O")
+    assert ioc.species.value == "16O" and ioc.start_species == "16O"
+    assert ioc.plant.model.model is ioc.species_models["16O"]
+
+
 def test_a_mismatch_naming_unknown_channels_is_refused():
     with pytest.raises(ValueError, match=r"mismatch.input_offset: unknown channels \['Q9'\]"):
         build("amis", mismatch=Mismatch(input_offset={"Q9": 1.0}))

@@ -4,13 +4,14 @@ Each timed call is a steady-state step: the engine holds n − 1 evaluations and
 once (so its hyperparameters are warm, as in a run), then observes the n-th point, and suggest() is
 timed; that includes the GP fit, the prior's own optimization and the acquisition optimization.
 
-    python -m benchmarks.engine_speed [--repeats 5] [--threads 2]
+    python -m benchmarks.engine_speed [--repeats 7] [--threads 2 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -79,22 +80,17 @@ def time_step(n: int, prior: ObjectivePrior | None, seed: int) -> tuple[float, f
     return wall, state.fit_s, state.acq_s
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+def measure(threads: int, repeats: int) -> list[dict]:
+    torch.set_num_threads(threads)
     priors = {"constant": None, "nn": injector_sized_prior()}
     rows = []
-    print(f"suggest() at d = 13, median of {args.repeats} steady-state steps, {args.threads} torch threads")
+    print(f"\nsuggest() at d = 13, median of {repeats} steady-state steps, {threads} torch thread(s)")
     print(f"{'prior':>8} {'n':>4} {'suggest s':>10} {'fit s':>8} {'acq s':>8} {'max s':>8}")
     for name, prior in priors.items():
         for n in SIZES:
-            runs = [time_step(n, prior, seed) for seed in range(args.repeats)]
-            walls, fits, acqs = zip(*runs)
+            walls, fits, acqs = zip(*(time_step(n, prior, seed) for seed in range(repeats)))
             row = {
+                "threads": threads,
                 "prior": name,
                 "n": n,
                 "median_s": statistics.median(walls),
@@ -109,10 +105,26 @@ def main(argv: list[str] | None = None) -> int:
                 f"{row['median_acq_s']:>8.3f} {row['max_s']:>8.3f}"
             )
     target = next(r for r in rows if r["prior"] == "nn" and r["n"] == 50)["median_s"]
-    print(f"target: median at n = 50 with the NN prior ≤ 0.3 s: {target:.3f} s {'met' if target <= 0.3 else 'NOT met'}")
+    print(f"target, NN prior at n = 50: median {target:.3f} s, {'met' if target <= 0.3 else 'NOT met'} (≤ 0.3 s)")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch thread counts to measure")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    rows = [row for threads in args.threads for row in measure(threads, args.repeats)]
+    meta = {
+        "repeats": args.repeats,
+        "torch": torch.__version__,
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_1min_at_end": os.getloadavg()[0],
+        "note": "2-core CPU box shared with other jobs: a load average above 2 means the timings include waiting",
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"threads": args.threads, "repeats": args.repeats, "torch": torch.__version__, "machine": platform.machine(),
-            "cpu_count": torch.get_num_threads(), "note": "shared 2-core CPU box; other jobs may run"}
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
     print(f"saved {args.out}")
     return 0

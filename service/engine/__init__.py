@@ -1,4 +1,12 @@
-"""NN-prior Bayesian optimization: proposes setpoints, knows nothing of EPICS."""
+"""NN-prior Bayesian optimization: proposes setpoints, knows nothing of EPICS.
+
+    problem = Problem(variables=[Variable(name="Q1", unit="kG", low=-4, high=4, max_step=0.5)],
+                      objective=Objective(name="f", direction="minimize"))
+    engine = Engine(problem, prior=my_module, weight=CorrelationAdaptive(w0=0.2))
+    engine.observe({"Q1": 0.3}, 1.7)
+    x = engine.suggest()          # {"Q1": ...}, within [-4, 4] and 0.5 of 0.3
+    engine.state.prior_w          # the prior's weight, its r and MAE, fit status and timings
+"""
 
 from service.engine.acquisition import Acquisition, ExpectedImprovement, OptimizerSettings, UpperConfidenceBound
 from service.engine.engine import Engine, EngineSettings, EngineState

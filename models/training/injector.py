@@ -168,26 +168,12 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     shipped_models = {"injector": full}
     bar = tqdm(total=len(config.variant_epochs) * config.variant_restarts, desc="variants", disable=not progress)
     for epochs in config.variant_epochs:
-        models, scores = [], []
-        for restart in range(config.variant_restarts):
-            seed = config.seed * 1000 + 10 * epochs + restart
-            model = new_surrogate(y, seed=seed)
-            variant_fit = FitConfig(epochs=epochs, batch_size=config.variant_batch_size, lr=config.variant_lr,
-                                    lr_final=config.variant_lr, warmup_steps=config.variant_warmup_steps, seed=seed)
-            fit(model, x[: config.variant_samples], y[: config.variant_samples], variant_fit, progress=False)
-            models.append((model, variant_fit))
-            scores.append(accuracy(model, x_test, y_test)["f"])
-            bar.update()
-        r_mean, r_std = spread([s["r"] for s in scores])
-        mae_mean, mae_std = spread([s["mae"] for s in scores])
-        median_r = sorted(s["r"] for s in scores)[len(scores) // 2]
-        shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - median_r))
-        rows.append(VariantRow(epochs=epochs, r_mean=r_mean, r_std=r_std, mae_mean=mae_mean, mae_std=mae_std,
-                               restarts=scores, shipped_restart=shipped))
-        model, variant_fit = models[shipped]
+        row, model, variant_fit = _train_variant(config, epochs, x, y, x_test, y_test, bar)
+        rows.append(row)
         name = f"injector_epochs_{epochs}"
         shipped_models[name] = model
-        paths[name] = save_model(model, out / name, metadata=_metadata(config, variant_fit, accuracy(model, x_test, y_test)))
+        metadata = _metadata(config, variant_fit, {"f": row.restarts[row.shipped_restart]})
+        paths[name] = save_model(model, out / name, metadata=metadata)
     bar.close()
     clock["train variants"] = time.perf_counter()
 
@@ -222,6 +208,30 @@ def plot_accuracy(models: dict[str, torch.nn.Module], x: torch.Tensor, y: torch.
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _train_variant(
+    config: InjectorTraining, epochs: int, x: torch.Tensor, y: torch.Tensor, x_test: torch.Tensor,
+    y_test: torch.Tensor, bar: tqdm,
+) -> tuple[VariantRow, SurrogateModel, FitConfig]:
+    """All restarts of one variant; returns its table row and the restart closest to the median r."""
+    runs, scores = [], []
+    for restart in range(config.variant_restarts):
+        seed = config.seed * 1000 + 10 * epochs + restart
+        model = new_surrogate(y, seed=seed)
+        variant_fit = FitConfig(epochs=epochs, batch_size=config.variant_batch_size, lr=config.variant_lr,
+                                lr_final=config.variant_lr, warmup_steps=config.variant_warmup_steps, seed=seed)
+        fit(model, x[: config.variant_samples], y[: config.variant_samples], variant_fit, progress=False)
+        runs.append((model, variant_fit))
+        scores.append(accuracy(model, x_test, y_test)["f"])
+        bar.update()
+    r_mean, r_std = spread([s["r"] for s in scores])
+    mae_mean, mae_std = spread([s["mae"] for s in scores])
+    median_r = sorted(s["r"] for s in scores)[len(scores) // 2]
+    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - median_r))
+    row = VariantRow(epochs=epochs, r_mean=r_mean, r_std=r_std, mae_mean=mae_mean, mae_std=mae_std,
+                     restarts=scores, shipped_restart=shipped)
+    return row, *runs[shipped]
 
 
 def _metadata(config: InjectorTraining, fit_config: FitConfig, acc: dict) -> dict:

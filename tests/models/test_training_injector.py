@@ -13,7 +13,7 @@ from models.training.data import simulate, sobol_inputs, uniform_inputs
 from models.training.fit import FitConfig, fit
 from models.training.injector import INJECTOR_SPEC, new_surrogate, objective_mm
 from models.training.metrics import mae, pearson, spread
-from service.cli import main
+from service.cli import build_parser
 
 
 @pytest.fixture(autouse=True)
@@ -64,7 +64,10 @@ def test_state_dict_is_small():
 
 
 def test_quick_train_command_writes_loadable_models_and_the_table(tmp_path, capsys):
-    assert main(["train", "injector", "--quick", "--no-progress", "--out", str(tmp_path)]) == 0
+    # through the real `heron` parser; not main(), whose logging set-up would bind to the captured stdout
+    argv = ["train", "injector", "--quick", "--no-progress", "--out", str(tmp_path)]
+    args = build_parser(argv).parse_args(argv)
+    assert args._run(args) == 0
     printed = capsys.readouterr().out
     assert "| epochs | r ± spread |" in printed
     report = json.loads((tmp_path / "injector" / "accuracy.json").read_text())

@@ -130,7 +130,7 @@ def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> 
     curves = {k: v for k, v in curves.items() if v}
     plot_best_seen(curves, [a.label for a in scenario.arms if a.constant],
                    f"{scenario.title}\n({config['runs']} runs × {steps} steps)",
-                   scenario.objective_label, paths["png"])
+                   scenario.objective_label, paths["png"], logy=scenario.log_y)
     machine, wall_s = document["machine"], document["wall_s"]
     extra = (f"{config['runs']} runs × {steps} steps, {config['workers']} Dask workers, wall time "
              f"{wall_s / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "

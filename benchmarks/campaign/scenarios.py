@@ -176,7 +176,7 @@ SCENARIOS: dict[str, Scenario] = {
             "Fig. 'LCLS BO with imperfect models'",
             (_CONST, *(Arm(f"NN {e} epoch{'s' if e > 1 else ''}", f"injector_epochs_{e}") for e in EPOCHS),
              Arm("ideal prior", "ideal")),
-            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _thirteen_d, 10, 30,
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _thirteen_d, 10, 30, log_y=True,
         ),
         Scenario(
             "recovery", "Recovery from the least correlated prior (injector, 11 free, EI)",
@@ -184,14 +184,14 @@ SCENARIOS: dict[str, Scenario] = {
             (_CONST, Arm("worst prior, raw", "worst"),
              Arm("worst prior, linear flattening N=10", "worst", {"kind": "linear", "n_steps": 10}),
              Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR)),
-            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30,
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30, log_y=True,
         ),
         Scenario(
             "sim-to-machine", "9-D injector: nominal surrogate prior on a mismatched machine (EI)",
             "Fig. 'LCLS BO with NN prior' (experiment)",
             (_CONST, Arm("NN prior (nominal)", "injector"),
              Arm("NN prior, recalibrated every 5 steps", "injector", recalibrate_every=5)),
-            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02, _sim_to_machine, 10, 20,
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02, _sim_to_machine, 10, 20, log_y=True,
         ),
         Scenario(
             "amis-transfer", "AMIS 16O machine, UCB β=2: priors trained on 14N",

@@ -73,6 +73,7 @@ class Scenario:
     build: Callable[[], World]
     default_runs: int = 10
     default_steps: int = 20
+    log_y: bool = False  # a few bad starting points would otherwise squash the curves
 
     def arm(self, label: str) -> Arm:
         for a in self.arms:

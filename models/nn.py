@@ -4,10 +4,21 @@ from __future__ import annotations
 
 from typing import Literal
 
+import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-_ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
+
+class Exp(nn.Module):
+    """exp as an output activation: the network learns log y, for outputs spanning decades (beam sizes)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.exp(x)
+
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid, "exp": Exp,
+}
 
 
 class MLPSpec(BaseModel):
@@ -21,7 +32,7 @@ class MLPSpec(BaseModel):
     activation: Literal["elu", "tanh", "relu"] = "elu"
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
     dropout_after: tuple[int, ...] = ()  # 1-based indices of hidden layers followed by dropout
-    output_activation: Literal["sigmoid"] | None = None
+    output_activation: Literal["sigmoid", "exp"] | None = None
 
 
 def build_mlp(spec: MLPSpec) -> nn.Sequential:

@@ -12,7 +12,11 @@ from models.surrogate import SurrogateModel
 
 
 class FitConfig(BaseModel):
-    """Adam; the learning rate rises linearly over ``warmup_steps``, then decays as a cosine to ``lr_final``."""
+    """Adam; the learning rate rises linearly over ``warmup_steps``, then decays as a cosine to ``lr_final``.
+
+    The loss is the MSE in the network's own output space: before its output activation when that is
+    ``exp`` (so log y is fitted, and a small beam counts by its relative error), after it otherwise.
+    """
 
     model_config = ConfigDict(frozen=True)
 
@@ -21,7 +25,6 @@ class FitConfig(BaseModel):
     lr: float = Field(1e-3, gt=0)
     lr_final: float = Field(1e-5, ge=0)
     warmup_steps: int = Field(0, ge=0)
-    relative_weight: float = Field(0.0, ge=0)  # weight of the squared relative error beside the MSE
     seed: int = 0
 
 
@@ -39,23 +42,19 @@ def fit(
     x: torch.Tensor,
     y: torch.Tensor,
     config: FitConfig,
-    floors: torch.Tensor | None = None,
     progress: bool = True,
     desc: str = "train",
 ) -> list[float]:
-    """Train ``model.net`` on (x, y) in PV units; returns the mean loss of every epoch.
-
-    With ``relative_weight`` w the loss per sample and output is (ŷ − y)²/s² · (1 + w·s²/(|y| + floor)²),
-    s the output scale: small beams then count by their relative error, large ones by their absolute.
-    """
+    """Train ``model.net`` on (x, y) in PV units; returns the mean loss of every epoch."""
     generator = torch.Generator().manual_seed(config.seed)
     dtype = next(model.net.parameters()).dtype
     z = ((x - model.input_offset) / model.input_scale).to(dtype)
     t = ((y - model.output_offset) / model.output_scale).to(dtype)
-    weight = torch.ones_like(t)
-    if config.relative_weight > 0:
-        floors = torch.zeros(y.shape[-1], dtype=torch.float64) if floors is None else floors
-        weight = weight + config.relative_weight * (model.output_scale / (y.abs() + floors)).to(dtype) ** 2
+    net = model.net
+    if model.spec.output_activation == "exp":
+        if (t <= 0).any():
+            raise ValueError("an exp output needs targets above the output offset")
+        net, t = model.net[:-1], torch.log(t)  # fit the pre-activation to log of the target
     optimizer = torch.optim.Adam(model.net.parameters(), lr=config.lr)
     steps_per_epoch = math.ceil(len(z) / config.batch_size)
     total = max(1, config.epochs * steps_per_epoch)
@@ -68,7 +67,7 @@ def fit(
         running = 0.0
         for start in range(0, len(z), config.batch_size):
             idx = order[start : start + config.batch_size]
-            loss = (weight[idx] * (model.net(z[idx]) - t[idx]) ** 2).mean()
+            loss = ((net(z[idx]) - t[idx]) ** 2).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -40,10 +40,8 @@ INJECTOR_SPEC = MLPSpec(
     activation="elu",
     dropout=0.05,
     dropout_after=(2, 3, 4, 5, 6, 7),
+    output_activation="exp",  # sizes and emittances span three decades: the network learns their logs
 )
-# Below these the loss counts relative rather than absolute errors: the screen resolution for the
-# sizes, a tenth of a millimetre for σz, the thermal emittance scale for εn.
-OUTPUT_FLOORS = (30.0, 30.0, 1e-4, 3e-7, 3e-7)
 
 
 class InjectorTraining(BaseModel):
@@ -54,10 +52,9 @@ class InjectorTraining(BaseModel):
     seed: int = 0
     n_train: int = Field(100_000, gt=0)
     n_test: int = Field(10_000, gt=1)
-    epochs: int = Field(50, ge=0)
+    epochs: int = Field(30, ge=0)
     batch_size: int = Field(256, gt=0)
     lr: float = Field(2e-3, gt=0)
-    relative_weight: float = Field(0.05, ge=0)
     variant_epochs: tuple[int, ...] = (1, 2, 10)
     variant_restarts: int = Field(5, gt=0)
     variant_samples: int = Field(1280, gt=0)
@@ -79,13 +76,13 @@ def objective_mm(y: torch.Tensor) -> torch.Tensor:
 
 
 def new_surrogate(y_train: torch.Tensor, seed: int) -> SurrogateModel:
-    """An untrained surrogate (weights from ``seed``) normalizing inputs to [−1, 1], outputs to unit spread."""
+    """An untrained surrogate (weights from ``seed``): inputs normalized to [−1, 1], outputs in units of
+    their geometric mean (no offset, so the exp output keeps them positive)."""
     lo, hi = input_box(INJECTOR_INPUTS)
     half = torch.where(hi > lo, (hi - lo) / 2, torch.ones_like(hi))  # fixed inputs: any non-zero scale
     torch.manual_seed(seed)
-    return SurrogateModel(
-        INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, (hi + lo) / 2, half, y_train.mean(0), y_train.std(0)
-    )
+    scale = torch.exp(torch.log(y_train).mean(0))
+    return SurrogateModel(INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, (hi + lo) / 2, half, torch.zeros_like(scale), scale)
 
 
 def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[str, dict[str, float]]:
@@ -154,11 +151,9 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     y_test = simulate(sim, x_test, desc="simulate test", progress=progress)
     clock["simulate"] = time.perf_counter()
 
-    floors = torch.tensor(OUTPUT_FLOORS, dtype=torch.float64)
     full = new_surrogate(y, seed=config.seed)
-    fit_config = FitConfig(epochs=config.epochs, batch_size=config.batch_size, lr=config.lr,
-                           relative_weight=config.relative_weight, seed=config.seed)
-    fit(full, x, y, fit_config, floors=floors, progress=progress, desc="train injector")
+    fit_config = FitConfig(epochs=config.epochs, batch_size=config.batch_size, lr=config.lr, seed=config.seed)
+    fit(full, x, y, fit_config, progress=progress, desc="train injector")
     full_accuracy = accuracy(full, x_test, y_test)
     clock["train full"] = time.perf_counter()
     paths = {"injector": save_model(full, out / "injector", metadata=_metadata(config, fit_config, full_accuracy))}

@@ -44,7 +44,7 @@ def test_data_and_fit_are_reproducible_from_the_seed():
     weights = []
     for _ in range(2):
         model = new_surrogate(y, seed=5)
-        fit(model, x1, y, FitConfig(epochs=2, batch_size=16, relative_weight=0.05), progress=False)
+        fit(model, x1, y, FitConfig(epochs=2, batch_size=16), progress=False)
         weights.append(torch.cat([p.flatten() for p in model.net.parameters()]))
     torch.testing.assert_close(weights[0], weights[1], rtol=0, atol=0)
 
@@ -54,7 +54,7 @@ def test_fit_learns():
     y = simulate(InjectorSimulator(), x, progress=False)
     model = new_surrogate(y, seed=0)
     history = fit(model, x, y, FitConfig(epochs=10, batch_size=32), progress=False)
-    assert history[-1] < 0.8 * history[0]  # measured 0.69–0.76 over initial-weight seeds 0–2
+    assert history[-1] < 0.8 * history[0]  # measured 0.62–0.68 over initial-weight seeds 0–2
 
 
 def test_state_dict_is_small():
@@ -91,3 +91,14 @@ def test_shipped_models_have_the_accuracy_their_table_claims():
             r[name] = pearson(objective_mm(load_model(shipped_path(name))(x)), f)
     assert r["injector"] > 0.9
     assert r["injector_epochs_1"] < r["injector_epochs_10"] < r["injector"]
+
+
+def test_exp_output_keeps_sizes_positive_and_fits_their_logs():
+    x = sobol_inputs(INJECTOR_INPUTS, 128, seed=1)
+    y = simulate(InjectorSimulator(), x, progress=False)
+    model = new_surrogate(y, seed=0)
+    torch.testing.assert_close(model.output_offset, torch.zeros(5, dtype=torch.float64))
+    # geometric-mean scale: log targets are centred, so an untrained net starts near the data
+    torch.testing.assert_close(torch.log(y / model.output_scale).mean(0), torch.zeros(5, dtype=torch.float64))
+    far = torch.tensor([c.high for c in INJECTOR_INPUTS], dtype=torch.float64) * 3  # way outside the box
+    assert (model(far[None]) > 0).all()

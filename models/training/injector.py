@@ -1,8 +1,10 @@
 """The injector surrogate and its low-accuracy variants, trained on the simulator, as in the paper.
 
 The full model is the paper's shape: nine ELU hidden layers of up to 300 nodes, dropout 0.05 after
-hidden layers 2–7, here tapered (48 … 300 … 12) so the state dict stays under 1 MB. It is trained on
-a scrambled Sobol sample of the 16-input box; accuracy is measured on a separate uniform sample.
+hidden layers 2–7, here tapered (48 … 300 … 12) so the state dict stays under 1 MB, and with an exp
+output: beam sizes span three decades, so the network fits their logs and a 40 µm beam counts by its
+relative error, not lost beside 10 mm ones. It is trained on a scrambled Sobol sample of the 16-input
+box; accuracy is measured on a separate uniform sample.
 
 The variants reproduce the paper's Table of models trained for 1, 2 and 10 epochs: the same
 architecture, where an epoch is one pass over the first ``variant_samples`` training samples in

@@ -100,31 +100,31 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 300.0
+    default_value: 610.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 125.0
+    default_value: 472.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
     variable_class: TorchScalarVariable
     description: rms bunch length at OTR2
-    default_value: 0.0003
+    default_value: 0.000265
     value_range: [0.0, 0.01]
     unit: m
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -143,7 +143,7 @@ heron:
     activation: elu
     dropout: 0.05
     dropout_after: [2, 3, 4, 5, 6, 7]
-    output_activation: null
+    output_activation: exp
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata:
     trained_by: heron train injector
@@ -152,22 +152,21 @@ heron:
       seed: 0
       n_train: 100000
       n_test: 10000
-      epochs: 50
+      epochs: 30
       batch_size: 256
       lr: 0.002
-      relative_weight: 0.05
       variant_epochs: [1, 2, 10]
       variant_restarts: 5
       variant_samples: 1280
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
-    fit: {epochs: 50, batch_size: 256, lr: 0.002, lr_final: 1.0e-05, warmup_steps: 0,
-      relative_weight: 0.05, seed: 0}
+    fit: {epochs: 30, batch_size: 256, lr: 0.002, lr_final: 1.0e-05, warmup_steps: 0,
+      seed: 0}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.9251313889028007, mae: 906.3724880635538}
-      OTRS:IN20:571:YRMS: {r: 0.9679383969805153, mae: 372.3742789115146}
-      sigma_z: {r: 0.9961997341473801, mae: 1.6377198642177095e-05}
-      norm_emit_x: {r: 0.875847704187641, mae: 3.856184332938188e-06}
-      norm_emit_y: {r: 0.9676753830734403, mae: 1.74866738777236e-06}
-      f: {r: 0.9485981771495727, mae: 1.5142681165332783}
+      OTRS:IN20:571:XRMS: {r: 0.9954331238878611, mae: 164.77168200024292}
+      OTRS:IN20:571:YRMS: {r: 0.9943389253664685, mae: 105.70115938465767}
+      sigma_z: {r: 0.9912084466464792, mae: 2.3142783214994656e-05}
+      norm_emit_x: {r: 0.9915674082200313, mae: 8.519548663568687e-07}
+      norm_emit_y: {r: 0.9943298798030397, mae: 6.028648470892202e-07}
+      f: {r: 0.9945553523220905, mae: 0.3978343677547613}

@@ -100,31 +100,31 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 300.0
+    default_value: 610.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 125.0
+    default_value: 472.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
     variable_class: TorchScalarVariable
     description: rms bunch length at OTR2
-    default_value: 0.0003
+    default_value: 0.000265
     value_range: [0.0, 0.01]
     unit: m
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -143,7 +143,7 @@ heron:
     activation: elu
     dropout: 0.05
     dropout_after: [2, 3, 4, 5, 6, 7]
-    output_activation: null
+    output_activation: exp
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata:
     trained_by: heron train injector
@@ -152,10 +152,9 @@ heron:
       seed: 0
       n_train: 100000
       n_test: 10000
-      epochs: 50
+      epochs: 30
       batch_size: 256
       lr: 0.002
-      relative_weight: 0.05
       variant_epochs: [1, 2, 10]
       variant_restarts: 5
       variant_samples: 1280
@@ -163,11 +162,6 @@ heron:
       variant_lr: 0.0005
       variant_warmup_steps: 0
     fit: {epochs: 1, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      relative_weight: 0.0, seed: 10}
+      seed: 10}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.37026273699499535, mae: 1881.9881146963544}
-      OTRS:IN20:571:YRMS: {r: 0.3348041344651422, mae: 1167.1784456262183}
-      sigma_z: {r: 0.821152956347012, mae: 0.00015853179473322913}
-      norm_emit_x: {r: 0.18691992971186017, mae: 9.883165228749973e-06}
-      norm_emit_y: {r: 0.11215735933869649, mae: 5.213817048444795e-06}
-      f: {r: 0.29556723074356595, mae: 4.0803974214357215}
+      f: {r: 0.3817499334150709, mae: 4.417007721140158}

@@ -100,31 +100,31 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 300.0
+    default_value: 610.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 125.0
+    default_value: 472.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
     variable_class: TorchScalarVariable
     description: rms bunch length at OTR2
-    default_value: 0.0003
+    default_value: 0.000265
     value_range: [0.0, 0.01]
     unit: m
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -143,7 +143,7 @@ heron:
     activation: elu
     dropout: 0.05
     dropout_after: [2, 3, 4, 5, 6, 7]
-    output_activation: null
+    output_activation: exp
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata:
     trained_by: heron train injector
@@ -152,10 +152,9 @@ heron:
       seed: 0
       n_train: 100000
       n_test: 10000
-      epochs: 50
+      epochs: 30
       batch_size: 256
       lr: 0.002
-      relative_weight: 0.05
       variant_epochs: [1, 2, 10]
       variant_restarts: 5
       variant_samples: 1280
@@ -163,11 +162,6 @@ heron:
       variant_lr: 0.0005
       variant_warmup_steps: 0
     fit: {epochs: 10, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      relative_weight: 0.0, seed: 101}
+      seed: 100}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.7514388705776855, mae: 1382.2541990725458}
-      OTRS:IN20:571:YRMS: {r: 0.4479329326356651, mae: 1162.064590096515}
-      sigma_z: {r: 0.9879568947696199, mae: 2.944701133434844e-05}
-      norm_emit_x: {r: 0.4781619164817064, mae: 8.49263937022318e-06}
-      norm_emit_y: {r: 0.42106235105144074, mae: 6.450845801334626e-06}
-      f: {r: 0.7058947339101681, mae: 3.0146632088987015}
+      f: {r: 0.6189588196560278, mae: 3.6717663459809438}

@@ -100,31 +100,31 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 300.0
+    default_value: 610.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 125.0
+    default_value: 472.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
     variable_class: TorchScalarVariable
     description: rms bunch length at OTR2
-    default_value: 0.0003
+    default_value: 0.000265
     value_range: [0.0, 0.01]
     unit: m
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 5.0e-07
+    default_value: 5.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -143,7 +143,7 @@ heron:
     activation: elu
     dropout: 0.05
     dropout_after: [2, 3, 4, 5, 6, 7]
-    output_activation: null
+    output_activation: exp
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata:
     trained_by: heron train injector
@@ -152,10 +152,9 @@ heron:
       seed: 0
       n_train: 100000
       n_test: 10000
-      epochs: 50
+      epochs: 30
       batch_size: 256
       lr: 0.002
-      relative_weight: 0.05
       variant_epochs: [1, 2, 10]
       variant_restarts: 5
       variant_samples: 1280
@@ -163,11 +162,6 @@ heron:
       variant_lr: 0.0005
       variant_warmup_steps: 0
     fit: {epochs: 2, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      relative_weight: 0.0, seed: 21}
+      seed: 21}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.4236300366666368, mae: 2040.395447978532}
-      OTRS:IN20:571:YRMS: {r: 0.3228765541089823, mae: 1111.6046956342996}
-      sigma_z: {r: 0.9559627169776188, mae: 5.9678870910417006e-05}
-      norm_emit_x: {r: 0.2584632432969964, mae: 1.0456316056000535e-05}
-      norm_emit_y: {r: 0.22101691407419652, mae: 6.43084966210651e-06}
-      f: {r: 0.3771490185176175, mae: 3.9714868615851753}
+      f: {r: 0.4739027750230626, mae: 4.008637941776837}

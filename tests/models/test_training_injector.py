@@ -85,12 +85,15 @@ def test_shipped_models_have_the_accuracy_their_table_claims():
     # a fresh held-out sample (a seed training never used); margins measured on it
     x = uniform_inputs(INJECTOR_INPUTS, 400, seed=12345)
     f = objective_mm(simulate(InjectorSimulator(), x, progress=False))
-    r = {}
+    r, err = {}, {}
     for name in ("injector", "injector_epochs_1", "injector_epochs_2", "injector_epochs_10"):
         with torch.no_grad():
-            r[name] = pearson(objective_mm(load_model(shipped_path(name))(x)), f)
-    assert r["injector"] > 0.9
-    assert r["injector_epochs_1"] < r["injector_epochs_10"] < r["injector"]
+            predicted = objective_mm(load_model(shipped_path(name))(x))
+        r[name], err[name] = pearson(predicted, f), mae(predicted, f)
+    # measured: r 0.994 / 0.43 / 0.55 / 0.74, MAE 0.47 / 5.1 / 4.6 / 4.1 mm
+    assert r["injector"] > 0.98 and err["injector"] < 0.7
+    assert r["injector_epochs_1"] < r["injector_epochs_10"] < 0.9
+    assert err["injector_epochs_10"] > 3 * err["injector"]
 
 
 def test_exp_output_keeps_sizes_positive_and_fits_their_logs():

@@ -48,3 +48,25 @@ def test_the_14N_prior_beats_the_constant_prior_at_step_5_on_16O():
     at_5 = {arm: [r["best"][5] for r in results if r["arm"] == arm] for arm in ("constant prior", "14N prior")}
     assert max(at_5["constant prior"]) < 0.25, at_5
     assert min(at_5["14N prior"]) > 0.5, at_5
+
+
+def test_injector_worlds_are_built_as_documented():
+    from benchmarks.campaign.report import prior_accuracy
+
+    recovery = _world("recovery")
+    assert len(recovery.variable_names) == 11  # laser and charge held, cavity amplitudes pinned
+    assert "CAMR:IN20:186:R_DIST" not in recovery.variable_names
+    candidates = recovery.notes["recovery_candidates_r"]
+    assert recovery.notes["worst_prior"] == min(candidates, key=candidates.get)
+    assert (recovery.initial_points(1) == recovery.initial_points(1)).all()
+    assert not (recovery.initial_points(1) == recovery.initial_points(2)).all()
+
+    ideal = prior_accuracy(_world("imperfect-priors"), get_scenario("imperfect-priors").arm("ideal prior"))
+    assert ideal["r"] == pytest.approx(1.0) and ideal["mae"] == pytest.approx(0.0, abs=1e-12)
+
+    machine = _world("sim-to-machine")
+    assert len(machine.variable_names) == 9
+    assert (machine.initial_points(1) == machine.initial_points(2)).all()  # the same 3 starts every run
+    nominal = get_scenario("sim-to-machine").arm("NN prior (nominal)")
+    accuracy = prior_accuracy(machine, nominal)
+    assert 0.5 < accuracy["r"] < 0.99 and accuracy["mae"] > 0.1  # informative, but not the machine

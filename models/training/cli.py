@@ -5,6 +5,8 @@
     heron train injector --quick --out /tmp/models   # seconds; for tests and smoke checks
 
 Models go to models/shipped/<name>/ (or --out), with the accuracy table as markdown and JSON.
+`heron train injector` takes about 3 minutes on one core (110k simulations, then 30 epochs), up to
+13 minutes on a 2-core box shared with other jobs; a rerun reproduces the weights bit for bit.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from models.injector import (
     THIRTEEN_D_RANGES,
     InjectorSimulator,
 )
-from models.injector.channels import SOLENOID, SQ01, CQ01, XRMS, YRMS
+from models.injector.channels import SOLENOID, XRMS, YRMS
 from service.expression import Expression
 
 SIM = InjectorSimulator()

@@ -1,10 +1,11 @@
 """The machine over Channel Access (pyepics).
 
-Channels are created and connected together, then read one request at a time. Measured against the
-simulated IOC on loopback, issuing all gets before awaiting any took ~45 ms for 8 channels (the
-replies stall on TCP delayed-ACK/Nagle), one at a time took ~2-3 ms. Puts go one by one with put
-completion, and each is confirmed by reading the setpoint back, because pyepics reports a put the
-server refused as a success.
+Channels are created and connected together. With `batch=False` (the default) they are then read
+and put one request at a time; with `batch=True` every get (or put with completion) goes out before
+any reply is awaited. Batching pays off only where the server sets TCP_NODELAY, as EPICS' rsrv
+does: against caproto servers (the simulated IOC) 8 batched gets took ~45 ms on loopback, the
+replies stalling on Nagle vs delayed ACK, while one at a time took ~2-10 ms. Every put is confirmed
+by reading the setpoint back, because pyepics reports a put the server refused as a success.
 
 pyepics keeps one CA context per process and is not safe to drive from many threads at once: use
 one EpicsMachine from one thread (the daemon's run thread).
@@ -41,7 +42,9 @@ class EpicsMachine(Machine):
         put_timeout: float = 10.0,
         confirm_rtol: float = 1e-9,
         confirm_atol: float = 1e-12,
+        batch: bool = False,
     ):
+        self.batch = batch
         self.connect_timeout = connect_timeout
         self.get_timeout = get_timeout
         self.put_timeout = put_timeout
@@ -50,6 +53,9 @@ class EpicsMachine(Machine):
         self._chids: dict[str, object] = {}
         self._seen: set[str] = set()  # channels that connected at least once
         self._thread = threading.get_ident()
+        # Join the process's one CA context (created here if this is the first CA use), so that a
+        # machine made in a worker thread does not get a context of its own.
+        ca.use_initial_context()
 
     def _check_thread(self) -> None:
         if threading.get_ident() != self._thread:
@@ -73,12 +79,16 @@ class EpicsMachine(Machine):
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
         self._check_thread()
         chids = self._connected(names)
+        types = {n: ca.promote_type(c, use_time=True) for n, c in chids.items()}
+        if self.batch:
+            for n, c in chids.items():
+                ca.get_with_metadata(c, ftype=types[n], wait=False)
         out: dict[str, Reading] = {}
         for n in names:
             data = None
             if n in chids:
-                c = chids[n]
-                data = ca.get_with_metadata(c, ftype=ca.promote_type(c, use_time=True), timeout=self.get_timeout)
+                complete = ca.get_complete_with_metadata if self.batch else ca.get_with_metadata
+                data = complete(chids[n], ftype=types[n], timeout=self.get_timeout)
             if data is None:
                 out[n] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
             else:
@@ -94,14 +104,32 @@ class EpicsMachine(Machine):
         missing = [n for n in setpoints if n not in chids]
         if missing:
             raise WriteRefused(f"cannot write {', '.join(missing)}: not connected")
-        for n, v in setpoints.items():
-            if ca.put(chids[n], float(v), wait=True, timeout=self.put_timeout) < 0:
-                raise WriteRefused(f"put to {n} did not complete within {self.put_timeout:g} s")
+        if self.batch:
+            self._put_batched(chids, setpoints)
+        else:
+            for n, v in setpoints.items():
+                if ca.put(chids[n], float(v), wait=True, timeout=self.put_timeout) < 0:
+                    raise WriteRefused(f"put to {n} did not complete within {self.put_timeout:g} s")
         back = self.read(list(setpoints))
         for n, v in setpoints.items():
             rb = back[n]
             if not rb.connected or abs(rb.value - v) > max(self.confirm_atol, self.confirm_rtol * abs(v)):
                 raise WriteRefused(f"{n}: wrote {v:.9g} but it reads back {rb.value:.9g} (refused by the IOC?)")
+
+    def _put_batched(self, chids: Mapping[str, object], setpoints: Mapping[str, float]) -> None:
+        done = dict.fromkeys(setpoints, False)
+
+        def completed(pvname: str, data: str) -> None:
+            done[data] = True
+
+        for n, v in setpoints.items():
+            ca.put(chids[n], float(v), wait=False, callback=completed, callback_data=n)
+        deadline = time.monotonic() + self.put_timeout
+        while not all(done.values()):
+            if time.monotonic() > deadline:
+                late = [n for n, ok in done.items() if not ok]
+                raise WriteRefused(f"put to {', '.join(late)} did not complete within {self.put_timeout:g} s")
+            ca.poll(evt=1e-4, iot=0.01)
 
     def close(self) -> None:
         # Channels are not cleared: pyepics caches them per name and hands a cleared one back to

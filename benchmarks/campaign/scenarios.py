@@ -1,4 +1,4 @@
-"""The paper's figures as scenarios: injector (13-D, recovery, 9-D sim-to-machine) and AMIS transfer.
+"""The paper's figures as scenarios: injector (simulation study, recovery, 9-D sim-to-machine), AMIS.
 
 Choices that the paper leaves open are made here and recorded in each world's ``notes`` (and so in
 the results JSON):
@@ -21,6 +21,7 @@ from collections.abc import Mapping
 
 import torch
 
+from benchmarks.campaign.machine import SimulatedMachine
 from benchmarks.campaign.spec import Arm, Scenario, World
 
 EPOCHS = (1, 2, 10)
@@ -36,14 +37,16 @@ def lcls_objective() -> tuple[str, dict[str, str]]:
 
 
 def _problem(model, ranges: Mapping[str, tuple[float, float]], direction: str):
-    """Free variables: the ranged inputs with low < high. Pinned ones become constants."""
+    """Free variables: the ranged inputs with low < high. Pinned ones become constants.
+    Returns the problem, the constants and the free variables' bounds ``[2, d]``."""
     from service.engine import Objective, Problem, Variable
 
     units = {c.name: c.unit for c in model.inputs}
     free = {n: r for n, r in ranges.items() if r[0] < r[1]}
     constants = {n: r[0] for n, r in ranges.items() if r[0] == r[1]}
     variables = [Variable(name=n, unit=units[n], low=lo, high=hi) for n, (lo, hi) in free.items()]
-    return Problem(variables=variables, objective=Objective(name="f", direction=direction)), constants
+    bounds = torch.tensor(list(zip(*free.values())), dtype=torch.float64)
+    return Problem(variables=variables, objective=Objective(name="f", direction=direction)), constants, bounds
 
 
 def _uniform(bounds: torch.Tensor, n: int, seed: int) -> torch.Tensor:
@@ -73,14 +76,12 @@ def simulation_ranges() -> dict[str, tuple[float, float]]:
     return {n: r for n, r in THIRTEEN_D_RANGES.items() if n not in LASER_AND_CHARGE}
 
 
-def _thirteen_d() -> World:
+def _simulation_study() -> World:
     truth = _shipped("injector")
-    problem, constants = _problem(truth, simulation_ranges(), "minimize")
+    problem, constants, bounds = _problem(truth, simulation_ranges(), "minimize")
     expression, aliases = lcls_objective()
     world = World(problem, truth, constants, aliases, expression, _injector_prior,
-                  initial_points=lambda seed: torch.empty(0))
-    bounds = world.bounds()
-    world.initial_points = lambda seed: _uniform(bounds, 3, seed)
+                  initial_points=lambda seed: _uniform(bounds, 3, seed))
     world.notes.update(truth="shipped surrogate 'injector'", ideal_prior="the truth model itself",
                        fixed="laser spot size, pulse length, charge at the model defaults; amplitudes pinned",
                        initial="3 uniform random points per run seed", free_variables=len(problem.variables))
@@ -89,7 +90,6 @@ def _thirteen_d() -> World:
 
 def _worst_prior_name(world: World) -> str:
     """The least correlated epoch variant on a fixed random sample: the recovery study's prior."""
-    from benchmarks.campaign.machine import SimulatedMachine
     from benchmarks.campaign.stats import pearson
 
     x = _uniform(world.bounds(), 1000, seed=99)
@@ -103,7 +103,7 @@ def _worst_prior_name(world: World) -> str:
 
 
 def _recovery() -> World:
-    world = _thirteen_d()
+    world = _simulation_study()
     worst = _worst_prior_name(world)
     world.notes["worst_prior"] = worst
     world.load_prior = lambda name: _injector_prior(worst if name == "worst" else name)
@@ -111,7 +111,7 @@ def _recovery() -> World:
 
 
 def lcls_mismatch():
-    """The documented sim-to-machine mismatch: see benchmarks/results/sim-to-machine/table.md."""
+    """The documented sim-to-machine mismatch (benchmarks/results/README.md)."""
     from ioc_sim.mismatch import Mismatch
 
     return Mismatch(
@@ -128,12 +128,10 @@ def _sim_to_machine() -> World:
     nominal = _shipped("injector")
     mismatch = lcls_mismatch()
     machine = MismatchedModel(nominal, mismatch).eval()
-    problem, constants = _problem(nominal, NINE_D_RANGES, "minimize")
+    problem, constants, bounds = _problem(nominal, NINE_D_RANGES, "minimize")
     expression, aliases = lcls_objective()
-    world = World(problem, machine, constants, aliases, expression, lambda name: _shipped(name),
-                  initial_points=lambda seed: torch.empty(0))
-    fixed = _uniform(world.bounds(), 3, seed=2024)  # the same three points for every run
-    world.initial_points = lambda seed: fixed
+    fixed = _uniform(bounds, 3, seed=2024)  # the same three points for every run
+    world = World(problem, machine, constants, aliases, expression, _shipped, initial_points=lambda seed: fixed)
     # what an operator would recalibrate from beam sizes alone: an offset per tuned magnet and the
     # screens' scales, pulled towards identity because a run has few points
     world.calibration = {"terms": {"input_offsets": list(NINE_D_RANGES), "input_scales": [],
@@ -150,16 +148,13 @@ def _amis() -> World:
 
     machine = AmisSimulator("16O").eval()
     ranges = {c.name: (c.low, c.high) for c in machine.inputs}
-    problem, constants = _problem(machine, ranges, "maximize")
-    world = World(problem, machine, constants, {"T": "transmission"}, "T", lambda name: _shipped(name),
-                  initial_points=lambda seed: torch.empty(0))
+    problem, constants, bounds = _problem(machine, ranges, "maximize")
     # one fixed start near zero transmission, as at ATLAS: the first of a fixed random sample below 5 %
-    from benchmarks.campaign.machine import SimulatedMachine
-
-    candidates = _uniform(world.bounds(), 2000, seed=7)
-    t = SimulatedMachine(machine, world.variable_names, constants, world.aliases, "T").true_objective(candidates)
+    candidates = _uniform(bounds, 2000, seed=7)
+    t = SimulatedMachine(machine, list(ranges), constants, {"T": "transmission"}, "T").true_objective(candidates)
     start = candidates[torch.nonzero(t < 0.05)[0, 0]].unsqueeze(0)
-    world.initial_points = lambda seed: start
+    world = World(problem, machine, constants, {"T": "transmission"}, "T", _shipped,
+                  initial_points=lambda seed: start)
     world.notes.update(truth='AmisSimulator("16O")', prior_training="14N (shipped amis_14N*)",
                        initial={"point": start[0].tolist(), "transmission": float(t[t < 0.05][0])})
     return world
@@ -176,7 +171,7 @@ SCENARIOS: dict[str, Scenario] = {
             "Fig. 'LCLS BO with imperfect models'",
             (_CONST, *(Arm(f"NN {e} epoch{'s' if e > 1 else ''}", f"injector_epochs_{e}") for e in EPOCHS),
              Arm("ideal prior", "ideal")),
-            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _thirteen_d, 10, 30, log_y=True,
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 10, 30, log_y=True,
         ),
         Scenario(
             "recovery", "Recovery from the least correlated prior (injector, 11 free, EI)",

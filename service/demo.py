@@ -1,9 +1,13 @@
-"""`heron demo`: a short engine-only optimization of the LCLS injector's 9-variable problem.
+"""`heron demo`: the whole service over Channel Access, or (`--engine-only`) the engine alone.
 
-The machine is the project's injector simulator (in-process, no Channel Access yet); the objective is
-the paper's f = sqrt(σx² + σy²) + |σx − σy| of the OTR2 beam sizes, in mm, minimized from three
-random initial settings. The prior is the shipped injector surrogate when there is one, else the
-constant prior.
+Default: the simulated LCLS injector IOC and the optimizer daemon start as subprocesses on free
+loopback ports; a 9-D run with the shipped NN prior is started through the daemon's PVs and followed
+live, and the best setting and the run's plot are printed (see `service.daemon.demo`).
+
+`--engine-only`: a short in-process optimization of the injector's 9-variable problem, no Channel
+Access. The machine is the project's injector simulator; the objective is the paper's
+f = sqrt(σx² + σy²) + |σx − σy| of the OTR2 beam sizes, in mm, minimized from three random initial
+settings. The prior is the shipped injector surrogate when there is one, else the constant prior.
 """
 
 from __future__ import annotations
@@ -13,13 +17,25 @@ import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=10, help="BO steps after the initial points (default 10)")
-    parser.add_argument("--initial", type=int, default=3, help="random initial points (default 3)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--constant", action="store_true", help="use the constant prior even if a surrogate is shipped")
+    parser.add_argument("--engine-only", action="store_true", help="the engine alone, in-process, no Channel Access")
+    parser.add_argument("--steps", type=int, help="BO steps after the initial points (default 8; engine-only 10)")
+    parser.add_argument("--keep-logs", action="store_true", help="keep the IOC's and the daemon's logs")
+    parser.add_argument("--initial", type=int, default=3, help="engine-only: random initial points (default 3)")
+    parser.add_argument("--seed", type=int, default=0, help="engine-only: seed")
+    parser.add_argument("--constant", action="store_true",
+                        help="engine-only: use the constant prior even if a surrogate is shipped")
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.engine_only:
+        from service.daemon.demo import run_demo
+
+        return run_demo(args.steps or 8, keep=args.keep_logs)
+    args.steps = args.steps or 10
+    return _engine_only(args)
+
+
+def _engine_only(args: argparse.Namespace) -> int:
     import torch
 
     from models.injector import INJECTOR_INPUTS, LCLS_OBJECTIVE, LCLS_OBJECTIVE_ALIASES, NINE_D_RANGES, InjectorSimulator

@@ -246,7 +246,7 @@ class Runner:
             while ctx.step < cfg.steps:
                 self._between_steps()
                 t0 = time.perf_counter()
-                x = ctx.engine.suggest(None if ctx.engine.state.n_observations else current)
+                x = _onto_bounds(cfg, ctx.engine.suggest(None if ctx.engine.state.n_observations else current))
                 ctx.step += 1
                 self._evaluate(ctx, x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - ctx.t_end)
         except _Stop:
@@ -449,6 +449,21 @@ class Runner:
 
 class _Stop(Exception):
     pass
+
+
+def _onto_bounds(cfg: RunConfig, x: Mapping[str, float]) -> dict[str, float]:
+    """Put a suggestion that is off its bounds by floating-point rounding back on them.
+
+    Anything farther off is left as it is, for the guard to refuse: a bug above must not be hidden.
+    """
+    out = dict(x)
+    for v in cfg.variables:
+        slack = 1e-9 * max(v.high - v.low, abs(v.high), abs(v.low), 1e-300)
+        if v.high < out[v.name] <= v.high + slack:
+            out[v.name] = v.high
+        elif v.low - slack <= out[v.name] < v.low:
+            out[v.name] = v.low
+    return out
 
 
 class _RunContext:

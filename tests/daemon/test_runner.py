@@ -195,3 +195,13 @@ def test_stop_finishes_the_evaluation_under_way_then_applies_the_end_action(rig)
     assert run.status == "stopped" and 1 <= len(evals) < 6
     assert all(e.objective is not None for e in evals)  # the interrupted one was finished, not dropped
     assert machine.read(["B:BCTRL"])["B:BCTRL"].value == -0.2
+
+
+def test_rounding_off_the_bounds_is_put_back_but_a_real_excess_is_not():
+    from service.config import RunConfig
+    from service.daemon.runner import _onto_bounds
+
+    cfg = RunConfig.model_validate(BOWL)
+    x = _onto_bounds(cfg, {"A:BCTRL": 2.0000000000000004, "B:BCTRL": -2.0000000000000004})
+    assert x == {"A:BCTRL": 2.0, "B:BCTRL": -2.0}
+    assert _onto_bounds(cfg, {"A:BCTRL": 2.001, "B:BCTRL": 0.0})["A:BCTRL"] == 2.001  # for the guard to refuse

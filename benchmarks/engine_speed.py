@@ -4,6 +4,9 @@ Each timed call is a steady-state step: the engine holds n − 1 evaluations and
 once (so its hyperparameters are warm, as in a run), then observes the n-th point, and suggest() is
 timed; that includes the GP fit, the prior's own optimization and the acquisition optimization.
 
+It is measured at 2 and at 1 torch intra-op threads (EngineSettings.threads; the engine's default
+is 1, because on the shared 2-core box 2 threads were many times slower).
+
     python -m benchmarks.engine_speed [--repeats 7] [--threads 2 1]
 """
 
@@ -22,7 +25,7 @@ import torch
 from models.base import Channel
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
-from service.engine import Engine, Objective, ObjectivePrior, Problem, Variable
+from service.engine import Engine, EngineSettings, Objective, ObjectivePrior, Problem, Variable
 
 RESULTS = Path(__file__).parent / "results" / "engine_speed.json"
 SIZES = (5, 20, 50, 100)
@@ -62,7 +65,7 @@ def objective(x: torch.Tensor) -> torch.Tensor:
     return (z**2 * torch.linspace(1.0, 3.0, z.shape[-1], dtype=x.dtype)).sum(-1) + 0.3 * torch.sin(6 * z[..., 0])
 
 
-def time_step(n: int, prior: ObjectivePrior | None, seed: int) -> tuple[float, float, float]:
+def time_step(n: int, prior: ObjectivePrior | None, seed: int, threads: int) -> tuple[float, float, float]:
     """(suggest s, fit s, acquisition s) of one steady-state step at n observations."""
     p = problem()
     g = torch.Generator().manual_seed(seed)
@@ -70,7 +73,7 @@ def time_step(n: int, prior: ObjectivePrior | None, seed: int) -> tuple[float, f
     x[:, :N_FIXED] = 0.5
     y = objective(x)
     evaluations = [(p.as_dict(xi), float(yi)) for xi, yi in zip(x[:-1], y[:-1])]
-    engine = Engine.from_evaluations(p, evaluations, prior=prior, seed=seed)
+    engine = Engine.from_evaluations(p, evaluations, prior=prior, seed=seed, settings=EngineSettings(threads=threads))
     engine.suggest()  # the previous step: warms the hyperparameters
     engine.observe(p.as_dict(x[-1]), float(y[-1]))
     t0 = time.perf_counter()
@@ -81,14 +84,13 @@ def time_step(n: int, prior: ObjectivePrior | None, seed: int) -> tuple[float, f
 
 
 def measure(threads: int, repeats: int) -> list[dict]:
-    torch.set_num_threads(threads)
     priors = {"constant": None, "nn": injector_sized_prior()}
     rows = []
     print(f"\nsuggest() at d = 13, median of {repeats} steady-state steps, {threads} torch thread(s)")
     print(f"{'prior':>8} {'n':>4} {'suggest s':>10} {'fit s':>8} {'acq s':>8} {'max s':>8}")
     for name, prior in priors.items():
         for n in SIZES:
-            walls, fits, acqs = zip(*(time_step(n, prior, seed) for seed in range(repeats)))
+            walls, fits, acqs = zip(*(time_step(n, prior, seed, threads) for seed in range(repeats)))
             row = {
                 "threads": threads,
                 "prior": name,
@@ -112,7 +114,7 @@ def measure(threads: int, repeats: int) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="torch thread counts to measure")
+    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="EngineSettings.threads values to measure")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     rows = [row for threads in args.threads for row in measure(threads, args.repeats)]

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import torch
 from botorch.models import SingleTaskGP
-from pydantic import BaseModel, ConfigDict, TypeAdapter
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 from torch import Tensor, nn
 from torch.quasirandom import SobolEngine
 
@@ -37,6 +38,10 @@ class EngineSettings(BaseModel):
 
     fit: FitSettings = FitSettings()
     optimizer: OptimizerSettings = OptimizerSettings()
+    # torch intra-op threads while suggest() runs (None: the process's setting). The engine's tensors
+    # are small, so more threads only add synchronization; on a loaded 2-core box, 2 threads made
+    # suggest() 10-25x slower than 1 (benchmarks/engine_speed.py).
+    threads: int | None = Field(1, gt=0)
 
 
 class EngineState(BaseModel):
@@ -100,7 +105,8 @@ class Engine:
         if hyperparameters is not None:
             engine._hyper = {name: t.detach().clone() for name, t in hyperparameters.items()}
         if engine._y:
-            engine._fitted(refit=hyperparameters is None)
+            with _threads(engine.settings.threads):
+                engine._fitted(refit=hyperparameters is None)
         return engine
 
     # --- tell -------------------------------------------------------------------------------------
@@ -134,15 +140,16 @@ class Engine:
         box = self._box(current)
         seed = _step_seed(self.seed, len(self._y))
         w = self.prior_weight
-        if not self._y:
-            self._fit = FitResult(True, "no data to fit", 0.0)
-        model = self._fitted() if self._y else None
-        t0 = time.perf_counter()
-        # BoTorch draws its restart points from the global RNG: seed it per step, and leave the caller's alone.
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            x_free = self._maximize(model, box, w, seed)
-        self._acq_s = time.perf_counter() - t0
+        with _threads(self.settings.threads):
+            if not self._y:
+                self._fit = FitResult(True, "no data to fit", 0.0)
+            model = self._fitted() if self._y else None
+            t0 = time.perf_counter()
+            # BoTorch draws restart points from the global RNG: seed it per step, and leave the caller's alone.
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                x_free = self._maximize(model, box, w, seed)
+            self._acq_s = time.perf_counter() - t0
         _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
         return self.problem.as_dict(self._fill(x_free))
 
@@ -283,6 +290,19 @@ class Engine:
                 )
             box[0, j], box[1, j] = low, high
         return box
+
+
+@contextmanager
+def _threads(n: int | None) -> Iterator[None]:
+    previous = torch.get_num_threads()
+    if n is None or n == previous:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def _step_from(a: float, step: float) -> float:

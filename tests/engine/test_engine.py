@@ -195,6 +195,19 @@ def test_suggestions_depend_on_the_seed_only(problem3):
     assert torch.equal(torch.random.get_rng_state(), state)  # and the caller's random stream is untouched
 
 
+def test_suggest_runs_on_its_own_thread_count(problem3):
+    engine = _observed(Engine(problem3, settings=FAST.model_copy(update={"threads": 1})), 3)
+    seen = []
+    engine._maximize = lambda *args: seen.append(torch.get_num_threads()) or torch.zeros(3, dtype=torch.float64)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        engine.suggest()
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_fixed_variables_are_held_and_not_optimized():
     problem = Problem(
         variables=[Variable(name="a", low=-1, high=1), Variable(name="b", low=-1, high=1, fixed=0.7),

@@ -49,7 +49,7 @@ def load_prior_model(cfg: RunConfig) -> nn.Module | None:
     if shipped_path(name).exists():
         model = load_shipped(name)
     elif Path(name).suffix in (".yaml", ".yml"):
-        path = Path(name) if Path(name).is_absolute() or cfg.source is None else cfg.source.parent / name
+        path = _beside_config(cfg, name)
         if not path.exists():
             raise ConfigError(f"prior.model: no model file {path}")
         model = load_model(path, trust=cfg.prior.trust)
@@ -58,11 +58,14 @@ def load_prior_model(cfg: RunConfig) -> nn.Module | None:
     if cfg.prior.calibration:
         from models.calibration import CalibratedModel
 
-        path = Path(cfg.prior.calibration)
-        if not path.is_absolute() and cfg.source is not None:
-            path = cfg.source.parent / path
-        model = CalibratedModel.load(path, model)
+        model = CalibratedModel.load(_beside_config(cfg, cfg.prior.calibration), model)
     return model
+
+
+def _beside_config(cfg: RunConfig, name: str) -> Path:
+    """A relative path is relative to the config file's folder (else to the working directory)."""
+    path = Path(name)
+    return path if path.is_absolute() or cfg.source is None else cfg.source.parent / path
 
 
 def objective_prior(cfg: RunConfig, model: nn.Module) -> nn.Module:

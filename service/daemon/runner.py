@@ -283,8 +283,10 @@ class Runner:
         box = {v.name: (ini.box or {}).get(v.name, (v.low, v.high)) for v in cfg.variables}
         return [{n: float(rng.uniform(lo, hi)) for n, (lo, hi) in box.items()} for _ in range(ini.n)]
 
-    def _settle(self, cfg: RunConfig) -> float:
-        return self._guard.settle(build.actuators_of(cfg), cfg.settle.timeout, cfg.settle.poll, cancelled=self._abort.is_set)
+    def _settle(self, cfg: RunConfig, cancellable: bool = True) -> float:
+        """Wait for the readbacks; ABORT interrupts it, except while restoring (`cancellable` False)."""
+        cancelled = self._abort.is_set if cancellable else (lambda: False)
+        return self._guard.settle(build.actuators_of(cfg), cfg.settle.timeout, cfg.settle.poll, cancelled=cancelled)
 
     def _evaluate(
         self, ctx: "_RunContext", x: Mapping[str, float], kind: str, suggest_s: float = 0.0, move: bool = True,
@@ -399,8 +401,7 @@ class Runner:
     def _restore_after(self, ctx: "_RunContext", why: str) -> None:
         self._set(state="RESTORING", msg=f"run {ctx.run_id} {why}: restoring the snapshot")
         try:
-            self._guard.move(ctx.snapshot, f"{why}: restore snapshot", lambda: self._guard.settle(
-                build.actuators_of(ctx.cfg), ctx.cfg.settle.timeout, ctx.cfg.settle.poll))
+            self._guard.move(ctx.snapshot, f"{why}: restore snapshot", lambda: self._settle(ctx.cfg, cancellable=False))
         except Exception as err:  # noqa: BLE001
             self._fault(ctx, err, prefix=f"{why}, then ")
             return
@@ -423,8 +424,7 @@ class Runner:
         deadline = time.monotonic() + cfg.restore_timeout
         while True:
             try:
-                self._guard.move(snapshot, "fault: restore snapshot", lambda: self._guard.settle(
-                    build.actuators_of(cfg), cfg.settle.timeout, cfg.settle.poll))
+                self._guard.move(snapshot, "fault: restore snapshot", lambda: self._settle(cfg, cancellable=False))
                 log.info("snapshot restored")
                 return None
             except MachineFault as err:

@@ -7,7 +7,7 @@ from service import demo
 def test_demo_runs_and_reports_the_best(capsys):
     parser = argparse.ArgumentParser()
     demo.add_arguments(parser)
-    assert demo.run(parser.parse_args(["--steps", "2", "--initial", "2", "--constant"])) == 0
+    assert demo.run(parser.parse_args(["--engine-only", "--steps", "2", "--initial", "2", "--constant"])) == 0
     out = capsys.readouterr().out
     values = [float(v) for v in re.findall(r"^\s*(?:init|\d+)\s+(\d+\.\d+)", out, flags=re.M)]
     assert len(values) == 4

@@ -78,7 +78,8 @@ class Engine:
         self.seed = seed
         self.settings = settings
         self._free = self.problem.free
-        self._cube = UnitCube(self.problem.free_bounds())
+        self._bounds = self.problem.free_bounds()
+        self._cube = UnitCube(self._bounds)
         self._x: list[Tensor] = []  # every variable, physical units
         self._y: list[float] = []
         self._m: list[float] = []  # the prior's prediction at each x
@@ -238,7 +239,7 @@ class Engine:
         x = torch.stack(self._x)[:, self._free]
         y = torch.tensor(self._internal_y(), dtype=torch.float64)
         prior = self._prior.maximand if self._prior else None
-        model = build_gp(x, y, self._cube_bounds(), prior, self.prior_weight)
+        model = build_gp(x, y, self._bounds, prior, self.prior_weight)
         if refit:
             self._fit = fit_gp(model, self.settings.fit, start=self._hyper)
             if self._fit.ok:
@@ -251,9 +252,6 @@ class Engine:
             self._fit = FitResult(True, "hyperparameters given, not refitted", 0.0)
         self._model = model
         return model
-
-    def _cube_bounds(self) -> Tensor:
-        return torch.stack([self._cube.lower, self._cube.lower + self._cube.span])
 
     def _internal_y(self) -> list[float]:
         sign = self.problem.objective.sign
@@ -270,7 +268,7 @@ class Engine:
 
     def _box(self, current: Mapping[str, float] | None) -> Tensor:
         """bounds ∩ [a − max_step, a + max_step] around the anchor a, `2 x d_free`."""
-        box = self._cube_bounds().clone()
+        box = self._bounds.clone()
         if current is not None:
             anchor = self.problem.anchor(current)
         elif self._x:

@@ -8,7 +8,7 @@ description: LCLS injector, 13-D simulation study, NN prior, EI, linear flatteni
 variables:
   - {name: "CAMR:IN20:186:R_DIST", unit: "um", low: 210.2, high: 500.0, atol: 0.29, rtol: 0.0, max_travel: 145.0}
   - {name: "Pulse_length", unit: "ps", low: 1.818, high: 7.272, atol: 0.0055, rtol: 0.0, max_travel: 2.73}
-  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.377, high: 0.498, atol: 0.00012, rtol: 0.0, max_travel: 0.0605}
+  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.3774, high: 0.498, atol: 0.00012, rtol: 0.0, max_travel: 0.0605}
   - {name: "QUAD:IN20:121:BCTRL", unit: "kG", low: -0.021, high: 0.021, atol: 4.2e-05, rtol: 0.0, max_travel: 0.021}
   - {name: "QUAD:IN20:122:BCTRL", unit: "kG", low: -0.021, high: 0.021, atol: 4.2e-05, rtol: 0.0, max_travel: 0.021}
   - {name: "ACCL:IN20:300:L0A_PDES", unit: "deg", low: -25.0, high: 10.0, atol: 0.035, rtol: 0.0, max_travel: 17.5}
@@ -18,7 +18,7 @@ variables:
   - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -7.56, high: -1.081, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
   - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.078, high: 7.56, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
   - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: -1.079, high: 7.558, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
-  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -7.56, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
+  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -7.558, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
 objective:
   name: total_size
   pvs: {sx: "OTRS:IN20:571:XRMS", sy: "OTRS:IN20:571:YRMS"}

@@ -54,8 +54,10 @@ LCLS_OBJECTIVE_ALIASES = {"sx": XRMS, "sy": YRMS}
 OBJECTIVE_UM_TO_MM = 1e-3  # f of the sizes in µm, times this, is f in mm (f is homogeneous of degree 1)
 
 # Table "LCLS Simulation Parameter Ranges" of the paper: the 13 free variables (charge and the two
-# amplitudes are fixed there). Values as printed; the paper rounds the solenoid and QE04 limits.
-THIRTEEN_D_RANGES: dict[str, tuple[float, float]] = {
+# amplitudes are fixed there). The paper rounds the solenoid and QE04 limits a little outside the
+# machine's own (0.377 < 0.3774, -7.560 < -7.558); those edges would be refused by the IOC, so the
+# ranges below are the paper's clipped to the channel limits.
+_PAPER_THIRTEEN_D: dict[str, tuple[float, float]] = {
     "CAMR:IN20:186:R_DIST": (210.2, 500.0),
     "Pulse_length": (1.818, 7.272),
     SOLENOID: (0.377, 0.498),
@@ -69,6 +71,11 @@ THIRTEEN_D_RANGES: dict[str, tuple[float, float]] = {
     MAIN_QUADS[3]: (-1.078, 7.560),
     MAIN_QUADS[4]: (-1.079, 7.558),
     MAIN_QUADS[5]: (-7.560, -1.080),
+}
+
+_LIMITS = {c.name: (c.low, c.high) for c in INJECTOR_INPUTS}
+THIRTEEN_D_RANGES: dict[str, tuple[float, float]] = {
+    name: (max(lo, _LIMITS[name][0]), min(hi, _LIMITS[name][1])) for name, (lo, hi) in _PAPER_THIRTEEN_D.items()
 }
 
 # Table "LCLS Experimental Parameter Ranges": the 9-variable online problem (laser, charge and RF fixed).

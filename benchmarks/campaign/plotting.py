@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -13,6 +14,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
 from benchmarks.campaign.stats import band  # noqa: E402
+
+
+def _sparse_log_label(value: float, _position: int) -> str:
+    """Plain numbers at 1, 2, 3 and 5 times a power of ten; the other log ticks stay unlabelled."""
+    if value <= 0:
+        return ""
+    mantissa = value / 10 ** math.floor(math.log10(value))
+    return f"{value:g}" if round(mantissa, 6) in (1, 2, 3, 5) else ""
 
 
 def plot_best_seen(
@@ -38,9 +47,8 @@ def plot_best_seen(
     ax.set_ylabel(ylabel)
     if logy:
         ax.set_yscale("log")
-        plain = FuncFormatter(lambda v, _: f"{v:g}")
-        ax.yaxis.set_major_formatter(plain)
-        ax.yaxis.set_minor_formatter(plain)
+        ax.yaxis.set_major_formatter(FuncFormatter(_sparse_log_label))
+        ax.yaxis.set_minor_formatter(FuncFormatter(_sparse_log_label))
     ax.set_title("\n".join(textwrap.fill(line, 70) for line in title.splitlines()), fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, frameon=False)

@@ -25,20 +25,6 @@ def _calibrated_prior(world: World, base: Any, history: list[Measurement]) -> An
     return world.objective_prior(calibrated)
 
 
-def _on_bounds(world: World, setpoints: dict[str, float]) -> dict[str, float]:
-    """Clip round-off at the bounds so that observe() accepts the engine's own suggestion.
-
-    Engine._cube_bounds rebuilds the upper bound as low + (high - low), which can exceed high by one
-    ulp (QUAD:IN20:511 reaches 7.558000000000001 > 7.558), and observe() then refuses the point.
-    Anything beyond 1e-9 of the range is a real excursion and is passed on for observe() to refuse.
-    """
-    for v in world.problem.variables:
-        value, tol = setpoints[v.name], 1e-9 * (v.high - v.low)
-        if v.low - tol <= value <= v.high + tol:
-            setpoints[v.name] = min(max(value, v.low), v.high)
-    return setpoints
-
-
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
     """Initial points, then ``steps`` suggest → measure → observe cycles.
 
@@ -75,7 +61,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         if arm.recalibrate_every and step > 1 and (step - 1) % arm.recalibrate_every == 0:
             engine.set_prior(_calibrated_prior(world, base_prior, history))
         t0 = time.perf_counter()
-        setpoints = _on_bounds(world, engine.suggest())
+        setpoints = engine.suggest()
         trace["suggest_s"].append(time.perf_counter() - t0)
         history.append(machine.measure(setpoints))
         engine.observe(setpoints, history[-1].objective)

@@ -22,10 +22,16 @@ def configure_logging(json: bool = False, level: str = "INFO") -> None:
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(level_no),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        logger_factory=_stderr_logger,
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=level_no, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
+
+
+def _stderr_logger(*_: object) -> structlog.PrintLogger:
+    # Look sys.stderr up per logger, not once at configure time: whoever replaced it since
+    # (pytest's capture, a daemon redirecting its output) may have closed the old one.
+    return structlog.PrintLogger(sys.stderr)
 
 
 def get_logger(name: str) -> structlog.stdlib.BoundLogger:

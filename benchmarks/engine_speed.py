@@ -25,6 +25,7 @@ import torch
 from models.base import Channel
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
+from service.logs import configure_logging
 from service.engine import Engine, EngineSettings, Objective, ObjectivePrior, Problem, Variable
 
 RESULTS = Path(__file__).parent / "results" / "engine_speed.json"
@@ -117,14 +118,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="EngineSettings.threads values to measure")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    configure_logging(level="WARNING")
+    load_at_start = os.getloadavg()[0]  # the engine's per-step debug lines would bury the table
     rows = [row for threads in args.threads for row in measure(threads, args.repeats)]
     meta = {
         "repeats": args.repeats,
         "torch": torch.__version__,
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
+        "load_average_1min_at_start": load_at_start,
         "load_average_1min_at_end": os.getloadavg()[0],
-        "note": "2-core CPU box shared with other jobs: a load average above 2 means the timings include waiting",
+        "note": "2-core CPU box: a load average above 2 means the timings include waiting for a core",
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")

@@ -19,9 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--machine", default="epics",
                         help="epics (default), or sim:injector / sim:amis for an in-process simulated machine")
     parser.add_argument("--connect-timeout", type=float, default=2.0, help="seconds to wait for a machine PV")
-    parser.add_argument("--ca-batch", action="store_true",
-                        help="send all CA requests of a read or write at once: faster with IOCs that set TCP_NODELAY "
-                             "(EPICS base), ~40 ms slower per read with caproto servers such as the simulated IOC")
+    parser.add_argument("--ca-serial", action="store_true",
+                        help="send CA requests one at a time, for servers that leave Nagle on "
+                             "(caproto without TCP_NODELAY); the default sends a read's or write's requests together")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +77,7 @@ def _machine_factory(args: argparse.Namespace):
     if args.machine == "epics":
         from service.machine.epics import EpicsMachine
 
-        return lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=args.ca_batch)
+        return lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial)
     if args.machine in ("sim:injector", "sim:amis"):
         from service.machine import SimMachine
 

@@ -1,11 +1,12 @@
 """The machine over Channel Access (pyepics).
 
-Channels are created and connected together. With `batch=False` (the default) they are then read
-and put one request at a time; with `batch=True` every get (or put with completion) goes out before
-any reply is awaited. Batching pays off only where the server sets TCP_NODELAY, as EPICS' rsrv
-does: against caproto servers (the simulated IOC) 8 batched gets took ~45 ms on loopback, the
-replies stalling on Nagle vs delayed ACK, while one at a time took ~2-10 ms. Every put is confirmed
-by reading the setpoint back, because pyepics reports a put the server refused as a success.
+Channels are created and connected together. With `batch=True` (the default) every get (or put
+with completion) goes out before any reply is awaited; with `batch=False` they go one request at a
+time. Batching needs a server that sets TCP_NODELAY, as EPICS' rsrv and the simulated IOC do (16
+readbacks: 1.9 ms batched vs 5.5 ms one at a time, median on loopback); against a caproto server
+that leaves Nagle on, batched replies stall ~40 ms on the client's delayed ACK, so use `batch=False`.
+Every put is confirmed by reading the setpoint back, because pyepics reports a put the server
+refused as a success.
 
 pyepics keeps one CA context per process and is not safe to drive from many threads at once: use
 one EpicsMachine from one thread (the daemon's run thread).
@@ -42,7 +43,7 @@ class EpicsMachine(Machine):
         put_timeout: float = 10.0,
         confirm_rtol: float = 1e-9,
         confirm_atol: float = 1e-12,
-        batch: bool = False,
+        batch: bool = True,
     ):
         self.batch = batch
         self.connect_timeout = connect_timeout

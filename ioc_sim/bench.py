@@ -38,7 +38,7 @@ def _bare_server(n: int) -> None:
     from caproto.server.server import PVGroupMeta
 
     group = PVGroupMeta("Bare", (PVGroup,), {f"p{i}": pvproperty(name=f"BENCH:{i}", value=0.0) for i in range(n)})
-    run(group("").pvdb)  # caproto as it comes: Nagle on (see ioc_sim.server.NoDelayContext)
+    run(group("").pvdb)  # caproto as it comes: Nagle on (see service.ca_server)
 
 
 def _time_reads(epics, names: list[str], reads: int) -> dict[str, dict[str, float]]:

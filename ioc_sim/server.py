@@ -13,18 +13,17 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import time
 from collections.abc import Mapping
 
 from caproto import AlarmSeverity, AlarmStatus, ChannelType
-from caproto.asyncio.server import Context
 from caproto.server import PVGroup, PvpropertyString, SubGroup, pvproperty
 from caproto.server.server import PVGroupMeta
 
 from ioc_sim.machines import MachineSpec
 from ioc_sim.plant import Plant, SimSettings
 from models.base import Channel, MachineModel
+from service.ca_server import serve as serve_ca
 from service.logs import get_logger
 
 log = get_logger(__name__)
@@ -351,26 +350,10 @@ def build_ioc(
     )
 
 
-class NoDelayContext(Context):
-    """caproto's asyncio server with Nagle's algorithm off on every client circuit.
-
-    caproto creates its TCP sockets with ``proto=0``, and asyncio sets TCP_NODELAY only on sockets
-    whose proto is IPPROTO_TCP. With Nagle on, a response written while an earlier one is still
-    unacknowledged waits for the client's delayed ACK (~40 ms on Linux): two or more reads in flight
-    at once took 44 ms instead of 0.5 ms."""
-
-    async def tcp_handler(self, client, addr):
-        client.writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        await super().tcp_handler(client, addr)
-
-
 def serve(pvdb) -> None:
     """Serve ``pvdb`` until interrupted (SIGINT, or SIGTERM made to raise KeyboardInterrupt)."""
 
-    async def main() -> None:
-        await NoDelayContext(pvdb).run()  # the Context must be made inside the running loop
-
     try:
-        asyncio.run(main())
+        serve_ca(pvdb)
     except KeyboardInterrupt:
         pass

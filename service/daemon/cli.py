@@ -31,8 +31,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import sdnotify
-    from caproto.asyncio.server import run as serve
 
+    from service.ca_server import serve
     from service.daemon.runner import Runner
     from service.daemon.server import RunControl
     from service.logs import get_logger

@@ -109,7 +109,9 @@ def state() -> str:
 
 
 def msg() -> str:
-    return get("MSG", as_string=True) or ""
+    # MSG is a CHAR waveform: ask for its full length, or pyepics asks for the length it had when it
+    # first connected and a longer message comes back cut.
+    return get("MSG", as_string=True, count=256) or ""
 
 
 def command(cmd: str, config: str | None = None) -> int:

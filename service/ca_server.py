@@ -21,6 +21,20 @@ class NoDelayContext(Context):
         await super().tcp_handler(client, addr)
 
 
+def free_port() -> int:
+    """A loopback port free for both TCP and UDP, since a CA server binds both."""
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
+            tcp.bind(("127.0.0.1", 0))
+            port = tcp.getsockname()[1]
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
+                udp.bind(("127.0.0.1", port))
+            return port
+        except OSError:
+            continue
+
+
 def serve(pvdb: Mapping, interfaces: Sequence[str] | None = None) -> None:
     """Serve ``pvdb`` until the loop ends; KeyboardInterrupt reaches the caller."""
 

@@ -8,24 +8,11 @@ own port (two on one port hide each other) and is listed as 127.0.0.1:PORT in th
 from __future__ import annotations
 
 import os
-import socket
 from dataclasses import dataclass
 
 import pytest
 
-
-def _free_port() -> int:
-    # A port free for both TCP and UDP, since a CA server binds both.
-    while True:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
-            tcp.bind(("127.0.0.1", 0))
-            port = tcp.getsockname()[1]
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
-                udp.bind(("127.0.0.1", port))
-            return port
-        except OSError:
-            continue
+from service.ca_server import free_port
 
 
 @dataclass(frozen=True)
@@ -39,7 +26,7 @@ class CAPorts:
         return {**os.environ, "EPICS_CA_SERVER_PORT": str(port)}
 
 
-PORTS = CAPorts(ioc=_free_port(), ioc_aux=_free_port(), daemon=_free_port())
+PORTS = CAPorts(ioc=free_port(), ioc_aux=free_port(), daemon=free_port())
 os.environ.update(
     {
         "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in (PORTS.ioc, PORTS.ioc_aux, PORTS.daemon)),

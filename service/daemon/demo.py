@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -16,6 +15,8 @@ import time
 from pathlib import Path
 
 import yaml
+
+from service.ca_server import free_port
 
 PREFIX = "DEMO:"
 CONFIG = "injector_9d"
@@ -25,19 +26,6 @@ MISMATCH = {
     "input_offset": {"SOLN:IN20:121:BCTRL": 0.0001, "QUAD:IN20:525:BCTRL": 0.05},
     "output_scale": {"OTRS:IN20:571:XRMS": 1.05, "OTRS:IN20:571:YRMS": 0.97},
 }
-
-
-def _free_port() -> int:
-    while True:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
-            tcp.bind(("127.0.0.1", 0))
-            port = tcp.getsockname()[1]
-        try:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
-                udp.bind(("127.0.0.1", port))
-            return port
-        except OSError:
-            continue
 
 
 def _ca_env(ports: list[int]) -> dict[str, str]:
@@ -94,7 +82,7 @@ def _interrupt(signum, frame) -> None:
 
 def run_demo(steps: int, keep: bool) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
-    ioc_port, daemon_port = _free_port(), _free_port()
+    ioc_port, daemon_port = free_port(), free_port()
     os.environ.update(_ca_env([ioc_port, daemon_port]))  # before pyepics' first CA call
     import epics
     from tqdm import tqdm

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from models.base import MachineModel
-from service.expression import Expression
+from service.engine import ObjectivePrior
 
 
 @dataclass(frozen=True)
@@ -41,37 +41,23 @@ class SimulatedMachine:
             raise KeyError(f"model has no inputs {sorted(unknown)}")
         self.model = model.eval()
         self.variable_names = tuple(variable_names)
-        self.aliases = dict(aliases)
-        self.expression = Expression(expression, self.aliases)
+        # The prior's own input filling and output aliasing, so machine and prior agree by construction.
+        self._objective = ObjectivePrior(self.model, variable_names, constants, aliases, expression)
+        self.columns = self._objective.variable_index
         self.noise = noise
         self._rng = torch.Generator().manual_seed(seed)
-        base = model.defaults()
-        for name, value in constants.items():
-            base[model.input_names.index(name)] = value
-        self._base = base
-        self.columns = torch.tensor([model.input_names.index(n) for n in self.variable_names])
-        self._outputs = {a: model.output_names.index(o) for a, o in self.aliases.items()}
-
-    def full_inputs(self, x: torch.Tensor) -> torch.Tensor:
-        """``[..., n_variables]`` → ``[..., n_inputs]``: constants and defaults fill the rest."""
-        full = self._base.expand(*x.shape[:-1], -1).clone()
-        full[..., self.columns] = x.to(torch.float64)
-        return full
-
-    def objective_of(self, outputs: torch.Tensor) -> torch.Tensor:
-        return self.expression({a: outputs[..., i] for a, i in self._outputs.items()})
 
     @torch.no_grad()
     def true_objective(self, x: torch.Tensor) -> torch.Tensor:
         """Noise-free objective on a batch ``[..., n_variables]`` (for prior-accuracy tables)."""
-        return self.objective_of(self.model(self.full_inputs(x)))
+        return self._objective(x)
 
     @torch.no_grad()
     def measure(self, setpoints: Mapping[str, float]) -> Measurement:
         x = torch.tensor([float(setpoints[n]) for n in self.variable_names], dtype=torch.float64)
-        inputs = self.full_inputs(x)
+        inputs = self._objective.full_inputs(x)
         outputs = self.model(inputs)
         if self.noise > 0:
             eps = torch.randn(outputs.shape, generator=self._rng, dtype=torch.float64)
             outputs = outputs * (1.0 + self.noise * eps)
-        return Measurement(float(self.objective_of(outputs)), inputs, outputs)
+        return Measurement(float(self._objective.objective_of(outputs)), inputs, outputs)

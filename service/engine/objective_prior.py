@@ -57,12 +57,19 @@ class ObjectivePrior(nn.Module):
         self.register_buffer("variable_index", torch.tensor([inputs.index(n) for n in self.variable_names]))
 
     def forward(self, x: Tensor) -> Tensor:
+        return self.objective_of(self.model(self.full_inputs(x)))
+
+    def full_inputs(self, x: Tensor) -> Tensor:
+        """``[..., n_variables]`` → ``[..., n_model_inputs]``: constants and defaults fill the rest."""
         if x.shape[-1] != len(self.variable_names):
             raise ValueError(f"expected {len(self.variable_names)} variables in the last dimension, got {x.shape[-1]}")
         full = self.base_input.expand(*x.shape[:-1], -1).clone()
         full[..., self.variable_index] = x.to(full.dtype)
-        y = self.model(full)
-        return self.expression({alias: y[..., i] for alias, i in self._output_index.items()})
+        return full
+
+    def objective_of(self, outputs: Tensor) -> Tensor:
+        """The expression over the model outputs ``[..., n_model_outputs]``."""
+        return self.expression({alias: outputs[..., i] for alias, i in self._output_index.items()})
 
 
 def _require_known(kind: str, names, known: list[str], where: str) -> None:

@@ -80,7 +80,6 @@ def test_quick_train_command_writes_loadable_models_and_the_table(tmp_path, caps
         assert model(x).shape == (8, 5)
 
 
-@pytest.mark.skipif(not shipped_path("injector").exists(), reason="injector not shipped yet")
 def test_shipped_models_have_the_accuracy_their_table_claims():
     # a fresh held-out sample (a seed training never used); margins measured on it
     x = uniform_inputs(INJECTOR_INPUTS, 400, seed=12345)

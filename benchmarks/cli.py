@@ -59,9 +59,9 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from service.logs import get_logger
+    import structlog
 
-    log = get_logger("heron.bench")
+    log = structlog.get_logger(__name__)
     out = Path(args.out) if args.out else None
     started = time.perf_counter()
     if args.replot:

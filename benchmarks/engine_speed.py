@@ -54,7 +54,7 @@ def injector_sized_prior(seed: int = 0) -> ObjectivePrior:
 
 def problem() -> Problem:
     variables = [
-        Variable(name=f"x{i}", low=0.0, high=1.0, max_step=0.2, fixed=0.5 if i < N_FIXED else None)
+        Variable(name=f"x{i}", low=0.5, high=0.5) if i < N_FIXED else Variable(name=f"x{i}", low=0.0, high=1.0, max_travel=0.2)
         for i in range(N_INPUTS)
     ]
     return Problem(variables=variables, objective=Objective(name="f", direction="minimize"))

@@ -5,7 +5,7 @@
 
 - per tunable model input, its setpoint (``ao`` record, RW, ``.DRVL/.DRVH/.LOPR/.HOPR`` = the model's
   range, a put outside it is refused) and its readback (RO), which slews toward the setpoint at
-  ``--slew`` ranges per second with ``--readback-noise``; SLAC names (``ioc_sim.naming``):
+  ``--slew`` ranges per second with ``--readback-noise``; SLAC names (``service.naming``):
   ``…:BCTRL`` → ``…:BACT`` and the trim status ``…:STATCTRLSUB.T`` (non-zero while it moves),
   ``…_PDES``/``…_ADES`` → ``…_S_PV``/``…_S_AV``, any other name → ``…_RBV``;
 - fixed inputs (the LCLS RF amplitudes) as the same pair, setpoint read-only; inputs the machine only
@@ -17,7 +17,7 @@
   ``FAULT:STUCK`` (a setpoint name; '' frees), ``FAULT:HANG`` (s), ``NOISE:OUTPUT``,
   ``NOISE:READBACK``, ``SLEW``, ``TICK`` and ``DRIFT:ELAPSED`` (RO); AMIS also ``SPECIES`` (14N/16O).
 
-Python: ``ioc_sim.plant.Plant`` is the same machine in-process (``.faults``, ``.stick``, ``.reset``);
-``ioc_sim.control.SimControl`` drives a running IOC's controls over CA; ``ioc_sim.mismatch`` makes the
-sim-to-machine mismatch of any MachineModel, without caproto.
+Python: ``service.machine.sim.SimMachine`` is the same machine in-process (``.faults``, ``.stick``,
+``.reset``); ``ioc_sim.control.SimControl`` drives a running IOC's controls over CA;
+``models.mismatch`` makes the sim-to-machine mismatch of any MachineModel.
 """

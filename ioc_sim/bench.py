@@ -12,18 +12,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import subprocess
 import sys
 import time
 
 import numpy as np
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from service.ca_server import free_port
 
 
 def _stats(seconds: list[float]) -> dict[str, float]:
@@ -72,7 +67,7 @@ def _time_reads(epics, names: list[str], reads: int) -> dict[str, dict[str, floa
 
 def measure(reads: int = 200, ioc_args: tuple[str, ...] = ()) -> dict[str, dict[str, float]]:
     """Time full injector reads; returns {case: {median_ms, p95_ms, max_ms}}. Sets this process's CA env."""
-    port = _free_port()
+    port = free_port()
     os.environ.update(
         EPICS_CA_ADDR_LIST=f"127.0.0.1:{port}",
         EPICS_CA_AUTO_ADDR_LIST="NO",
@@ -82,11 +77,12 @@ def measure(reads: int = 200, ioc_args: tuple[str, ...] = ()) -> dict[str, dict[
     )
     import epics  # reads the CA environment at its first call: after the lines above
 
-    from ioc_sim.machines import INJECTOR, load_default
-    from ioc_sim.naming import input_pvs
+    from models.registry import machine
+    from service.machine.sim import input_pvs
 
-    model = load_default(INJECTOR)
-    names = [p.readback or p.setpoint for p in (input_pvs(c, INJECTOR.read_only_inputs) for c in model.inputs)]
+    injector = machine("injector")
+    model = injector.served_model()
+    names = [p.readback or p.setpoint for p in (input_pvs(c, injector.read_only_inputs) for c in model.inputs)]
     names += model.output_names
     env = {**os.environ, "EPICS_CA_SERVER_PORT": str(port)}
     results = {}

@@ -10,11 +10,11 @@ import argparse
 import logging
 import signal
 
-from ioc_sim.machines import MACHINES
+from models.registry import machines
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--machine", choices=sorted(MACHINES), required=True)
+    parser.add_argument("--machine", choices=sorted(machines()), required=True, help="a machine of the registry")
     parser.add_argument("--model", metavar="PATH", help="a lume-torch model YAML to serve instead of the default")
     parser.add_argument("--trust-model", action="store_true", help="allow --model to unpickle code (lume-torch .pt)")
     parser.add_argument("--species", help="AMIS: the ion species at start, and the one --model is for (default 14N)")
@@ -52,16 +52,16 @@ class _RefusedPuts(logging.Filter):
 def run(args: argparse.Namespace) -> int:
     from caproto import AccessRights
 
-    from ioc_sim.build import build_ioc_from_args
+    from ioc_sim.assemble import ioc_from_args
     from ioc_sim.server import serve
-    from service.logs import get_logger
+    import structlog
 
-    log = get_logger("ioc_sim")
+    log = structlog.get_logger(__name__)
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         logging.getLogger("caproto").setLevel(logging.WARNING)  # its INFO is one line per client connect
     logging.getLogger("caproto.circ").addFilter(_RefusedPuts(log))
     try:
-        ioc = build_ioc_from_args(args)
+        ioc = ioc_from_args(args)
     except (ValueError, KeyError, OSError) as e:  # bad flags, mismatch file or model file
         log.error("cannot start the IOC", error=str(e))
         return 2

@@ -1,7 +1,7 @@
-"""The caproto soft-IOC that serves a :class:`~ioc_sim.plant.Plant` over Channel Access.
+"""The caproto soft-IOC that serves a :class:`~service.machine.sim.SimMachine` over Channel Access.
 
-The machine's PVs depend on the model, so the IOC's ``PVGroup`` class is generated from the plant's
-channels (:func:`build_ioc`); the simulator's own PVs are a fixed subgroup, ``SIM:<MACHINE>:``.
+The machine's PVs depend on the model, so the IOC's ``PVGroup`` class is generated from the simulated
+machine's channels (:func:`make_ioc`); the simulator's own PVs are a fixed subgroup, ``SIM:<MACHINE>:``.
 
 Every PV whose alarm matters has its own ``alarm_group`` (caproto shares one alarm between the PVs of
 a group otherwise). Setpoints are ``ao`` records: their ``.DRVL``/``.DRVH`` (and ``.LOPR``/``.HOPR``)
@@ -20,13 +20,14 @@ from caproto import AlarmSeverity, AlarmStatus, ChannelType
 from caproto.server import PVGroup, PvpropertyString, SubGroup, pvproperty
 from caproto.server.server import PVGroupMeta
 
-from ioc_sim.machines import MachineSpec
-from ioc_sim.plant import Plant, SimSettings
-from models.base import Channel, MachineModel
-from service.ca_server import serve as serve_ca
-from service.logs import get_logger
+import structlog
 
-log = get_logger(__name__)
+from models.base import Channel, MachineModel
+from models.registry import MachineEntry
+from service.ca_server import serve as serve_ca
+from service.machine.sim import SimMachine, SimSettings
+
+log = structlog.get_logger(__name__)
 
 MAX_HANG_S = 60.0
 
@@ -56,8 +57,8 @@ class SimControlGroup(PVGroup):
     drift_time = pvproperty(name="DRIFT:ELAPSED", value=0.0, read_only=True, precision=1, units="s")
 
     @property
-    def plant(self) -> Plant:
-        return self.parent.plant
+    def machine(self) -> SimMachine:
+        return self.parent.machine
 
     @tick.startup
     async def tick(self, instance, async_lib):
@@ -71,26 +72,26 @@ class SimControlGroup(PVGroup):
 
     @invalid.putter
     async def invalid(self, instance, value):
-        self.plant.faults.invalid = _on(value)
+        self.machine.faults.invalid = _on(value)
         log.warning("fault", fault="invalid", on=_on(value))
 
     @nan.putter
     async def nan(self, instance, value):
-        self.plant.faults.nan = _on(value)
+        self.machine.faults.nan = _on(value)
         log.warning("fault", fault="nan", on=_on(value))
 
     @beam_loss.putter
     async def beam_loss(self, instance, value):
-        self.plant.faults.beam_loss = _on(value)
+        self.machine.faults.beam_loss = _on(value)
         log.warning("fault", fault="beam_loss", on=_on(value))
 
     @stuck.putter
     async def stuck(self, instance, value):
         name = value.removeprefix(self.parent.prefix)
         if name:
-            self.plant.stick(name)  # KeyError for an unknown name: the put is refused
+            self.machine.stick(name)  # KeyError for an unknown name: the put is refused
         else:
-            self.plant.faults.stuck.clear()
+            self.machine.faults.stuck.clear()
         log.warning("fault", fault="stuck", setpoint=name or None)
 
     @hang.putter
@@ -121,7 +122,7 @@ def _precision(channel: Channel) -> int:
 
 async def _put_setpoint(group: "SimIoc", instance, value: float) -> float:
     name = instance.pvname.removeprefix(group.prefix)
-    old = group.plant.put(name, value)  # ValueError: refused, value unchanged
+    old = group.machine.put(name, value)  # ValueError: refused, value unchanged
     log.info("put", pv=name, old=old, new=float(value))
     await group.publish_trims()  # the trim starts with the put, before the next scan
     return value
@@ -150,24 +151,24 @@ class SimIoc(PVGroup):
     def __init__(
         self,
         *args,
-        plant: Plant,
-        machine: MachineSpec,
+        machine: SimMachine,
+        entry: MachineEntry,
         species: str | None = None,
         species_models: Mapping[str, MachineModel] | None = None,
         scan_period: float = 0.1,
         **kwargs,
     ):
-        self.plant = plant
         self.machine = machine
-        self.start_species = species  # what the plant's model is, and what a reset returns to
+        self.entry = entry
+        self.start_species = species  # what the machine's model is, and what a reset returns to
         self.species_models = dict(species_models or {})
         self.scan_period = scan_period
         super().__init__(*args, **kwargs)
-        n = len(plant.inputs)
+        n = len(machine.inputs)
         self.setpoint_pvs = {i: getattr(self, f"sp{i}") for i in range(n) if hasattr(self, f"sp{i}")}
         self.readback_pvs = {i: getattr(self, f"rb{i}") for i in range(n) if hasattr(self, f"rb{i}")}
         self.trim_pvs = {i: getattr(self, f"trim{i}") for i in range(n) if hasattr(self, f"trim{i}")}
-        self.output_pvs = {c.name: getattr(self, f"out{j}") for j, c in enumerate(plant.model.outputs)}
+        self.output_pvs = {c.name: getattr(self, f"out{j}") for j, c in enumerate(machine.model.outputs)}
         self._updates = 0
 
     # --- the scan ------------------------------------------------------------------------------
@@ -185,7 +186,7 @@ class SimIoc(PVGroup):
             await async_lib.library.sleep(self.scan_period)
             now = time.monotonic()
             try:
-                self.plant.step(now - last)
+                self.machine.step(now - last)
                 await self.publish()
             except Exception:
                 if not failing:
@@ -198,11 +199,11 @@ class SimIoc(PVGroup):
             last = now
 
     async def publish(self) -> None:
-        plant, stamp = self.plant, time.time()
+        machine, stamp = self.machine, time.time()
         for i, pv in self.readback_pvs.items():
-            await pv.write(float(plant.readbacks[i]), verify_value=False, timestamp=stamp)
+            await pv.write(float(machine.readbacks[i]), verify_value=False, timestamp=stamp)
         await self.publish_trims()
-        for name, reading in plant.outputs().items():
+        for name, reading in machine.outputs().items():
             await self.output_pvs[name].write(
                 reading.value,
                 verify_value=False,
@@ -210,22 +211,22 @@ class SimIoc(PVGroup):
                 status=AlarmStatus(reading.status),
                 severity=AlarmSeverity(reading.severity),
             )
-        await self.sim.drift_time.write(plant.model.elapsed, verify_value=False)
+        await self.sim.drift_time.write(machine.model.elapsed, verify_value=False)
         self._updates += 1
         await self.sim.tick.write(self._updates, verify_value=False)
 
     async def publish_trims(self) -> None:
-        moving = self.plant.moving()
+        moving = self.machine.moving()
         for i, pv in self.trim_pvs.items():
             if pv.value != int(moving[i]):
                 await pv.write(int(moving[i]), verify_value=False)
 
     async def publish_settings(self) -> None:
-        s, f = self.plant.settings, self.plant.faults
+        s, f = self.machine.settings, self.machine.faults
         for pv, value in [
             (self.sim.output_noise, s.output_noise),
             (self.sim.readback_noise, s.readback_noise),
-            (self.sim.slew, s.slew),
+            (self.sim.slew, s.slew or 0.0),
             (self.sim.invalid, "On" if f.invalid else "Off"),
             (self.sim.nan, "On" if f.nan else "Off"),
             (self.sim.beam_loss, "On" if f.beam_loss else "Off"),
@@ -240,11 +241,11 @@ class SimIoc(PVGroup):
         if self.start_species:
             await self.set_species(self.start_species)
             await self.species.write(self.start_species, verify_value=False)
-        self.plant.reset()
+        self.machine.reset()
         for i, pv in self.setpoint_pvs.items():
-            channel = self.plant.inputs[i].channel
+            channel = self.machine.inputs[i].channel
             await pv.write(
-                float(self.plant.setpoints[i]),
+                float(self.machine.setpoints[i]),
                 verify_value=False,
                 status=AlarmStatus.NO_ALARM,
                 severity=AlarmSeverity.NO_ALARM,
@@ -256,12 +257,14 @@ class SimIoc(PVGroup):
         log.info("reset")
 
     async def set_species(self, species: str) -> None:
-        self.plant.set_model(self.species_models[species])
+        self.machine.set_model(self.species_models[species])
         log.info("species", species=species)
 
     def update_settings(self, **changes) -> None:
-        """Change noise or slew; invalid values raise (pydantic) and the put is refused."""
-        self.plant.settings = SimSettings.model_validate({**self.plant.settings.model_dump(), **changes})
+        """Change noise or slew (0: instant); invalid values raise (pydantic) and the put is refused."""
+        if changes.get("slew") == 0:
+            changes["slew"] = None
+        self.machine.settings = SimSettings.model_validate({**self.machine.settings.model_dump(), **changes})
         log.info("settings", **changes)
 
     def freeze(self, seconds: float) -> None:
@@ -276,19 +279,19 @@ async def _put_species(group: SimIoc, instance, value: str) -> str:
     return value
 
 
-def build_ioc(
-    plant: Plant,
-    machine: MachineSpec,
+def make_ioc(
+    machine: SimMachine,
+    entry: MachineEntry,
     *,
     prefix: str = "",
     species: str | None = None,
     species_models: Mapping[str, MachineModel] | None = None,
     scan_period: float = 0.1,
 ) -> SimIoc:
-    """An IOC serving ``plant`` under ``prefix``. ``species_models`` back the SPECIES selector;
-    ``species`` is the one ``plant`` starts with."""
+    """An IOC serving ``machine`` under ``prefix``. ``species_models`` back the SPECIES selector;
+    ``species`` is the one ``machine`` starts with."""
     body: dict[str, object] = {}
-    for i, p in enumerate(plant.inputs):
+    for i, p in enumerate(machine.inputs):
         c = p.channel
         common = dict(dtype=float, value=c.default, precision=_precision(c), units=c.unit, doc=c.description or c.name)
         if p.readback is None:  # measured only: one read-only PV
@@ -321,7 +324,7 @@ def build_ioc(
             body[f"trim{i}"] = pvproperty(
                 name=p.trim, value=0, read_only=True, alarm_group=p.trim, doc="non-zero while the magnet trims"
             )
-    for j, c in enumerate(plant.model.outputs):
+    for j, c in enumerate(machine.model.outputs):
         body[f"out{j}"] = pvproperty(
             name=c.name,
             value=c.default,
@@ -333,20 +336,20 @@ def build_ioc(
             lower_disp_limit=c.low,
             doc=c.description or c.name,
         )
-    sim_prefix = f"SIM:{machine.name.upper()}:"
-    if machine.species:
+    sim_prefix = f"SIM:{entry.name.upper()}:"
+    if entry.species:
         body["species"] = pvproperty(
             name=f"{sim_prefix}SPECIES",
             dtype=ChannelType.ENUM,
-            enum_strings=machine.species,
-            value=species or machine.species[0],
+            enum_strings=entry.species,
+            value=species or entry.species[0],
             put=_put_species,
             doc="ion species the machine delivers",
         )
     body["sim"] = SubGroup(SimControlGroup, prefix=sim_prefix)
-    cls = PVGroupMeta(f"{machine.name.title()}Ioc", (SimIoc,), body)
+    cls = PVGroupMeta(f"{entry.name.title()}Ioc", (SimIoc,), body)
     return cls(
-        prefix, plant=plant, machine=machine, species=species, species_models=species_models, scan_period=scan_period
+        prefix, machine=machine, entry=entry, species=species, species_models=species_models, scan_period=scan_period
     )
 
 

@@ -25,9 +25,9 @@ from pydantic import BaseModel, ConfigDict
 from torch import nn
 
 from models.base import Channel, MachineModel
-from service.logs import get_logger
+import structlog
 
-log = get_logger(__name__)
+log = structlog.get_logger(__name__)
 
 FORMAT = "heron-calibration/1"
 
@@ -320,3 +320,27 @@ class CalibratedModel(MachineModel):
                         getattr(model, f"{prefix}_scale_raw")[i] = terms[c.name].scale - 1.0
         model.report = data.report
         return model
+
+
+def refit(
+    model: MachineModel,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    output_names: Sequence[str],
+    *,
+    input_offsets: Iterable[str] | None = None,
+    input_scales: Iterable[str] | None = None,
+    output_offsets: Iterable[str] | None = None,
+    output_scales: Iterable[str] | None = None,
+    **fit: object,
+) -> tuple[CalibratedModel, CalibrationReport]:
+    """A fresh calibration of ``model``'s frozen base (any earlier calibration dropped) fitted to (x, y).
+
+    ``x`` ``[n, n_inputs]`` and ``y`` ``[n, len(output_names)]`` as for :meth:`CalibratedModel.fit`, whose
+    other settings (``loss``, ``l2``, ``steps``, ...) pass through ``fit``. Online recalibration during a
+    run and the benchmarks' recalibrated arms both call this.
+    """
+    base = model.base if isinstance(model, CalibratedModel) else model
+    calibrated = CalibratedModel(base, input_offsets, input_scales, output_offsets, output_scales)
+    report = calibrated.fit(x, y, output_names=output_names, **fit)  # type: ignore[arg-type]
+    return calibrated, report

@@ -42,9 +42,9 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from models.base import Channel, MachineModel
 from models.nn import MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
-from service.logs import get_logger
+import structlog
 
-log = get_logger(__name__)
+log = structlog.get_logger(__name__)
 
 FORMAT = "heron-state-dict/1"
 YAML_NAME = "model.yaml"

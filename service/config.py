@@ -6,65 +6,19 @@ written to the machine. Unknown keys are errors (a typo must not silently fall b
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from service.engine import Acquisition, ExpectedImprovement, FixedWeight, WeightPolicy
-from service.expression import Expression, ExpressionError
-from service.machine.naming import default_readback
+from service.engine import Acquisition, FixedWeight, LogEI, WeightPolicy
+from service.problem import Objective, Problem, Variable
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class VariableConfig(_Strict):
-    name: str = Field(description="the variable's name: the prior model's input of that name")
-    setpoint: str | None = Field(None, description="setpoint PV (default: the name)")
-    readback: str | None = Field(None, description="readback PV (default: by SLAC naming from the setpoint)")
-    unit: str = ""
-    low: float
-    high: float
-    atol: float = Field(0.0, ge=0, description="settled when |sp − rb| ≤ max(atol, rtol·|sp|)")
-    rtol: float = Field(1e-3, ge=0)
-    max_travel: float | None = Field(None, gt=0, description="largest change per write (None: any)")
-
-    @model_validator(mode="after")
-    def _ordered(self) -> "VariableConfig":
-        if self.low > self.high:
-            raise ValueError(f"low {self.low} > high {self.high}")
-        return self
-
-    @property
-    def setpoint_pv(self) -> str:
-        return self.setpoint or self.name
-
-    @property
-    def readback_pv(self) -> str:
-        return self.readback or default_readback(self.setpoint_pv)
-
-
-class ObjectiveConfig(_Strict):
-    name: str = "objective"
-    pvs: dict[str, str] = Field(description="expression name → PV, e.g. sx: OTRS:IN20:571:XRMS")
-    expression: str
-    direction: Literal["minimize", "maximize"] = "minimize"
-    shots: int = Field(1, ge=1, description="samples averaged per evaluation")
-    shot_interval: float = Field(0.0, ge=0, description="seconds between samples")
-    max_retries: int = Field(3, ge=0, description="unusable samples in a row before a fault")
-
-    @model_validator(mode="after")
-    def _parses(self) -> "ObjectiveConfig":
-        if not self.pvs:
-            raise ValueError("pvs: name at least one PV")
-        try:
-            Expression(self.expression, self.pvs)
-        except ExpressionError as err:
-            raise ValueError(str(err)) from None
-        return self
 
 
 class PriorConfig(_Strict):
@@ -91,7 +45,7 @@ class AbortCondition(_Strict):
     above: float | None = None
 
     @model_validator(mode="after")
-    def _has_limit(self) -> "AbortCondition":
+    def _has_limit(self) -> AbortCondition:
         if self.below is None and self.above is None:
             raise ValueError("give below and/or above")
         return self
@@ -106,10 +60,10 @@ class SettleConfig(_Strict):
 class RunConfig(_Strict):
     name: str = ""
     description: str = ""
-    variables: Annotated[list[VariableConfig], Field(min_length=1)]
-    objective: ObjectiveConfig
+    variables: Annotated[list[Variable], Field(min_length=1)]
+    objective: Objective
     prior: PriorConfig = Field(default_factory=PriorConfig)
-    acquisition: Acquisition = Field(default_factory=ExpectedImprovement)
+    acquisition: Acquisition = Field(default_factory=LogEI)
     initial: InitialConfig = Field(default_factory=InitialConfig)
     steps: int = Field(20, ge=0, description="optimization steps after the initial points")
     abort: list[AbortCondition] = Field(default_factory=list)
@@ -119,24 +73,23 @@ class RunConfig(_Strict):
     seed: int = 0
 
     _source: Path | None = None  # the file it came from: relative model paths are resolved from there
+    _problem: Problem  # the variables and the objective, validated together
 
     @property
     def source(self) -> Path | None:
         return self._source
 
-    @field_validator("variables")
-    @classmethod
-    def _unique(cls, variables: list[VariableConfig]) -> list[VariableConfig]:
-        for what, key in (("name", lambda v: v.name), ("setpoint", lambda v: v.setpoint_pv)):
-            seen: set[str] = set()
-            for v in variables:
-                if key(v) in seen:
-                    raise ValueError(f"two variables with {what} {key(v)!r}")
-                seen.add(key(v))
-        return variables
+    @property
+    def problem(self) -> Problem:
+        return self._problem
 
     @model_validator(mode="after")
-    def _consistent(self) -> "RunConfig":
+    def _consistent(self) -> RunConfig:
+        self._problem = Problem(variables=tuple(self.variables), objective=self.objective)
+        if self.objective.expression is None:
+            raise ValueError("objective.expression: give the expression that makes the objective of its pvs")
+        if not self.objective.pvs:
+            raise ValueError("objective.pvs: name at least one PV")
         bounds = {v.name: (v.low, v.high) for v in self.variables}
         if self.initial.kind == "fixed":
             if not self.initial.points:
@@ -160,8 +113,17 @@ class RunConfig(_Strict):
     def setpoints(self) -> list[str]:
         return [v.setpoint_pv for v in self.variables]
 
+    def initial_points(self, current: Mapping[str, float]) -> list[dict[str, float]]:
+        """The initial points of a new run, `current` being where the machine is."""
+        ini = self.initial
+        if ini.kind == "current":
+            return [dict(current)]
+        if ini.kind == "fixed":
+            return [dict(p) for p in ini.points]
+        return self.problem.random_points(ini.n, ini.seed, ini.box)
+
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "RunConfig":
+    def from_yaml(cls, path: str | Path) -> RunConfig:
         """Load and validate; raise ConfigError with the file and every bad field named."""
         path = Path(path)
         try:

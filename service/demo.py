@@ -65,7 +65,7 @@ def _engine_only(args: argparse.Namespace) -> int:
         with torch.no_grad():
             return float(machine(torch.tensor([x[n] for n in names], dtype=torch.float64)))
 
-    bounds = problem.free_bounds()
+    bounds = torch.tensor(problem.free_bounds(), dtype=torch.float64)
     g = torch.Generator().manual_seed(args.seed)
     print(f"{'step':>4} {'f mm':>8} {'best':>8} {'w':>5} {'r':>6} {'engine s':>9}")
     for i in range(args.initial):

@@ -1,4 +1,7 @@
-"""The one place where structlog is configured."""
+"""The one place where structlog is configured.
+
+Modules log with ``structlog.get_logger(__name__)``; the logger's name goes into every event.
+"""
 
 from __future__ import annotations
 
@@ -16,23 +19,24 @@ def configure_logging(json: bool = False, level: str = "INFO") -> None:
         processors=[
             structlog.contextvars.merge_contextvars,
             structlog.processors.add_log_level,
+            structlog.stdlib.add_logger_name,
             structlog.processors.TimeStamper(fmt="iso", utc=True),
             structlog.processors.StackInfoRenderer(),
             structlog.processors.format_exc_info,
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(level_no),
-        logger_factory=_stderr_logger,
+        logger_factory=_NamedStderrLogger,
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=level_no, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
 
 
-def _stderr_logger(*_: object) -> structlog.PrintLogger:
-    # Look sys.stderr up per logger, not once at configure time: whoever replaced it since
-    # (pytest's capture, a daemon redirecting its output) may have closed the old one.
-    return structlog.PrintLogger(sys.stderr)
+class _NamedStderrLogger(structlog.PrintLogger):
+    """A print logger that knows its name, for `add_logger_name`."""
 
-
-def get_logger(name: str) -> structlog.stdlib.BoundLogger:
-    return structlog.get_logger(name)
+    def __init__(self, name: str = "heron", *_: object):
+        # Look sys.stderr up per logger, not once at configure time: whoever replaced it since
+        # (pytest's capture, a daemon redirecting its output) may have closed the old one.
+        super().__init__(sys.stderr)
+        self.name = name

@@ -39,14 +39,13 @@ def _prediction_times(make: Callable[[], Any], x_test: torch.Tensor, repeats: in
 
 
 def run_gp_scaling(sizes: Sequence[int], repeats: int, seed: int = 0, progress: bool = True) -> dict[str, Any]:
-    from benchmarks.campaign.machine import SimulatedMachine
     from benchmarks.campaign.scenarios import _shipped, _uniform, lcls_objective, simulation_ranges
-    from service.engine import build_gp
+    from service.engine import ObjectivePrior, build_gp
 
     torch.set_num_threads(1)
     ranges = simulation_ranges()
     expression, aliases = lcls_objective()
-    f = SimulatedMachine(_shipped("injector"), list(ranges), {}, aliases, expression).true_objective
+    f = ObjectivePrior(_shipped("injector"), list(ranges), {}, aliases, expression).eval()
     maximand = lambda x: -f(x)  # noqa: E731 - the engine's GP maximizes
     bounds = torch.tensor(list(zip(*ranges.values())), dtype=torch.float64)
     x = _uniform(bounds, max(sizes) + N_TEST, seed)

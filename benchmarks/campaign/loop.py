@@ -1,27 +1,70 @@
-"""One benchmark run: BO with one arm's prior on the simulated machine, recorded step by step."""
+"""One benchmark run: BO with one arm's prior on the simulated machine, recorded step by step.
+
+A campaign runs thousands of evaluations, so it drives the simulated machine (`SimMachine`, instant
+magnets, the scenario's relative output noise from the run's own seed) directly instead of through the
+daemon's guard and settling: what the benchmark compares is the optimizer. Every arm of a run sees the
+same noise sequence (common random numbers).
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from benchmarks.campaign.machine import Measurement, SimulatedMachine
 from benchmarks.campaign.spec import Arm, Scenario, World, run_seed
 from benchmarks.campaign.stats import best_seen
+from models.base import MachineModel
+from service.expression import Expression
+from service.machine import SimMachine, SimSettings
 
 
-def _calibrated_prior(world: World, base: Any, history: list[Measurement]) -> Any:
+@dataclass(frozen=True)
+class Sample:
+    objective: float
+    inputs: torch.Tensor  # [n_inputs] every model input, PV units
+    outputs: torch.Tensor  # [n_outputs] as measured (noise included)
+
+
+class Measure:
+    """Set the variables on the simulated machine, read its outputs, make the objective.
+
+    Inputs that are neither variables nor `constants` stay at the model's defaults.
+    """
+
+    def __init__(
+        self, model: MachineModel, variable_names: Sequence[str], constants: Mapping[str, float],
+        aliases: Mapping[str, str], expression: str, noise: float = 0.0, seed: int = 0,
+    ):
+        unknown = (set(variable_names) | set(constants)) - set(model.input_names)
+        if unknown:
+            raise KeyError(f"model has no inputs {sorted(unknown)}")
+        self.machine = SimMachine(model, settings=SimSettings(output_noise=noise, seed=seed))
+        self.machine.write(constants, "constants")
+        self.expression = Expression(expression, aliases)
+        self.aliases = dict(aliases)
+        self.columns = [model.input_names.index(n) for n in variable_names]
+
+    def __call__(self, setpoints: dict[str, float]) -> Sample:
+        self.machine.write(setpoints, "benchmark")
+        readings = self.machine.read(self.machine.model.output_names)
+        outputs = torch.tensor([r.value for r in readings.values()], dtype=torch.float64)
+        y = float(self.expression({a: readings[pv].value for a, pv in self.aliases.items()}))
+        return Sample(y, torch.from_numpy(self.machine.setpoints.copy()), outputs)
+
+
+def _calibrated_prior(world: World, base: Any, history: list[Sample]) -> Any:
     """Refit offset/scale calibration layers of the nominal model on this run's own measurements."""
-    from models.calibration import CalibratedModel
+    from models.calibration import refit
 
-    calibrated = CalibratedModel(base, **world.calibration["terms"])
     fit = dict(world.calibration["fit"])
-    names = fit.get("output_names") or base.output_names
+    names = fit.pop("output_names", None) or base.output_names
     x = torch.stack([m.inputs for m in history])
     y = torch.stack([m.outputs for m in history])[:, [world.machine.output_names.index(n) for n in names]]
-    calibrated.fit(x, y, **fit)
+    calibrated, _ = refit(base, x, y, names, **world.calibration["terms"], **fit)
     return world.objective_prior(calibrated)
 
 
@@ -35,8 +78,8 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
 
     torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism
     seed = run_seed(scenario.name, run, base_seed)
-    machine = SimulatedMachine(world.machine, world.variable_names, world.constants, world.aliases,
-                               world.expression, noise=scenario.noise, seed=seed)
+    measure = Measure(world.machine, world.variable_names, world.constants, world.aliases, world.expression,
+                      noise=scenario.noise, seed=seed)
     base_prior = None if arm.constant else world.load_prior(arm.prior)
     engine = Engine(
         world.problem,
@@ -46,14 +89,14 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         seed=seed,
     )
     names = world.variable_names
-    history: list[Measurement] = []
+    history: list[Sample] = []
     trace: dict[str, list] = {k: [] for k in ("prior_r", "prior_mae", "prior_w", "suggest_s", "fit_s", "acq_s",
                                               "fit_ok")}
     started = time.perf_counter()
 
     for x0 in world.initial_points(seed):
         setpoints = dict(zip(names, x0.tolist()))
-        history.append(machine.measure(setpoints))
+        history.append(measure(setpoints))
         engine.observe(setpoints, history[-1].objective)
     n_initial = len(history)
 
@@ -63,7 +106,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         t0 = time.perf_counter()
         setpoints = engine.suggest()
         trace["suggest_s"].append(time.perf_counter() - t0)
-        history.append(machine.measure(setpoints))
+        history.append(measure(setpoints))
         engine.observe(setpoints, history[-1].objective)
         state = engine.state
         for key in ("prior_r", "prior_mae", "prior_w", "fit_s", "acq_s", "fit_ok"):
@@ -79,7 +122,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         "n_initial": n_initial,
         "y": ys,
         "best": best,
-        "x": [m.inputs[machine.columns].tolist() for m in history],
+        "x": [m.inputs[measure.columns].tolist() for m in history],
         "wall_s": time.perf_counter() - started,
         **trace,
     }

@@ -14,7 +14,7 @@ import torch
 from benchmarks.campaign.plotting import plot_best_seen
 from benchmarks.campaign.provenance import git_commit, machine_info, versions
 from benchmarks.campaign.spec import Arm, Scenario, World
-from benchmarks.campaign.stats import mae, pearson
+from models.metrics import mae, pearson
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 
@@ -22,11 +22,9 @@ RESULTS = Path(__file__).resolve().parent.parent / "results"
 def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, seed: int = 1234) -> dict[str, float]:
     """Pearson r and MAE of the arm's prior against the noise-free truth on uniform random points,
     as mean ± std over ``batches`` batches (the paper's tables give mean ± std)."""
-    from benchmarks.campaign.machine import SimulatedMachine
-
     if arm.constant:
         return {}
-    truth = SimulatedMachine(world.machine, world.variable_names, world.constants, world.aliases, world.expression)
+    truth = world.objective_prior(world.machine).eval()
     prior = world.objective_prior(world.load_prior(arm.prior)).eval()
     lo, hi = world.bounds()
     g = torch.Generator().manual_seed(seed)
@@ -34,11 +32,12 @@ def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, s
     with torch.no_grad():
         for _ in range(batches):
             x = lo + (hi - lo) * torch.rand(size, len(lo), generator=g, dtype=torch.float64)
-            m, y = prior(x).numpy(), truth.true_objective(x).numpy()
+            m, y = prior(x), truth(x)
             rs.append(pearson(m, y))
             maes.append(mae(m, y))
-    return {"r": float(np.mean(rs)), "r_std": float(np.std(rs)), "mae": float(np.mean(maes)),
-            "mae_std": float(np.std(maes))}
+    defined = [r for r in rs if r is not None]
+    return {"r": float(np.mean(defined)) if defined else math.nan, "r_std": float(np.std(defined)) if defined else math.nan,
+            "mae": float(np.mean(maes)), "mae_std": float(np.std(maes))}
 
 
 def table_steps(steps: int) -> list[int]:

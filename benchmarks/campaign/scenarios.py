@@ -10,7 +10,7 @@ the results JSON):
   as the paper's 73-D study does; the sim-to-machine runs start from 3 points fixed for all runs,
   as the LCLS experiment did.
 - The sim-to-machine "machine" is the nominal surrogate behind a documented mismatch
-  (ioc_sim.mismatch), measured with 2 % relative noise on the beam sizes.
+  (models.mismatch), measured with 2 % relative noise on the beam sizes.
 - AMIS runs start from one fixed point whose 16O transmission is below 5 %, as at ATLAS.
 """
 
@@ -21,8 +21,8 @@ from collections.abc import Mapping
 
 import torch
 
-from benchmarks.campaign.machine import SimulatedMachine
 from benchmarks.campaign.spec import Arm, Scenario, World
+from models.metrics import pearson
 
 EPOCHS = (1, 2, 10)
 # the paper's laser and charge inputs, held at the model's defaults in the simulation studies
@@ -90,16 +90,13 @@ def _simulation_study() -> World:
 
 def _worst_prior_name(world: World) -> str:
     """The least correlated epoch variant on a fixed random sample: the recovery study's prior."""
-    from benchmarks.campaign.stats import pearson
-
     x = _uniform(world.bounds(), 1000, seed=99)
-    truth = SimulatedMachine(world.machine, world.variable_names, world.constants, world.aliases, world.expression)
-    y = truth.true_objective(x).numpy()
     with torch.no_grad():
-        r = {f"injector_epochs_{e}": pearson(world.objective_prior(_shipped(f"injector_epochs_{e}"))(x).numpy(), y)
+        y = world.objective_prior(world.machine)(x)
+        r = {f"injector_epochs_{e}": pearson(world.objective_prior(_shipped(f"injector_epochs_{e}"))(x), y)
              for e in EPOCHS}
     world.notes["recovery_candidates_r"] = r
-    return min(r, key=r.get)
+    return min(r, key=lambda name: r[name] if r[name] is not None else 0.0)
 
 
 def _recovery() -> World:
@@ -112,7 +109,7 @@ def _recovery() -> World:
 
 def lcls_mismatch():
     """The documented sim-to-machine mismatch (benchmarks/results/README.md)."""
-    from ioc_sim.mismatch import Mismatch
+    from models.mismatch import Mismatch
 
     return Mismatch(
         input_offset={"SOLN:IN20:121:BCTRL": 0.004, "QUAD:IN20:361:BCTRL": 0.25},
@@ -122,7 +119,7 @@ def lcls_mismatch():
 
 
 def _sim_to_machine() -> World:
-    from ioc_sim.mismatch import MismatchedModel
+    from models.mismatch import MismatchedModel
     from models.injector.channels import NINE_D_RANGES
 
     nominal = _shipped("injector")
@@ -145,13 +142,15 @@ def _sim_to_machine() -> World:
 
 def _amis() -> World:
     from models.amis import AmisSimulator
+    from service.engine import ObjectivePrior
 
     machine = AmisSimulator("16O").eval()
     ranges = {c.name: (c.low, c.high) for c in machine.inputs}
     problem, constants, bounds = _problem(machine, ranges, "maximize")
     # one fixed start near zero transmission, as at ATLAS: the first of a fixed random sample below 5 %
     candidates = _uniform(bounds, 2000, seed=7)
-    t = SimulatedMachine(machine, list(ranges), constants, {"T": "transmission"}, "T").true_objective(candidates)
+    with torch.no_grad():
+        t = ObjectivePrior(machine, list(ranges), constants, {"T": "transmission"}, "T")(candidates)
     start = candidates[torch.nonzero(t < 0.05)[0, 0]].unsqueeze(0)
     world = World(problem, machine, constants, {"T": "transmission"}, "T", _shipped,
                   initial_points=lambda seed: start)

@@ -1,4 +1,4 @@
-"""Summaries of a campaign: best-seen curves, their median and 90 % band, prior accuracy."""
+"""Summaries of a campaign: best-seen curves and their median and 90 % band."""
 
 from __future__ import annotations
 
@@ -20,15 +20,3 @@ def band(curves: Sequence[Sequence[float]]) -> dict[str, list[float]]:
     a = np.asarray(curves, dtype=float)
     lo, hi = np.percentile(a, BAND, axis=0)
     return {"median": np.median(a, axis=0).tolist(), "low": lo.tolist(), "high": hi.tolist()}
-
-
-def pearson(m: np.ndarray, y: np.ndarray) -> float:
-    """Pearson r of prior and truth; NaN where either is constant (r undefined)."""
-    m, y = np.asarray(m, float), np.asarray(y, float)
-    if m.std() == 0 or y.std() == 0:
-        return float("nan")
-    return float(np.corrcoef(m, y)[0, 1])
-
-
-def mae(m: np.ndarray, y: np.ndarray) -> float:
-    return float(np.mean(np.abs(np.asarray(y, float) - np.asarray(m, float))))

@@ -11,7 +11,6 @@ of graded accuracy; each is trained from several random initialisations to repor
 from __future__ import annotations
 
 import json
-import statistics
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -20,11 +19,12 @@ from tqdm.auto import tqdm
 
 from models.amis.simulator import AMIS_INPUTS, AMIS_OUTPUTS, AmisSimulator
 from models.io import save_model
+from models.metrics import mae, pearson, spread
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
-from service.logs import get_logger
+import structlog
 
-log = get_logger(__name__)
+log = structlog.get_logger(__name__)
 
 SPEC = MLPSpec(n_inputs=5, n_outputs=1, hidden=(20, 20), activation="tanh", output_activation="sigmoid")
 EPOCH_VARIANTS = (1, 10, 100)
@@ -46,7 +46,7 @@ QUICK = Settings(n_train=300, n_test=200, full_epochs=20, restarts=2, n_particle
 
 @dataclass(frozen=True)
 class Accuracy:
-    r: float
+    r: float | None  # None where undefined (a constant prediction)
     mae: float
 
 
@@ -128,15 +128,10 @@ def fit(
 
 
 def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> Accuracy:
+    """r and MAE of the model's transmission against ``y``."""
     with torch.no_grad():
         p = model(x).reshape(-1)
-    t = y.reshape(-1)
-    r = float(torch.corrcoef(torch.stack([p, t]))[0, 1]) if p.std() > 0 else float("nan")
-    return Accuracy(r=r, mae=float((p - t).abs().mean()))
-
-
-def _spread(values: list[float]) -> tuple[float, float]:
-    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+    return Accuracy(r=pearson(p, y), mae=float(mae(p, y) or 0.0))
 
 
 def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress: bool = True) -> dict:
@@ -178,8 +173,8 @@ def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress
     results["models"]["amis_14N"] = asdict(acc)
     results["table"] = {
         epochs: {
-            "r": _spread([a["r"] for a in accs]),
-            "mae": _spread([a["mae"] for a in accs]),
+            "r": spread([a["r"] for a in accs]),
+            "mae": spread([a["mae"] for a in accs]),
         }
         for epochs, accs in results["variants"].items()
     }
@@ -187,6 +182,11 @@ def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress
     plot_accuracy(models, x_test, y_test, out_dir / "amis_14N" / "accuracy.png")
     log.info("amis_trained", out_dir=str(out_dir), table=results["table"], full=results["models"]["amis_14N"])
     return results
+
+
+def train(out: Path, seed: int = 0, quick: bool = False, progress: bool = True) -> str:
+    """The registry's trainer: `heron train amis`. Returns the accuracy table (markdown)."""
+    return format_table(train_amis(out, seed=seed, quick=quick, progress=progress))
 
 
 def format_table(results: dict) -> str:

@@ -16,8 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
                         help="run store (SQLite; default $HERON_STORE or ./heron-runs.sqlite)")
     parser.add_argument("--dry-run", action="store_true", help="start with DRY_RUN on")
-    parser.add_argument("--machine", default="epics",
-                        help="epics (default), or sim:injector / sim:amis for an in-process simulated machine")
+    parser.add_argument("--machine", default="epics", type=_machine_spec,
+                        help="epics (default), or sim:NAME[:SPECIES] for a registry machine's simulator in-process "
+                             "(e.g. sim:injector, sim:amis:16O)")
     parser.add_argument("--connect-timeout", type=float, default=2.0, help="seconds to wait for a machine PV")
     parser.add_argument("--ca-serial", action="store_true",
                         help="send CA requests one at a time, for servers that leave Nagle on "
@@ -35,10 +36,11 @@ def run(args: argparse.Namespace) -> int:
     from service.ca_server import serve
     from service.daemon.runner import Runner
     from service.daemon.server import RunControl
-    from service.logs import get_logger
+    import structlog
+
     from service.store import RunStore
 
-    log = get_logger("heron.daemon")
+    log = structlog.get_logger(__name__)
     logging.getLogger("caproto").setLevel(logging.WARNING)
     # Python warnings (e.g. from the acquisition optimizer) as JSON log lines too, one per event.
     warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: log.warning(
@@ -73,21 +75,29 @@ def _interfaces() -> list[str]:
     return os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "0.0.0.0").split()
 
 
+def _machine_spec(text: str) -> str:
+    """`epics` or `sim:NAME[:SPECIES]` of a registry machine; argparse reports a ValueError by the flag."""
+    if text != "epics":
+        from models.registry import machine
+
+        kind, _, rest = text.partition(":")
+        name, _, species = rest.partition(":")
+        if kind != "sim":
+            raise argparse.ArgumentTypeError(f"{text!r}: use epics or sim:NAME[:SPECIES]")
+        try:
+            machine(name).check_species(species or None)
+        except (KeyError, ValueError) as err:
+            raise argparse.ArgumentTypeError(err.args[0]) from None
+    return text
+
+
 def _machine_factory(args: argparse.Namespace):
     if args.machine == "epics":
         from service.machine.epics import EpicsMachine
 
         return lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial)
-    if args.machine in ("sim:injector", "sim:amis"):
-        from service.machine import SimMachine
+    from models.registry import simulator_of
+    from service.machine import SimMachine
 
-        if args.machine == "sim:injector":
-            from models.injector import InjectorSimulator
-
-            machine = SimMachine(InjectorSimulator())
-        else:
-            from models.amis import AmisSimulator
-
-            machine = SimMachine(AmisSimulator(species="16O"))
-        return lambda: machine  # one machine for the daemon's life, as a real one would be
-    raise SystemExit(f"--machine: unknown {args.machine!r}; use epics, sim:injector or sim:amis")
+    machine = SimMachine(simulator_of(args.machine))
+    return lambda: machine  # one machine for the daemon's life, as a real one would be

@@ -1,4 +1,4 @@
-"""The run-control PVs (ARCHITECTURE.md), served with caproto.
+"""The run-control PVs, served with caproto (the README's table lists them).
 
 Put handlers only ask the Runner (a quick check under a lock); a 10 Hz task copies the Runner's
 status into the PVs, and a 1 Hz heartbeat feeds the systemd watchdog. Nothing here blocks.
@@ -12,10 +12,10 @@ from collections.abc import Callable
 from caproto import AlarmSeverity, AlarmStatus, ChannelType
 from caproto.server import PVGroup, pvproperty
 
-from service.daemon.runner import COMMANDS, STATES, Runner, Status
-from service.logs import get_logger
+from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
+import structlog
 
-log = get_logger("heron.daemon.pvs")
+log = structlog.get_logger(__name__)
 
 MAX_VARS = 64
 PUBLISH_PERIOD = 0.1
@@ -96,7 +96,7 @@ class RunControl(PVGroup):
 
     async def publish(self) -> None:
         """Copy the runner's status into the PVs that changed."""
-        st: Status = self.runner.status()
+        st: RunStatus = self.runner.status()
         values = {
             "cmd_seq": st.cmd_seq, "msg": st.msg[:255], "step": st.step, "max_steps": st.max_steps, "obj": st.obj,
             "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,

@@ -1,6 +1,6 @@
 """NN-prior Bayesian optimization: proposes setpoints, knows nothing of EPICS.
 
-    problem = Problem(variables=[Variable(name="Q1", unit="kG", low=-4, high=4, max_step=0.5)],
+    problem = Problem(variables=[Variable(name="Q1", unit="kG", low=-4, high=4, max_travel=0.5)],
                       objective=Objective(name="f", direction="minimize"))
     engine = Engine(problem, prior=my_module, weight=CorrelationAdaptive(w0=0.2))
     engine.observe({"Q1": 0.3}, 1.7)
@@ -8,7 +8,7 @@
     engine.state.prior_w          # the prior's weight, its r and MAE, fit status and timings
 """
 
-from service.engine.acquisition import Acquisition, ExpectedImprovement, OptimizerSettings, UpperConfidenceBound
+from service.engine.acquisition import UCB, Acquisition, LogEI, OptimizerSettings
 from service.engine.engine import Engine, EngineSettings, EngineState
 from service.engine.gp import FitSettings, build_gp
 from service.engine.objective_prior import ObjectivePrior
@@ -20,18 +20,19 @@ from service.engine.policies import (
     WeightPolicy,
 )
 from service.engine.prior import PriorFunction, PriorMean
-from service.engine.problem import Objective, Problem, Variable
+from service.problem import Objective, Problem, Variable
 
 __all__ = [
+    "UCB",
     "Acquisition",
     "CorrelationAdaptive",
     "Engine",
     "EngineSettings",
     "EngineState",
-    "ExpectedImprovement",
     "FitSettings",
     "FixedWeight",
     "LinearFlattening",
+    "LogEI",
     "Objective",
     "ObjectivePrior",
     "OptimizerSettings",
@@ -39,7 +40,6 @@ __all__ = [
     "PriorMean",
     "PriorQuality",
     "Problem",
-    "UpperConfidenceBound",
     "Variable",
     "WeightPolicy",
     "build_gp",

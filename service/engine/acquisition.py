@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
 
-class ExpectedImprovement(BaseModel):
+class LogEI(BaseModel):
     """Analytic log expected improvement (q = 1) over the best observation."""
 
     model_config = ConfigDict(frozen=True)
@@ -33,8 +33,8 @@ class ExpectedImprovement(BaseModel):
         return analytic.LogExpectedImprovement(model, best_f=best_f)
 
 
-class UpperConfidenceBound(BaseModel):
-    """μ + sqrt(beta)·σ (BoTorch's convention for beta)."""
+class UCB(BaseModel):
+    """Upper confidence bound μ + sqrt(beta)·σ (BoTorch's convention for beta)."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -45,7 +45,7 @@ class UpperConfidenceBound(BaseModel):
         return analytic.UpperConfidenceBound(model, beta=self.beta)
 
 
-Acquisition = Annotated[ExpectedImprovement | UpperConfidenceBound, Field(discriminator="kind")]
+Acquisition = Annotated[LogEI | UCB, Field(discriminator="kind")]
 
 
 class OptimizerSettings(BaseModel):

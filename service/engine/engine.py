@@ -9,6 +9,7 @@ from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
+import structlog
 import torch
 from botorch.models import SingleTaskGP
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
@@ -17,7 +18,7 @@ from torch.quasirandom import SobolEngine
 
 from service.engine.acquisition import (
     Acquisition,
-    ExpectedImprovement,
+    LogEI,
     OptimizerSettings,
     UnitCube,
     inside,
@@ -27,10 +28,9 @@ from service.engine.acquisition import (
 from service.engine.gp import FitResult, FitSettings, Hyperparameters, build_gp, fit_gp, hyperparameters, load_hyperparameters
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
-from service.engine.problem import Problem
-from service.logs import get_logger
+from service.problem import Problem
 
-_log = get_logger("heron.engine")
+_log = structlog.get_logger(__name__)
 
 
 class EngineSettings(BaseModel):
@@ -68,7 +68,7 @@ class Engine:
         problem: Problem | Mapping[str, Any],
         prior: nn.Module | None = None,
         weight: WeightPolicy | Mapping[str, Any] = FixedWeight(),
-        acquisition: Acquisition | Mapping[str, Any] = ExpectedImprovement(),
+        acquisition: Acquisition | Mapping[str, Any] = LogEI(),
         seed: int = 0,
         settings: EngineSettings = EngineSettings(),
     ):
@@ -78,7 +78,7 @@ class Engine:
         self.seed = seed
         self.settings = settings
         self._free = self.problem.free
-        self._bounds = self.problem.free_bounds()
+        self._bounds = torch.tensor(self.problem.free_bounds(), dtype=torch.float64)
         self._cube = UnitCube(self._bounds)
         self._x: list[Tensor] = []  # every variable, physical units
         self._y: list[float] = []
@@ -114,7 +114,7 @@ class Engine:
 
     def observe(self, x: Mapping[str, float], y: float) -> None:
         """Add one evaluation. Raises ValueError, and adds nothing, if y is not finite or x is outside the bounds."""
-        point = self.problem.point(x, what="x")
+        point = torch.tensor(self.problem.point(x, what="x"), dtype=torch.float64)
         value = _finite(y, self.problem.objective.name)
         prediction = float(self._predict_prior(point.unsqueeze(0))[0]) if self._prior else math.nan
         self._x.append(point)
@@ -152,7 +152,7 @@ class Engine:
                 x_free = self._maximize(model, box, w, seed)
             self._acq_s = time.perf_counter() - t0
         _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
-        return self.problem.as_dict(self._fill(x_free))
+        return self.problem.as_dict(self._fill(x_free).tolist())
 
     def _maximize(self, model: SingleTaskGP | None, box: Tensor, w: float, seed: int) -> Tensor:
         seeds = torch.empty(0, len(self._free), dtype=torch.float64)
@@ -195,7 +195,7 @@ class Engine:
 
     @property
     def evaluations(self) -> list[tuple[dict[str, float], float]]:
-        return [(self.problem.as_dict(x), y) for x, y in zip(self._x, self._y)]
+        return [(self.problem.as_dict(x.tolist()), y) for x, y in zip(self._x, self._y)]
 
     @property
     def state(self) -> EngineState:
@@ -211,7 +211,7 @@ class Engine:
             fit_message=self._fit.message,
             fit_s=self._fit.seconds,
             acq_s=self._acq_s,
-            best_x=self.problem.as_dict(self._x[best]) if best is not None else None,
+            best_x=self.problem.as_dict(self._x[best].tolist()) if best is not None else None,
             best_y=self._y[best] if best is not None else None,
         )
 
@@ -219,7 +219,8 @@ class Engine:
         """The prior's objective at x (bounds checked), or None with the constant prior."""
         if self._prior is None:
             return None
-        return float(self._predict_prior(self.problem.point(x, what="x").unsqueeze(0))[0])
+        point = torch.tensor(self.problem.point(x, what="x"), dtype=torch.float64)
+        return float(self._predict_prior(point.unsqueeze(0))[0])
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean and standard deviation, objective units, at `x` `[..., n_variables]` (physical)."""
@@ -262,32 +263,20 @@ class Engine:
             return self._prior(x)
 
     def _fill(self, x_free: Tensor) -> Tensor:
-        x = self.problem.held_values()
+        x = torch.tensor(self.problem.held(), dtype=torch.float64)
         x[self._free] = x_free
         return x
 
     def _box(self, current: Mapping[str, float] | None) -> Tensor:
-        """bounds ∩ [a − max_step, a + max_step] around the anchor a, `2 x d_free`."""
-        box = self._bounds.clone()
+        """bounds ∩ the max-travel box around the anchor, `2 x d_free` (see `Variable.reach`)."""
         if current is not None:
             anchor = self.problem.anchor(current)
         elif self._x:
-            anchor = self._x[-1][self._free]
+            anchor = self._x[-1][self._free].tolist()
         else:
-            return box
-        for j, i in enumerate(self._free):
-            v = self.problem.variables[i]
-            if v.max_step is None:
-                continue
-            a = float(anchor[j])
-            low, high = max(v.low, _step_from(a, -v.max_step)), min(v.high, _step_from(a, v.max_step))
-            if low > high:
-                raise ValueError(
-                    f"current: variable {v.name} = {a} is more than its max_step {v.max_step} "
-                    f"outside its bounds [{v.low}, {v.high}]"
-                )
-            box[0, j], box[1, j] = low, high
-        return box
+            return self._bounds.clone()
+        free = [self.problem.variables[i] for i in self._free]
+        return torch.tensor([v.reach(a) for v, a in zip(free, anchor)], dtype=torch.float64).T
 
 
 @contextmanager
@@ -301,14 +290,6 @@ def _threads(n: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(previous)
-
-
-def _step_from(a: float, step: float) -> float:
-    """a + step, moved inwards until |result − a| ≤ |step| holds in floating point, as a guard checks it."""
-    x = a + step
-    while abs(x - a) > abs(step):
-        x = math.nextafter(x, a)
-    return x
 
 
 def _finite(y: Any, name: str) -> float:

@@ -16,8 +16,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from models.metrics import mae, pearson
 
 
 @dataclass(frozen=True)
@@ -29,20 +30,8 @@ class PriorQuality:
     mae: float | None  # None without data
 
     @classmethod
-    def of(cls, predictions: Sequence[float], observations: Sequence[float]) -> "PriorQuality":
-        m = np.asarray(predictions, dtype=np.float64)
-        y = np.asarray(observations, dtype=np.float64)
-        if m.shape != y.shape:
-            raise ValueError(f"{m.size} predictions for {y.size} observations")
-        return cls(step=y.size, r=pearson(m, y), mae=float(np.mean(np.abs(y - m))) if y.size else None)
-
-
-def pearson(a: np.ndarray, b: np.ndarray) -> float | None:
-    if a.size < 3 or np.all(a == a[0]) or np.all(b == b[0]):
-        return None
-    da, db = a - a.mean(), b - b.mean()
-    r = float(np.dot(da, db) / np.sqrt(np.dot(da, da) * np.dot(db, db)))
-    return min(1.0, max(-1.0, r))  # rounding may step just outside [-1, 1]
+    def of(cls, predictions: Sequence[float], observations: Sequence[float]) -> PriorQuality:
+        return cls(step=len(observations), r=pearson(predictions, observations), mae=mae(predictions, observations))
 
 
 class FixedWeight(BaseModel):

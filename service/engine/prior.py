@@ -1,6 +1,6 @@
 """The NN prior inside the GP: how any torch module in physical units becomes a GPyTorch mean.
 
-The prior-mean contract (ARCHITECTURE.md): the module sees physical units in problem order, fixed
+The prior-mean contract: the module sees physical units in problem order, fixed
 variables included; it always runs in eval mode (dropout off), also while the GP is fitted in
 train mode; its weights get no gradient; its output is put through the GP's own outcome transform,
 so that prior and data live in one space.
@@ -17,7 +17,7 @@ from botorch.models.transforms.outcome import Standardize
 from gpytorch.means import ConstantMean
 from torch import Tensor, nn
 
-from service.engine.problem import Problem
+from service.problem import Problem
 
 
 class PriorFunction:
@@ -29,7 +29,7 @@ class PriorFunction:
             raise TypeError(f"prior must be a torch.nn.Module, got {type(module).__name__}")
         self.module = module
         self.sign = problem.objective.sign
-        self._held = problem.held_values()
+        self._held = torch.tensor(problem.held(), dtype=torch.float64)
         self._free = torch.tensor(problem.free)
         self._all_free = len(problem.free) == len(problem.variables)
         self._dtype = _input_dtype(module)

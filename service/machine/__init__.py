@@ -1,7 +1,6 @@
 """Machine interface: read and write named channels, settle, measure. Knows nothing of GPs."""
 
 from service.machine.base import (
-    Actuator,
     AlarmFault,
     Cancelled,
     Machine,
@@ -11,19 +10,17 @@ from service.machine.base import (
     Reading,
     SettleTimeout,
     Severity,
+    Status,
     WriteRefused,
 )
-from service.machine.guard import Guard, GuardViolation, Limit, WriteRecord
-from service.machine.naming import default_readback
-from service.machine.sim import SimMachine
+from service.machine.guard import Guard, GuardViolation, WriteRecord
+from service.machine.sim import SimMachine, SimSettings
 
 __all__ = [
-    "Actuator",
     "AlarmFault",
     "Cancelled",
     "Guard",
     "GuardViolation",
-    "Limit",
     "Machine",
     "MachineFault",
     "Measurement",
@@ -32,7 +29,8 @@ __all__ = [
     "SettleTimeout",
     "Severity",
     "SimMachine",
+    "SimSettings",
+    "Status",
     "WriteRecord",
     "WriteRefused",
-    "default_readback",
 ]

@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 from service.expression import Expression
+from service.problem import Variable
 
 
 class Severity(IntEnum):
-    """EPICS alarm severities."""
+    """EPICS alarm severities (the same numbers as caproto's AlarmSeverity)."""
 
     NO_ALARM = 0
     MINOR = 1
@@ -25,30 +26,31 @@ class Severity(IntEnum):
     INVALID = 3
 
 
+class Status(IntEnum):
+    """The EPICS alarm statuses Heron sets or reads (the same numbers as caproto's AlarmStatus)."""
+
+    NO_ALARM = 0
+    HIGH = 4
+    LOLO = 5
+    LOW = 6
+    COMM = 9
+    CALC = 12
+
+
 @dataclass(frozen=True)
 class Reading:
+    """One sample of a channel, with its alarm."""
+
     value: float
     severity: Severity = Severity.NO_ALARM
     timestamp: float = 0.0
     connected: bool = True
+    status: int = Status.NO_ALARM  # the EPICS alarm status (any code, not only those of `Status`)
 
     @property
     def usable(self) -> bool:
         """A sample that may be averaged: connected, not INVALID and a finite number."""
         return self.connected and self.severity < Severity.INVALID and math.isfinite(self.value)
-
-
-@dataclass(frozen=True)
-class Actuator:
-    """A setpoint, its readback and when the two count as settled."""
-
-    setpoint: str
-    readback: str
-    atol: float = 0.0
-    rtol: float = 0.0
-
-    def settled(self, sp: float, rb: float) -> bool:
-        return abs(sp - rb) <= max(self.atol, self.rtol * abs(sp))
 
 
 class MachineFault(RuntimeError):
@@ -113,24 +115,24 @@ class Machine(ABC):
 
     def settle(
         self,
-        actuators: Sequence[Actuator],
+        variables: Sequence[Variable],
         timeout: float,
         poll: float = 0.02,
         cancelled: Callable[[], bool] = _never,
     ) -> float:
-        """Wait until every readback is within tolerance of its setpoint; return the seconds waited.
+        """Wait until every variable's readback is within its tolerance of the setpoint; return the seconds waited.
 
         Put completion is not settling: a magnet's readback trails its setpoint while it ramps.
         """
         t0 = time.monotonic()
-        names = [n for a in actuators for n in (a.setpoint, a.readback)]
+        names = [n for v in variables for n in (v.setpoint_pv, v.readback_pv)]
         while True:
             r = self.read(names)
             waiting = [
-                a.setpoint
-                for a in actuators
-                if not (r[a.setpoint].usable and r[a.readback].usable)
-                or not a.settled(r[a.setpoint].value, r[a.readback].value)
+                v.setpoint_pv
+                for v in variables
+                if not (r[v.setpoint_pv].usable and r[v.readback_pv].usable)
+                or not v.settled(r[v.setpoint_pv].value, r[v.readback_pv].value)
             ]
             if not waiting:
                 return time.monotonic() - t0

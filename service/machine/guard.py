@@ -1,7 +1,7 @@
 """The guard: the only way the daemon writes to a machine.
 
-It sits below the optimizer and checks every write against hard bounds, the maximum travel per
-write and an allowlist of setpoints, honours dry run, and journals and logs each write (old value,
+It sits below the optimizer and checks every write against the run's variables (hard bounds, the
+maximum travel per write, and the variables' setpoints as the allowlist), honours dry run, and journals and logs each write (old value,
 new value, reason) before it reaches the machine. The wrapped machine is held privately and never
 handed out, so code above the guard has no object through which to write around it.
 """
@@ -14,25 +14,11 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from service.logs import get_logger
+import structlog
 from service.machine.base import Machine, MachineFault, Reading
+from service.problem import Variable
 
-log = get_logger("heron.guard")
-
-
-@dataclass(frozen=True)
-class Limit:
-    """Where one setpoint may go: inside [low, high], at most `max_travel` per write."""
-
-    low: float
-    high: float
-    max_travel: float | None = None
-
-    def __post_init__(self) -> None:
-        if not self.low <= self.high:
-            raise ValueError(f"limit low {self.low} > high {self.high}")
-        if self.max_travel is not None and not self.max_travel > 0:
-            raise ValueError(f"max_travel must be > 0, got {self.max_travel}")
+log = structlog.get_logger(__name__)
 
 
 @dataclass(frozen=True)
@@ -56,7 +42,7 @@ class Guard(Machine):
     def __init__(
         self,
         machine: Machine,
-        limits: Mapping[str, Limit],
+        variables: Sequence[Variable],
         *,
         dry_run: bool = False,
         journal: Journal | None = None,
@@ -64,14 +50,14 @@ class Guard(Machine):
     ):
         self.__machine = machine
         self.max_ramp = max_ramp
-        self._limits = dict(limits)
+        self._limits = {v.setpoint_pv: v for v in variables}
         self.dry_run = dry_run
         self._journal = journal
         self._dry_setpoints: dict[str, float] = {}  # what dry run "wrote", so ramps check travel from there
 
     @property
-    def limits(self) -> Mapping[str, Limit]:
-        """Read-only: only `allow` widens them."""
+    def limits(self) -> Mapping[str, Variable]:
+        """The variables by setpoint PV, read-only: only `allow` widens their bounds."""
         return MappingProxyType(self._limits)
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
@@ -107,7 +93,7 @@ class Guard(Machine):
                 raise GuardViolation(f"{pv}: cannot allow non-finite value {v}")
             if not lim.low <= v <= lim.high:
                 log.info("bounds widened to the snapshot", pv=pv, value=v, low=lim.low, high=lim.high)
-                self._limits[pv] = Limit(min(lim.low, v), max(lim.high, v), lim.max_travel)
+                self._limits[pv] = lim.model_copy(update={"low": min(lim.low, v), "high": max(lim.high, v)})
 
     def check(self, setpoints: Mapping[str, float], old: Mapping[str, float] | None) -> None:
         """Raise GuardViolation unless every write is allowed, finite, in bounds and within travel.
@@ -122,7 +108,7 @@ class Guard(Machine):
                 raise GuardViolation(f"{pv}: refusing to write non-finite value {new}")
             if not limit.low <= new <= limit.high:
                 raise GuardViolation(f"{pv}: {new:.9g} is outside its bounds [{limit.low:.9g}, {limit.high:.9g}]")
-            if old is not None and limit.max_travel is not None and abs(new - old[pv]) > limit.max_travel:
+            if old is not None and not limit.within_travel(old[pv], new):
                 raise GuardViolation(
                     f"{pv}: move {old[pv]:.9g} → {new:.9g} exceeds max travel {limit.max_travel:.9g} per write"
                 )
@@ -178,9 +164,4 @@ class Guard(Machine):
         return [{pv: old[pv] + (t - old[pv]) * k / n for pv, t in targets.items()} for k in range(1, n)] + [dict(targets)]
 
     def _within_travel(self, old: Mapping[str, float], path: list[dict[str, float]]) -> bool:
-        for a, b in zip([old, *path], path):
-            for pv, v in b.items():
-                travel = self._limits[pv].max_travel
-                if travel is not None and abs(v - a[pv]) > travel:
-                    return False
-        return True
+        return all(self._limits[pv].within_travel(a[pv], v) for a, b in zip([old, *path], path) for pv, v in b.items())

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         evals = store.evaluations(rec.id)
         if args.action == "show":
             print(f"run {rec.id}  config {rec.config_name}  status {rec.status}  dry_run {rec.dry_run}")
-            print(f"started {_when(rec.started)}  ended {_when(rec.ended)}  resumed from {rec.resumed_from or '-'}")
+            print(f"started {_when(rec.started)}  ended {_when(rec.ended)}")
             print(f"message: {rec.message}")
             print("snapshot:")
             for pv, v in store.snapshot(rec.id).items():

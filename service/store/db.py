@@ -20,13 +20,11 @@ from pathlib import Path
 
 from service.machine.guard import WriteRecord
 
-DEFAULT_STORE = "heron-runs.sqlite"
-
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     id TEXT PRIMARY KEY, config_name TEXT NOT NULL, config_yaml TEXT NOT NULL,
     started REAL NOT NULL, ended REAL, status TEXT NOT NULL, message TEXT NOT NULL DEFAULT '',
-    dry_run INTEGER NOT NULL DEFAULT 0, resumed_from TEXT, direction TEXT NOT NULL DEFAULT 'minimize'
+    dry_run INTEGER NOT NULL DEFAULT 0, direction TEXT NOT NULL DEFAULT 'minimize'
 );
 CREATE TABLE IF NOT EXISTS snapshot (
     run_id TEXT NOT NULL REFERENCES runs(id), pv TEXT NOT NULL, value REAL NOT NULL, PRIMARY KEY (run_id, pv)
@@ -74,7 +72,6 @@ class RunRecord:
     status: str
     message: str
     dry_run: bool
-    resumed_from: str | None
     direction: str
     n_evaluations: int
     best_objective: float | None
@@ -120,13 +117,11 @@ class RunStore:
         config_yaml: str,
         direction: str = "minimize",
         dry_run: bool = False,
-        resumed_from: str | None = None,
     ) -> str:
         run_id = time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
         self._tx(
-            "INSERT INTO runs (id, config_name, config_yaml, started, status, dry_run, resumed_from, direction)"
-            " VALUES (?,?,?,?,?,?,?,?)",
-            (run_id, config_name, config_yaml, time.time(), "running", int(dry_run), resumed_from, direction),
+            "INSERT INTO runs (id, config_name, config_yaml, started, status, dry_run, direction) VALUES (?,?,?,?,?,?,?)",
+            (run_id, config_name, config_yaml, time.time(), "running", int(dry_run), direction),
         )
         return run_id
 
@@ -173,10 +168,10 @@ class RunStore:
         with self._lock:
             rows = self._db.execute(
                 "SELECT r.id, r.config_name, r.config_yaml, r.started, r.ended, r.status, r.message, r.dry_run,"
-                " r.resumed_from, r.direction, (SELECT COUNT(*) FROM evaluations e WHERE e.run_id = r.id)"
+                " r.direction, (SELECT COUNT(*) FROM evaluations e WHERE e.run_id = r.id)"
                 " FROM runs r ORDER BY r.started"
             ).fetchall()
-        return [RunRecord(*row[:7], bool(row[7]), row[8], row[9], row[10], self._best(row[0], row[9])) for row in rows]
+        return [RunRecord(*row[:7], bool(row[7]), row[8], row[9], self._best(row[0], row[8])) for row in rows]
 
     def _best(self, run_id: str, direction: str) -> float | None:
         maximize = direction == "maximize"

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from benchmarks import cli
-from benchmarks.campaign.machine import SimulatedMachine
+from benchmarks.campaign.loop import Measure
 from benchmarks.campaign.spec import run_seed
-from benchmarks.campaign.stats import band, best_seen, mae, pearson
+from benchmarks.campaign.stats import band, best_seen
 from models.base import Channel, MachineModel
 
 
@@ -39,14 +39,6 @@ def test_band_is_median_and_90_percent():
     assert b["median"] == [50.0] * 3 and b["low"] == [5.0] * 3 and b["high"] == [95.0] * 3
 
 
-def test_accuracy_metrics():
-    y = np.array([1.0, 2.0, 3.0, 4.0])
-    assert pearson(2 * y + 5, y) == pytest.approx(1.0)
-    assert pearson(-y, y) == pytest.approx(-1.0)
-    assert np.isnan(pearson(np.ones(4), y))
-    assert mae(y + 0.5, y) == pytest.approx(0.5)
-
-
 def test_run_seed_is_shared_by_arms_and_differs_by_run_and_scenario():
     seeds = {run_seed("recovery", r) for r in range(100)}
     assert len(seeds) == 100
@@ -55,28 +47,26 @@ def test_run_seed_is_shared_by_arms_and_differs_by_run_and_scenario():
     assert run_seed("recovery", 3, base_seed=1) != run_seed("recovery", 3)
 
 
-def test_simulated_machine_fills_constants_and_defaults():
-    m = SimulatedMachine(Square(), ["a"], {"b": 2.0}, {"u": "y0", "v": "y1"}, "u - v")
-    got = m.measure({"a": 3.0})
-    assert got.inputs.tolist() == [3.0, 2.0, 7.0]
-    assert got.objective == pytest.approx(9 + 2 - 3)
-    x = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
-    assert m.true_objective(x).tolist() == pytest.approx([2.0, 2.0])
+def test_measure_fills_constants_and_defaults():
+    m = Measure(Square(), ["a"], {"b": 2.0}, {"u": "y0", "v": "y1"}, "u - v")
+    got = m({"a": 1.5})
+    assert got.inputs.tolist() == [1.5, 2.0, 7.0]
+    assert got.objective == pytest.approx(2.25 + 2 - 1.5)
 
 
-def test_simulated_machine_noise_is_reproducible_per_seed():
+def test_measurement_noise_is_reproducible_per_seed():
     def measurements(seed):
-        m = SimulatedMachine(Square(), ["a"], {}, {"u": "y0"}, "u", noise=0.05, seed=seed)
-        return [m.measure({"a": 1.0}).objective for _ in range(5)]
+        m = Measure(Square(), ["a"], {}, {"u": "y0"}, "u", noise=0.05, seed=seed)
+        return [m({"a": 1.0}).objective for _ in range(5)]
 
     assert measurements(1) == measurements(1)
     assert measurements(1) != measurements(2)
     assert np.std(measurements(1)) > 0
 
 
-def test_simulated_machine_rejects_unknown_inputs():
+def test_measure_rejects_unknown_inputs():
     with pytest.raises(KeyError, match="nope"):
-        SimulatedMachine(Square(), ["nope"], {}, {"u": "y0"}, "u")
+        Measure(Square(), ["nope"], {}, {"u": "y0"}, "u")
 
 
 def _parse(*argv):

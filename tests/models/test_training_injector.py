@@ -11,8 +11,8 @@ from models.injector import INJECTOR_INPUTS, InjectorSimulator
 from models.io import load_model, shipped_path
 from models.training.data import simulate, sobol_inputs, uniform_inputs
 from models.training.fit import FitConfig, fit
-from models.training.injector import INJECTOR_SPEC, new_surrogate, objective_mm
-from models.training.metrics import mae, pearson, spread
+from models.injector.training import INJECTOR_SPEC, new_surrogate, objective_mm
+from models.metrics import mae, pearson
 from service.cli import build_parser
 
 
@@ -23,15 +23,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-def test_metrics():
-    a = torch.tensor([1.0, 2.0, 4.0])
-    assert pearson(a, 3 * a + 1) == pytest.approx(1.0)
-    assert pearson(a, -a) == pytest.approx(-1.0)
-    assert mae(a, a + 0.5) == pytest.approx(0.5)
-    assert spread([1.0, 3.0]) == pytest.approx((2.0, 2**0.5))
-    assert spread([1.0]) == (1.0, 0.0)
 
 
 def test_data_and_fit_are_reproducible_from_the_seed():

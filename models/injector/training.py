@@ -1,0 +1,249 @@
+"""The injector surrogate and its low-accuracy variants, trained on the simulator, as in the paper.
+
+The full model is the paper's shape: nine ELU hidden layers of up to 300 nodes, dropout 0.05 after
+hidden layers 2–7, here tapered (48 … 300 … 12) so the state dict stays under 1 MB, and with an exp
+output: beam sizes span three decades, so the network fits their logs and a 40 µm beam counts by its
+relative error, not lost beside 10 mm ones. It is trained on a scrambled Sobol sample of the 16-input
+box; accuracy is measured on a separate uniform sample.
+
+The variants reproduce the paper's Table of models trained for 1, 2 and 10 epochs: the same
+architecture, where an epoch is one pass over the first ``variant_samples`` training samples in
+batches of ``variant_batch_size`` at a constant learning rate: 20 Adam steps per epoch, chosen so that
+1, 2 and 10 epochs span the paper's range of prior quality (poor, fair, good).
+Each is restarted from several seeds; the table gives mean ± standard deviation over the restarts and
+the restart closest to the median r is shipped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import structlog
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from tqdm.auto import tqdm
+
+from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS
+from models.injector.simulator import InjectorSimulator
+from models.io import save_model
+from models.metrics import mae, pearson, spread
+from models.nn import MLPSpec
+from models.surrogate import SurrogateModel
+from models.training.data import input_box, simulate, sobol_inputs, uniform_inputs
+from models.training.fit import FitConfig, fit
+
+log = structlog.get_logger(__name__)
+
+INJECTOR_SPEC = MLPSpec(
+    n_inputs=len(INJECTOR_INPUTS),
+    n_outputs=len(INJECTOR_OUTPUTS),
+    hidden=(48, 96, 192, 300, 192, 96, 48, 24, 12),
+    activation="elu",
+    dropout=0.05,
+    dropout_after=(2, 3, 4, 5, 6, 7),
+    output_activation="exp",  # sizes and emittances span three decades: the network learns their logs
+)
+
+
+class InjectorTraining(BaseModel):
+    """Everything that determines the shipped injector models; the same values give the same weights."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    seed: int = 0
+    n_train: int = Field(100_000, gt=0)
+    n_test: int = Field(10_000, gt=1)
+    epochs: int = Field(30, ge=0)
+    batch_size: int = Field(256, gt=0)
+    lr: float = Field(2e-3, gt=0)
+    variant_epochs: tuple[int, ...] = (1, 2, 10)
+    variant_restarts: int = Field(5, gt=0)
+    variant_samples: int = Field(1280, gt=0)
+    variant_batch_size: int = Field(64, gt=0)
+    variant_lr: float = Field(5e-4, gt=0)
+    variant_warmup_steps: int = Field(0, ge=0)
+
+    @classmethod
+    def quick(cls, seed: int = 0) -> "InjectorTraining":
+        """A tiny run that exercises every step in seconds (tests, smoke checks); its models are poor."""
+        return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(1, 2), variant_restarts=3,
+                   variant_samples=128, variant_batch_size=64)
+
+
+def objective_mm(y: torch.Tensor) -> torch.Tensor:
+    """The paper's f = √(σx² + σy²) + |σx − σy| in mm, from outputs whose first two are XRMS, YRMS in µm."""
+    sx, sy = y[..., 0] * 1e-3, y[..., 1] * 1e-3
+    return torch.sqrt(sx**2 + sy**2) + (sx - sy).abs()
+
+
+def new_surrogate(y_train: torch.Tensor, seed: int) -> SurrogateModel:
+    """An untrained surrogate (weights from ``seed``): inputs normalized to [−1, 1], outputs in units of
+    their geometric mean (no offset, so the exp output keeps them positive)."""
+    lo, hi = input_box(INJECTOR_INPUTS)
+    half = torch.where(hi > lo, (hi - lo) / 2, torch.ones_like(hi))  # fixed inputs: any non-zero scale
+    torch.manual_seed(seed)
+    scale = torch.exp(torch.log(y_train).mean(0))
+    return SurrogateModel(INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, (hi + lo) / 2, half, torch.zeros_like(scale), scale)
+
+
+def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[str, dict[str, float]]:
+    """Pearson r and MAE of every output and of the objective f (mm), against the simulator."""
+    model.eval()
+    with torch.no_grad():
+        p = model(x)
+    table = {c.name: {"r": pearson(p[:, i], y[:, i]), "mae": mae(p[:, i], y[:, i])} for i, c in enumerate(INJECTOR_OUTPUTS)}
+    table["f"] = {"r": pearson(objective_mm(p), objective_mm(y)), "mae": mae(objective_mm(p), objective_mm(y))}
+    return table
+
+
+class VariantRow(BaseModel):
+    epochs: int
+    r_mean: float
+    r_std: float
+    mae_mean: float
+    mae_std: float
+    restarts: list[dict[str, float]]
+    shipped_restart: int
+
+
+class InjectorReport(BaseModel):
+    config: InjectorTraining
+    full: dict[str, dict[str, float]]
+    variants: list[VariantRow]
+    runtime_s: dict[str, float]
+    paths: dict[str, str]
+
+    def markdown(self) -> str:
+        lines = [
+            "# Injector surrogates: accuracy against the simulator",
+            "",
+            f"Held-out: {self.config.n_test} uniform samples of the 16-input box (seed {self.config.seed + 1}).",
+            "f = √(σx² + σy²) + |σx − σy| in mm.",
+            "",
+            "## Full model",
+            "",
+            "| output | r | MAE |",
+            "|---|---|---|",
+            *[f"| {name} | {v['r']:.3f} | {v['mae']:.4g} |" for name, v in self.full.items()],
+            "",
+            f"## Variants ({self.config.variant_restarts} restarts each)",
+            "",
+            "| epochs | r ± spread | MAE ± spread (mm) | shipped restart (r, MAE) |",
+            "|---|---|---|---|",
+        ]
+        for row in self.variants:
+            shipped = row.restarts[row.shipped_restart]
+            lines.append(
+                f"| {row.epochs} | {row.r_mean:.2f} ± {row.r_std:.2f} | {row.mae_mean:.2f} ± {row.mae_std:.2f} "
+                f"| {row.shipped_restart} ({shipped['r']:.2f}, {shipped['mae']:.2f}) |"
+            )
+        lines += ["", "Runtime (s): " + ", ".join(f"{k} {v:.0f}" for k, v in self.runtime_s.items()), ""]
+        return "\n".join(lines)
+
+
+def train(out: Path, seed: int = 0, quick: bool = False, progress: bool = True) -> str:
+    """The registry's trainer: `heron train injector`. Returns the accuracy table (markdown)."""
+    config = InjectorTraining.quick(seed) if quick else InjectorTraining(seed=seed)
+    report = train_injector(config, out, progress=progress)
+    return report.markdown() + f"\nfiles: {', '.join(report.paths.values())}"
+
+
+def train_injector(config: InjectorTraining, out: str | Path, progress: bool = True) -> InjectorReport:
+    """Regenerate the data, train the full model and the variants, save all of them under ``out``."""
+    out = Path(out)
+    clock = {"start": time.perf_counter()}
+    sim = InjectorSimulator()
+    x = sobol_inputs(INJECTOR_INPUTS, config.n_train, seed=config.seed)
+    y = simulate(sim, x, desc="simulate train", progress=progress)
+    x_test = uniform_inputs(INJECTOR_INPUTS, config.n_test, seed=config.seed + 1)
+    y_test = simulate(sim, x_test, desc="simulate test", progress=progress)
+    clock["simulate"] = time.perf_counter()
+
+    full = new_surrogate(y, seed=config.seed)
+    fit_config = FitConfig(epochs=config.epochs, batch_size=config.batch_size, lr=config.lr, seed=config.seed)
+    fit(full, x, y, fit_config, progress=progress, desc="train injector")
+    full_accuracy = accuracy(full, x_test, y_test)
+    clock["train full"] = time.perf_counter()
+    paths = {"injector": save_model(full, out / "injector", metadata=_metadata(config, fit_config, full_accuracy))}
+    log.info("injector_trained", r=full_accuracy["f"]["r"], mae_mm=full_accuracy["f"]["mae"])
+
+    rows = []
+    shipped_models = {"injector": full}
+    bar = tqdm(total=len(config.variant_epochs) * config.variant_restarts, desc="variants", disable=not progress)
+    for epochs in config.variant_epochs:
+        row, model, variant_fit = _train_variant(config, epochs, x, y, x_test, y_test, bar)
+        rows.append(row)
+        name = f"injector_epochs_{epochs}"
+        shipped_models[name] = model
+        metadata = _metadata(config, variant_fit, {"f": row.restarts[row.shipped_restart]})
+        paths[name] = save_model(model, out / name, metadata=metadata)
+    bar.close()
+    clock["train variants"] = time.perf_counter()
+
+    runtime = {k: clock[k] - prev for (k, prev) in zip(list(clock)[1:], list(clock.values())[:-1])}
+    runtime["total"] = clock["train variants"] - clock["start"]
+    relative = {name: str(path.relative_to(out)) for name, path in paths.items()}
+    report = InjectorReport(config=config, full=full_accuracy, variants=rows, runtime_s=runtime, paths=relative)
+    (out / "injector" / "accuracy.md").write_text(report.markdown())
+    (out / "injector" / "accuracy.json").write_text(json.dumps(report.model_dump(mode="json"), indent=2))
+    plot_accuracy(shipped_models, x_test, y_test, out / "injector" / "accuracy.png")
+    return report
+
+
+def plot_accuracy(models: dict[str, torch.nn.Module], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
+    """Predicted against simulated f on the held-out set, one panel per shipped model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    truth = objective_mm(y)
+    fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.4), sharey=True, squeeze=False)
+    for ax, (name, model) in zip(axes[0], models.items()):
+        with torch.no_grad():
+            predicted = objective_mm(model(x))
+        ax.scatter(truth, predicted, s=2, alpha=0.3)
+        top = float(truth.quantile(0.99))
+        ax.plot([0, top], [0, top], "k--", lw=0.8)
+        ax.set(title=f"{name}\nr = {pearson(predicted, truth):.2f}, MAE = {mae(predicted, truth):.2f} mm",
+               xlabel="simulator f (mm)", xlim=(0, top), ylim=(min(0.0, float(predicted.min())), top))
+    axes[0][0].set_ylabel("surrogate f (mm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _train_variant(
+    config: InjectorTraining, epochs: int, x: torch.Tensor, y: torch.Tensor, x_test: torch.Tensor,
+    y_test: torch.Tensor, bar: tqdm,
+) -> tuple[VariantRow, SurrogateModel, FitConfig]:
+    """All restarts of one variant; returns its table row and the restart closest to the median r."""
+    runs, scores = [], []
+    for restart in range(config.variant_restarts):
+        seed = config.seed * 1000 + 10 * epochs + restart
+        model = new_surrogate(y, seed=seed)
+        variant_fit = FitConfig(epochs=epochs, batch_size=config.variant_batch_size, lr=config.variant_lr,
+                                lr_final=config.variant_lr, warmup_steps=config.variant_warmup_steps, seed=seed)
+        fit(model, x[: config.variant_samples], y[: config.variant_samples], variant_fit, progress=False)
+        runs.append((model, variant_fit))
+        scores.append(accuracy(model, x_test, y_test)["f"])
+        bar.update()
+    r_mean, r_std = spread([s["r"] for s in scores])
+    mae_mean, mae_std = spread([s["mae"] for s in scores])
+    median_r = sorted(s["r"] for s in scores)[len(scores) // 2]
+    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - median_r))
+    row = VariantRow(epochs=epochs, r_mean=r_mean, r_std=r_std, mae_mean=mae_mean, mae_std=mae_std,
+                     restarts=scores, shipped_restart=shipped)
+    return row, *runs[shipped]
+
+
+def _metadata(config: InjectorTraining, fit_config: FitConfig, acc: dict) -> dict:
+    return {
+        "trained_by": "heron train injector",
+        "simulator": "models.injector.InjectorSimulator",
+        "training": config.model_dump(mode="json"),
+        "fit": fit_config.model_dump(mode="json"),
+        "accuracy_held_out": acc,
+    }

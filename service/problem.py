@@ -1,0 +1,217 @@
+"""What a run tunes and measures, in the spirit of Xopt's VOCS: variables, an objective, the problem.
+
+One `Variable` type serves the run config, the engine, the guard and the run loop: the engine reads
+its bounds and travel limit, the guard enforces the same bounds and the same travel check, the
+machine layer settles on its tolerances. Nothing here imports torch or EPICS.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from service.expression import Expression, ExpressionError
+from service.naming import default_readback
+
+
+class Variable(BaseModel):
+    """One setpoint a run may move: inside [low, high], at most `max_travel` per write.
+
+    A variable with low == high is held at that value: it is part of every suggestion and of the
+    prior's input, but not a dimension of the GP or of the acquisition.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    name: str = Field(min_length=1, description="the variable's name: the prior model's input of that name")
+    setpoint: str | None = Field(None, description="setpoint PV (default: the name)")
+    readback: str | None = Field(None, description="readback PV (default: by SLAC naming from the setpoint)")
+    unit: str = ""
+    low: float
+    high: float
+    max_travel: float | None = Field(None, gt=0, description="largest change per write (None: any)")
+    atol: float = Field(0.0, ge=0, description="settled when |sp − rb| ≤ max(atol, rtol·|sp|)")
+    rtol: float = Field(1e-3, ge=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Variable:
+        if self.low > self.high:
+            raise ValueError(f"low {self.low} > high {self.high}")
+        return self
+
+    @property
+    def setpoint_pv(self) -> str:
+        return self.setpoint or self.name
+
+    @property
+    def readback_pv(self) -> str:
+        return self.readback or default_readback(self.setpoint_pv)
+
+    @property
+    def fixed(self) -> float | None:
+        """The held value of a variable with low == high, else None."""
+        return self.low if self.low == self.high else None
+
+    def settled(self, setpoint: float, readback: float) -> bool:
+        return abs(setpoint - readback) <= max(self.atol, self.rtol * abs(setpoint))
+
+    def within_travel(self, old: float, new: float) -> bool:
+        """Whether one write may go from `old` to `new` (the guard's check, in floating point)."""
+        return self.max_travel is None or abs(new - old) <= self.max_travel
+
+    def reach(self, anchor: float) -> tuple[float, float]:
+        """Where one write from `anchor` may go: bounds ∩ [anchor − max_travel, anchor + max_travel].
+
+        Each end passes `within_travel` in floating point. Raises ValueError if the box is empty
+        (the anchor is more than one travel outside the bounds).
+        """
+        if self.max_travel is None:
+            return self.low, self.high
+        low, high = max(self.low, self._step(anchor, -self.max_travel)), min(self.high, self._step(anchor, self.max_travel))
+        if low > high:
+            raise ValueError(
+                f"variable {self.name} = {anchor} is more than its max_travel {self.max_travel} "
+                f"outside its bounds [{self.low}, {self.high}]"
+            )
+        return low, high
+
+    def _step(self, anchor: float, step: float) -> float:
+        x = anchor + step
+        while not self.within_travel(anchor, x):
+            x = math.nextafter(x, anchor)  # rounding put it a hair too far
+        return x
+
+
+class Objective(BaseModel):
+    """The measured quantity and its direction; for the daemon also how to measure it.
+
+    The engine reads only `name` and `direction`. `pvs` maps the expression's names to PVs, and the
+    expression combines one sample of them into the objective.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field("objective", min_length=1)
+    direction: Literal["minimize", "maximize"] = "minimize"
+    pvs: dict[str, str] = Field(default_factory=dict, description="expression name → PV, e.g. sx: OTRS:IN20:571:XRMS")
+    expression: str | None = None
+    shots: int = Field(1, ge=1, description="samples averaged per evaluation")
+    shot_interval: float = Field(0.0, ge=0, description="seconds between samples")
+    max_retries: int = Field(3, ge=0, description="unusable samples in a row before a fault")
+
+    @model_validator(mode="after")
+    def _parses(self) -> Objective:
+        if self.expression is not None:
+            try:
+                Expression(self.expression, self.pvs)
+            except ExpressionError as err:
+                raise ValueError(str(err)) from None
+        return self
+
+    @property
+    def sign(self) -> float:
+        """+1 or -1, so that `sign * y` is to be maximized (BoTorch maximizes)."""
+        return 1.0 if self.direction == "maximize" else -1.0
+
+    def better(self, a: float, b: float | None) -> bool:
+        """Whether `a` beats `b` (None: nothing yet)."""
+        return b is None or self.sign * a > self.sign * b
+
+
+class Problem(BaseModel):
+    """Variables and an objective: what the engine optimizes and the guard protects."""
+
+    model_config = ConfigDict(frozen=True)
+
+    variables: tuple[Variable, ...] = Field(min_length=1)
+    objective: Objective
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Problem:
+        for what, names in (("names", self.names), ("setpoints", [v.setpoint_pv for v in self.variables])):
+            duplicates = sorted({n for n in names if names.count(n) > 1})
+            if duplicates:
+                raise ValueError(f"variables: duplicate {what} {duplicates}")
+        if not self.free:
+            raise ValueError("variables: all are fixed (low == high); at least one must be free to optimize")
+        return self
+
+    @property
+    def names(self) -> list[str]:
+        return [v.name for v in self.variables]
+
+    @property
+    def free(self) -> list[int]:
+        """Indices of the variables the optimizer moves."""
+        return [i for i, v in enumerate(self.variables) if v.fixed is None]
+
+    def free_bounds(self) -> list[list[float]]:
+        """[[lows], [highs]] of the free variables: `2 × d_free`."""
+        free = [self.variables[i] for i in self.free]
+        return [[v.low for v in free], [v.high for v in free]]
+
+    def held(self) -> list[float]:
+        """Every variable's value as a template: fixed ones at their value, free ones NaN."""
+        return [math.nan if v.fixed is None else v.fixed for v in self.variables]
+
+    def point(self, values: Mapping[str, float], *, what: str = "x") -> list[float]:
+        """A validated point of the problem, in problem order.
+
+        Every free variable must be given, finite and within its bounds. Fixed variables may be left
+        out; if given they must equal their held value, since the GP does not model them.
+        """
+        self._known(values, what)
+        out = []
+        for v in self.variables:
+            if v.fixed is not None:
+                if v.name in values and not _same(float(values[v.name]), v.fixed, v):
+                    raise ValueError(f"{what}: variable {v.name} is held fixed at {v.fixed}; got {values[v.name]}")
+                out.append(v.fixed)
+                continue
+            value = _finite(values, v, what)
+            if not v.low <= value <= v.high:
+                raise ValueError(f"{what}: variable {v.name} = {value} lies outside its bounds [{v.low}, {v.high}]")
+            out.append(value)
+        return out
+
+    def anchor(self, values: Mapping[str, float], *, what: str = "current") -> list[float]:
+        """Where the machine is: finite values of the free variables (maybe out of bounds; fixed ones ignored)."""
+        self._known(values, what)
+        return [_finite(values, self.variables[i], what) for i in self.free]
+
+    def as_dict(self, x: Sequence[float]) -> dict[str, float]:
+        return {v.name: float(value) for v, value in zip(self.variables, x, strict=True)}
+
+    def random_points(
+        self, n: int, seed: int, box: Mapping[str, tuple[float, float]] | None = None
+    ) -> list[dict[str, float]]:
+        """`n` uniform random points in the bounds (or in `box` where it names a variable), seeded."""
+        rng = np.random.default_rng(seed)
+        ranges = {v.name: (box or {}).get(v.name, (v.low, v.high)) for v in self.variables}
+        return [{name: float(rng.uniform(lo, hi)) for name, (lo, hi) in ranges.items()} for _ in range(n)]
+
+    def _known(self, values: Mapping[str, float], what: str) -> None:
+        unknown = sorted(set(values) - set(self.names))
+        if unknown:
+            raise ValueError(f"{what}: unknown variables {unknown}; the problem has {self.names}")
+
+
+def _finite(values: Mapping[str, float], v: Variable, what: str) -> float:
+    if v.name not in values:
+        raise ValueError(f"{what}: variable {v.name} is missing")
+    try:
+        value = float(values[v.name])
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: variable {v.name} = {values[v.name]!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{what}: variable {v.name} = {value} is not finite")
+    return value
+
+
+def _same(value: float, held: float, v: Variable) -> bool:
+    # A round trip through a config file or the store may change the last bits, not more.
+    return math.isclose(value, held, rel_tol=1e-9, abs_tol=1e-12 * max(1.0, abs(held)))

@@ -1,0 +1,75 @@
+"""Assembling the IOC in-process: the command line's errors, the PV table, the AMIS beam currents."""
+
+from __future__ import annotations
+
+import pytest
+import structlog
+import torch
+
+from ioc_sim.assemble import assemble
+from models.mismatch import Mismatch
+from models.amis import AMIS_INPUTS, AMIS_OUTPUTS
+from models.amis.beam_currents import WithBeamCurrents
+from models.base import Channel, MachineModel
+from service.cli import main
+
+
+@pytest.fixture(autouse=True)
+def _unconfigured_logging():
+    # `main` points structlog at this test's captured stderr, which is closed after the test.
+    yield
+    structlog.reset_defaults()
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--noise", "-1"], "--noise: Input should be greater than or equal to 0"),
+        (["--slew", "0"], "--slew: Input should be greater than 0"),
+        (["--species", "16O"], "injector has species none"),
+    ],
+)
+def test_bad_flags_are_refused_naming_the_flag(flags, message, capsys):
+    assert main(["sim-ioc", "--machine", "injector", "--list-pvs", *flags]) == 2
+    captured = capsys.readouterr()
+    assert message in captured.out + captured.err
+
+
+def test_list_pvs_tells_read_only_from_writable(capsys):
+    assert main(["sim-ioc", "--machine", "amis", "--list-pvs"]) == 0
+    rows = dict(line.split("\t")[0::2] for line in capsys.readouterr().out.splitlines() if "\t" in line)
+    assert rows["AMIS:Q1:CURRENT"] == "RW" and rows["AMIS:Q1:CURRENT_RBV"] == "RO"
+    assert rows["transmission"] == "RO" and rows["SIM:AMIS:FAULT:INVALID"] == "RW"
+
+
+def test_tune_measured_makes_the_laser_a_setpoint_with_a_readback(capsys):
+    assert main(["sim-ioc", "--machine", "injector", "--list-pvs", "--tune-measured"]) == 0
+    rows = dict(line.split("\t")[0::2] for line in capsys.readouterr().out.splitlines() if "\t" in line)
+    assert rows["CAMR:IN20:186:R_DIST"] == "RW" and rows["CAMR:IN20:186:R_DIST_RBV"] == "RO"
+    assert rows["FBCK:BCI0:1:CHRG_S"] == "RO"  # fixed in the model: still read-only
+
+
+def test_species_picks_the_model_served_at_start():
+    ioc = assemble("amis", species="16O")
+    assert ioc.species.value == "16O" and ioc.start_species == "16O"
+    assert ioc.machine.model.model is ioc.species_models["16O"]
+
+
+def test_a_mismatch_naming_unknown_channels_is_refused():
+    with pytest.raises(ValueError, match=r"mismatch.input_offset: unknown channels \['Q9'\]"):
+        assemble("amis", mismatch=Mismatch(input_offset={"Q9": 1.0}))
+
+
+class Transmission(MachineModel):
+    def __init__(self):
+        super().__init__(AMIS_INPUTS, [Channel(name="transmission", unit="", low=0, high=1, default=0)])
+
+    def forward(self, x):
+        return (x[..., :1] / 100.0).clamp(0, 1)
+
+
+def test_a_transmission_model_gets_the_beam_currents_it_is_made_of():
+    model = WithBeamCurrents(Transmission(), fc1_current=80.0)
+    assert model.outputs == AMIS_OUTPUTS
+    y = model(torch.tensor([[25.0, 0, 0, 0, 0], [50.0, 0, 0, 0, 0]], dtype=torch.float64))
+    assert y.tolist() == [[80.0, 20.0, 0.25], [80.0, 40.0, 0.5]]

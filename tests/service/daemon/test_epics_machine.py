@@ -1,0 +1,58 @@
+"""EpicsMachine against the simulated IOC over CA (the IOC of this folder's conftest)."""
+
+import math
+import threading
+
+import pytest
+
+from service.machine import Severity, WriteRefused
+from service.problem import Variable
+from service.machine.epics import EpicsMachine
+from tests.service.daemon.conftest import OPERATOR, QUADS
+
+
+def in_thread(fn):
+    """EpicsMachine belongs to the thread that made it, as in the daemon's run thread."""
+    out = {}
+
+    def body():
+        try:
+            out["value"] = fn()
+        except BaseException as err:  # noqa: BLE001 - re-raised in the test's thread
+            out["error"] = err
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(60)
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+@pytest.mark.parametrize("batch", [False, True])
+def test_read_write_settle_and_a_refused_put(machine, batch):
+    def body():
+        m = EpicsMachine(batch=batch)
+        r = m.read([*QUADS, "OTRS:IN20:571:XRMS", "NO:SUCH:PV"])
+        assert {q: r[q].value for q in QUADS} == OPERATOR
+        assert r["OTRS:IN20:571:XRMS"].usable and r["OTRS:IN20:571:XRMS"].severity == Severity.NO_ALARM
+        assert not r["NO:SUCH:PV"].connected and not r["NO:SUCH:PV"].usable
+        target = {QUADS[0]: -2.6, QUADS[1]: 2.5}
+        m.write(target, "test")
+        m.settle([Variable(name=q, low=-10, high=10, atol=0.01) for q in target], timeout=10)
+        assert {q: m.read([q])[q].value for q in target} == target
+        # QE01's DRVH is -1.081: the IOC refuses -1.0, pyepics says 1, the readback check catches it
+        with pytest.raises(WriteRefused, match="QUAD:IN20:425:BCTRL: wrote -1 but it reads back -1.9"):
+            m.write({QUADS[2]: -1.0}, "test")
+        with pytest.raises(WriteRefused, match="not connected"):
+            m.write({"NO:SUCH:PV": 1.0}, "test")
+        return True
+
+    assert in_thread(body)
+
+
+def test_use_from_another_thread_is_refused(machine):
+    m = in_thread(EpicsMachine)
+    with pytest.raises(RuntimeError, match="other than the one"):
+        m.read(QUADS)
+    assert not math.isnan(OPERATOR[QUADS[0]])

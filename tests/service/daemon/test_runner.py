@@ -1,0 +1,197 @@
+"""The run loop over the in-process simulated machine: fast, no Channel Access."""
+
+import math
+import time
+
+import pytest
+import yaml
+
+from service.daemon.runner import Runner
+from service.machine import Machine, Reading, Severity, SimMachine, SimSettings
+from service.store import RunStore
+from tests.service.machine.toy import Bowl
+
+BOWL = {
+    "variables": [
+        {"name": "A:BCTRL", "low": -2.0, "high": 2.0, "atol": 1e-6, "max_travel": 1.5},
+        {"name": "B:BCTRL", "low": -2.0, "high": 2.0, "atol": 1e-6, "max_travel": 1.5},
+    ],
+    "objective": {"pvs": {"y": "Y"}, "expression": "y", "direction": "minimize"},
+    "prior": {"model": None},
+    "initial": {"kind": "fixed", "points": [{"A:BCTRL": -1.5, "B:BCTRL": -1.0}, {"A:BCTRL": -1.0, "B:BCTRL": 0.5}]},
+    "steps": 4,
+    "end_action": "restore",
+    "settle": {"timeout": 2.0, "poll": 0.001},
+}
+
+
+def wait_for(runner, states, timeout=60.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        st = runner.status()
+        if st.state in states:
+            return st
+        time.sleep(0.01)
+    raise AssertionError(f"state {runner.status().state} ({runner.status().msg}) never became {states}")
+
+
+@pytest.fixture
+def rig(tmp_path):
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    (configs / "bowl.yaml").write_text(yaml.safe_dump(BOWL))
+    machine = SimMachine(Bowl(), clock=time.monotonic)
+    machine.write({"A:BCTRL": 0.3, "B:BCTRL": -0.2}, "operator's setting")
+    runner = Runner(RunStore(tmp_path / "runs.sqlite"), configs, lambda: machine)
+    runner.start()
+    yield runner, machine, configs
+    runner.close()
+
+
+def test_start_runs_to_done_improves_stores_everything_and_restores(rig):
+    runner, machine, _ = rig
+    assert runner.command("START", "bowl") == (True, "starting")
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    run = runner.store.run()
+    evals = runner.store.evaluations(run.id)
+    assert [e.kind for e in evals] == ["initial"] * 2 + ["step"] * 4 and run.status == "done"
+    assert min(e.objective for e in evals[2:]) < min(e.objective for e in evals[:2])
+    assert st.obj_best == min(e.objective for e in evals) and st.step == 4
+    assert runner.store.snapshot(run.id) == {"A:BCTRL": 0.3, "B:BCTRL": -0.2}
+    assert machine.read(["A:BCTRL", "B:BCTRL"]) == {
+        "A:BCTRL": Reading(0.3, timestamp=pytest.approx(time.time(), abs=5)),
+        "B:BCTRL": Reading(-0.2, timestamp=pytest.approx(time.time(), abs=5)),
+    }
+    writes = runner.store.writes(run.id)
+    assert writes[0].old == 0.3 and writes[0].reason.startswith("initial point") and writes[-1].reason.startswith("end action")
+    assert all(abs(w.new - w.old) <= 1.5 for w in writes)
+    assert all(e.timings["total"] >= e.timings["settle"] for e in evals)
+    # the runner holds no machine but through a guard (and none at all between runs)
+    assert not [v for v in vars(runner).values() if isinstance(v, Machine)]
+
+
+def test_commands_at_the_wrong_time_are_refused_with_a_reason(rig):
+    runner, machine, configs = rig
+    assert runner.command("STOP") == (False, "STOP refused: no run to stop (state IDLE)")
+    ok, msg = runner.command("START", "nope")
+    assert not ok and "no run config 'nope'" in msg and "bowl" in msg
+    ok, msg = runner.command("START", "../etc/passwd")
+    assert not ok and "not a path" in msg
+    bad = dict(BOWL, steps=-1, objective={**BOWL["objective"], "expression": "y +"})
+    (configs / "bad.yaml").write_text(yaml.safe_dump(bad))
+    ok, msg = runner.command("START", "bad")
+    assert not ok and "objective" in msg and "steps" in msg
+    assert runner.status().cmd_seq == 0 and machine.writes == 1  # the fixture's own write only
+
+
+def test_persistent_nan_faults_without_feeding_the_engine(rig):
+    runner, machine, _ = rig
+    machine.faults.forced["Y"] = Reading(math.nan)
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"FAULT"})
+    time.sleep(0.2)
+    st = runner.status()
+    assert "unusable samples" in st.msg and "snapshot restored" in st.msg
+    assert runner.store.evaluations(runner.store.run().id) == []
+    assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3
+
+
+def test_major_alarm_faults_and_restores(rig):
+    runner, machine, _ = rig
+    machine.faults.forced["Y"] = Reading(1.0, Severity.MAJOR)
+    assert runner.command("START", "bowl")[0]
+    st = wait_for(runner, {"FAULT"})
+    time.sleep(0.2)
+    st = runner.status()
+    assert "MAJOR alarm on Y" in st.msg and "snapshot restored" in st.msg
+    assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3
+
+
+def test_abort_restores_and_resume_continues_the_stored_run(rig):
+    runner, machine, _ = rig
+    machine.settings = SimSettings(slew=0.5)  # 2 kG/s: slow enough to abort while settling
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"RUNNING"})
+    time.sleep(0.2)
+    assert runner.command("ABORT")[0]
+    st = wait_for(runner, {"IDLE"})
+    assert "snapshot restored" in st.msg
+    assert machine.read(["A:BCTRL", "B:BCTRL"])["B:BCTRL"].value == -0.2
+    run = runner.store.run()
+    assert run.status == "aborted"
+    before = len(runner.store.evaluations(run.id))
+    machine.settings = SimSettings()
+    assert runner.command("RESUME")[0]
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    evals = runner.store.evaluations(run.id)
+    assert len(evals) > before and evals[-1].step == 4 and [e.idx for e in evals] == list(range(len(evals)))
+
+
+def test_dry_run_writes_nothing(rig):
+    runner, machine, _ = rig
+    assert runner.set_dry_run(True)[0]
+    assert runner.command("START", "bowl")[0]
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    run = runner.store.run()
+    assert machine.writes == 1 and run.dry_run
+    assert all(w.dry_run for w in runner.store.writes(run.id))
+    assert not any(e.observed for e in runner.store.evaluations(run.id))
+
+
+def test_online_recalibration_swaps_in_a_refitted_prior(tmp_path):
+    import torch
+
+    from models.amis import AmisSimulator
+    from models.io import load_shipped
+    from service.daemon.wiring import objective_prior
+    from service.config import RunConfig
+
+    quads = [f"AMIS:Q{i}:CURRENT" for i in range(1, 6)]
+    amis = {
+        "variables": [{"name": q, "low": 0.0, "high": 100.0, "atol": 1e-6, "max_travel": 35.0} for q in quads],
+        "objective": {"pvs": {"t": "transmission"}, "expression": "t", "direction": "maximize"},
+        "prior": {"model": "amis_14N", "recalibrate_every": 2},
+        "acquisition": {"kind": "ucb", "beta": 2.0},
+        "initial": {"kind": "random", "n": 2, "seed": 1},
+        "steps": 2,
+    }
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    (configs / "amis.yaml").write_text(yaml.safe_dump(amis))
+    machine = SimMachine(AmisSimulator(species="16O"))  # the 14N prior meets a 16O beam
+    runner = Runner(RunStore(tmp_path / "runs.sqlite"), configs, lambda: machine)
+    runner.start()
+    try:
+        assert runner.command("START", "amis")[0]
+        st = wait_for(runner, {"DONE", "FAULT"}, timeout=120)
+        assert st.state == "DONE", st.msg
+    finally:
+        runner.close()
+    evals = runner.store.evaluations(runner.store.run().id)
+    assert len(evals) == 4
+    cfg = RunConfig.model_validate(amis)
+    nominal = objective_prior(cfg, load_shipped("amis_14N"))
+    with torch.no_grad():
+        before = [float(nominal(torch.tensor([[e.x[q] for q in quads]], dtype=torch.float64))) for e in evals]
+    # the first two predictions come from the shipped prior; after the refit at 2 points they differ
+    assert [e.prior_prediction for e in evals[:2]] == pytest.approx(before[:2], rel=1e-9)
+    assert all(abs(e.prior_prediction - b) > 1e-6 for e, b in zip(evals[2:], before[2:]))
+
+
+def test_stop_finishes_the_evaluation_under_way_then_applies_the_end_action(rig):
+    runner, machine, _ = rig
+    machine.settings = SimSettings(slew=1.0)  # 4 kG/s
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"RUNNING"})
+    assert runner.command("STOP") == (True, "stopping after the evaluation under way")
+    assert runner.command("START", "bowl")[0] is False  # busy
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE" and "stopped" in st.msg and "snapshot restored" in st.msg
+    run = runner.store.run()
+    evals = runner.store.evaluations(run.id)
+    assert run.status == "stopped" and 1 <= len(evals) < 6
+    assert all(e.objective is not None for e in evals)  # the interrupted one was finished, not dropped
+    assert machine.read(["B:BCTRL"])["B:BCTRL"].value == -0.2

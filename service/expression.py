@@ -4,50 +4,94 @@ One parser serves both sides of the GP: the daemon evaluates an expression on me
 (floats) and the engine on a prior model's outputs (tensors, differentiably). Only arithmetic, numbers,
 the declared names and a small set of functions are allowed; anything else is refused when the
 expression is parsed, so a bad config fails at load time, not mid-run.
+
+The daemon parses configs inside a CA put handler and evaluates on its run thread, so parsing must
+never raise anything but ExpressionError and evaluation must take bounded time: the source, tree size
+and nesting are bounded, function arity is checked, and all scalar arithmetic is in floats (numbers are
+floats once parsed, name values are converted), so no integer power can grow a bignum with the GIL held.
+Constant subexpressions are computed at parse time and must be finite; a constant exponent is bounded.
 """
 
 from __future__ import annotations
 
 import ast
+import functools
 import math
 import operator
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
+
+MAX_LENGTH = 2000  # characters: ~60x the LCLS objective, far below what strains Python's parser
+MAX_NODES = 500  # numbers, names, operators and calls
+MAX_DEPTH = 100  # nesting of those; a sum of n terms nests n deep
+MAX_EXPONENT = 100.0  # |constant exponent|: objectives use squares, roots, inverses
+
+
+def _power(base: Any, exponent: Any) -> Any:
+    if isinstance(base, torch.Tensor) or isinstance(exponent, torch.Tensor):
+        return base**exponent
+    # math.pow raises ValueError for a negative base with a fractional exponent, where ** returns a complex
+    return math.pow(base, exponent)
+
 
 _BINARY: dict[type[ast.operator], Callable[[Any, Any], Any]] = {
     ast.Add: operator.add,
     ast.Sub: operator.sub,
     ast.Mult: operator.mul,
     ast.Div: operator.truediv,
-    ast.Pow: operator.pow,
+    ast.Pow: _power,
 }
 _UNARY: dict[type[ast.unaryop], Callable[[Any], Any]] = {ast.USub: operator.neg, ast.UAdd: operator.pos}
 
 
 def _dispatch(scalar: Callable[..., float], tensor: Callable[..., torch.Tensor]) -> Callable[..., Any]:
     def call(*args: Any) -> Any:
-        if any(isinstance(a, torch.Tensor) for a in args):
-            return tensor(*(torch.as_tensor(a) if not isinstance(a, torch.Tensor) else a for a in args))
-        return scalar(*args)
+        like = next((a for a in args if isinstance(a, torch.Tensor)), None)
+        if like is None:
+            return scalar(*args)
+        return tensor(*(torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in args))
 
     return call
 
 
-FUNCTIONS: dict[str, Callable[..., Any]] = {
-    "sqrt": _dispatch(math.sqrt, torch.sqrt),
-    "abs": _dispatch(abs, torch.abs),
-    "exp": _dispatch(math.exp, torch.exp),
-    "log": _dispatch(math.log, torch.log),
-    "log10": _dispatch(math.log10, torch.log10),
-    "min": _dispatch(min, torch.minimum),
-    "max": _dispatch(max, torch.maximum),
+def _pairwise(binary: Callable[[Any, Any], Any]) -> Callable[..., Any]:
+    """min/max of 2+ arguments, nested because torch.minimum/maximum are binary."""
+    return lambda *args: functools.reduce(binary, args)
+
+
+class _Function(NamedTuple):
+    call: Callable[..., Any]
+    min_args: int
+    max_args: int | None  # None: no upper bound
+
+
+FUNCTIONS: dict[str, _Function] = {
+    "sqrt": _Function(_dispatch(math.sqrt, torch.sqrt), 1, 1),
+    "abs": _Function(_dispatch(abs, torch.abs), 1, 1),
+    "exp": _Function(_dispatch(math.exp, torch.exp), 1, 1),
+    "log": _Function(_dispatch(math.log, torch.log), 1, 1),
+    "log10": _Function(_dispatch(math.log10, torch.log10), 1, 1),
+    "min": _Function(_pairwise(_dispatch(min, torch.minimum)), 2, None),
+    "max": _Function(_pairwise(_dispatch(max, torch.maximum)), 2, None),
 }
+
+# A compiled expression: a float (constant) or a function of the named values.
+_Compiled = float | Callable[[Mapping[str, Any]], Any]
 
 
 class ExpressionError(ValueError):
     """An objective expression that cannot be parsed or uses something not allowed."""
+
+
+def _short(text: str, limit: int = 80) -> str:
+    return repr(text if len(text) <= limit else text[: limit - 3] + "...")
+
+
+def _number(value: Any) -> Any:
+    """Tensors stay tensors; anything else becomes a float, so arithmetic on it stays in bounded time."""
+    return value if isinstance(value, torch.Tensor) else float(value)
 
 
 class Expression:
@@ -56,55 +100,81 @@ class Expression:
     def __init__(self, source: str, names: Iterable[str]):
         self.source = source
         self.names = tuple(names)
+        if not isinstance(source, str):
+            raise ExpressionError(f"expression must be a string, got {type(source).__name__}")
         try:
-            tree = ast.parse(source, mode="eval")
-        except SyntaxError as err:
-            raise ExpressionError(f"cannot parse expression {source!r}: {err.msg}") from None
-        self._check(tree.body)
-        self._tree = tree.body
+            self._compiled = self._compile(self._parse())
+        except (RecursionError, MemoryError) as err:  # the limits should prevent it; never let it escape
+            raise ExpressionError(f"expression {_short(source)} is too complex ({type(err).__name__})") from None
 
-    def _check(self, node: ast.AST) -> None:
+    def _refuse(self, problem: str) -> ExpressionError:
+        return ExpressionError(f"expression {_short(self.source)} {problem}")
+
+    def _parse(self) -> ast.expr:
+        if len(self.source) > MAX_LENGTH:
+            raise self._refuse(f"is {len(self.source)} characters long; the limit is {MAX_LENGTH}")
+        try:
+            tree = ast.parse(self.source, mode="eval").body
+        except (SyntaxError, ValueError) as err:  # ValueError: e.g. unencodable surrogates
+            reason = err.msg if isinstance(err, SyntaxError) else str(err)
+            raise ExpressionError(f"cannot parse expression {_short(self.source)}: {reason}") from None
+        # Walk without recursion, so a deep tree is measured before anything recursive touches it.
+        nodes, stack = 0, [(tree, 0)]
+        while stack:
+            node, depth = stack.pop()
+            if isinstance(node, ast.expr):  # operators and contexts are not counted
+                nodes, depth = nodes + 1, depth + 1
+                if nodes > MAX_NODES:
+                    raise self._refuse(f"has more than {MAX_NODES} parts (numbers, names, operators, calls)")
+                if depth > MAX_DEPTH:
+                    raise self._refuse(f"nests more than {MAX_DEPTH} deep")
+            stack.extend((child, depth) for child in ast.iter_child_nodes(node))
+        return tree
+
+    def _compile(self, node: ast.expr) -> _Compiled:
         match node:
             case ast.Constant(value=v) if isinstance(v, (int, float)) and not isinstance(v, bool):
-                pass
+                return self._fold(float, [v], node)
             case ast.Name(id=name):
                 if name not in self.names:
-                    raise ExpressionError(
-                        f"expression {self.source!r} uses unknown name {name!r}; known: {', '.join(self.names)}"
-                    )
+                    raise self._refuse(f"uses unknown name {name!r}; known: {', '.join(self.names)}")
+                return lambda values: _number(values[name])
             case ast.BinOp(op=op, left=left, right=right) if type(op) in _BINARY:
-                self._check(left)
-                self._check(right)
+                parts = [self._compile(left), self._compile(right)]
+                if isinstance(op, ast.Pow) and isinstance(parts[1], float) and abs(parts[1]) > MAX_EXPONENT:
+                    raise self._refuse(f"raises to the power {parts[1]:g}; the limit is ±{MAX_EXPONENT:g}")
+                return self._fold(_BINARY[type(op)], parts, node)
             case ast.UnaryOp(op=op, operand=operand) if type(op) in _UNARY:
-                self._check(operand)
+                return self._fold(_UNARY[type(op)], [self._compile(operand)], node)
             case ast.Call(func=ast.Name(id=fn), args=args, keywords=[]) if fn in FUNCTIONS:
-                for a in args:
-                    self._check(a)
-            case _:
-                raise ExpressionError(
-                    f"expression {self.source!r} contains {ast.unparse(node)!r}, which is not allowed; "
-                    f"use numbers, + - * / **, the names {', '.join(self.names)} and {', '.join(FUNCTIONS)}"
-                )
+                f, parts = FUNCTIONS[fn], [self._compile(a) for a in args]
+                if len(parts) < f.min_args or (f.max_args is not None and len(parts) > f.max_args):
+                    wanted = f"exactly {f.min_args}" if f.max_args == f.min_args else f"at least {f.min_args}"
+                    raise self._refuse(f"calls {fn} with {len(parts)} argument(s); {fn} takes {wanted}")
+                return self._fold(f.call, parts, node)
+        raise self._refuse(
+            f"contains {_short(ast.unparse(node))}, which is not allowed; "
+            f"use numbers, + - * / **, the names {', '.join(self.names)} and {', '.join(FUNCTIONS)}"
+        )
+
+    def _fold(self, fn: Callable[..., Any], parts: list[Any], node: ast.expr) -> _Compiled:
+        """Compute `fn` now if all parts are constants (it must be finite), else defer it to evaluation."""
+        if all(not callable(p) for p in parts):
+            try:
+                value = fn(*parts)
+            except (ArithmeticError, ValueError) as err:
+                raise self._refuse(f"has a constant {_short(ast.unparse(node))} that fails: {err}") from None
+            if not math.isfinite(value):
+                raise self._refuse(f"has a constant {_short(ast.unparse(node))} that is not finite")
+            return value
+        return lambda values: fn(*(p(values) if callable(p) else p for p in parts))
 
     def __call__(self, values: Mapping[str, Any]) -> Any:
+        """Floats give a float (or ArithmeticError/ValueError, e.g. log 0); tensors give a tensor."""
         missing = [n for n in self.names if n not in values]
         if missing:
-            raise ExpressionError(f"expression {self.source!r} needs values for {', '.join(missing)}")
-        return self._eval(self._tree, values)
-
-    def _eval(self, node: ast.AST, values: Mapping[str, Any]) -> Any:
-        match node:
-            case ast.Constant(value=v):
-                return v
-            case ast.Name(id=name):
-                return values[name]
-            case ast.BinOp(op=op, left=left, right=right):
-                return _BINARY[type(op)](self._eval(left, values), self._eval(right, values))
-            case ast.UnaryOp(op=op, operand=operand):
-                return _UNARY[type(op)](self._eval(operand, values))
-            case ast.Call(func=ast.Name(id=fn), args=args):
-                return FUNCTIONS[fn](*(self._eval(a, values) for a in args))
-        raise AssertionError("unreachable: the tree was checked at parse time")
+            raise ExpressionError(f"expression {_short(self.source)} needs values for {', '.join(missing)}")
+        return self._compiled(values) if callable(self._compiled) else self._compiled
 
     def __repr__(self) -> str:
         return f"Expression({self.source!r})"

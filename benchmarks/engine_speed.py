@@ -25,8 +25,8 @@ import torch
 from models.base import Channel
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
-from service.logs import configure_logging
 from service.engine import Engine, EngineSettings, Objective, ObjectivePrior, Problem, Variable
+from service.logs import configure_logging
 
 RESULTS = Path(__file__).parent / "results" / "engine_speed.json"
 SIZES = (5, 20, 50, 100)
@@ -54,7 +54,9 @@ def injector_sized_prior(seed: int = 0) -> ObjectivePrior:
 
 def problem() -> Problem:
     variables = [
-        Variable(name=f"x{i}", low=0.5, high=0.5) if i < N_FIXED else Variable(name=f"x{i}", low=0.0, high=1.0, max_travel=0.2)
+        Variable(name=f"x{i}", low=0.5, high=0.5)
+        if i < N_FIXED
+        else Variable(name=f"x{i}", low=0.0, high=1.0, max_travel=0.2)
         for i in range(N_INPUTS)
     ]
     return Problem(variables=variables, objective=Objective(name="f", direction="minimize"))
@@ -73,10 +75,10 @@ def time_step(n: int, prior: ObjectivePrior | None, seed: int, threads: int) -> 
     x = torch.rand(n, N_INPUTS, generator=g, dtype=torch.float64)
     x[:, :N_FIXED] = 0.5
     y = objective(x)
-    evaluations = [(p.as_dict(xi), float(yi)) for xi, yi in zip(x[:-1], y[:-1])]
+    evaluations = [(p.as_dict(xi.tolist()), float(yi)) for xi, yi in zip(x[:-1], y[:-1])]
     engine = Engine.from_evaluations(p, evaluations, prior=prior, seed=seed, settings=EngineSettings(threads=threads))
     engine.suggest()  # the previous step: warms the hyperparameters
-    engine.observe(p.as_dict(x[-1]), float(y[-1]))
+    engine.observe(p.as_dict(x[-1].tolist()), float(y[-1]))
     t0 = time.perf_counter()
     engine.suggest()
     wall = time.perf_counter() - t0
@@ -115,7 +117,9 @@ def measure(threads: int, repeats: int) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1], help="EngineSettings.threads values to measure")
+    parser.add_argument(
+        "--threads", type=int, nargs="+", default=[2, 1], help="EngineSettings.threads values to measure"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     configure_logging(level="WARNING")

@@ -50,11 +50,11 @@ class _RefusedPuts(logging.Filter):
 
 
 def run(args: argparse.Namespace) -> int:
+    import structlog
     from caproto import AccessRights
 
     from ioc_sim.assemble import ioc_from_args
     from ioc_sim.server import serve
-    import structlog
 
     log = structlog.get_logger(__name__)
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:

@@ -16,11 +16,10 @@ import math
 import time
 from collections.abc import Mapping
 
+import structlog
 from caproto import AlarmSeverity, AlarmStatus, ChannelType
 from caproto.server import PVGroup, PvpropertyString, SubGroup, pvproperty
 from caproto.server.server import PVGroupMeta
-
-import structlog
 
 from models.base import Channel, MachineModel
 from models.registry import MachineEntry
@@ -120,7 +119,7 @@ def _precision(channel: Channel) -> int:
     return max(0, 3 - math.floor(math.log10(span)))
 
 
-async def _put_setpoint(group: "SimIoc", instance, value: float) -> float:
+async def _put_setpoint(group: SimIoc, instance, value: float) -> float:
     name = instance.pvname.removeprefix(group.prefix)
     old = group.machine.put(name, value)  # ValueError: refused, value unchanged
     log.info("put", pv=name, old=old, new=float(value))

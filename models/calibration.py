@@ -19,13 +19,13 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Literal
 
+import structlog
 import torch
 import yaml
 from pydantic import BaseModel, ConfigDict
 from torch import nn
 
 from models.base import Channel, MachineModel
-import structlog
 
 log = structlog.get_logger(__name__)
 
@@ -94,6 +94,18 @@ class CalibratedModel(MachineModel):
     by default every non-fixed input gets an offset and a scale and the outputs get none.
     """
 
+    # registered under these names in __init__: which terms are fitted, their raw values, channel spans
+    _input_offset_mask: torch.Tensor
+    _input_scale_mask: torch.Tensor
+    _output_offset_mask: torch.Tensor
+    _output_scale_mask: torch.Tensor
+    _input_offset_raw: nn.Parameter
+    _input_scale_raw: nn.Parameter
+    _output_offset_raw: nn.Parameter
+    _output_scale_raw: nn.Parameter
+    _input_span: torch.Tensor
+    _output_span: torch.Tensor
+
     def __init__(
         self,
         base: MachineModel,
@@ -142,7 +154,7 @@ class CalibratedModel(MachineModel):
         y = self.base(x.to(torch.float64) * self.input_scale + self.input_offset)
         return y * self.output_scale + self.output_offset
 
-    def train(self, mode: bool = True) -> "CalibratedModel":
+    def train(self, mode: bool = True) -> CalibratedModel:
         super().train(mode)
         self.base.eval()  # the frozen model never leaves eval mode (no dropout in a prior)
         return self
@@ -260,23 +272,23 @@ class CalibratedModel(MachineModel):
     @staticmethod
     def _optimize(params: list[nn.Parameter], loss_fn, optimizer: str, steps: int, lr: float) -> int:
         if optimizer == "lbfgs":
-            opt = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe",
-                                    tolerance_grad=1e-10, tolerance_change=1e-14)
+            lbfgs = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe",
+                                      tolerance_grad=1e-10, tolerance_change=1e-14)
 
             def closure() -> torch.Tensor:
-                opt.zero_grad()
+                lbfgs.zero_grad()
                 loss = loss_fn()
                 loss.backward()
                 return loss
 
-            opt.step(closure)
-            return int(opt.state[params[0]].get("n_iter", 0))
+            lbfgs.step(closure)
+            return int(lbfgs.state[params[0]].get("n_iter", 0))
         if optimizer == "adam":
-            opt = torch.optim.Adam(params, lr=lr)
+            adam = torch.optim.Adam(params, lr=lr)
             for _ in range(steps):
-                opt.zero_grad()
+                adam.zero_grad()
                 loss_fn().backward()
-                opt.step()
+                adam.step()
             return steps
         raise ValueError(f"optimizer {optimizer!r}: choose 'lbfgs' or 'adam'")
 
@@ -291,7 +303,7 @@ class CalibratedModel(MachineModel):
         return path
 
     @classmethod
-    def load(cls, path: str | Path, base_model: MachineModel) -> "CalibratedModel":
+    def load(cls, path: str | Path, base_model: MachineModel) -> CalibratedModel:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"calibration file {path} does not exist")

@@ -34,6 +34,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+import structlog
 import torch
 import yaml
 from botorch.models.transforms.input import AffineInputTransform
@@ -42,7 +43,6 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from models.base import Channel, MachineModel
 from models.nn import MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
-import structlog
 
 log = structlog.get_logger(__name__)
 
@@ -260,6 +260,7 @@ def load_model(path: str | Path, trust: bool = False) -> MachineModel:
     """
     path = Path(path)
     config = _read_yaml(path)
+    model: MachineModel
     if "heron" in config:
         model = _load_heron(path, config)
     elif not trust:
@@ -308,7 +309,9 @@ class LumeTorchModel(MachineModel):
         # Registered so that .eval(), .to() and parameters() see the wrapped modules.
         self.net = torch_model.model
         self.transformers = torch.nn.ModuleList(
-            t for t in torch_model.input_transformers + torch_model.output_transformers if isinstance(t, torch.nn.Module)
+            t
+            for t in torch_model.input_transformers + torch_model.output_transformers
+            if isinstance(t, torch.nn.Module)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

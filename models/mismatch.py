@@ -82,6 +82,13 @@ def _vector(values: Mapping[str, float], names: Sequence[str], fill: float) -> t
 class MismatchedModel(MachineModel):
     """``model`` as the machine sees it under ``mismatch``. Same channels, so it drops in anywhere."""
 
+    input_offset: torch.Tensor
+    input_scale: torch.Tensor
+    input_drift: torch.Tensor
+    output_offset: torch.Tensor
+    output_scale: torch.Tensor
+    output_drift: torch.Tensor
+
     def __init__(self, model: MachineModel, mismatch: Mismatch):
         super().__init__(model.inputs, model.outputs)
         mismatch.check_names(model.input_names, model.output_names)

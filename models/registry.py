@@ -65,7 +65,9 @@ class MachineEntry:
             return None
         return self.surrogate.format(species=self.check_species(species))
 
-    def served_model(self, path: str | Path | None = None, trust: bool = False, species: str | None = None) -> MachineModel:
+    def served_model(
+        self, path: str | Path | None = None, trust: bool = False, species: str | None = None
+    ) -> MachineModel:
         """What the simulated IOC serves: the model file at `path`, else the shipped surrogate, else the simulator."""
         from models.io import load_model, load_shipped, shipped_path
 

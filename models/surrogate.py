@@ -15,6 +15,11 @@ from models.nn import MLPSpec, build_mlp
 
 
 class SurrogateModel(MachineModel):
+    input_offset: torch.Tensor
+    input_scale: torch.Tensor
+    output_offset: torch.Tensor
+    output_scale: torch.Tensor
+
     def __init__(
         self,
         inputs: Sequence[Channel],

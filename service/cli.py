@@ -22,7 +22,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="heron", description="Heron: NN-prior Bayesian optimization for accelerators.")
+    parser = argparse.ArgumentParser(
+        prog="heron", description="Heron: NN-prior Bayesian optimization for accelerators."
+    )
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument("--log-json", action="store_true", help="structured JSON logs (the daemon's default)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

@@ -157,7 +157,9 @@ def describe(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def _inside(field: str, point: dict[str, float], bounds: dict[str, tuple[float, float]], need_all: bool = False) -> None:
+def _inside(
+    field: str, point: dict[str, float], bounds: dict[str, tuple[float, float]], need_all: bool = False
+) -> None:
     unknown = set(point) - set(bounds)
     if unknown:
         raise ValueError(f"{field}: unknown variables {sorted(unknown)}")

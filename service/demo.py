@@ -38,7 +38,14 @@ def run(args: argparse.Namespace) -> int:
 def _engine_only(args: argparse.Namespace) -> int:
     import torch
 
-    from models.injector import INJECTOR_INPUTS, LCLS_OBJECTIVE, LCLS_OBJECTIVE_ALIASES, NINE_D_RANGES, InjectorSimulator
+    from models.base import MachineModel
+    from models.injector import (
+        INJECTOR_INPUTS,
+        LCLS_OBJECTIVE,
+        LCLS_OBJECTIVE_ALIASES,
+        NINE_D_RANGES,
+        InjectorSimulator,
+    )
     from models.io import load_shipped, shipped_path
     from service.engine import Engine, Objective, ObjectivePrior, Problem, Variable
 
@@ -51,7 +58,7 @@ def _engine_only(args: argparse.Namespace) -> int:
     )
     expression = f"({LCLS_OBJECTIVE}) / 1000"  # sizes in µm, f in mm
 
-    def objective_of(model: torch.nn.Module) -> ObjectivePrior:
+    def objective_of(model: MachineModel) -> ObjectivePrior:
         return ObjectivePrior(model, names, {}, LCLS_OBJECTIVE_ALIASES, expression)  # other inputs: defaults
 
     machine = objective_of(InjectorSimulator())
@@ -68,8 +75,9 @@ def _engine_only(args: argparse.Namespace) -> int:
     bounds = torch.tensor(problem.free_bounds(), dtype=torch.float64)
     g = torch.Generator().manual_seed(args.seed)
     print(f"{'step':>4} {'f mm':>8} {'best':>8} {'w':>5} {'r':>6} {'engine s':>9}")
-    for i in range(args.initial):
-        x = problem.as_dict(bounds[0] + torch.rand(len(names), generator=g, dtype=torch.float64) * (bounds[1] - bounds[0]))
+    for _ in range(args.initial):
+        u = torch.rand(len(names), generator=g, dtype=torch.float64)
+        x = problem.as_dict((bounds[0] + u * (bounds[1] - bounds[0])).tolist())
         engine.observe(x, measure(x))
         print(f"{'init':>4} {engine.evaluations[-1][1]:8.4f} {engine.state.best_y:8.4f}")
     started = time.perf_counter()
@@ -82,6 +90,7 @@ def _engine_only(args: argparse.Namespace) -> int:
         r = f"{s.prior_r:6.2f}" if s.prior_r is not None else f"{'-':>6}"
         print(f"{step:>4} {engine.evaluations[-1][1]:8.4f} {s.best_y:8.4f} {s.prior_w:5.2f} {r} {compute:9.3f}")
     s = engine.state
+    assert s.best_x is not None  # after the initial points
     print(f"best f = {s.best_y:.4f} mm after {args.steps} steps ({time.perf_counter() - started:.1f} s) at:")
     for name, value in s.best_x.items():
         print(f"  {name:24s} {value: .5f} {units[name]}")

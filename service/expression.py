@@ -128,7 +128,7 @@ class Expression:
                     raise self._refuse(f"has more than {MAX_NODES} parts (numbers, names, operators, calls)")
                 if depth > MAX_DEPTH:
                     raise self._refuse(f"nests more than {MAX_DEPTH} deep")
-            stack.extend((child, depth) for child in ast.iter_child_nodes(node))
+            stack.extend((child, depth) for child in ast.iter_child_nodes(node) if isinstance(child, ast.expr))
         return tree
 
     def _compile(self, node: ast.expr) -> _Compiled:

@@ -14,15 +14,16 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from models.base import Bounded
 from service.expression import Expression, ExpressionError
 from service.naming import default_readback
 
 
-class Variable(BaseModel):
-    """One setpoint a run may move: inside [low, high], at most `max_travel` per write.
+class Variable(Bounded):
+    """One setpoint a run may move: inside [low, high] (finite), at most `max_travel` per write.
 
-    A variable with low == high is held at that value: it is part of every suggestion and of the
-    prior's input, but not a dimension of the GP or of the acquisition.
+    A variable with low == high (`fixed`) is held at that value: it is part of every suggestion and of
+    the prior's input, but not a dimension of the GP or of the acquisition.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -30,18 +31,9 @@ class Variable(BaseModel):
     name: str = Field(min_length=1, description="the variable's name: the prior model's input of that name")
     setpoint: str | None = Field(None, description="setpoint PV (default: the name)")
     readback: str | None = Field(None, description="readback PV (default: by SLAC naming from the setpoint)")
-    unit: str = ""
-    low: float
-    high: float
     max_travel: float | None = Field(None, gt=0, description="largest change per write (None: any)")
     atol: float = Field(0.0, ge=0, description="settled when |sp − rb| ≤ max(atol, rtol·|sp|)")
     rtol: float = Field(1e-3, ge=0)
-
-    @model_validator(mode="after")
-    def _ordered(self) -> Variable:
-        if self.low > self.high:
-            raise ValueError(f"low {self.low} > high {self.high}")
-        return self
 
     @property
     def setpoint_pv(self) -> str:
@@ -50,11 +42,6 @@ class Variable(BaseModel):
     @property
     def readback_pv(self) -> str:
         return self.readback or default_readback(self.setpoint_pv)
-
-    @property
-    def fixed(self) -> float | None:
-        """The held value of a variable with low == high, else None."""
-        return self.low if self.low == self.high else None
 
     def settled(self, setpoint: float, readback: float) -> bool:
         return abs(setpoint - readback) <= max(self.atol, self.rtol * abs(setpoint))
@@ -71,7 +58,10 @@ class Variable(BaseModel):
         """
         if self.max_travel is None:
             return self.low, self.high
-        low, high = max(self.low, self._step(anchor, -self.max_travel)), min(self.high, self._step(anchor, self.max_travel))
+        low, high = (
+            max(self.low, self._step(anchor, -self.max_travel)),
+            min(self.high, self._step(anchor, self.max_travel)),
+        )
         if low > high:
             raise ValueError(
                 f"variable {self.name} = {anchor} is more than its max_travel {self.max_travel} "
@@ -147,7 +137,7 @@ class Problem(BaseModel):
     @property
     def free(self) -> list[int]:
         """Indices of the variables the optimizer moves."""
-        return [i for i, v in enumerate(self.variables) if v.fixed is None]
+        return [i for i, v in enumerate(self.variables) if not v.fixed]
 
     def free_bounds(self) -> list[list[float]]:
         """[[lows], [highs]] of the free variables: `2 × d_free`."""
@@ -156,7 +146,7 @@ class Problem(BaseModel):
 
     def held(self) -> list[float]:
         """Every variable's value as a template: fixed ones at their value, free ones NaN."""
-        return [math.nan if v.fixed is None else v.fixed for v in self.variables]
+        return [v.low if v.fixed else math.nan for v in self.variables]
 
     def point(self, values: Mapping[str, float], *, what: str = "x") -> list[float]:
         """A validated point of the problem, in problem order.
@@ -167,10 +157,10 @@ class Problem(BaseModel):
         self._known(values, what)
         out = []
         for v in self.variables:
-            if v.fixed is not None:
-                if v.name in values and not _same(float(values[v.name]), v.fixed, v):
-                    raise ValueError(f"{what}: variable {v.name} is held fixed at {v.fixed}; got {values[v.name]}")
-                out.append(v.fixed)
+            if v.fixed:
+                if v.name in values and not _same(float(values[v.name]), v.low):
+                    raise ValueError(f"{what}: variable {v.name} is held fixed at {v.low}; got {values[v.name]}")
+                out.append(v.low)
                 continue
             value = _finite(values, v, what)
             if not v.low <= value <= v.high:
@@ -212,6 +202,6 @@ def _finite(values: Mapping[str, float], v: Variable, what: str) -> float:
     return value
 
 
-def _same(value: float, held: float, v: Variable) -> bool:
+def _same(value: float, held: float) -> bool:
     # A round trip through a config file or the store may change the last bits, not more.
     return math.isclose(value, held, rel_tol=1e-9, abs_tol=1e-12 * max(1.0, abs(held)))

@@ -56,20 +56,22 @@ class ServerProcess:
         self.log_path = log_path or Path(tempfile.mkstemp(prefix="heron-server-", suffix=".log")[1])
         self.process: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 60.0) -> "ServerProcess":
+    def start(self, timeout: float = 60.0) -> ServerProcess:
         return self.launch().wait_ready(timeout)
 
-    def launch(self) -> "ServerProcess":
+    def launch(self) -> ServerProcess:
         """Start the process without waiting: launch several, then ``wait_ready`` each, to start them together."""
         with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(self.argv, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         return self
 
-    def wait_ready(self, timeout: float = 60.0) -> "ServerProcess":
+    def wait_ready(self, timeout: float = 60.0) -> ServerProcess:
         if not wait_for_pv(self.ready_pv, timeout, self.process):
             code = self.process.poll()
             self.stop()
-            why = f"exited with code {code}" if code is not None else f"did not serve {self.ready_pv} within {timeout} s"
+            why = (
+                f"exited with code {code}" if code is not None else f"did not serve {self.ready_pv} within {timeout} s"
+            )
             raise RuntimeError(f"{self.argv} {why}:\n{self.log_tail()}")
         return self
 
@@ -87,7 +89,7 @@ class ServerProcess:
             self.process.kill()
             self.process.wait()
 
-    def restart(self, timeout: float = 60.0) -> "ServerProcess":
+    def restart(self, timeout: float = 60.0) -> ServerProcess:
         self.stop()
         return self.start(timeout)
 
@@ -98,7 +100,7 @@ class ServerProcess:
     def log_tail(self, n: int = 4000) -> str:
         return self.log_path.read_text(errors="replace")[-n:]
 
-    def __enter__(self) -> "ServerProcess":
+    def __enter__(self) -> ServerProcess:
         return self.start()
 
     def __exit__(self, exc_type, *exc) -> None:

@@ -11,6 +11,7 @@ do not change the cost of a prediction, so no fitting time is counted.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -62,7 +63,7 @@ def run_gp_scaling(sizes: Sequence[int], repeats: int, seed: int = 0, progress: 
     _prediction_times(with_prior, x_test, 2)  # warm-up, not counted
     rows = []
     for n in tqdm(sizes, desc="gp-scaling", unit="n", disable=not progress):
-        plain = _prediction_times(lambda: build_gp(x_hist[:n], y_hist[:n], bounds), x_test, repeats)
+        plain = _prediction_times(functools.partial(build_gp, x_hist[:n], y_hist[:n], bounds), x_test, repeats)
         prior = _prediction_times(with_prior, x_test, repeats)
         rows.append({"n": n, "gp_s": plain, "gp_nn_prior_s": prior,
                      "gp_over_nn": float(np.median(plain)) / nn_median,

@@ -80,7 +80,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
     seed = run_seed(scenario.name, run, base_seed)
     measure = Measure(world.machine, world.variable_names, world.constants, world.aliases, world.expression,
                       noise=scenario.noise, seed=seed)
-    base_prior = None if arm.constant else world.load_prior(arm.prior)
+    base_prior = arm.prior_model(world)
     engine = Engine(
         world.problem,
         prior=None if base_prior is None else world.objective_prior(base_prior),

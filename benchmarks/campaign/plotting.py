@@ -10,10 +10,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.ticker import FuncFormatter, MaxNLocator
 
-from benchmarks.campaign.stats import band  # noqa: E402
+from benchmarks.campaign.stats import band
 
 
 def _sparse_log_label(value: float, _position: int) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +22,15 @@ RESULTS = Path(__file__).resolve().parent.parent / "results"
 def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, seed: int = 1234) -> dict[str, float]:
     """Pearson r and MAE of the arm's prior against the noise-free truth on uniform random points,
     as mean ± std over ``batches`` batches (the paper's tables give mean ± std)."""
-    if arm.constant:
+    model = arm.prior_model(world)
+    if model is None:
         return {}
     truth = world.objective_prior(world.machine).eval()
-    prior = world.objective_prior(world.load_prior(arm.prior)).eval()
+    prior = world.objective_prior(model).eval()
     lo, hi = world.bounds()
     g = torch.Generator().manual_seed(seed)
-    rs, maes = [], []
+    rs: list[float | None] = []
+    maes: list[float | None] = []
     with torch.no_grad():
         for _ in range(batches):
             x = lo + (hi - lo) * torch.rand(size, len(lo), generator=g, dtype=torch.float64)
@@ -36,8 +38,9 @@ def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, s
             rs.append(pearson(m, y))
             maes.append(mae(m, y))
     defined = [r for r in rs if r is not None]
-    return {"r": float(np.mean(defined)) if defined else math.nan, "r_std": float(np.std(defined)) if defined else math.nan,
-            "mae": float(np.mean(maes)), "mae_std": float(np.std(maes))}
+    errors = [m for m in maes if m is not None]
+    r = (float(np.mean(defined)), float(np.std(defined))) if defined else (math.nan, math.nan)
+    return {"r": r[0], "r_std": r[1], "mae": float(np.mean(errors)), "mae_std": float(np.std(errors))}
 
 
 def table_steps(steps: int) -> list[int]:
@@ -52,14 +55,16 @@ def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accura
             continue
         best = np.array([r["best"] for r in mine])
         final_r = [r["prior_r"][-1] for r in mine if r["prior_r"] and r["prior_r"][-1] is not None]
-        rows.append({
-            "arm": arm.label,
-            "runs": len(mine),
-            **accuracy.get(arm.label, {}),
-            "in_run_r": float(np.median(final_r)) if final_r else None,
-            "median_best": {str(s): float(np.median(best[:, s])) for s in table_steps(steps)},
-            "suggest_s_median": float(np.median([t for r in mine for t in r["suggest_s"]])) if steps else None,
-        })
+        rows.append(
+            {
+                "arm": arm.label,
+                "runs": len(mine),
+                **accuracy.get(arm.label, {}),
+                "in_run_r": float(np.median(final_r)) if final_r else None,
+                "median_best": {str(s): float(np.median(best[:, s])) for s in table_steps(steps)},
+                "suggest_s_median": float(np.median([t for r in mine for t in r["suggest_s"]])) if steps else None,
+            }
+        )
     return rows
 
 
@@ -73,9 +78,15 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
     cols = table_steps(steps)
     head = ["prior", "runs", "r (random pts)", "MAE (random pts)", "r in run (median, last step)"]
     head += [f"median best @ {s}" for s in cols]
-    lines = [f"# {scenario.title}", "", f"Mirrors the seed paper's {scenario.mirrors}. Objective: "
-             f"{scenario.objective_label} ({'max' if scenario.maximize else 'min'}imized).", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = [
+        f"# {scenario.title}",
+        "",
+        f"Mirrors the seed paper's {scenario.mirrors}. Objective: "
+        f"{scenario.objective_label} ({'max' if scenario.maximize else 'min'}imized).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for row in rows:
         r = f"{_fmt(row['r'], 2)} ± {_fmt(row['r_std'], 2)}" if "r" in row else "–"
         m = f"{_fmt(row['mae'])} ± {_fmt(row['mae_std'], 2)}" if "mae" in row else "–"
@@ -104,11 +115,17 @@ def write_campaign(
         "scenario": scenario.name,
         "title": scenario.title,
         "mirrors": scenario.mirrors,
-        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "wall_s": wall_s,
-        "config": {**config, "acquisition": dict(scenario.acquisition), "noise": scenario.noise,
-                   "arms_spec": [{"label": a.label, "prior": a.prior, "weight": dict(a.weight),
-                                  "recalibrate_every": a.recalibrate_every} for a in scenario.arms]},
+        "config": {
+            **config,
+            "acquisition": dict(scenario.acquisition),
+            "noise": scenario.noise,
+            "arms_spec": [
+                {"label": a.label, "prior": a.prior, "weight": dict(a.weight), "recalibrate_every": a.recalibrate_every}
+                for a in scenario.arms
+            ],
+        },
         "notes": world.notes,
         "versions": versions(),
         "machine": machine_info(),
@@ -127,41 +144,67 @@ def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> 
     paths = {"png": out / "best_seen.png", "md": out / "table.md"}
     curves = {a.label: [r["best"] for r in document["runs"] if r["arm"] == a.label] for a in scenario.arms}
     curves = {k: v for k, v in curves.items() if v}
-    plot_best_seen(curves, [a.label for a in scenario.arms if a.constant],
-                   f"{scenario.title}\n({config['runs']} runs × {steps} steps)",
-                   scenario.objective_label, paths["png"], logy=scenario.log_y)
+    plot_best_seen(
+        curves,
+        [a.label for a in scenario.arms if a.constant],
+        f"{scenario.title}\n({config['runs']} runs × {steps} steps)",
+        scenario.objective_label,
+        paths["png"],
+        logy=scenario.log_y,
+    )
     machine, wall_s = document["machine"], document["wall_s"]
-    extra = (f"{config['runs']} runs × {steps} steps, {config['workers']} Dask workers, wall time "
-             f"{wall_s / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "
-             f"(shared). Step 0 is the best of the initial points. Figure: `best_seen.png`.")
+    extra = (
+        f"{config['runs']} runs × {steps} steps, {config['workers']} Dask workers, wall time "
+        f"{wall_s / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "
+        f"(shared). Step 0 is the best of the initial points. Figure: `best_seen.png`."
+    )
     paths["md"].write_text(markdown_table(scenario, document["summary"], steps, extra))
     return paths
 
 
-def write_gp_scaling(result: dict[str, Any], config: dict[str, Any], wall_s: float, out: Path | None = None
-                     ) -> dict[str, Path]:
+def write_gp_scaling(
+    result: dict[str, Any], config: dict[str, Any], wall_s: float, out: Path | None = None
+) -> dict[str, Path]:
     from benchmarks.campaign.plotting import plot_scaling
 
     out = (out or RESULTS) / "gp-scaling"
     out.mkdir(parents=True, exist_ok=True)
-    document = {"scenario": "gp-scaling", "mirrors": "Fig. 'evaluation times'",
-                "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"), "wall_s": wall_s,
-                "config": config, "versions": versions(), "machine": machine_info(), "git_commit": git_commit(),
-                **result}
+    document = {
+        "scenario": "gp-scaling",
+        "mirrors": "Fig. 'evaluation times'",
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "wall_s": wall_s,
+        "config": config,
+        "versions": versions(),
+        "machine": machine_info(),
+        "git_commit": git_commit(),
+        **result,
+    }
     paths = {"json": out / "results.json", "png": out / "scaling.png", "md": out / "table.md"}
     paths["json"].write_text(json.dumps(document, indent=1))
     plot_scaling(result, paths["png"])
     nn = result["nn_inference_median_s"]
-    lines = ["# GP prediction scaling", "", "Mirrors the seed paper's Fig. 'evaluation times'. Median time of "
-             f"the posterior mean and variance on {result['n_test']} test points, from a fresh model, "
-             f"single-threaded, over {config['repeats']} repeats; normalised by the NN prior's inference time "
-             f"on the same points ({nn * 1e3:.3f} ms).", "",
-             "| n | GP on n points (ms) | GP / NN | GP + NN prior (ms) | GP + NN prior / NN |", "|---|---|---|---|---|"]
+    lines = [
+        "# GP prediction scaling",
+        "",
+        "Mirrors the seed paper's Fig. 'evaluation times'. Median time of "
+        f"the posterior mean and variance on {result['n_test']} test points, from a fresh model, "
+        f"single-threaded, over {config['repeats']} repeats; normalised by the NN prior's inference time "
+        f"on the same points ({nn * 1e3:.3f} ms).",
+        "",
+        "| n | GP on n points (ms) | GP / NN | GP + NN prior (ms) | GP + NN prior / NN |",
+        "|---|---|---|---|---|",
+    ]
     for row in result["rows"]:
-        lines.append(f"| {row['n']} | {np.median(row['gp_s']) * 1e3:.2f} | {row['gp_over_nn']:.1f} | "
-                     f"{np.median(row['gp_nn_prior_s']) * 1e3:.2f} | {row['gp_nn_prior_over_nn']:.1f} |")
+        lines.append(
+            f"| {row['n']} | {np.median(row['gp_s']) * 1e3:.2f} | {row['gp_over_nn']:.1f} | "
+            f"{np.median(row['gp_nn_prior_s']) * 1e3:.2f} | {row['gp_nn_prior_over_nn']:.1f} |"
+        )
     m = document["machine"]
-    lines += ["", f"Wall time {wall_s:.0f} s on {m['cpu_count']}-core {m['cpu']} (shared with other jobs). "
-              "Figure: `scaling.png`."]
+    lines += [
+        "",
+        f"Wall time {wall_s:.0f} s on {m['cpu_count']}-core {m['cpu']} (shared with other jobs). "
+        "Figure: `scaling.png`.",
+    ]
     paths["md"].write_text("\n".join(lines) + "\n")
     return paths

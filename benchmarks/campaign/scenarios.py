@@ -96,7 +96,7 @@ def _worst_prior_name(world: World) -> str:
         r = {f"injector_epochs_{e}": pearson(world.objective_prior(_shipped(f"injector_epochs_{e}"))(x), y)
              for e in EPOCHS}
     world.notes["recovery_candidates_r"] = r
-    return min(r, key=lambda name: r[name] if r[name] is not None else 0.0)
+    return min(r, key=lambda name: r[name] or 0.0)  # an undefined r counts as none
 
 
 def _recovery() -> World:
@@ -119,8 +119,8 @@ def lcls_mismatch():
 
 
 def _sim_to_machine() -> World:
-    from models.mismatch import MismatchedModel
     from models.injector.channels import NINE_D_RANGES
+    from models.mismatch import MismatchedModel
 
     nominal = _shipped("injector")
     mismatch = lcls_mismatch()

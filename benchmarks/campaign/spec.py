@@ -30,6 +30,10 @@ class Arm:
     def constant(self) -> bool:
         return self.prior is None
 
+    def prior_model(self, world: World) -> MachineModel | None:
+        """The arm's prior model in `world`; None for the constant prior."""
+        return None if self.prior is None else world.load_prior(self.prior)
+
 
 @dataclass
 class World:

@@ -61,6 +61,8 @@ class AmisSimulator(MachineModel):
     gradient; the surrogate does.
     """
 
+    particles: torch.Tensor  # [n, 4] the ensemble past the entrance collimator
+
     def __init__(self, species: str = "14N", n_particles: int = 4000, seed: int = 0, chunk: int = 1024):
         if species not in SPECIES:
             raise ValueError(f"species {species!r} unknown; choose one of {sorted(SPECIES)}")

@@ -14,6 +14,7 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import structlog
 import torch
 from tqdm.auto import tqdm
 
@@ -22,7 +23,6 @@ from models.io import save_model
 from models.metrics import mae, pearson, spread
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
-import structlog
 
 log = structlog.get_logger(__name__)
 

@@ -20,13 +20,25 @@ XRMS = "OTRS:IN20:571:XRMS"
 YRMS = "OTRS:IN20:571:YRMS"
 
 INJECTOR_INPUTS: tuple[Channel, ...] = (
-    Channel(name="CAMR:IN20:186:R_DIST", unit="um", low=210.2, high=500.0, default=423.87,
-            description="laser spot size (rms) on the cathode"),
-    Channel(name="Pulse_length", unit="ps", low=1.818, high=7.272, default=1.855, description="laser pulse length (FWHM)"),
+    Channel(
+        name="CAMR:IN20:186:R_DIST",
+        unit="um",
+        low=210.2,
+        high=500.0,
+        default=423.87,
+        description="laser spot size (rms) on the cathode",
+    ),
+    Channel(
+        name="Pulse_length", unit="ps", low=1.818, high=7.272, default=1.855, description="laser pulse length (FWHM)"
+    ),
     Channel(name="FBCK:BCI0:1:CHRG_S", unit="nC", low=0.25, high=0.25, default=0.25, description="bunch charge"),
     Channel(name=SOLENOID, unit="kG*m", low=0.3774, high=0.4984, default=0.47797, description="gun solenoid SOL1"),
-    Channel(name=CQ01, unit="kG", low=-0.021, high=0.021, default=-0.0015, description="normal corrector quad CQ01 in SOL1"),
-    Channel(name=SQ01, unit="kG", low=-0.021, high=0.021, default=-0.00069, description="skew corrector quad SQ01 in SOL1"),
+    Channel(
+        name=CQ01, unit="kG", low=-0.021, high=0.021, default=-0.0015, description="normal corrector quad CQ01 in SOL1"
+    ),
+    Channel(
+        name=SQ01, unit="kG", low=-0.021, high=0.021, default=-0.00069, description="skew corrector quad SQ01 in SOL1"
+    ),
     Channel(name="ACCL:IN20:300:L0A_ADES", unit="MV", low=58.0, high=58.0, default=58.0, description="L0A amplitude"),
     Channel(name="ACCL:IN20:300:L0A_PDES", unit="deg", low=-25.0, high=10.0, default=-9.536, description="L0A phase"),
     Channel(name="ACCL:IN20:400:L0B_ADES", unit="MV", low=70.0, high=70.0, default=70.0, description="L0B amplitude"),

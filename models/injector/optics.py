@@ -94,7 +94,9 @@ def cavity_edge(gamma_prime: torch.Tensor, gamma: torch.Tensor, entrance: bool) 
     return thin_kick(gamma, k, torch.zeros_like(k), k)
 
 
-def cavity_body(gamma_in: torch.Tensor, gamma_out: torch.Tensor, gamma_prime: torch.Tensor, cos_phi: torch.Tensor) -> torch.Tensor:
+def cavity_body(
+    gamma_in: torch.Tensor, gamma_out: torch.Tensor, gamma_prime: torch.Tensor, cos_phi: torch.Tensor
+) -> torch.Tensor:
     """Inside a π-mode standing-wave cavity: ponderomotive focusing and adiabatic damping (R–S, η = 1).
 
     The exact solution of x'' + (γ'/γ) x' + γ'² x / (8 γ² cos²φ) = 0, so it composes over sub-steps.

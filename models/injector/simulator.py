@@ -14,7 +14,8 @@ Physics included
   kicks along all drifts, the solenoid and the cavities, with the slice's current and energy.
 * SOL1 as a thick solenoid (kG·m → T: 0.51427; the hard-edge equivalent of a bell-shaped field,
   same ∫B dz and ∫B² dz, from the gun exit), with CQ01 and the π/4-tilted SQ01 (0.21 m integrated
-  strength, kG → T/m: −0.47619) spread over it: their 0.36 m centre lies inside SOL1's field. The skew quad couples x and y, and so does the normal one through the
+  strength, kG → T/m: −0.47619) spread over it: their 0.36 m centre lies inside SOL1's field. The
+  skew quad couples x and y, and so does the normal one through the
   solenoid's rotation; the coupling shows in the projected emittances.
 * L0A and L0B as 3 m π-mode standing-wave cavities (Rosenzweig–Serafini): energy gain V·cos φ per
   slice, edge focusing, ponderomotive focusing and adiabatic damping. Slices at different RF phases
@@ -141,7 +142,9 @@ class _Tracker:
         rise = gun.rise_time_ps * 1e-12
         # slice times across the pulse, head (t > 0) first
         half_span = flat_top / 2 + 2 * rise
-        t = (torch.linspace(-1.0, 1.0, n, dtype=torch.float64) if n > 1 else torch.zeros(1, dtype=torch.float64)) * half_span
+        t = (
+            torch.linspace(-1.0, 1.0, n, dtype=torch.float64) if n > 1 else torch.zeros(1, dtype=torch.float64)
+        ) * half_span
         root2 = math.sqrt(2.0) * rise
         profile = 0.5 * (torch.erf((t + flat_top / 2) / root2) - torch.erf((t - flat_top / 2) / root2))
         self.weight = profile / profile.sum(-1, keepdim=True)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import structlog
@@ -66,7 +67,7 @@ class InjectorTraining(BaseModel):
     variant_warmup_steps: int = Field(0, ge=0)
 
     @classmethod
-    def quick(cls, seed: int = 0) -> "InjectorTraining":
+    def quick(cls, seed: int = 0) -> InjectorTraining:
         """A tiny run that exercises every step in seconds (tests, smoke checks); its models are poor."""
         return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(1, 2), variant_restarts=3,
                    variant_samples=128, variant_batch_size=64)
@@ -85,15 +86,19 @@ def new_surrogate(y_train: torch.Tensor, seed: int) -> SurrogateModel:
     half = torch.where(hi > lo, (hi - lo) / 2, torch.ones_like(hi))  # fixed inputs: any non-zero scale
     torch.manual_seed(seed)
     scale = torch.exp(torch.log(y_train).mean(0))
-    return SurrogateModel(INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, (hi + lo) / 2, half, torch.zeros_like(scale), scale)
+    return SurrogateModel(
+        INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, (hi + lo) / 2, half, torch.zeros_like(scale), scale
+    )
 
 
-def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[str, dict[str, float]]:
+def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[str, dict[str, float | None]]:
     """Pearson r and MAE of every output and of the objective f (mm), against the simulator."""
     model.eval()
     with torch.no_grad():
         p = model(x)
-    table = {c.name: {"r": pearson(p[:, i], y[:, i]), "mae": mae(p[:, i], y[:, i])} for i, c in enumerate(INJECTOR_OUTPUTS)}
+    table = {
+        c.name: {"r": pearson(p[:, i], y[:, i]), "mae": mae(p[:, i], y[:, i])} for i, c in enumerate(INJECTOR_OUTPUTS)
+    }
     table["f"] = {"r": pearson(objective_mm(p), objective_mm(y)), "mae": mae(objective_mm(p), objective_mm(y))}
     return table
 
@@ -192,7 +197,7 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     return report
 
 
-def plot_accuracy(models: dict[str, torch.nn.Module], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
+def plot_accuracy(models: Mapping[str, torch.nn.Module], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
     """Predicted against simulated f on the held-out set, one panel per shipped model."""
     import matplotlib
 
@@ -207,8 +212,12 @@ def plot_accuracy(models: dict[str, torch.nn.Module], x: torch.Tensor, y: torch.
         ax.scatter(truth, predicted, s=2, alpha=0.3)
         top = float(truth.quantile(0.99))
         ax.plot([0, top], [0, top], "k--", lw=0.8)
-        ax.set(title=f"{name}\nr = {pearson(predicted, truth):.2f}, MAE = {mae(predicted, truth):.2f} mm",
-               xlabel="simulator f (mm)", xlim=(0, top), ylim=(min(0.0, float(predicted.min())), top))
+        ax.set(
+            title=f"{name}\nr = {pearson(predicted, truth):.2f}, MAE = {mae(predicted, truth):.2f} mm",
+            xlabel="simulator f (mm)",
+            xlim=(0, top),
+            ylim=(min(0.0, float(predicted.min())), top),
+        )
     axes[0][0].set_ylabel("surrogate f (mm)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -216,26 +225,48 @@ def plot_accuracy(models: dict[str, torch.nn.Module], x: torch.Tensor, y: torch.
 
 
 def _train_variant(
-    config: InjectorTraining, epochs: int, x: torch.Tensor, y: torch.Tensor, x_test: torch.Tensor,
-    y_test: torch.Tensor, bar: tqdm,
+    config: InjectorTraining,
+    epochs: int,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    x_test: torch.Tensor,
+    y_test: torch.Tensor,
+    bar: tqdm,
 ) -> tuple[VariantRow, SurrogateModel, FitConfig]:
     """All restarts of one variant; returns its table row and the restart closest to the median r."""
-    runs, scores = [], []
+    runs, scores = [], []  # scores: {"r", "mae"} of f per restart
     for restart in range(config.variant_restarts):
         seed = config.seed * 1000 + 10 * epochs + restart
         model = new_surrogate(y, seed=seed)
-        variant_fit = FitConfig(epochs=epochs, batch_size=config.variant_batch_size, lr=config.variant_lr,
-                                lr_final=config.variant_lr, warmup_steps=config.variant_warmup_steps, seed=seed)
+        variant_fit = FitConfig(
+            epochs=epochs,
+            batch_size=config.variant_batch_size,
+            lr=config.variant_lr,
+            lr_final=config.variant_lr,
+            warmup_steps=config.variant_warmup_steps,
+            seed=seed,
+        )
         fit(model, x[: config.variant_samples], y[: config.variant_samples], variant_fit, progress=False)
         runs.append((model, variant_fit))
-        scores.append(accuracy(model, x_test, y_test)["f"])
+        f = accuracy(model, x_test, y_test)["f"]
+        r, err = f["r"], f["mae"]
+        if r is None or err is None:
+            raise FloatingPointError(f"the {epochs}-epoch variant (restart {restart}) predicts a constant f")
+        scores.append({"r": r, "mae": err})
         bar.update()
     r_mean, r_std = spread([s["r"] for s in scores])
     mae_mean, mae_std = spread([s["mae"] for s in scores])
     median_r = sorted(s["r"] for s in scores)[len(scores) // 2]
     shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - median_r))
-    row = VariantRow(epochs=epochs, r_mean=r_mean, r_std=r_std, mae_mean=mae_mean, mae_std=mae_std,
-                     restarts=scores, shipped_restart=shipped)
+    row = VariantRow(
+        epochs=epochs,
+        r_mean=r_mean,
+        r_std=r_std,
+        mae_mean=mae_mean,
+        mae_std=mae_std,
+        restarts=scores,
+        shipped_restart=shipped,
+    )
     return row, *runs[shipped]
 
 

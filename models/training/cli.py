@@ -22,7 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("machine", choices=trainable, help="whose surrogates to train")
     parser.add_argument("--quick", action="store_true", help="tiny data and few epochs: seconds, poor models")
     parser.add_argument("--seed", type=int, default=0, help="seeds the data, the initial weights and the batches")
-    parser.add_argument("--out", type=Path, default=None, help="directory for the model folders (default: models/shipped)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="directory for the model folders (default: models/shipped)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 

@@ -50,7 +50,7 @@ def fit(
     dtype = next(model.net.parameters()).dtype
     z = ((x - model.input_offset) / model.input_scale).to(dtype)
     t = ((y - model.output_offset) / model.output_scale).to(dtype)
-    net = model.net
+    net: torch.nn.Module = model.net
     if model.spec.output_activation == "exp":
         if (t <= 0).any():
             raise ValueError("an exp output needs targets above the output offset")

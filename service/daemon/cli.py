@@ -32,12 +32,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import sdnotify
+    import structlog
 
     from service.ca_server import serve
     from service.daemon.runner import Runner
     from service.daemon.server import RunControl
-    import structlog
-
     from service.store import RunStore
 
     log = structlog.get_logger(__name__)
@@ -51,11 +50,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     notify = sdnotify.SystemdNotifier()  # a no-op when NOTIFY_SOCKET is unset (not under systemd)
     runner = Runner(RunStore(args.store), configs, _machine_factory(args), dry_run=args.dry_run)
-    group = RunControl(
-        prefix=args.prefix, runner=runner,
-        on_ready=lambda: (notify.notify("READY=1"), log.info("ready", prefix=args.prefix, store=args.store)),
-        on_beat=lambda: notify.notify("WATCHDOG=1"),
-    )
+    def ready() -> None:
+        notify.notify("READY=1")
+        log.info("ready", prefix=args.prefix, store=args.store)
+
+    group = RunControl(prefix=args.prefix, runner=runner, on_ready=ready, on_beat=lambda: notify.notify("WATCHDOG=1"))
     runner.start()
     # SIGTERM as SIGINT: both end the event loop, then the run (if any) is aborted and restored.
     signal.signal(signal.SIGTERM, signal.default_int_handler)

@@ -134,7 +134,8 @@ def run_demo(steps: int, keep: bool) -> int:
         run = store.run()
         evals = store.evaluations(run.id)
         first = evals[0].objective
-        best = min((e for e in evals if e.observed and e.objective is not None), key=lambda e: e.objective)
+        measured = [e for e in evals if e.observed and e.objective is not None]
+        best = min(measured, key=lambda e: e.objective or 0.0)
         names = epics.caget(PREFIX + "VAR_NAMES", use_monitor=False)
         values = epics.caget(PREFIX + "VAR_BEST", use_monitor=False)
         print(f"\n{msg}")

@@ -16,8 +16,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import structlog
-from torch import nn
 
+from models.base import MachineModel
 from service.config import RunConfig
 from service.daemon import wiring
 from service.engine import Engine
@@ -65,7 +65,7 @@ class Run:
         guard: Guard,
         store: RunStore,
         engine: Engine,
-        prior_model: nn.Module | None,
+        prior_model: MachineModel | None,
         snapshot: Mapping[str, float],
         start: Mapping[str, float],
         done: list[Evaluation],
@@ -106,7 +106,7 @@ class Run:
             done = store.evaluations(resume) if resume else []
             pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
             engine = wiring.engine_of(cfg, prior_model, pairs)
-        except Exception as err:  # noqa: BLE001 - any failure here refuses the start
+        except Exception as err:
             log.exception("start refused")
             raise StartRefused(str(err)) from err
         current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
@@ -128,11 +128,22 @@ class Run:
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
         self.report(
-            state="STOPPING" if self.signals.stop.is_set() else "RUNNING", run_id=self.run_id, step=self.step,
-            max_steps=cfg.steps, var_names=names, var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
-            var_values=[self.start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
-            var_best=self._best_list(), prior_w=math.nan, prior_r=math.nan, prior_mae=math.nan, step_time=math.nan,
-            msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} ({cfg.name}{', dry run' if self.dry_run else ''})",
+            state="STOPPING" if self.signals.stop.is_set() else "RUNNING",
+            run_id=self.run_id,
+            step=self.step,
+            max_steps=cfg.steps,
+            var_names=names,
+            var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
+            var_values=[self.start[n] for n in names],
+            obj=math.nan,
+            obj_best=nan_if_none(self.best_y),
+            var_best=self._best_list(),
+            prior_w=math.nan,
+            prior_r=math.nan,
+            prior_mae=math.nan,
+            step_time=math.nan,
+            msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
+            f"({cfg.name}{', dry run' if self.dry_run else ''})",
         )
         log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run)
         try:
@@ -151,7 +162,7 @@ class Run:
         except Cancelled:
             self._restore_after("aborted")
             return
-        except Exception as err:  # noqa: BLE001 - a fault of any kind leaves the machine restored
+        except Exception as err:
             log.exception("fault", run_id=self.run_id)
             self._fault(err)
             return
@@ -190,8 +201,13 @@ class Run:
         t_moved = time.perf_counter()
         o = cfg.objective
         m = guard.measure_objective(
-            self.expression, o.pvs, o.shots, watch=self.watch, max_retries=o.max_retries,
-            shot_interval=o.shot_interval, cancelled=self.signals.abort.is_set,
+            self.expression,
+            o.pvs,
+            o.shots,
+            watch=self.watch,
+            max_retries=o.max_retries,
+            shot_interval=o.shot_interval,
+            cancelled=self.signals.abort.is_set,
         )
         t_measured = time.perf_counter()
         self._check_abort_conditions(m)
@@ -209,12 +225,27 @@ class Run:
         t_observed = time.perf_counter()
         st = self.engine.state
         e = Evaluation(
-            idx=len(self.evaluations), step=self.step, kind=kind, x=dict(x), objective=m.objective, observed=observed,
+            idx=len(self.evaluations),
+            step=self.step,
+            kind=kind,
+            x=dict(x),
+            objective=m.objective,
+            observed=observed,
             readbacks={v.name: m.values[v.readback_pv] for v in cfg.variables},
-            channel_values={n: m.values[n] for n in self.channels}, severity=m.severity, flags=flags,
-            prior_prediction=prediction, prior_w=st.prior_w, prior_r=st.prior_r, prior_mae=st.prior_mae,
-            timings={"suggest": suggest_s, "write": t_moved - t0 - settle_s, "settle": settle_s,
-                     "measure": t_measured - t_moved, "observe": t_observed - t_measured},
+            channel_values={n: m.values[n] for n in self.channels},
+            severity=m.severity,
+            flags=flags,
+            prior_prediction=prediction,
+            prior_w=st.prior_w,
+            prior_r=st.prior_r,
+            prior_mae=st.prior_mae,
+            timings={
+                "suggest": suggest_s,
+                "write": t_moved - t0 - settle_s,
+                "settle": settle_s,
+                "measure": t_measured - t_moved,
+                "observe": t_observed - t_measured,
+            },
         )
         self.store.add_evaluation(self.run_id, e)
         e.timings["store"] = time.perf_counter() - t_observed
@@ -226,14 +257,29 @@ class Run:
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
         self.report(
-            step=self.step, obj=m.objective, obj_best=nan_if_none(self.best_y), var_values=[x[v.name] for v in cfg.variables],
-            var_best=self._best_list(), prior_w=nan_if_none(st.prior_w), prior_r=nan_if_none(st.prior_r),
-            prior_mae=nan_if_none(st.prior_mae), step_time=suggest_s if kind == "step" else math.nan,
+            step=self.step,
+            obj=m.objective,
+            obj_best=nan_if_none(self.best_y),
+            var_values=[x[v.name] for v in cfg.variables],
+            var_best=self._best_list(),
+            prior_w=nan_if_none(st.prior_w),
+            prior_r=nan_if_none(st.prior_r),
+            prior_mae=nan_if_none(st.prior_mae),
+            step_time=suggest_s if kind == "step" else math.nan,
             msg=f"run {self.run_id}: {kind} {self.step}/{cfg.steps}, objective {m.objective:.6g}, "
-                f"best {nan_if_none(self.best_y):.6g}",
+            f"best {nan_if_none(self.best_y):.6g}",
         )
-        log.info("evaluation", run_id=self.run_id, idx=e.idx, step=self.step, objective=m.objective, observed=observed,
-                 prior_w=st.prior_w, prior_r=st.prior_r, timings=e.timings)
+        log.info(
+            "evaluation",
+            run_id=self.run_id,
+            idx=e.idx,
+            step=self.step,
+            objective=m.objective,
+            observed=observed,
+            prior_w=st.prior_w,
+            prior_r=st.prior_r,
+            timings=e.timings,
+        )
         self.t_end = time.perf_counter()
 
     def _track(self, e: Evaluation) -> None:
@@ -256,16 +302,26 @@ class Run:
             log.warning("recalibration failed; prior unchanged", run_id=self.run_id, error=str(err))
             return
         self.engine.set_prior(prior)
-        log.info("prior recalibrated", run_id=self.run_id, n=report.n_samples, loss_before=report.loss_before,
-                 loss_after=report.loss_after, seconds=report.seconds)
-        self.report(msg=f"run {self.run_id}: prior recalibrated on {report.n_samples} points "
-                        f"(loss {report.loss_before:.3g} → {report.loss_after:.3g})")
+        log.info(
+            "prior recalibrated",
+            run_id=self.run_id,
+            n=report.n_samples,
+            loss_before=report.loss_before,
+            loss_after=report.loss_after,
+            seconds=report.seconds,
+        )
+        self.report(
+            msg=f"run {self.run_id}: prior recalibrated on {report.n_samples} points "
+            f"(loss {report.loss_before:.3g} → {report.loss_after:.3g})"
+        )
 
     def _check_abort_conditions(self, m: Measurement) -> None:
         for a in self.cfg.abort:
             v = m.values[self.cfg.objective.pvs.get(a.channel, a.channel)]
             if (a.below is not None and v < a.below) or (a.above is not None and v > a.above):
-                raise AbortConditionMet(f"abort condition: {a.channel} = {v:.6g} (limits below {a.below}, above {a.above})")
+                raise AbortConditionMet(
+                    f"abort condition: {a.channel} = {v:.6g} (limits below {a.below}, above {a.above})"
+                )
 
     # --- the end ----------------------------------------------------------------------------------
 

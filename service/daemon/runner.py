@@ -62,7 +62,9 @@ class RunStatus:
 
 
 class Runner:
-    def __init__(self, store: RunStore, configs: Path, machine_factory: Callable[[], Machine], *, dry_run: bool = False):
+    def __init__(
+        self, store: RunStore, configs: Path, machine_factory: Callable[[], Machine], *, dry_run: bool = False
+    ):
         self.store = store
         self.configs = Path(configs)
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
@@ -108,7 +110,8 @@ class Runner:
                 self._signals.stop.clear()
                 self._signals.abort.clear()
                 self._status.state, self._status.msg = {
-                    "START": ("STARTING", "starting"), "RESUME": ("STARTING", "resuming"),
+                    "START": ("STARTING", "starting"),
+                    "RESUME": ("STARTING", "resuming"),
                     "RESTORE": ("RESTORING", "restoring"),
                 }[cmd]
                 self._jobs.put(job)
@@ -155,11 +158,13 @@ class Runner:
             return str(err.args[0]), None
         if cmd == "RESTORE":
             return None, lambda: self._with_guard(
-                cfg, dry, lambda guard, journal: self._restore(cfg, record.id, guard, journal))
+                cfg, dry, lambda guard, journal: self._restore(cfg, record.id, guard, journal)
+            )
         if record.status == "done":
             return f"run {record.id} is complete; START a new one", None
         return None, lambda: self._with_guard(
-            cfg, dry, lambda guard, journal: self._run(cfg, guard, journal, dry, resume=record.id))
+            cfg, dry, lambda guard, journal: self._run(cfg, guard, journal, dry, resume=record.id)
+        )
 
     # --- the worker ----------------------------------------------------------------------------
 
@@ -175,7 +180,7 @@ class Runner:
                 return
             try:
                 job()
-            except Exception as err:  # noqa: BLE001 - the worker must survive any bug in a run
+            except Exception as err:
                 log.exception("run failed")
                 self._set(state="FAULT", msg=f"FAULT: internal error: {err}"[:255])
             finally:

@@ -9,11 +9,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import structlog
 from caproto import AlarmSeverity, AlarmStatus, ChannelType
 from caproto.server import PVGroup, pvproperty
 
 from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
-import structlog
 
 log = structlog.get_logger(__name__)
 
@@ -54,10 +54,18 @@ class RunControl(PVGroup):
     step_time = _ro_double("STEP_TIME", "engine compute time of the last suggestion", units="s")
     run_id = pvproperty(name="RUN_ID", value="", dtype=ChannelType.STRING, read_only=True)
     heartbeat = pvproperty(name="HEARTBEAT", value=0, read_only=True, doc="+1 per second")
-    dry_run = pvproperty(name="DRY_RUN", value=False, doc="On: compute and log, never write (set while no run is active)")
+    dry_run = pvproperty(
+        name="DRY_RUN", value=False, doc="On: compute and log, never write (set while no run is active)"
+    )
 
-    def __init__(self, *args, runner: Runner, on_ready: Callable[[], None] = lambda: None,
-                 on_beat: Callable[[], None] = lambda: None, **kwargs):
+    def __init__(
+        self,
+        *args,
+        runner: Runner,
+        on_ready: Callable[[], None] = lambda: None,
+        on_beat: Callable[[], None] = lambda: None,
+        **kwargs,
+    ):
         super().__init__(*args, **kwargs)
         self.runner = runner
         self._on_ready = on_ready
@@ -90,7 +98,7 @@ class RunControl(PVGroup):
                 if ticks % round(1 / PUBLISH_PERIOD) == 0:
                     await instance.write(instance.value + 1)
                     self._on_beat()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("publishing status failed")
             await async_lib.library.sleep(PUBLISH_PERIOD)
 
@@ -98,10 +106,22 @@ class RunControl(PVGroup):
         """Copy the runner's status into the PVs that changed."""
         st: RunStatus = self.runner.status()
         values = {
-            "cmd_seq": st.cmd_seq, "msg": st.msg[:255], "step": st.step, "max_steps": st.max_steps, "obj": st.obj,
-            "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
-            "var_best": st.var_best, "var_initial": st.var_initial, "prior_w": st.prior_w, "prior_r": st.prior_r,
-            "prior_mae": st.prior_mae, "step_time": st.step_time, "run_id": st.run_id[:39], "dry_run": st.dry_run,
+            "cmd_seq": st.cmd_seq,
+            "msg": st.msg[:255],
+            "step": st.step,
+            "max_steps": st.max_steps,
+            "obj": st.obj,
+            "obj_best": st.obj_best,
+            "var_names": st.var_names or [""],
+            "var_values": st.var_values,
+            "var_best": st.var_best,
+            "var_initial": st.var_initial,
+            "prior_w": st.prior_w,
+            "prior_r": st.prior_r,
+            "prior_mae": st.prior_mae,
+            "step_time": st.step_time,
+            "run_id": st.run_id[:39],
+            "dry_run": st.dry_run,
         }
         for name, value in values.items():
             if _changed(self._shown.get(name), value):

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from torch import nn
 
 from service.config import ConfigError, RunConfig
 
 if TYPE_CHECKING:
+    from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine
     from service.store import Evaluation
@@ -32,7 +33,7 @@ def load_config(configs: Path, name: str) -> RunConfig:
     return RunConfig.from_yaml(path)
 
 
-def load_prior_model(cfg: RunConfig) -> nn.Module | None:
+def load_prior_model(cfg: RunConfig) -> MachineModel | None:
     """The machine model named by prior.model (and its calibration), or None for a constant prior.
 
     prior.model is a shipped model's name, a model YAML path (relative paths from the config's
@@ -72,7 +73,7 @@ def _beside_config(cfg: RunConfig, name: str) -> Path:
     return path if path.is_absolute() or cfg.source is None else cfg.source.parent / path
 
 
-def objective_prior(cfg: RunConfig, model: nn.Module) -> nn.Module:
+def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:
     """The prior mean of the run's objective: the model's outputs through the objective's expression."""
     from service.engine import ObjectivePrior
 
@@ -87,19 +88,21 @@ def objective_prior(cfg: RunConfig, model: nn.Module) -> nn.Module:
 
 
 def engine_of(
-    cfg: RunConfig, prior_model: nn.Module | None, evaluations: Sequence[tuple[Mapping[str, float], float]] = ()
+    cfg: RunConfig, prior_model: MachineModel | None, evaluations: Sequence[tuple[Mapping[str, float], float]] = ()
 ) -> Engine:
     """A fresh engine, or one rebuilt from stored (x, y) pairs (resume)."""
     from service.engine import Engine
 
     prior = None if prior_model is None else objective_prior(cfg, prior_model)
-    kwargs = dict(prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed)
+    kwargs: dict[str, Any] = dict(prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed)
     if evaluations:
         return Engine.from_evaluations(cfg.problem, evaluations, **kwargs)
     return Engine(cfg.problem, **kwargs)
 
 
-def recalibrate(cfg: RunConfig, model: nn.Module, evaluations: Sequence[Evaluation]) -> tuple[nn.Module, CalibrationReport]:
+def recalibrate(
+    cfg: RunConfig, model: MachineModel, evaluations: Sequence[Evaluation]
+) -> tuple[nn.Module, CalibrationReport]:
     """Refit the prior's calibration from this run's evaluations; return (new objective prior, report).
 
     Input offsets of the tuned variables are fitted (scales and outputs stay), with an l2 pull towards
@@ -114,12 +117,21 @@ def recalibrate(cfg: RunConfig, model: nn.Module, evaluations: Sequence[Evaluati
     defaults = {c.name: c.default for c in base.inputs}
     used = [e for e in evaluations if e.observed]
     x = torch.tensor(
-        [[e.x.get(n, cfg.prior.constants.get(n, defaults[n])) for n in base.input_names] for e in used], dtype=torch.float64
+        [[e.x.get(n, cfg.prior.constants.get(n, defaults[n])) for n in base.input_names] for e in used],
+        dtype=torch.float64,
     )
-    y = torch.tensor([[e.channel_values[cfg.objective.pvs[a]] for a in cfg.objective.pvs] for e in used], dtype=torch.float64)
+    y = torch.tensor(
+        [[e.channel_values[cfg.objective.pvs[a]] for a in cfg.objective.pvs] for e in used], dtype=torch.float64
+    )
     calibrated, report = refit(
-        base, x, y, [aliases[a] for a in cfg.objective.pvs],
-        input_offsets=[v.name for v in cfg.variables if v.name in base.input_names], input_scales=[],
-        loss="log" if bool((y > 0).all()) else "mse", l2=10.0, steps=50,
+        base,
+        x,
+        y,
+        [aliases[a] for a in cfg.objective.pvs],
+        input_offsets=[v.name for v in cfg.variables if v.name in base.input_names],
+        input_scales=[],
+        loss="log" if bool((y > 0).all()) else "mse",
+        l2=10.0,
+        steps=50,
     )
     return objective_prior(cfg, calibrated), report

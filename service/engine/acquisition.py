@@ -12,8 +12,7 @@ from collections.abc import Callable
 from typing import Annotated, Literal
 
 import torch
-from botorch.acquisition import AcquisitionFunction, PosteriorMean
-from botorch.acquisition import analytic
+from botorch.acquisition import AcquisitionFunction, PosteriorMean, analytic
 from botorch.models.deterministic import GenericDeterministicModel
 from botorch.models.model import Model
 from botorch.optim import optimize_acqf

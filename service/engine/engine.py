@@ -25,7 +25,15 @@ from service.engine.acquisition import (
     maximize,
     prior_optima,
 )
-from service.engine.gp import FitResult, FitSettings, Hyperparameters, build_gp, fit_gp, hyperparameters, load_hyperparameters
+from service.engine.gp import (
+    FitResult,
+    FitSettings,
+    Hyperparameters,
+    build_gp,
+    fit_gp,
+    hyperparameters,
+    load_hyperparameters,
+)
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
 from service.problem import Problem
@@ -97,7 +105,7 @@ class Engine:
         evaluations: Sequence[tuple[Mapping[str, float], float]],
         hyperparameters: Mapping[str, Tensor] | None = None,
         **kwargs: Any,
-    ) -> "Engine":
+    ) -> Engine:
         """An engine holding `evaluations`, fitted once; with `hyperparameters` (from another engine's
         `.hyperparameters`) it is not refitted, and so has exactly that engine's posterior."""
         engine = cls(problem, **kwargs)
@@ -113,7 +121,11 @@ class Engine:
     # --- tell -------------------------------------------------------------------------------------
 
     def observe(self, x: Mapping[str, float], y: float) -> None:
-        """Add one evaluation. Raises ValueError, and adds nothing, if y is not finite or x is outside the bounds."""
+        """Add one evaluation: `x` maps every free variable's name to its value (physical units; fixed
+        variables may be left out), `y` is the measured objective in its own units and direction.
+
+        Raises ValueError, and adds nothing, if y is not finite or x is outside the bounds.
+        """
         point = torch.tensor(self.problem.point(x, what="x"), dtype=torch.float64)
         value = _finite(y, self.problem.objective.name)
         prediction = float(self._predict_prior(point.unsqueeze(0))[0]) if self._prior else math.nan
@@ -133,10 +145,12 @@ class Engine:
     # --- ask --------------------------------------------------------------------------------------
 
     def suggest(self, current: Mapping[str, float] | None = None) -> dict[str, float]:
-        """The next setpoints, every variable in physical units, inside bounds ∩ max-travel box.
+        """The next setpoints: {name: value} of every variable, in problem order and physical units,
+        inside bounds ∩ the max-travel box (so a guard with the same variables accepts the write).
 
-        The box is centred on `current` if given, else on the last evaluated point; with neither it
-        is the bounds.
+        The box is centred on `current` (where the machine is, {name: value}, may lie outside the
+        bounds by up to one max_travel) if given, else on the last evaluated point; with neither it
+        is the bounds. Fits the GP if the data changed since the last fit.
         """
         box = self._box(current)
         seed = _step_seed(self.seed, len(self._y))
@@ -161,7 +175,7 @@ class Engine:
         if model is not None:
             acq = self.acquisition.build(model, best_f=max(self._internal_y()))
             return maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed)
-        if len(seeds):  # no data: the posterior is the prior, so its optimum is the best guess
+        if self._prior is not None and len(seeds):  # no data: the posterior is the prior, its optimum the best guess
             with torch.no_grad():
                 return seeds[self._prior.maximand(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
@@ -248,6 +262,7 @@ class Engine:
             else:
                 _log.warning("fit failed", n=len(self._y), message=self._fit.message)
         else:
+            assert self._hyper is not None  # from_evaluations gives them when it does not refit
             load_hyperparameters(model, self._hyper)
             model.eval()
             self._fit = FitResult(True, "hyperparameters given, not refitted", 0.0)
@@ -259,6 +274,7 @@ class Engine:
         return [sign * y for y in self._y]
 
     def _predict_prior(self, x: Tensor) -> Tensor:
+        assert self._prior is not None
         with torch.no_grad():
             return self._prior(x)
 

@@ -12,8 +12,8 @@ from botorch.exceptions.warnings import OptimizationWarning
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
-from botorch.optim.fit import fit_gpytorch_mll_scipy
 from botorch.optim.core import OptimizationStatus
+from botorch.optim.fit import fit_gpytorch_mll_scipy
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
@@ -47,7 +47,8 @@ def build_gp(
     prior: Callable[[Tensor], Tensor] | None = None,
     weight: float = 0.0,
 ) -> SingleTaskGP:
-    """A GP on `train_x` `[*batch, n, d]` (physical) and `train_y` `[*batch, n]` (to be maximized).
+    """A GP on `train_x` `[*batch, n, d]` (physical) and `train_y` `[*batch, n]` (to be maximized),
+    inputs normalized on `bounds` `[2, d]` (low; high), outcomes standardized; not yet fitted.
 
     `prior` maps physical `[..., d]` to `[...]` in the units of `train_y`. Without it, or at weight 0,
     the mean is BoTorch's plain ConstantMean: the constant-prior baseline. Both name the constant
@@ -95,7 +96,7 @@ def fit_gp(model: SingleTaskGP, settings: FitSettings, start: Mapping[str, Tenso
             warnings.simplefilter("always", OptimizationWarning)
             result = fit_gpytorch_mll_scipy(mll, options={"maxiter": settings.maxiter, "ftol": settings.ftol})
         problem = _problem(result.status, result.fval, model, caught)
-    except Exception as err:  # a failed fit must never leave a half-fitted model behind
+    except Exception as err:  # noqa: BLE001 - a failed fit must never leave a half-fitted model behind
         problem = f"{type(err).__name__}: {err}"
     if problem is not None:
         load_hyperparameters(model, before)

@@ -6,21 +6,13 @@ f = sqrt(sx**2 + sy**2) + abs(sx - sy) with sx, sy aliases of the two OTR output
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Protocol
+from collections.abc import Iterable, Mapping, Sequence
 
 import torch
 from torch import Tensor, nn
 
+from models.base import MachineModel
 from service.expression import Expression
-
-
-class _MachineModelLike(Protocol):
-    input_names: list[str]
-    output_names: list[str]
-
-    def __call__(self, x: Tensor) -> Tensor: ...
-    def defaults(self, dtype: torch.dtype = torch.float64) -> Tensor: ...
 
 
 class ObjectivePrior(nn.Module):
@@ -30,9 +22,12 @@ class ObjectivePrior(nn.Module):
     the model's defaults. `aliases` maps expression names to model output names.
     """
 
+    base_input: Tensor  # [n_model_inputs]: defaults, with the constants in
+    variable_index: Tensor  # [n_variables]: the model input of each variable
+
     def __init__(
         self,
-        model: _MachineModelLike,
+        model: MachineModel,
         variable_names: Sequence[str],
         constants: Mapping[str, float],
         aliases: Mapping[str, str],
@@ -72,7 +67,7 @@ class ObjectivePrior(nn.Module):
         return self.expression({alias: outputs[..., i] for alias, i in self._output_index.items()})
 
 
-def _require_known(kind: str, names, known: list[str], where: str) -> None:
+def _require_known(kind: str, names: Iterable[str], known: list[str], where: str) -> None:
     unknown = sorted(set(names) - set(known))
     if unknown:
         raise ValueError(f"{kind} names {unknown} are not model {where}; the model has {known}")

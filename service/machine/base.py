@@ -110,7 +110,7 @@ class Machine(ABC):
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
         """Write setpoints (batched) and confirm each was taken; raise WriteRefused if not."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional: most machines hold nothing to release
         """Release connections."""
 
     def settle(

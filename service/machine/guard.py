@@ -1,9 +1,10 @@
 """The guard: the only way the daemon writes to a machine.
 
 It sits below the optimizer and checks every write against the run's variables (hard bounds, the
-maximum travel per write, and the variables' setpoints as the allowlist), honours dry run, and journals and logs each write (old value,
-new value, reason) before it reaches the machine. The wrapped machine is held privately and never
-handed out, so code above the guard has no object through which to write around it.
+maximum travel per write, and the variables' setpoints as the allowlist), honours dry run, and
+journals and logs each write (old value, new value, reason) before it reaches the machine. The
+wrapped machine is held privately and never handed out, so code above the guard has no object
+through which to write around it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import structlog
+
 from service.machine.base import Machine, MachineFault, Reading
 from service.problem import Variable
 
@@ -39,6 +41,15 @@ Journal = Callable[[Sequence[WriteRecord]], None]
 
 
 class Guard(Machine):
+    """A Machine that wraps another and lets through only writes the run's variables allow.
+
+    `variables` are the run's (their setpoint PVs are the allowlist, their bounds and max_travel the
+    limits). `write` checks and writes one point; `move` ramps to a target in as many writes as
+    max_travel needs, calling `between` (settle) after each. A refused write raises GuardViolation and
+    touches nothing. With `dry_run` nothing reaches the machine; `journal` receives every write
+    (WriteRecord: pv, old, new, reason) before the machine does.
+    """
+
     def __init__(
         self,
         machine: Machine,
@@ -145,10 +156,14 @@ class Guard(Machine):
         targets = {pv: float(v) for pv, v in targets.items()}
         self.check(targets, None)
         old = self.current(list(targets))
-        n = max([1] + [math.ceil(abs(t - old[pv]) / self._limits[pv].max_travel) for pv, t in targets.items()
-                       if self._limits[pv].max_travel is not None])
+        travels = {pv: self._limits[pv].max_travel for pv in targets}
+        n = max(
+            [1] + [math.ceil(abs(t - old[pv]) / travel) for pv, t in targets.items() if (travel := travels[pv])]
+        )
         if n > self.max_ramp:
-            raise GuardViolation(f"move needs {n} writes at the allowed max travel (more than {self.max_ramp}); refusing")
+            raise GuardViolation(
+                f"move needs {n} writes at the allowed max travel (more than {self.max_ramp}); refusing"
+            )
         while not self._within_travel(old, path := self._ramp(old, targets, n)):
             n += 1  # rounding put one step a hair over the limit
         for k, point in enumerate(path, start=1):
@@ -161,7 +176,9 @@ class Guard(Machine):
 
     @staticmethod
     def _ramp(old: Mapping[str, float], targets: Mapping[str, float], n: int) -> list[dict[str, float]]:
-        return [{pv: old[pv] + (t - old[pv]) * k / n for pv, t in targets.items()} for k in range(1, n)] + [dict(targets)]
+        return [{pv: old[pv] + (t - old[pv]) * k / n for pv, t in targets.items()} for k in range(1, n)] + [
+            dict(targets)
+        ]
 
     def _within_travel(self, old: Mapping[str, float], path: list[dict[str, float]]) -> bool:
         return all(self._limits[pv].within_travel(a[pv], v) for a, b in zip([old, *path], path) for pv, v in b.items())

@@ -37,8 +37,12 @@ class SimSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     output_noise: float = Field(0.0, ge=0.0, le=1.0, description="relative rms noise of each output measurement")
-    readback_noise: float = Field(0.0, ge=0.0, le=0.1, description="rms readback noise, fraction of the channel's range")
-    slew: float | None = Field(None, gt=0.0, description="readback slew, fraction of the range per second (None: instant)")
+    readback_noise: float = Field(
+        0.0, ge=0.0, le=0.1, description="rms readback noise, fraction of the channel's range"
+    )
+    slew: float | None = Field(
+        None, gt=0.0, description="readback slew, fraction of the range per second (None: instant)"
+    )
     seed: int = 0
 
 
@@ -58,8 +62,9 @@ def input_pvs(channel: Channel, read_only_inputs: Collection[str] = ()) -> Input
     (read-only setpoint if the input is fixed, low == high)."""
     if channel.name in read_only_inputs:
         return InputPVs(channel, channel.name, None, None, writable=False)
-    return InputPVs(channel, channel.name, default_readback(channel.name), trim_status(channel.name),
-                    writable=not channel.fixed)
+    return InputPVs(
+        channel, channel.name, default_readback(channel.name), trim_status(channel.name), writable=not channel.fixed
+    )
 
 
 @dataclass

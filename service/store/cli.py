@@ -39,7 +39,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"{'run':<24} {'config':<16} {'status':<12} {'evals':>5} {'best':>12}  started (UTC)")
             for r in store.runs():
                 best = "-" if r.best_objective is None else f"{r.best_objective:.6g}"
-                print(f"{r.id:<24} {r.config_name:<16} {r.status:<12} {r.n_evaluations:>5} {best:>12}  {_when(r.started)}")
+                print(
+                    f"{r.id:<24} {r.config_name:<16} {r.status:<12} {r.n_evaluations:>5} {best:>12}  {_when(r.started)}"
+                )
             return 0
         try:
             rec = store.run(args.run)
@@ -59,15 +61,24 @@ def run(args: argparse.Namespace) -> int:
                 y = "-" if e.objective is None else f"{e.objective:.6g}"
                 w = "-" if e.prior_w is None else f"{e.prior_w:.2f}"
                 flags = f"  [{'; '.join(e.flags)}]" if e.flags else ""
-                print(f"  {e.idx:>3} {e.kind:<7} step {e.step:>3}  y {y:>12}  w {w}  {e.timings.get('total', 0):.2f} s{flags}")
+                print(
+                    f"  {e.idx:>3} {e.kind:<7} step {e.step:>3}  y {y:>12}  w {w}"
+                    f"  {e.timings.get('total', 0):.2f} s{flags}"
+                )
             print(f"writes: {len(store.writes(rec.id))}")
-            steps = [e for e in evals if e.kind == "step" and overhead_s(e) is not None]
+            overheads = {e.idx: s for e in evals if e.kind == "step" and (s := overhead_s(e)) is not None}
+            steps = [e for e in evals if e.idx in overheads]
             if steps:
-                over = sorted(1e3 * overhead_s(e) for e in steps)
-                part = {k: sorted(1e3 * e.timings.get(k, 0.0) for e in steps)[len(steps) // 2] for k in ("write", "measure", "store")}
-                print(f"overhead per step beyond settling and engine compute: median {over[len(over) // 2]:.1f} ms, "
-                      f"max {over[-1]:.1f} ms over {len(over)} steps (medians: write {part['write']:.1f}, "
-                      f"measure {part['measure']:.1f}, store {part['store']:.1f} ms)")
+                over = sorted(1e3 * s for s in overheads.values())
+                part = {
+                    k: sorted(1e3 * e.timings.get(k, 0.0) for e in steps)[len(steps) // 2]
+                    for k in ("write", "measure", "store")
+                }
+                print(
+                    f"overhead per step beyond settling and engine compute: median {over[len(over) // 2]:.1f} ms, "
+                    f"max {over[-1]:.1f} ms over {len(over)} steps (medians: write {part['write']:.1f}, "
+                    f"measure {part['measure']:.1f}, store {part['store']:.1f} ms)"
+                )
             print("config:")
             print("  " + rec.config_yaml.replace("\n", "\n  "))
             return 0

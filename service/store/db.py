@@ -58,7 +58,8 @@ class Evaluation:
     prior_w: float | None = None
     prior_r: float | None = None
     prior_mae: float | None = None
-    timings: dict[str, float] = field(default_factory=dict)  # seconds: suggest, write, settle, measure, store, observe, total
+    # seconds: suggest, write, settle, measure, store, observe, total
+    timings: dict[str, float] = field(default_factory=dict)
     t: float = field(default_factory=time.time)
 
 
@@ -120,13 +121,17 @@ class RunStore:
     ) -> str:
         run_id = time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
         self._tx(
-            "INSERT INTO runs (id, config_name, config_yaml, started, status, dry_run, direction) VALUES (?,?,?,?,?,?,?)",
+            "INSERT INTO runs (id, config_name, config_yaml, started, status, dry_run, direction)"
+            " VALUES (?,?,?,?,?,?,?)",
             (run_id, config_name, config_yaml, time.time(), "running", int(dry_run), direction),
         )
         return run_id
 
     def save_snapshot(self, run_id: str, values: Mapping[str, float]) -> None:
-        self._tx("INSERT INTO snapshot (run_id, pv, value) VALUES (?,?,?)", [(run_id, pv, float(v)) for pv, v in values.items()])
+        self._tx(
+            "INSERT INTO snapshot (run_id, pv, value) VALUES (?,?,?)",
+            [(run_id, pv, float(v)) for pv, v in values.items()],
+        )
 
     def log_writes(self, run_id: str, records: Iterable[WriteRecord]) -> None:
         self._tx(
@@ -138,15 +143,30 @@ class RunStore:
         self._tx(
             "INSERT INTO evaluations VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
             (
-                run_id, e.idx, e.step, e.kind, e.t, json.dumps(e.x), json.dumps(e.readbacks),
-                json.dumps(e.channel_values), _finite(e.objective), json.dumps(e.severity), json.dumps(e.flags),
-                int(e.observed), _finite(e.prior_prediction), _finite(e.prior_w), _finite(e.prior_r),
-                _finite(e.prior_mae), json.dumps(e.timings),
+                run_id,
+                e.idx,
+                e.step,
+                e.kind,
+                e.t,
+                json.dumps(e.x),
+                json.dumps(e.readbacks),
+                json.dumps(e.channel_values),
+                _finite(e.objective),
+                json.dumps(e.severity),
+                json.dumps(e.flags),
+                int(e.observed),
+                _finite(e.prior_prediction),
+                _finite(e.prior_w),
+                _finite(e.prior_r),
+                _finite(e.prior_mae),
+                json.dumps(e.timings),
             ),
         )
 
     def update_timings(self, run_id: str, idx: int, timings: Mapping[str, float]) -> None:
-        self._tx("UPDATE evaluations SET timings = ? WHERE run_id = ? AND idx = ?", (json.dumps(dict(timings)), run_id, idx))
+        self._tx(
+            "UPDATE evaluations SET timings = ? WHERE run_id = ? AND idx = ?", (json.dumps(dict(timings)), run_id, idx)
+        )
 
     def set_status(self, run_id: str, status: str, message: str = "", ended: bool = False) -> None:
         self._tx(
@@ -171,7 +191,10 @@ class RunStore:
                 " r.direction, (SELECT COUNT(*) FROM evaluations e WHERE e.run_id = r.id)"
                 " FROM runs r ORDER BY r.started"
             ).fetchall()
-        return [RunRecord(*row[:7], bool(row[7]), row[8], row[9], self._best(row[0], row[8])) for row in rows]
+        return [
+            RunRecord(rid, name, text, started, ended, status, msg, bool(dry), direction, n, self._best(rid, direction))
+            for rid, name, text, started, ended, status, msg, dry, direction, n in rows
+        ]
 
     def _best(self, run_id: str, direction: str) -> float | None:
         maximize = direction == "maximize"
@@ -203,21 +226,37 @@ class RunStore:
             rows = self._db.execute(
                 "SELECT pv, old, new, reason, dry_run, t FROM writes WHERE run_id = ? ORDER BY id", (run_id,)
             ).fetchall()
-        return [WriteRecord(pv, math.nan if old is None else old, new, reason, bool(dry), t) for pv, old, new, reason, dry, t in rows]
+        return [
+            WriteRecord(pv, math.nan if old is None else old, new, reason, bool(dry), t)
+            for pv, old, new, reason, dry, t in rows
+        ]
 
     def evaluations(self, run_id: str) -> list[Evaluation]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT idx, step, kind, x, objective, observed, readbacks, channel_values, severity, flags,"
-                " prior_prediction, prior_w, prior_r, prior_mae, timings, t FROM evaluations WHERE run_id = ? ORDER BY idx",
+                " prior_prediction, prior_w, prior_r, prior_mae, timings, t"
+                " FROM evaluations WHERE run_id = ? ORDER BY idx",
                 (run_id,),
             ).fetchall()
         return [
             Evaluation(
-                idx=r[0], step=r[1], kind=r[2], x=json.loads(r[3]), objective=r[4], observed=bool(r[5]),
-                readbacks=json.loads(r[6]), channel_values=json.loads(r[7]), severity=json.loads(r[8]),
-                flags=json.loads(r[9]), prior_prediction=r[10], prior_w=r[11], prior_r=r[12], prior_mae=r[13],
-                timings=json.loads(r[14]), t=r[15],
+                idx=r[0],
+                step=r[1],
+                kind=r[2],
+                x=json.loads(r[3]),
+                objective=r[4],
+                observed=bool(r[5]),
+                readbacks=json.loads(r[6]),
+                channel_values=json.loads(r[7]),
+                severity=json.loads(r[8]),
+                flags=json.loads(r[9]),
+                prior_prediction=r[10],
+                prior_w=r[11],
+                prior_r=r[12],
+                prior_mae=r[13],
+                timings=json.loads(r[14]),
+                t=r[15],
             )
             for r in rows
         ]
@@ -228,8 +267,21 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
     rows = []
     for e in evaluations:
         d = asdict(e)
-        row: dict[str, object] = {k: d[k] for k in ("idx", "step", "kind", "t", "objective", "observed",
-                                                   "prior_prediction", "prior_w", "prior_r", "prior_mae")}
+        row: dict[str, object] = {
+            k: d[k]
+            for k in (
+                "idx",
+                "step",
+                "kind",
+                "t",
+                "objective",
+                "observed",
+                "prior_prediction",
+                "prior_w",
+                "prior_r",
+                "prior_mae",
+            )
+        }
         row.update({f"x:{k}": v for k, v in e.x.items()})
         row.update({f"rb:{k}": v for k, v in e.readbacks.items()})
         row.update({f"ch:{k}": v for k, v in e.channel_values.items()})

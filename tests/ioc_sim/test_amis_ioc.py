@@ -6,8 +6,8 @@ from __future__ import annotations
 import epics
 import pytest
 
-from models.mismatch import Mismatch, MismatchedModel
 from models.amis import AMIS_INPUTS
+from models.mismatch import Mismatch, MismatchedModel
 from models.registry import machine
 
 from .conftest import AMIS_MISMATCH

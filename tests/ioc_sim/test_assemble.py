@@ -7,10 +7,10 @@ import structlog
 import torch
 
 from ioc_sim.assemble import assemble
-from models.mismatch import Mismatch
 from models.amis import AMIS_INPUTS, AMIS_OUTPUTS
 from models.amis.beam_currents import WithBeamCurrents
 from models.base import Channel, MachineModel
+from models.mismatch import Mismatch
 from service.cli import main
 
 

@@ -151,7 +151,8 @@ def test_best_of_the_nine_variable_problem_is_a_few_tens_of_um():
     lo = torch.tensor([NINE_D_RANGES[n][0] for n in names], dtype=torch.float64)
     hi = torch.tensor([NINE_D_RANGES[n][1] for n in names], dtype=torch.float64)
     start = ((SIM.defaults()[idx] - lo) / (hi - lo)).clamp(0.02, 0.98)
-    u = torch.logit(start.repeat(8, 1)) + torch.randn(8, 9, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    noise = torch.randn(8, 9, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    u = torch.logit(start.repeat(8, 1)) + noise
     u.requires_grad_(True)
     opt = torch.optim.Adam([u], lr=0.1)
     for _ in range(60):

@@ -7,7 +7,7 @@ import torch
 import yaml
 from botorch.models.transforms.input import AffineInputTransform
 from lume_torch.models import TorchModel
-from lume_torch.utils import variables_from_dict, deserialize_variables
+from lume_torch.utils import deserialize_variables, variables_from_dict
 
 from models import io
 from models.base import Channel
@@ -122,7 +122,9 @@ def _foreign_lume_model(tmp_path):
             TorchScalarVariable(name="QUAD:B", value_range=(0.0, 2.0), default_value=0.5, unit="A"),
         ],
         output_variables=[TorchScalarVariable(name="transmission", value_range=(0.0, 1.0), unit="")],
-        input_transformers=[AffineInputTransform(2, coefficient=torch.tensor([4.0, 1.0]), offset=torch.tensor([0.0, 1.0]))],
+        input_transformers=[
+            AffineInputTransform(2, coefficient=torch.tensor([4.0, 1.0]), offset=torch.tensor([0.0, 1.0]))
+        ],
         output_transformers=[AffineInputTransform(1, coefficient=torch.tensor([0.5]), offset=torch.tensor([0.5]))],
     )
     path = tmp_path / "lab" / "model.yml"

@@ -7,7 +7,6 @@ import torch
 from pydantic import ValidationError
 
 from models.mismatch import Mismatch, MismatchedModel
-
 from tests.service.machine.toy import Linear
 
 

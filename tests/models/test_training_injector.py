@@ -8,11 +8,11 @@ import pytest
 import torch
 
 from models.injector import INJECTOR_INPUTS, InjectorSimulator
+from models.injector.training import INJECTOR_SPEC, new_surrogate, objective_mm
 from models.io import load_model, shipped_path
+from models.metrics import mae, pearson
 from models.training.data import simulate, sobol_inputs, uniform_inputs
 from models.training.fit import FitConfig, fit
-from models.injector.training import INJECTOR_SPEC, new_surrogate, objective_mm
-from models.metrics import mae, pearson
 from service.cli import build_parser
 
 

@@ -52,7 +52,10 @@ def test_defaults_and_derived_names(tmp_path):
         ({"steps": -1}, "steps: Input should be greater than or equal to 0"),
         ({"variables": [{"name": "Q", "low": 2, "high": 1}]}, "variables.0: low 2.0 > high 1.0"),
         ({"variables": [{"name": "Q", "low": 0, "high": 1, "tolerance": 3}]}, "variables.0.tolerance: Extra inputs"),
-        ({"objective": {"pvs": {"s": "SIZE"}, "expression": "t + 1"}}, "objective: expression 't + 1' uses unknown name 't'"),
+        (
+            {"objective": {"pvs": {"s": "SIZE"}, "expression": "t + 1"}},
+            "objective: expression 't + 1' uses unknown name 't'",
+        ),
         ({"objective": {"pvs": {"s": "SIZE"}, "expression": "s", "direction": "down"}}, "objective.direction"),
         ({"acquisition": {"kind": "pi"}}, "acquisition"),
         ({"prior": {"weight": {"kind": "correlation", "w0": 2}}}, "prior.weight.correlation.w0"),

@@ -94,7 +94,10 @@ def machine(ioc, daemon):
 def settle_readbacks(timeout=10.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
-        if all(abs(epics.caget(q.replace("BCTRL", "BACT"), use_monitor=False) - epics.caget(q, use_monitor=False)) < 0.01 for q in QUADS):
+        if all(
+            abs(epics.caget(q.replace("BCTRL", "BACT"), use_monitor=False) - epics.caget(q, use_monitor=False)) < 0.01
+            for q in QUADS
+        ):
             return
         time.sleep(0.05)
     raise AssertionError("IOC readbacks did not settle")

@@ -138,7 +138,8 @@ def test_daemon_killed_mid_run_keeps_every_committed_evaluation(machine, daemon,
     assert state() == "IDLE" and "interrupted" in msg()
     after = RunStore(store_path)
     assert after.run(run.id).status == "interrupted"
-    assert [(e.idx, e.x, e.objective) for e in after.evaluations(run.id)] == [(e.idx, e.x, e.objective) for e in committed]
+    kept = [(e.idx, e.x, e.objective) for e in after.evaluations(run.id)]
+    assert kept == [(e.idx, e.x, e.objective) for e in committed]
     # the operator decides: put the machine back as it was before the run
     assert command("RESTORE") == 1
     assert wait_state({"IDLE", "FAULT"}) == "IDLE" and "snapshot restored" in msg(), msg()
@@ -149,6 +150,11 @@ def test_container_health_check_reads_the_heartbeat(machine):
     script = Path(__file__).parents[3] / "deploy" / "container" / "healthcheck.py"
     ok = subprocess.run([sys.executable, str(script)], env={**os.environ, "HERON_PREFIX": "HT:"}, timeout=30)
     assert ok.returncode == 0
-    bad = subprocess.run([sys.executable, str(script)], env={**os.environ, "HERON_PREFIX": "NOBODY:"}, timeout=30,
-                         capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, str(script)],
+        env={**os.environ, "HERON_PREFIX": "NOBODY:"},
+        timeout=30,
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 1 and "no answer" in bad.stderr

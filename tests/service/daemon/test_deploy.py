@@ -35,5 +35,9 @@ def test_systemd_unit_is_notify_with_watchdog_sigint_and_restart():
     assert service["KillSignal"] == "SIGINT" and service["Restart"] == "on-failure"
     env = service["EnvironmentFile"]
     assert Path(env).name == "heron.env"
-    keys = {line.split("=")[0] for line in (DEPLOY / "systemd" / "heron.env").read_text().splitlines() if "=" in line and not line.startswith("#")}
+    keys = {
+        line.split("=")[0]
+        for line in (DEPLOY / "systemd" / "heron.env").read_text().splitlines()
+        if "=" in line and not line.startswith("#")
+    }
     assert {"EPICS_CA_ADDR_LIST", "EPICS_CA_AUTO_ADDR_LIST", "EPICS_CA_SERVER_PORT", "HERON_PREFIX"} <= keys

@@ -6,8 +6,8 @@ import threading
 import pytest
 
 from service.machine import Severity, WriteRefused
-from service.problem import Variable
 from service.machine.epics import EpicsMachine
+from service.problem import Variable
 from tests.service.daemon.conftest import OPERATOR, QUADS
 
 

@@ -64,7 +64,11 @@ def test_start_runs_to_done_improves_stores_everything_and_restores(rig):
         "B:BCTRL": Reading(-0.2, timestamp=pytest.approx(time.time(), abs=5)),
     }
     writes = runner.store.writes(run.id)
-    assert writes[0].old == 0.3 and writes[0].reason.startswith("initial point") and writes[-1].reason.startswith("end action")
+    assert (
+        writes[0].old == 0.3
+        and writes[0].reason.startswith("initial point")
+        and writes[-1].reason.startswith("end action")
+    )
     assert all(abs(w.new - w.old) <= 1.5 for w in writes)
     assert all(e.timings["total"] >= e.timings["settle"] for e in evals)
     # the runner holds no machine but through a guard (and none at all between runs)
@@ -146,8 +150,8 @@ def test_online_recalibration_swaps_in_a_refitted_prior(tmp_path):
 
     from models.amis import AmisSimulator
     from models.io import load_shipped
-    from service.daemon.wiring import objective_prior
     from service.config import RunConfig
+    from service.daemon.wiring import objective_prior
 
     quads = [f"AMIS:Q{i}:CURRENT" for i in range(1, 6)]
     amis = {

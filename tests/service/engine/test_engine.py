@@ -10,10 +10,10 @@ from structlog.testing import capture_logs
 
 import service.engine.gp as gp_module
 from service.engine import (
+    UCB,
     CorrelationAdaptive,
     Engine,
     Objective,
-    UCB,
     Problem,
     Variable,
     build_gp,
@@ -99,7 +99,11 @@ def test_warm_start_begins_where_the_last_fit_ended(problem3, monkeypatch):
     engine = _observed(Engine(problem3, settings=FAST), 5)
     engine.suggest()
     previous = engine.hyperparameters
-    untrained = build_gp(torch.zeros(2, 3, dtype=torch.float64), torch.zeros(2, dtype=torch.float64), torch.tensor(problem3.free_bounds(), dtype=torch.float64))
+    untrained = build_gp(
+        torch.zeros(2, 3, dtype=torch.float64),
+        torch.zeros(2, dtype=torch.float64),
+        torch.tensor(problem3.free_bounds(), dtype=torch.float64),
+    )
     assert not torch.equal(previous["covar_module.raw_lengthscale"], untrained.covar_module.raw_lengthscale)
     starts = []
     real_fit = gp_module.fit_gpytorch_mll_scipy
@@ -210,12 +214,14 @@ def test_suggest_runs_on_its_own_thread_count(problem3):
 
 def test_fixed_variables_are_held_and_not_optimized():
     problem = Problem(
-        variables=[Variable(name="a", low=-1, high=1), Variable(name="b", low=0.7, high=0.7),
-                   Variable(name="c", low=-1, high=1)],
+        variables=[
+            Variable(name="a", low=-1, high=1),
+            Variable(name="b", low=0.7, high=0.7),
+            Variable(name="c", low=-1, high=1),
+        ],
         objective=Objective(name="f", direction="maximize"),
     )
-    engine = Engine(problem, prior=Quadratic(torch.tensor([0.0, 0.0, 0.0])), acquisition=UCB(beta=2.0),
-                    settings=FAST)
+    engine = Engine(problem, prior=Quadratic(torch.tensor([0.0, 0.0, 0.0])), acquisition=UCB(beta=2.0), settings=FAST)
     engine.observe({"a": 0.1, "b": 0.7, "c": 0.2}, 1.0)
     engine.observe({"a": -0.5, "c": 0.4}, 2.0)
     x = engine.suggest()
@@ -233,7 +239,9 @@ def test_current_too_far_outside_the_bounds():
 
 
 def test_config_dicts_are_validated():
-    engine = Engine(box_problem(2).model_dump(), weight={"kind": "linear", "n_steps": 5}, acquisition={"kind": "ucb", "beta": 4})
+    engine = Engine(
+        box_problem(2).model_dump(), weight={"kind": "linear", "n_steps": 5}, acquisition={"kind": "ucb", "beta": 4}
+    )
     assert engine.acquisition == UCB(beta=4.0)
     with pytest.raises(ValueError, match="beta"):
         Engine(box_problem(2), acquisition={"kind": "ucb", "beta": -1})

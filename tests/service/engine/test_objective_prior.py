@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from models.base import Channel, MachineModel
-from service.engine import Engine, ObjectivePrior, Objective, Problem, Variable
+from service.engine import Engine, Objective, ObjectivePrior, Problem, Variable
 from service.expression import ExpressionError
 
 

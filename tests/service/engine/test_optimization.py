@@ -11,7 +11,6 @@ import math
 import statistics
 from functools import cache
 
-import pytest
 import torch
 from botorch.test_functions import Hartmann
 

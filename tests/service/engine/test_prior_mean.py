@@ -108,7 +108,13 @@ def test_mean_shapes(shape):
     problem = box_problem(2, low=0.0, high=100.0)
     prior = PriorFunction(Wavy(), problem)
     train_x = 100 * torch.rand(6, 2, dtype=torch.float64)
-    model = build_gp(train_x, prior.maximand(train_x) + 1.0, torch.tensor(problem.free_bounds(), dtype=torch.float64), prior.maximand, weight=1.0)
+    model = build_gp(
+        train_x,
+        prior.maximand(train_x) + 1.0,
+        torch.tensor(problem.free_bounds(), dtype=torch.float64),
+        prior.maximand,
+        weight=1.0,
+    )
     x = torch.rand(*shape, 2, dtype=torch.float64)
     out = model.mean_module(x)
     assert out.shape == shape
@@ -125,7 +131,9 @@ def test_batched_model_uses_each_batch_standardization():
     train_x = 5 * torch.rand(2, 6, 2, dtype=torch.float64)
     offsets = torch.tensor([[3.0], [300.0]], dtype=torch.float64)  # very different per-batch statistics
     train_y = prior.maximand(train_x) + offsets + torch.rand(2, 6, dtype=torch.float64)
-    model = build_gp(train_x, train_y, torch.tensor(problem.free_bounds(), dtype=torch.float64), prior.maximand, weight=1.0)
+    model = build_gp(
+        train_x, train_y, torch.tensor(problem.free_bounds(), dtype=torch.float64), prior.maximand, weight=1.0
+    )
     model.covar_module.lengthscale = 0.02
     model.eval()
     far = torch.tensor([[[90.0, 80.0]], [[70.0, 95.0]]], dtype=torch.float64)  # batch x q x d
@@ -157,7 +165,13 @@ def test_memo_of_training_inputs_changes_nothing_and_skips_them():
 
     prior = PriorFunction(Counting(), problem)
     train_x = 100 * torch.rand(6, 2, dtype=torch.float64)
-    model = build_gp(train_x, prior.maximand(train_x), torch.tensor(problem.free_bounds(), dtype=torch.float64), prior.maximand, weight=0.6)
+    model = build_gp(
+        train_x,
+        prior.maximand(train_x),
+        torch.tensor(problem.free_bounds(), dtype=torch.float64),
+        prior.maximand,
+        weight=0.6,
+    )
     model.eval()
     test = 100 * torch.rand(4, 1, 2, dtype=torch.float64)
     seen.clear()

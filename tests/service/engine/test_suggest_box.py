@@ -27,12 +27,12 @@ def variables(draw, index: int) -> Variable:
 def scenarios(draw):
     d = draw(st.integers(1, 4))
     vs = [draw(variables(i)) for i in range(d)]
-    if all(v.fixed is not None for v in vs):
+    if all(v.fixed for v in vs):
         vs[0] = vs[0].model_copy(update={"high": vs[0].low + 1.0})
     problem = Problem(
         variables=vs, objective=Objective(name="f", direction=draw(st.sampled_from(["minimize", "maximize"])))
     )
-    points = [[v.fixed if v.fixed is not None else v.low + draw(unit) * (v.high - v.low) for v in vs]
+    points = [[v.low + draw(unit) * (v.high - v.low) for v in vs]
               for _ in range(draw(st.integers(0, 4)))]
     values = [draw(st.floats(-10.0, 10.0)) for _ in points]
     current = None
@@ -58,8 +58,8 @@ def test_suggestion_inside_bounds_and_max_travel_box(scenario):
     anchor = current if current is not None else (problem.as_dict(points[-1]) if points else None)
     assert list(x) == problem.names
     for v in problem.variables:
-        if v.fixed is not None:
-            assert x[v.name] == v.fixed
+        if v.fixed:
+            assert x[v.name] == v.low
             continue
         assert v.low <= x[v.name] <= v.high
         if v.max_travel is not None and anchor is not None:

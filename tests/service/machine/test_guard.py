@@ -81,7 +81,12 @@ def test_dry_run_journals_but_never_writes():
     guard = Guard(machine, [var("A", -1, 1, 0.25)], dry_run=True, journal=journal.extend)
     guard.move({"A": 1.0}, "dry")
     assert machine.writes == []
-    assert [(r.old, r.new, r.dry_run) for r in journal] == [(0.0, 0.25, True), (0.25, 0.5, True), (0.5, 0.75, True), (0.75, 1.0, True)]
+    assert [(r.old, r.new, r.dry_run) for r in journal] == [
+        (0.0, 0.25, True),
+        (0.25, 0.5, True),
+        (0.5, 0.75, True),
+        (0.75, 1.0, True),
+    ]
 
 
 def test_journal_is_written_before_the_machine():
@@ -92,7 +97,11 @@ def test_journal_is_written_before_the_machine():
             order.append("machine")
             super().write(setpoints, reason)
 
-    guard = Guard(Watching({"A": 0.0}), [var("A", -1, 1)], journal=lambda recs: order.append(("journal", recs[0].old, recs[0].new, recs[0].reason)))
+    guard = Guard(
+        Watching({"A": 0.0}),
+        [var("A", -1, 1)],
+        journal=lambda recs: order.append(("journal", recs[0].old, recs[0].new, recs[0].reason)),
+    )
     guard.write({"A": 0.5}, "why")
     assert order == [("journal", 0.0, 0.5, "why"), "machine"]
 

@@ -1,12 +1,18 @@
 import math
+import time
 
 import pytest
 
 from service.expression import Expression
-import time
-
 from service.machine import (
-    AlarmFault, MeasurementFault, Reading, SettleTimeout, Severity, SimMachine, SimSettings, WriteRefused,
+    AlarmFault,
+    MeasurementFault,
+    Reading,
+    SettleTimeout,
+    Severity,
+    SimMachine,
+    SimSettings,
+    WriteRefused,
 )
 from service.problem import Variable
 from tests.service.machine.toy import Bowl, Scripted
@@ -66,7 +72,9 @@ def ok(v, sev=Severity.NO_ALARM):
 
 
 def test_nan_and_invalid_samples_are_discarded_and_retried():
-    m = Scripted([ok(math.nan), {"Y": Reading(5.0, Severity.INVALID)}, {"Y": Reading(1.0, connected=False)}, ok(2.0), ok(4.0)])
+    m = Scripted(
+        [ok(math.nan), {"Y": Reading(5.0, Severity.INVALID)}, {"Y": Reading(1.0, connected=False)}, ok(2.0), ok(4.0)]
+    )
     meas = m.measure_objective(EXPR, {"y": "Y"}, shots=2, retry_interval=0)
     assert meas.objective == 3.0 and meas.discarded == 3 and meas.shots == 2
     assert meas.severity["Y"] == Severity.INVALID and len(meas.flags) == 3

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from models.mismatch import Mismatch
-from service.machine.sim import BEAM_LOSS_RESIDUAL, SimMachine, SimSettings
 from service.machine import Severity, Status
+from service.machine.sim import BEAM_LOSS_RESIDUAL, SimMachine, SimSettings
 from tests.service.machine.toy import Linear
 
 QUIET = SimSettings(output_noise=0.0, readback_noise=0.0, slew=0.5)

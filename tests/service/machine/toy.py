@@ -20,7 +20,10 @@ class Bowl(MachineModel):
                 Channel(name="B:BCTRL", unit="kG", low=-2, high=2, default=0.0),
                 Channel(name="C:BCTRL", unit="kG", low=0.5, high=0.5, default=0.5),
             ],
-            outputs=[Channel(name="Y", unit="", low=0, high=20, default=0), Channel(name="NEG", unit="", low=-20, high=0, default=0)],
+            outputs=[
+                Channel(name="Y", unit="", low=0, high=20, default=0),
+                Channel(name="NEG", unit="", low=-20, high=0, default=0),
+            ],
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -65,8 +68,14 @@ class Linear(MachineModel):
 
     def __init__(self):
         super().__init__(
-            [Channel(name="a", unit="", low=-10, high=10, default=1), Channel(name="b", unit="", low=-10, high=10, default=2)],
-            [Channel(name="y0", unit="", low=-100, high=100, default=0), Channel(name="y1", unit="", low=-100, high=100, default=0)],
+            [
+                Channel(name="a", unit="", low=-10, high=10, default=1),
+                Channel(name="b", unit="", low=-10, high=10, default=2),
+            ],
+            [
+                Channel(name="y0", unit="", low=-100, high=100, default=0),
+                Channel(name="y1", unit="", low=-100, high=100, default=0),
+            ],
         )
 
     def forward(self, x):

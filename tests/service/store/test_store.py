@@ -16,9 +16,20 @@ def fill(path):
     store.save_snapshot(run, {"A": 0.5, "B": -1.0})
     store.log_writes(run, [WriteRecord("A", 0.5, 0.7, "step 1", False, 1.0)])
     for i, y in enumerate([3.0, 2.0, math.nan, 2.5]):
-        store.add_evaluation(run, Evaluation(idx=i, step=i, kind="initial" if i == 0 else "step", x={"A": 0.1 * i, "B": 0.0},
-                                             objective=y, observed=math.isfinite(y), prior_prediction=y + 0.1,
-                                             prior_w=1.0, timings={"total": 0.1}))
+        store.add_evaluation(
+            run,
+            Evaluation(
+                idx=i,
+                step=i,
+                kind="initial" if i == 0 else "step",
+                x={"A": 0.1 * i, "B": 0.0},
+                objective=y,
+                observed=math.isfinite(y),
+                prior_prediction=y + 0.1,
+                prior_w=1.0,
+                timings={"total": 0.1},
+            ),
+        )
     return store, run
 
 

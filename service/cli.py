@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim-ioc": ("ioc_sim.cli", "serve a simulated machine over Channel Access"),
     "serve": ("service.daemon.cli", "run the optimizer daemon"),
     "runs": ("service.store.cli", "list, show, export and plot stored runs"),
+    "config": ("service.config_cli", "import run configs from Xopt/Badger files, export them as VOCS"),
     "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios"),
 }
 

@@ -1,0 +1,726 @@
+"""Xopt VOCS and Badger routines into Heron run configs, and run configs back into VOCS.
+
+Pure functions: no files, no prompts of their own, no Channel Access.
+
+An Xopt VOCS names a problem (variables with ranges, objectives, constraints, constants,
+observables); a Badger routine wraps one with an environment, a generator and initial points.
+Neither says which PV a variable is written to and read back from, how far one write may move it,
+which PVs make up the objective, units or tolerances. An `ImportMapping` supplies those; what it
+does not, an `ask(question, default)` callback supplies (the CLI prompts on a terminal), and what
+neither does takes a stated default. Every default taken, and everything of the file that Heron
+does not carry, is appended to `notes` for the caller to print.
+
+Constraints come out in the run-config shape `constraints: [{name, pv, below: X}]` or
+`{name, pv, above: X}`: `below: X` means the measured value must stay below X (Xopt's
+`[LESS_THAN, X]`), `above: X` that it must stay above X (`[GREATER_THAN, X]`); Xopt's
+`[BOUNDS, lo, hi]` gives both.
+"""
+
+from __future__ import annotations
+
+import keyword
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from service.config import RunConfig, describe
+from service.expression import FUNCTIONS
+from service.machine.naming import default_readback
+
+# (question, default or None) → the answer as typed; "" takes the default.
+Ask = Callable[[str, str | None], str]
+
+DEFAULT_MAX_TRAVEL = 0.1  # of each variable's range per write, when nothing else says
+_VOCS_KEYS = ("variables", "objectives", "constraints", "constants", "observables")
+# Badger/Xopt generators with a Heron acquisition of the same meaning (BoTorch's beta convention in both).
+_ACQUISITION = {"expected_improvement": "ei", "upper_confidence_bound": "ucb"}
+
+
+class InterchangeError(ValueError):
+    """A file that cannot be translated; the message names the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VariableMap(_Strict):
+    setpoint: str | None = Field(None, description="setpoint PV (default: the variable's name)")
+    readback: str | None = Field(None, description="readback PV (default: Heron's naming from the setpoint)")
+    unit: str | None = None
+    low: float | None = Field(None, description="overrides the file's range, or gives one it lacks")
+    high: float | None = None
+    atol: float | None = Field(None, ge=0)
+    rtol: float | None = Field(None, ge=0)
+    max_travel: float | None = Field(None, gt=0, description="absolute largest change per write; null: no limit")
+
+
+class ObjectiveMap(_Strict):
+    name: str | None = Field(None, description="which of the file's objectives, when it has several")
+    pvs: dict[str, str] | None = Field(None, description="expression name → PV (default: {name: outputs[name]})")
+    expression: str | None = None
+
+
+class ImportMapping(_Strict):
+    """What an Xopt or Badger file lacks. Every field is optional; the module docstring says what fills gaps."""
+
+    name: str | None = None
+    variables: dict[str, VariableMap] = Field(default_factory=dict)
+    outputs: dict[str, str] = Field(default_factory=dict, description="objective/constraint name → PV (default: the name)")
+    objective: ObjectiveMap = Field(default_factory=ObjectiveMap)
+    max_travel: float = Field(DEFAULT_MAX_TRAVEL, gt=0, le=1, description="largest change per write, fraction of the range")
+    config: dict[str, Any] = Field(default_factory=dict, description="run-config fields set as given, last")
+
+
+def load_mapping(data: Mapping[str, Any] | None) -> ImportMapping:
+    """Validate a mapping file's contents; errors name the field."""
+    try:
+        return ImportMapping.model_validate(dict(data or {}))
+    except ValidationError as err:
+        raise InterchangeError(f"map: {describe(err)}") from None
+
+
+@dataclass
+class _Problem:
+    """A VOCS in one normal form, whichever shape it came in."""
+
+    variables: dict[str, tuple[float, float] | None] = field(default_factory=dict)  # None: no range given
+    objectives: dict[str, str] = field(default_factory=dict)  # name → minimize | maximize
+    constraints: dict[str, dict[str, float]] = field(default_factory=dict)  # name → {below: x} / {above: x} / both
+    constants: dict[str, Any] = field(default_factory=dict)
+    observables: list[str] = field(default_factory=list)
+
+
+# --- reading the shapes ------------------------------------------------------------------------
+
+
+def detect_format(data: Any) -> str:
+    """'vocs' (a VOCS or an Xopt config holding one) or 'badger' (a routine), from the file's shape."""
+    if not isinstance(data, Mapping):
+        raise InterchangeError(f"expected a mapping of fields, got {type(data).__name__}")
+    if "environment" in data or "env" in data or isinstance(data.get("variables"), list):
+        return "badger"
+    if isinstance(data.get("variables"), Mapping) or _xopt_vocs(data) is not None:
+        return "vocs"
+    raise InterchangeError(
+        "cannot tell the format: expected an Xopt VOCS (variables: {name: [low, high]}, objectives: {name: MINIMIZE}), "
+        "an Xopt config with a vocs: section, or a Badger routine (environment, generator, vocs); give --format")
+
+
+def _xopt_vocs(data: Mapping[str, Any]) -> tuple[str, Any] | None:
+    """An Xopt config's VOCS: under generator (Xopt 3) or at the top (Xopt 2); None for a bare VOCS."""
+    generator = data.get("generator")
+    if isinstance(generator, Mapping) and isinstance(generator.get("vocs"), Mapping):
+        return "generator.vocs", generator["vocs"]
+    if "vocs" in data:
+        return "vocs", data["vocs"]
+    return None
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InterchangeError(f"{where}: expected a number, got {value!r}")
+    return float(value)
+
+
+def _bounds(value: Any, where: str) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise InterchangeError(f"{where}: expected [low, high], got {value!r}")
+    low, high = _number(value[0], where), _number(value[1], where)
+    if low > high:
+        raise InterchangeError(f"{where}: low {low} > high {high}")
+    return low, high
+
+
+def _variable(name: str, value: Any, where: str) -> tuple[float, float] | None:
+    """[low, high], or Xopt's longhand {type: ContinuousVariable, domain: [low, high]}; None when no range."""
+    if value is None:
+        return None
+    if isinstance(value, Mapping):
+        kind = value.get("type", "ContinuousVariable")
+        if kind != "ContinuousVariable":
+            raise InterchangeError(f"{where}: {kind} is not supported; Heron tunes continuous setpoints")
+        if "domain" not in value:
+            raise InterchangeError(f"{where}: a ContinuousVariable needs domain: [low, high]")
+        return _bounds(value["domain"], f"{where}.domain")
+    if isinstance(value, str):
+        raise InterchangeError(f"{where}: {value!r} is not supported; give [low, high]")
+    return _bounds(value, where)
+
+
+def _direction(value: Any, where: str) -> str:
+    """MINIMIZE / MAXIMIZE (any case, or a one-item list as Badger's tables hold them) or the longhand types."""
+    if isinstance(value, list) and len(value) == 1:
+        value = value[0]
+    if isinstance(value, Mapping):
+        value = {"MinimizeObjective": "MINIMIZE", "MaximizeObjective": "MAXIMIZE",
+                 "ExploreObjective": "EXPLORE"}.get(value.get("type"), value.get("type"))
+    rule = str(value).upper()
+    if rule in ("MINIMIZE", "MAXIMIZE"):
+        return rule.lower()
+    if rule == "EXPLORE":
+        raise InterchangeError(f"{where}: EXPLORE has no Heron equivalent; Heron minimizes or maximizes one objective")
+    raise InterchangeError(f"{where}: expected MINIMIZE or MAXIMIZE, got {value!r}")
+
+
+def _constraint(value: Any, where: str) -> dict[str, float]:
+    """[LESS_THAN, x] / [GREATER_THAN, x] / [BOUNDS, lo, hi], or the longhand constraint types."""
+    if isinstance(value, Mapping):
+        kind = value.get("type")
+        if kind == "LessThanConstraint":
+            return {"below": _number(value.get("value"), f"{where}.value")}
+        if kind == "GreaterThanConstraint":
+            return {"above": _number(value.get("value"), f"{where}.value")}
+        if kind == "BoundsConstraint":
+            lo, hi = _bounds(value.get("range"), f"{where}.range")
+            return {"above": lo, "below": hi}
+        raise InterchangeError(f"{where}: unknown constraint type {kind!r}")
+    if not isinstance(value, (list, tuple)) or not value or not isinstance(value[0], str):
+        raise InterchangeError(f"{where}: expected [LESS_THAN, x], [GREATER_THAN, x] or [BOUNDS, low, high]")
+    kind, rest = value[0].upper(), list(value[1:])
+    if kind == "BOUNDS":
+        lo, hi = _bounds(rest[0] if len(rest) == 1 else rest, where)
+        return {"above": lo, "below": hi}
+    if kind in ("LESS_THAN", "GREATER_THAN") and len(rest) == 1:
+        return {"below" if kind == "LESS_THAN" else "above": _number(rest[0], where)}
+    raise InterchangeError(f"{where}: expected [LESS_THAN, x], [GREATER_THAN, x] or [BOUNDS, low, high], got {value!r}")
+
+
+def _names(value: Any, where: str) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, Mapping):
+        return [str(k) for k in value]
+    if isinstance(value, list):
+        return [str(v) for v in value]
+    raise InterchangeError(f"{where}: expected a list of names")
+
+
+def _parse_vocs(vocs: Any, where: str) -> _Problem:
+    if not isinstance(vocs, Mapping):
+        raise InterchangeError(f"{where}: expected a mapping with variables, objectives, constraints, ...")
+    unknown = sorted(set(vocs) - set(_VOCS_KEYS))
+    if unknown:
+        raise InterchangeError(f"{where}: unknown fields {unknown}; a VOCS has {', '.join(_VOCS_KEYS)}")
+    p = where + "." if where else ""
+    variables = vocs.get("variables")
+    if not isinstance(variables, Mapping) or not variables:
+        raise InterchangeError(f"{p}variables: give at least one, as {{name: [low, high]}}")
+    problem = _Problem()
+    for n, v in variables.items():
+        if v is None:
+            raise InterchangeError(f"{p}variables.{n}: expected [low, high], got None")
+        problem.variables[str(n)] = _variable(str(n), v, f"{p}variables.{n}")
+    for section in ("objectives", "constraints", "constants"):
+        if not isinstance(vocs.get(section) or {}, Mapping):
+            raise InterchangeError(f"{p}{section}: expected a mapping of names")
+    problem.objectives = {str(n): _direction(v, f"{p}objectives.{n}") for n, v in (vocs.get("objectives") or {}).items()}
+    problem.constraints = {str(n): _constraint(v, f"{p}constraints.{n}") for n, v in (vocs.get("constraints") or {}).items()}
+    problem.constants = {str(n): (v.get("value") if isinstance(v, Mapping) else v)
+                         for n, v in (vocs.get("constants") or {}).items()}
+    problem.observables = _names(vocs.get("observables"), f"{p}observables")
+    return problem
+
+
+def _single_key(item: Any, where: str) -> tuple[str, Any]:
+    """Badger's list entries: `name` or `{name: value}`."""
+    if isinstance(item, str):
+        return item, None
+    if isinstance(item, Mapping) and len(item) == 1:
+        ((name, value),) = item.items()
+        return str(name), value
+    raise InterchangeError(f"{where}: expected a name or {{name: value}}, got {item!r}")
+
+
+def _parse_badger_lists(data: Mapping[str, Any], where: str, notes: list[str]) -> _Problem:
+    """Badger's routine-config lists: variables `- name` or `- name: [low, high]`, objectives, constraints."""
+    p = where + "." if where else ""
+    if not isinstance(data.get("variables"), list) or not data["variables"]:
+        raise InterchangeError(f"{p}variables: give at least one, as a list of names or {{name: [low, high]}}")
+    problem = _Problem()
+    for i, item in enumerate(data["variables"]):
+        name, value = _single_key(item, f"{p}variables[{i}]")
+        problem.variables[name] = _variable(name, value, f"{p}variables[{i}].{name}")
+    for i, item in enumerate(data.get("objectives") or []):
+        name, value = _single_key(item, f"{p}objectives[{i}]")
+        if value is None:
+            notes.append(f"objectives[{i}]: {name} has no rule; taken as MINIMIZE")
+            value = "MINIMIZE"
+        problem.objectives[name] = _direction(value, f"{p}objectives[{i}].{name}")
+    for i, item in enumerate(data.get("constraints") or []):
+        name, value = _single_key(item, f"{p}constraints[{i}]")
+        problem.constraints[name] = _constraint(value, f"{p}constraints[{i}].{name}")
+    problem.observables = _names(data.get("states") or data.get("observables"), f"{p}observables")
+    return problem
+
+
+# --- building the run config -------------------------------------------------------------------
+
+
+def _short(x: float) -> float:
+    """A limit to 6 significant digits, rounded down so that it never allows more than computed."""
+    if x <= 0:
+        return x
+    scale = 10.0 ** (math.floor(math.log10(x)) - 5)
+    return float(f"{math.floor(x / scale * (1 + 1e-12)) * scale:.6g}")
+
+
+def _alias(name: str) -> str:
+    """An expression name for an output name (PVs have colons; expressions need identifiers)."""
+    alias = re.sub(r"\W", "_", name)
+    if not alias or alias[0].isdigit() or keyword.iskeyword(alias) or alias in FUNCTIONS:
+        alias = "_" + alias
+    return alias
+
+
+@dataclass
+class _Extras:
+    """What the wrapper (Xopt config or Badger routine) adds to the VOCS."""
+
+    name: str | None = None
+    description: str = ""
+    generator: Any = None  # a name or {name: ..., settings}
+    steps: int | None = None
+    initial: dict[str, Any] | None = None
+    critical: list[str] = field(default_factory=list)  # constraints that abort the run when violated
+    formulas: set[str] = field(default_factory=set)  # Badger's formula outputs: no PV of that name
+
+
+class _Builder:
+    def __init__(self, problem: _Problem, mapping: ImportMapping, ask: Ask | None, notes: list[str],
+                 formulas: set[str]):
+        self.problem, self.mapping, self.ask, self.notes, self.formulas = problem, mapping, ask, notes, formulas
+        for section, known in (("variables", problem.variables),
+                               ("outputs", {**problem.objectives, **problem.constraints})):
+            extra = sorted(set(getattr(mapping, section)) - set(known))
+            if extra:
+                raise InterchangeError(f"map: {section}.{extra[0]}: not in the file (it names {', '.join(known)})")
+
+    def _get(self, where: str, question: str, default: str | None, note: str | None) -> str:
+        """Ask when there is someone to ask; else the default, noted; else refuse."""
+        if self.ask is not None:
+            answer = self.ask(question, default).strip()
+            if answer:
+                return answer
+        if default is None:
+            raise InterchangeError(f"{where}: missing; give it in the map ({where})")
+        if note and self.ask is None:
+            self.notes.append(note)
+        return default
+
+    def _get_number(self, where: str, question: str, default: float | None, note: str | None) -> float:
+        text = self._get(where, question, None if default is None else f"{default:g}", note)
+        try:
+            return float(text)
+        except ValueError:
+            raise InterchangeError(f"{where}: expected a number, got {text!r}") from None
+
+    def variables(self, travel: list[float] | None) -> list[dict[str, Any]]:
+        m = self.mapping
+        fraction = m.max_travel
+        by_fraction = travel is None and any("max_travel" not in m.variables.get(n, VariableMap()).model_fields_set
+                                             for n in self.problem.variables)
+        if by_fraction and "max_travel" not in m.model_fields_set:
+            fraction = self._get_number("max_travel", "largest change per write, as a fraction of each range",
+                                        DEFAULT_MAX_TRAVEL, None)
+            if not 0 < fraction <= 1:
+                raise InterchangeError(f"max_travel: {fraction:g} is not a fraction in (0, 1]")
+        out, defaulted = [], []
+        for i, (name, rng) in enumerate(self.problem.variables.items()):
+            vm, where = m.variables.get(name, VariableMap()), f"variables.{name}"
+            low = vm.low if vm.low is not None else rng[0] if rng else None
+            high = vm.high if vm.high is not None else rng[1] if rng else None
+            if rng and (low, high) != rng:
+                self.notes.append(f"{where}: range [{low:g}, {high:g}] from the map (the file says [{rng[0]:g}, {rng[1]:g}])")
+            if (low is None or high is None) and self.ask is None:
+                raise InterchangeError(f"{where}: the file gives no range; give {where}.low and {where}.high in the map")
+            if low is None:
+                low = self._get_number(f"{where}.low", f"{name}: low (the file gives no range)", None, None)
+            if high is None:
+                high = self._get_number(f"{where}.high", f"{name}: high", None, None)
+            if low > high:
+                raise InterchangeError(f"{where}: low {low:g} > high {high:g}")
+            setpoint = vm.setpoint or self._get(f"{where}.setpoint", f"{name}: setpoint PV", name, None)
+            readback = vm.readback or self._get(f"{where}.readback", f"{name}: readback PV", default_readback(setpoint), None)
+            unit = vm.unit if vm.unit is not None else self._get(f"{where}.unit", f"{name}: unit", "", None)
+            v: dict[str, Any] = {"name": name, "setpoint": setpoint, "readback": readback, "unit": unit,
+                                 "low": low, "high": high}
+            v.update({k: getattr(vm, k) for k in ("atol", "rtol") if getattr(vm, k) is not None})
+            if "max_travel" in vm.model_fields_set:
+                if vm.max_travel is not None:
+                    v["max_travel"] = vm.max_travel
+                else:
+                    self.notes.append(f"{where}: no max_travel (the map says null): one write may move it across the range")
+            elif travel is not None:
+                v["max_travel"] = _short(travel[i] * (high - low))
+                self.notes.append(f"{where}: max_travel {v['max_travel']:g} = the generator's max_travel_distances "
+                                  f"{travel[i]:g} × range")
+            elif high > low:
+                v["max_travel"] = _short(fraction * (high - low))
+            if self.ask is None and not (vm.setpoint and vm.readback and vm.unit is not None):
+                defaulted.append(f"{name} → sp {setpoint}, rb {readback}")
+            out.append(v)
+        if defaulted:
+            self.notes.append("PVs not in the map: setpoint = the variable's name, readback by Heron's naming "
+                              "(…:BCTRL→…:BACT, _PDES→_S_PV, _ADES→_S_AV, else _RBV), unit '': " + "; ".join(defaulted))
+        if by_fraction:
+            how = "given" if "max_travel" in m.model_fields_set else "asked" if self.ask else "the default"
+            self.notes.append(f"max_travel: {fraction:g} × each variable's range per write ({how}) where the map "
+                              "gives no variables.NAME.max_travel")
+        if not all(m.variables.get(n, VariableMap()).atol is not None for n in self.problem.variables):
+            self.notes.append("tolerances: atol 0, rtol 1e-3 (Heron's defaults: settled when |sp − rb| ≤ "
+                              "max(atol, rtol·|sp|)) where the map gives no variables.NAME.atol/rtol")
+        return out
+
+    def output_pv(self, name: str, what: str) -> str:
+        if name in self.mapping.outputs:
+            return self.mapping.outputs[name]
+        if name in self.formulas:
+            raise InterchangeError(f"outputs.{name}: the {what} {name} is a Badger formula, not a PV; give its PV in "
+                                   f"the map (outputs.{name}), or objective.pvs and objective.expression")
+        return self._get(f"outputs.{name}", f"{what} {name}: PV", name,
+                         f"outputs.{name}: the {what} is read from PV {name} (its name)")
+
+    def objective(self) -> dict[str, Any]:
+        objectives, om = self.problem.objectives, self.mapping.objective
+        if not objectives:
+            raise InterchangeError("objectives: none given; Heron optimizes one objective")
+        chosen = om.name
+        if chosen is not None and chosen not in objectives:
+            raise InterchangeError(f"objective.name: {chosen!r} is not one of the file's objectives {list(objectives)}")
+        if chosen is None and len(objectives) > 1:
+            if self.ask is None:
+                raise InterchangeError(f"objectives: Heron optimizes one objective and the file has {len(objectives)} "
+                                       f"({', '.join(objectives)}); pick one with --objective NAME or objective.name")
+            chosen = self._get("objective.name", f"which objective ({', '.join(objectives)})", next(iter(objectives)), None)
+            if chosen not in objectives:
+                raise InterchangeError(f"objective.name: {chosen!r} is not one of {list(objectives)}")
+        chosen = chosen or next(iter(objectives))
+        dropped = [n for n in objectives if n != chosen]
+        if dropped:
+            self.notes.append(f"objectives: {chosen} is optimized; {', '.join(dropped)} dropped (Heron has one objective)")
+        if om.pvs:
+            pvs = dict(om.pvs)
+            if om.expression is None and len(pvs) > 1:
+                raise InterchangeError("objective.expression: give it, to combine the pvs " + ", ".join(pvs))
+            expression = om.expression or next(iter(pvs))
+        else:
+            alias = _alias(chosen)
+            pvs, expression = {alias: self.output_pv(chosen, "objective")}, om.expression or alias
+        return {"name": chosen, "pvs": pvs, "expression": expression, "direction": objectives[chosen]}
+
+    def constraints(self) -> list[dict[str, Any]]:
+        return [{"name": n, "pv": self.output_pv(n, "constraint"), **bound} for n, bound in self.problem.constraints.items()]
+
+    def constants(self, prior: Mapping[str, Any]) -> dict[str, float]:
+        """Constants are model inputs held fixed; they mean something to Heron only with a prior model."""
+        consts = self.problem.constants
+        if not consts:
+            return {}
+        if not prior.get("model"):
+            self.notes.append(f"constants {sorted(consts)}: dropped: Heron writes only the variables and has no prior "
+                              "model here to pass them to; set them on the machine, or give config.prior.model in the "
+                              "map to make them the model's fixed inputs")
+            return {}
+        numeric = {n: float(v) for n, v in consts.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        if len(numeric) < len(consts):
+            self.notes.append(f"constants {sorted(set(consts) - set(numeric))}: not numbers, dropped")
+        if numeric:
+            self.notes.append(f"constants {sorted(numeric)}: prior.constants, the prior model's fixed inputs "
+                              "(a name the model lacks is refused when the run starts); Heron does not write them")
+        return numeric
+
+
+def _acquisition(generator: Any, notes: list[str]) -> dict[str, Any]:
+    settings = generator if isinstance(generator, Mapping) else {}
+    name = settings.get("name") if settings else generator
+    kind = _ACQUISITION.get(str(name))
+    if kind is None:
+        notes.append(f"generator {name!r}: Heron runs Bayesian optimization with expected improvement"
+                     if name else "no generator: Heron runs Bayesian optimization with expected improvement")
+        return {"kind": "ei"}
+    carried = {"name", "max_travel_distances"} | ({"beta"} if kind == "ucb" else set())
+    ignored = sorted(k for k, v in settings.items() if k not in carried and v not in (None, {}, []))
+    if ignored:
+        notes.append(f"generator {name}: {', '.join(ignored)} not carried over (Heron has its own GP and optimizer)")
+    if kind == "ucb":
+        return {"kind": "ucb", "beta": _number(settings.get("beta", 2.0), "generator.beta")}
+    return {"kind": "ei"}
+
+
+def _travel(generator: Any, n: int) -> list[float] | None:
+    """Xopt BO generators' max_travel_distances: per variable, a fraction of its range."""
+    travel = generator.get("max_travel_distances") if isinstance(generator, Mapping) else None
+    if travel is None:
+        return None
+    if not isinstance(travel, list) or len(travel) != n:
+        raise InterchangeError(f"generator.max_travel_distances: expected {n} fractions, one per variable")
+    return [_number(t, "generator.max_travel_distances") for t in travel]
+
+
+def _overlay(cfg: dict[str, Any], overlay: Mapping[str, Any]) -> None:
+    """The map's `config:` fields replace the built ones; prior and objective merge one level."""
+    for key, value in overlay.items():
+        if key in ("variables", "constraints"):
+            raise InterchangeError(f"map: config.{key}: set these through the map's variables/outputs")
+        if key in ("prior", "objective") and isinstance(value, Mapping) and isinstance(cfg.get(key), dict):
+            cfg[key] = {**cfg[key], **value}
+        else:
+            cfg[key] = value
+
+
+def _check_constraints(constraints: Any) -> list[dict[str, Any]]:
+    """The run-config `constraints:` shape, checked here until RunConfig takes it."""
+    if not isinstance(constraints, list):
+        raise InterchangeError("constraints: expected a list of {name, pv, below|above}")
+    seen: set[str] = set()
+    for i, c in enumerate(constraints):
+        where = f"constraints[{i}]"
+        if not isinstance(c, Mapping) or set(c) - {"name", "pv", "below", "above"}:
+            raise InterchangeError(f"{where}: expected {{name, pv, below: x}} or {{name, pv, above: x}}, got {c!r}")
+        if not isinstance(c.get("name"), str) or not isinstance(c.get("pv"), str):
+            raise InterchangeError(f"{where}: name and pv must be strings")
+        if "below" not in c and "above" not in c:
+            raise InterchangeError(f"{where}: give below and/or above")
+        for k in ("below", "above"):
+            if k in c:
+                _number(c[k], f"{where}.{k}")
+        if c["name"] in seen:
+            raise InterchangeError(f"{where}: two constraints named {c['name']!r}")
+        seen.add(c["name"])
+    return list(constraints)
+
+
+def validate(config: Mapping[str, Any]) -> RunConfig:
+    """A run-config dict as the daemon would take it; `constraints:` is checked here, the rest by RunConfig."""
+    if not isinstance(config, Mapping):
+        raise InterchangeError(f"expected a run config (a mapping), got {type(config).__name__}")
+    _check_constraints(config.get("constraints", []))
+    try:
+        return RunConfig.model_validate({k: v for k, v in config.items() if k != "constraints"})
+    except ValidationError as err:
+        raise InterchangeError(f"the run config is refused: {describe(err)}") from None
+
+
+def _build(problem: _Problem, extras: _Extras, mapping: ImportMapping, ask: Ask | None,
+           notes: list[str]) -> dict[str, Any]:
+    b = _Builder(problem, mapping, ask, notes, extras.formulas)
+    cfg: dict[str, Any] = {"name": mapping.name or extras.name or ""}
+    if extras.description:
+        cfg["description"] = extras.description
+    cfg["variables"] = b.variables(_travel(extras.generator, len(problem.variables)))
+    cfg["objective"] = b.objective()
+    constraints = b.constraints()
+    if constraints:
+        cfg["constraints"] = constraints
+    prior = dict(mapping.config.get("prior") or {})
+    constants = b.constants(prior)
+    if constants:
+        cfg["prior"] = {"constants": constants}
+    cfg["acquisition"] = _acquisition(extras.generator, notes)
+    if extras.initial is None:
+        notes.append("initial: one point, the machine's current setting (the file names none)")
+    cfg["initial"] = extras.initial or {"kind": "current"}
+    if extras.steps is None and "steps" not in mapping.config:
+        notes.append("steps: 20 (Heron's default; set config.steps in the map)")
+    cfg["steps"] = extras.steps if extras.steps is not None else 20
+    abort = [{"channel": c["pv"], **({"above": c["below"]} if "below" in c else {}),
+              **({"below": c["above"]} if "above" in c else {})}
+             for c in constraints if c["name"] in extras.critical]
+    if abort:
+        cfg["abort"] = abort
+        notes.append(f"critical constraints {extras.critical}: also abort conditions (Heron aborts and restores "
+                     "where Badger paused)")
+    if problem.observables:
+        notes.append(f"observables {problem.observables}: dropped (Heron records the objective's PVs and abort channels)")
+    _overlay(cfg, mapping.config)
+    if "prior" in cfg and not cfg["prior"]:
+        del cfg["prior"]
+    validate(cfg)
+    if constraints:
+        notes.append("constraints: written as `constraints: [{name, pv, below|above}]`; this Heron does not read "
+                     "that field yet and refuses the file until it does")
+    return cfg
+
+
+# --- the public functions ----------------------------------------------------------------------
+
+
+def vocs_to_config(vocs: Mapping[str, Any], mapping: ImportMapping | Mapping[str, Any] | None = None,
+                   ask: Ask | None = None, notes: list[str] | None = None) -> dict[str, Any]:
+    """A Heron run-config dict from an Xopt VOCS, or from an Xopt config holding one (`generator.vocs` in
+    Xopt 3, `vocs` in Xopt 2), whose generator gives the acquisition and max_travel_distances."""
+    notes = [] if notes is None else notes
+    mapping = mapping if isinstance(mapping, ImportMapping) else load_mapping(mapping)
+    if not isinstance(vocs, Mapping):
+        raise InterchangeError(f"expected a VOCS (a mapping), got {type(vocs).__name__}")
+    extras = _Extras()
+    inner = _xopt_vocs(vocs)
+    if inner is None:
+        return _build(_parse_vocs(vocs, ""), extras, mapping, ask, notes)
+    where, problem_vocs = inner  # an Xopt config: generator (holding the VOCS in Xopt 3), evaluator, ...
+    generator = vocs.get("generator")
+    extras.generator = {k: v for k, v in generator.items() if k != "vocs"} if isinstance(generator, Mapping) else generator
+    stop = vocs.get("stopping_condition") or {}
+    evals = vocs.get("max_evaluations", (vocs.get("xopt") or {}).get("max_evaluations"))
+    if isinstance(stop, Mapping) and stop.get("name") == "MaxEvaluationsCondition":
+        evals = stop.get("max_evaluations")
+    elif stop:
+        notes.append(f"stopping_condition {stop.get('name') if isinstance(stop, Mapping) else stop!r}: not carried; "
+                     "Heron stops after `steps`")
+    if evals is not None:
+        extras.steps = int(_number(evals, "max_evaluations"))
+        notes.append(f"steps: {extras.steps} from max_evaluations (Heron adds its initial points before these)")
+    if vocs.get("evaluator"):
+        notes.append("evaluator: not used; Heron writes the setpoint PVs and reads the objective's PVs itself")
+    if vocs.get("data"):
+        notes.append("data: the saved evaluations are not imported")
+    return _build(_parse_vocs(problem_vocs, where), extras, mapping, ask, notes)
+
+
+def _initial_points(points: Any, variables: list[str]) -> list[dict[str, float]]:
+    """Badger's initial_points: a DataFrame as a dict, {var: [values]} or {var: {row: value}}."""
+    if not isinstance(points, Mapping) or not points:
+        return []
+    unknown = sorted(set(points) - set(variables))
+    if unknown:
+        raise InterchangeError(f"initial_points: {unknown} are not variables")
+    columns = {n: list(c.values()) if isinstance(c, Mapping) else list(c) if isinstance(c, list) else [c]
+               for n, c in points.items()}
+    n = {len(c) for c in columns.values()}
+    if len(n) != 1:
+        raise InterchangeError("initial_points: columns of different lengths")
+    return [{name: _number(columns[name][i], f"initial_points.{name}[{i}]") for name in columns} for i in range(n.pop())]
+
+
+def _badger_initial(routine: Mapping[str, Any], variables: list[str], notes: list[str]) -> dict[str, Any] | None:
+    actions = routine.get("initial_point_actions") or []
+    points = _initial_points(routine.get("initial_points"), variables)
+    if actions:
+        kinds = [a.get("type") if isinstance(a, Mapping) else a for a in actions]
+        if "add_rand" in kinds:
+            notes.append("initial_point_actions add_rand: random points near the current setting have no Heron "
+                         "equivalent; the run starts from the current setting (initial: {kind: random, n, box} draws "
+                         "from a fixed box instead)")
+        if points:
+            notes.append(f"initial_points: {len(points)} saved points not used; Badger recomputes them from "
+                         "initial_point_actions at run time")
+        return {"kind": "current"}
+    if points:
+        if set(points[0]) != set(variables):
+            raise InterchangeError(f"initial_points: missing variables {sorted(set(variables) - set(points[0]))}")
+        return {"kind": "fixed", "points": points}
+    return None
+
+
+_BADGER_NOTES = {
+    "relative_to_current": "bounds are taken as saved; Badger recomputed them around the current values at run time",
+    "vrange_limit_options": "not used (bounds relative to the current values); the saved bounds are used",
+    "vrange_hard_limit": "not used; the bounds and max_travel are the run's limits",
+    "formulas": "not translated; give the objective's pvs and expression in the map",
+    "constraint_formulas": "not translated",
+    "observable_formulas": "not translated",
+    "data": "the saved evaluations are not imported",
+    "script": "not run",
+}
+_BADGER_SILENT = {"id", "name", "description", "vocs", "generator", "algo", "algo_params", "environment", "env",
+                  "env_params", "config", "variables", "objectives", "constraints", "states", "observables",
+                  "initial_points", "initial_point_actions", "critical_constraint_names", "additional_variables",
+                  "tags", "badger_version", "xopt_version"}
+
+
+def badger_to_config(routine: Mapping[str, Any], mapping: ImportMapping | Mapping[str, Any] | None = None,
+                     ask: Ask | None = None, notes: list[str] | None = None) -> dict[str, Any]:
+    """A Heron run-config dict from a Badger routine: a saved routine (environment, generator, vocs) or a
+    routine config (variables/objectives/constraints as lists, as in Badger's examples)."""
+    notes = [] if notes is None else notes
+    mapping = mapping if isinstance(mapping, ImportMapping) else load_mapping(mapping)
+    if not isinstance(routine, Mapping):
+        raise InterchangeError(f"expected a Badger routine (a mapping), got {type(routine).__name__}")
+    if "vocs" in routine:
+        problem = _parse_vocs(routine["vocs"], "vocs")
+    elif isinstance(routine.get("config"), Mapping):  # Badger 0.x saved routine: config holds the lists
+        problem = _parse_badger_lists(routine["config"], "config", notes)
+    else:
+        problem = _parse_badger_lists(routine, "", notes)
+    env = routine.get("environment") or routine.get("env")
+    if env:
+        env_name = env.get("name") if isinstance(env, Mapping) else env
+        notes.append(f"environment {env_name!r}: not used; Heron talks to the PVs itself")
+    for key, why in _BADGER_NOTES.items():
+        if routine.get(key):
+            notes.append(f"{key}: {why}")
+    unknown = sorted(set(routine) - _BADGER_SILENT - set(_BADGER_NOTES))
+    if unknown:
+        notes.append(f"ignored fields: {', '.join(unknown)}")
+    critical = [str(n) for n in routine.get("critical_constraint_names") or []]
+    missing = sorted(set(critical) - set(problem.constraints))
+    if missing:
+        raise InterchangeError(f"critical_constraint_names: {missing} are not constraints")
+    extras = _Extras(
+        name=routine.get("name"), description=routine.get("description") or "",
+        generator=routine.get("generator", routine.get("algo")),
+        initial=_badger_initial(routine, list(problem.variables), notes), critical=critical,
+        formulas={str(n) for key in ("formulas", "constraint_formulas") for n in (routine.get(key) or {})},
+    )
+    return _build(problem, extras, mapping, ask, notes)
+
+
+def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) -> dict[str, Any]:
+    """An Xopt VOCS (shorthand form, which Xopt 2 and 3 both read) from a run-config dict."""
+    notes = [] if notes is None else notes
+    cfg = validate(config)
+    for v in cfg.variables:
+        if not v.low < v.high:
+            raise InterchangeError(f"variables.{v.name}: low = high = {v.low:g}; an Xopt variable needs low < high")
+    constraints: dict[str, list[Any]] = {}
+    for c in config.get("constraints", []):
+        if "below" in c and "above" in c:
+            constraints[c["name"]] = ["BOUNDS", c["above"], c["below"]]
+        else:
+            constraints[c["name"]] = ["LESS_THAN", c["below"]] if "below" in c else ["GREATER_THAN", c["above"]]
+    names = {v.name for v in cfg.variables} | {cfg.objective.name} | set(constraints)
+    observables = [pv for pv in cfg.objective.pvs.values() if pv not in names]
+    vocs = {
+        "variables": {v.name: [v.low, v.high] for v in cfg.variables},
+        "objectives": {cfg.objective.name: cfg.objective.direction.upper()},
+        "constraints": constraints,
+        "constants": dict(cfg.prior.constants),
+        "observables": observables,
+    }
+    if observables:
+        notes.append(f"observables {observables}: the objective's PVs; the objective is {cfg.objective.expression!r} of them")
+    if cfg.prior.constants:
+        notes.append(f"constants {sorted(cfg.prior.constants)}: the prior model's fixed inputs")
+    notes.append("not in a VOCS (kept in the map, see --map-out): setpoint/readback PVs, units, tolerances, "
+                 "max_travel, the objective's PVs and expression, prior, acquisition, initial points, abort, settle")
+    return vocs
+
+
+def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The map that, with config_to_vocs's VOCS, imports back to this run config."""
+    cfg = validate(config)
+    dumped = cfg.model_dump(mode="json", exclude_unset=True)
+    variables = {}
+    for v in cfg.variables:
+        entry = {"setpoint": v.setpoint_pv, "readback": v.readback_pv, "unit": v.unit, "atol": v.atol, "rtol": v.rtol,
+                 "max_travel": v.max_travel}
+        variables[v.name] = entry
+    rest = {k: v for k, v in dumped.items() if k not in ("name", "variables", "objective", "prior")}
+    objective = {k: v for k, v in dumped["objective"].items() if k not in ("name", "pvs", "expression", "direction")}
+    if objective:
+        rest["objective"] = objective
+    prior = {k: v for k, v in dumped.get("prior", {}).items() if k != "constants"}
+    if prior:
+        rest["prior"] = prior
+    return {
+        "name": cfg.name,
+        "variables": variables,
+        "outputs": {c["name"]: c["pv"] for c in config.get("constraints", [])},
+        "objective": {"pvs": dict(cfg.objective.pvs), "expression": cfg.objective.expression},
+        "config": rest,
+    }

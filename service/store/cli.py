@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from service.store.db import Evaluation, RunRecord
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -14,10 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("list", help="one line per run")
     show = sub.add_parser("show", help="a run's config, snapshot, evaluations and writes")
     show.add_argument("run", nargs="?", help="run id or unique prefix (default: latest)")
-    export = sub.add_parser("export", help="a run's evaluations as CSV or Parquet")
+    export = sub.add_parser("export", help="a run's evaluations as CSV, Parquet, or CSV that Xopt takes as data")
     export.add_argument("run", nargs="?")
-    export.add_argument("--format", choices=["csv", "parquet"], default="csv")
-    export.add_argument("--out", help="file (default: <run id>.<format>)")
+    export.add_argument("--format", choices=["csv", "parquet", "xopt"], default="csv",
+                        help="xopt: columns named as in the VOCS of `heron config export` (default csv)")
+    export.add_argument("--out", help="file (default: <run id>.csv, .parquet or .xopt.csv)")
     plot = sub.add_parser("plot", help="best-seen vs step, and prior prediction vs measurement (PNG)")
     plot.add_argument("run", nargs="?")
     plot.add_argument("--out", help="PNG (default: <run id>.png)")
@@ -25,6 +30,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _when(t: float | None) -> str:
     return "-" if t is None else time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(t))
+
+
+def _export_xopt(rec: RunRecord, evals: list[Evaluation], out: str) -> int:
+    """Xopt's data: `Xopt.add_data(pandas.read_csv(out))`, or a generator's `add_data`."""
+    import csv
+
+    import yaml
+
+    from service.store.db import xopt_rows
+
+    config = yaml.safe_load(rec.config_yaml)
+    rows = xopt_rows(evals, config)
+    columns = [v["name"] for v in config["variables"]] + [config["objective"].get("name", "objective")]
+    columns += [c["name"] for c in config.get("constraints", [])]
+    with open(out, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows({k: "" if v is None else repr(v) for k, v in row.items()} for row in rows)
+    skipped = len(evals) - len(rows)
+    why = f" ({skipped} left out: not observed or no objective)" if skipped else ""
+    print(f"{len(rows)} evaluations → {out}{why}")
+    for c in config.get("constraints", []):
+        if all(row[c["name"]] is None for row in rows):
+            print(f"constraint {c['name']}: PV {c['pv']} was not recorded in this run; its column is empty")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
             print("config:")
             print("  " + rec.config_yaml.replace("\n", "\n  "))
             return 0
+        if args.action == "export" and args.format == "xopt":
+            return _export_xopt(rec, evals, args.out or f"{rec.id}.xopt.csv")
         if args.action == "export":
             out = args.out or f"{rec.id}.{args.format}"
             rows = evaluation_rows(evals)

@@ -15,6 +15,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterable, Mapping
+from typing import Any
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -243,6 +244,20 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
         row["flags"] = "; ".join(e.flags)
         rows.append(row)
     return rows
+
+
+def xopt_rows(evaluations: Iterable[Evaluation], config: Mapping[str, Any]) -> list[dict[str, float | None]]:
+    """Rows Xopt takes as data (`X.add_data(pd.read_csv(f))`): one column per variable, the objective and
+    each constraint, named as in the VOCS `heron config export` writes. Only the evaluations the engine
+    learned from: a dry run's measurements are not taken at the proposed x."""
+    variables = [v["name"] for v in config["variables"]]
+    objective = config["objective"].get("name", "objective")
+    constraints = [(c["name"], c["pv"]) for c in config.get("constraints", [])]
+    return [
+        {**{n: e.x.get(n) for n in variables}, objective: e.objective,
+         **{name: e.channel_values.get(pv) for name, pv in constraints}}
+        for e in evaluations if e.observed and e.objective is not None
+    ]
 
 
 def overhead_s(e: Evaluation) -> float | None:

@@ -18,14 +18,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True)
     imp = sub.add_parser("import", help="a run config from an Xopt VOCS / Xopt config or a Badger routine")
     imp.add_argument("file", help="YAML or JSON file")
-    imp.add_argument("--format", choices=["vocs", "badger", "auto"], default="auto",
-                     help="vocs: an Xopt VOCS or Xopt config; badger: a routine; auto (default): from the shape")
+    imp.add_argument(
+        "--format",
+        choices=["vocs", "badger", "auto"],
+        default="auto",
+        help="vocs: an Xopt VOCS or Xopt config; badger: a routine; auto (default): from the shape",
+    )
     imp.add_argument("--map", help="YAML map: PVs, readbacks, units, tolerances, max travel, run-config fields")
     imp.add_argument("--out", help="run config to write (default: stdout)")
     imp.add_argument("--objective", help="which objective, when the file has several")
-    imp.add_argument("--max-travel", type=float,
-                     help="largest change per write as a fraction of each range (default 0.1)")
-    imp.add_argument("--name", help="the run config's name (default: the file's name or stem)")
+    imp.add_argument(
+        "--max-travel", type=float, help="largest change per write as a fraction of each range (default 0.1)"
+    )
+    imp.add_argument("--name", help="the run config's name (default: the routine's name, else the file's stem)")
     imp.add_argument("--no-input", action="store_true", help="never prompt, even on a terminal")
     exp = sub.add_parser("export", help="an Xopt VOCS from a run config")
     exp.add_argument("config", help="run config YAML")
@@ -96,7 +101,9 @@ def _import(args: argparse.Namespace) -> int:
         raise InterchangeError(f"{args.file}: {err}") from None
     config["name"] = config["name"] or Path(args.file).stem
     _notes(notes)
-    header = [f"# imported by `heron config import` from {Path(args.file).name} ({'Xopt' if fmt == 'vocs' else 'Badger'})"]
+    header = [
+        f"# imported by `heron config import` from {Path(args.file).name} ({'Xopt' if fmt == 'vocs' else 'Badger'})"
+    ]
     header += [f"# note: {n}" for n in notes]
     _write("\n".join(header) + "\n" + yaml.safe_dump(config, sort_keys=False, allow_unicode=True), args.out)
     return 0

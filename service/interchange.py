@@ -36,6 +36,7 @@ Ask = Callable[[str, str | None], str]
 
 DEFAULT_MAX_TRAVEL = 0.1  # of each variable's range per write, when nothing else says
 _VOCS_KEYS = ("variables", "objectives", "constraints", "constants", "observables")
+_LONGHAND_OBJECTIVES = {"MinimizeObjective": "MINIMIZE", "MaximizeObjective": "MAXIMIZE", "ExploreObjective": "EXPLORE"}
 # Badger/Xopt generators with a Heron acquisition of the same meaning (BoTorch's beta convention in both).
 _ACQUISITION = {"expected_improvement": "ei", "upper_confidence_bound": "ucb"}
 
@@ -70,9 +71,13 @@ class ImportMapping(_Strict):
 
     name: str | None = None
     variables: dict[str, VariableMap] = Field(default_factory=dict)
-    outputs: dict[str, str] = Field(default_factory=dict, description="objective/constraint name → PV (default: the name)")
+    outputs: dict[str, str] = Field(
+        default_factory=dict, description="objective/constraint name → PV (default: the name)"
+    )
     objective: ObjectiveMap = Field(default_factory=ObjectiveMap)
-    max_travel: float = Field(DEFAULT_MAX_TRAVEL, gt=0, le=1, description="largest change per write, fraction of the range")
+    max_travel: float = Field(
+        DEFAULT_MAX_TRAVEL, gt=0, le=1, description="largest change per write, fraction of the range"
+    )
     config: dict[str, Any] = Field(default_factory=dict, description="run-config fields set as given, last")
 
 
@@ -108,7 +113,8 @@ def detect_format(data: Any) -> str:
         return "vocs"
     raise InterchangeError(
         "cannot tell the format: expected an Xopt VOCS (variables: {name: [low, high]}, objectives: {name: MINIMIZE}), "
-        "an Xopt config with a vocs: section, or a Badger routine (environment, generator, vocs); give --format")
+        "an Xopt config with a vocs: section, or a Badger routine (environment, generator, vocs); give --format"
+    )
 
 
 def _xopt_vocs(data: Mapping[str, Any]) -> tuple[str, Any] | None:
@@ -157,8 +163,7 @@ def _direction(value: Any, where: str) -> str:
     if isinstance(value, list) and len(value) == 1:
         value = value[0]
     if isinstance(value, Mapping):
-        value = {"MinimizeObjective": "MINIMIZE", "MaximizeObjective": "MAXIMIZE",
-                 "ExploreObjective": "EXPLORE"}.get(value.get("type"), value.get("type"))
+        value = _LONGHAND_OBJECTIVES.get(value.get("type"), value.get("type"))
     rule = str(value).upper()
     if rule in ("MINIMIZE", "MAXIMIZE"):
         return rule.lower()
@@ -218,10 +223,15 @@ def _parse_vocs(vocs: Any, where: str) -> _Problem:
     for section in ("objectives", "constraints", "constants"):
         if not isinstance(vocs.get(section) or {}, Mapping):
             raise InterchangeError(f"{p}{section}: expected a mapping of names")
-    problem.objectives = {str(n): _direction(v, f"{p}objectives.{n}") for n, v in (vocs.get("objectives") or {}).items()}
-    problem.constraints = {str(n): _constraint(v, f"{p}constraints.{n}") for n, v in (vocs.get("constraints") or {}).items()}
-    problem.constants = {str(n): (v.get("value") if isinstance(v, Mapping) else v)
-                         for n, v in (vocs.get("constants") or {}).items()}
+    problem.objectives = {
+        str(n): _direction(v, f"{p}objectives.{n}") for n, v in (vocs.get("objectives") or {}).items()
+    }
+    problem.constraints = {
+        str(n): _constraint(v, f"{p}constraints.{n}") for n, v in (vocs.get("constraints") or {}).items()
+    }
+    problem.constants = {
+        str(n): (v.get("value") if isinstance(v, Mapping) else v) for n, v in (vocs.get("constants") or {}).items()
+    }
     problem.observables = _names(vocs.get("observables"), f"{p}observables")
     return problem
 
@@ -291,11 +301,14 @@ class _Extras:
 
 
 class _Builder:
-    def __init__(self, problem: _Problem, mapping: ImportMapping, ask: Ask | None, notes: list[str],
-                 formulas: set[str]):
+    def __init__(
+        self, problem: _Problem, mapping: ImportMapping, ask: Ask | None, notes: list[str], formulas: set[str]
+    ):
         self.problem, self.mapping, self.ask, self.notes, self.formulas = problem, mapping, ask, notes, formulas
-        for section, known in (("variables", problem.variables),
-                               ("outputs", {**problem.objectives, **problem.constraints})):
+        for section, known in (
+            ("variables", problem.variables),
+            ("outputs", {**problem.objectives, **problem.constraints}),
+        ):
             extra = sorted(set(getattr(mapping, section)) - set(known))
             if extra:
                 raise InterchangeError(f"map: {section}.{extra[0]}: not in the file (it names {', '.join(known)})")
@@ -322,11 +335,13 @@ class _Builder:
     def variables(self, travel: list[float] | None) -> list[dict[str, Any]]:
         m = self.mapping
         fraction = m.max_travel
-        by_fraction = travel is None and any("max_travel" not in m.variables.get(n, VariableMap()).model_fields_set
-                                             for n in self.problem.variables)
+        by_fraction = travel is None and any(
+            "max_travel" not in m.variables.get(n, VariableMap()).model_fields_set for n in self.problem.variables
+        )
         if by_fraction and "max_travel" not in m.model_fields_set:
-            fraction = self._get_number("max_travel", "largest change per write, as a fraction of each range",
-                                        DEFAULT_MAX_TRAVEL, None)
+            fraction = self._get_number(
+                "max_travel", "largest change per write, as a fraction of each range", DEFAULT_MAX_TRAVEL, None
+            )
             if not 0 < fraction <= 1:
                 raise InterchangeError(f"max_travel: {fraction:g} is not a fraction in (0, 1]")
         out, defaulted = [], []
@@ -335,9 +350,13 @@ class _Builder:
             low = vm.low if vm.low is not None else rng[0] if rng else None
             high = vm.high if vm.high is not None else rng[1] if rng else None
             if rng and (low, high) != rng:
-                self.notes.append(f"{where}: range [{low:g}, {high:g}] from the map (the file says [{rng[0]:g}, {rng[1]:g}])")
+                self.notes.append(
+                    f"{where}: range [{low:g}, {high:g}] from the map (the file says [{rng[0]:g}, {rng[1]:g}])"
+                )
             if (low is None or high is None) and self.ask is None:
-                raise InterchangeError(f"{where}: the file gives no range; give {where}.low and {where}.high in the map")
+                raise InterchangeError(
+                    f"{where}: the file gives no range; give {where}.low and {where}.high in the map"
+                )
             if low is None:
                 low = self._get_number(f"{where}.low", f"{name}: low (the file gives no range)", None, None)
             if high is None:
@@ -345,45 +364,69 @@ class _Builder:
             if low > high:
                 raise InterchangeError(f"{where}: low {low:g} > high {high:g}")
             setpoint = vm.setpoint or self._get(f"{where}.setpoint", f"{name}: setpoint PV", name, None)
-            readback = vm.readback or self._get(f"{where}.readback", f"{name}: readback PV", default_readback(setpoint), None)
+            readback = vm.readback or self._get(
+                f"{where}.readback", f"{name}: readback PV", default_readback(setpoint), None
+            )
             unit = vm.unit if vm.unit is not None else self._get(f"{where}.unit", f"{name}: unit", "", None)
-            v: dict[str, Any] = {"name": name, "setpoint": setpoint, "readback": readback, "unit": unit,
-                                 "low": low, "high": high}
+            v: dict[str, Any] = {
+                "name": name,
+                "setpoint": setpoint,
+                "readback": readback,
+                "unit": unit,
+                "low": low,
+                "high": high,
+            }
             v.update({k: getattr(vm, k) for k in ("atol", "rtol") if getattr(vm, k) is not None})
             if "max_travel" in vm.model_fields_set:
                 if vm.max_travel is not None:
                     v["max_travel"] = vm.max_travel
                 else:
-                    self.notes.append(f"{where}: no max_travel (the map says null): one write may move it across the range")
+                    self.notes.append(
+                        f"{where}: no max_travel (the map says null): one write may move it across the range"
+                    )
             elif travel is not None:
                 v["max_travel"] = _short(travel[i] * (high - low))
-                self.notes.append(f"{where}: max_travel {v['max_travel']:g} = the generator's max_travel_distances "
-                                  f"{travel[i]:g} × range")
+                self.notes.append(
+                    f"{where}: max_travel {v['max_travel']:g} = the generator's max_travel_distances "
+                    f"{travel[i]:g} × range"
+                )
             elif high > low:
                 v["max_travel"] = _short(fraction * (high - low))
             if self.ask is None and not (vm.setpoint and vm.readback and vm.unit is not None):
                 defaulted.append(f"{name} → sp {setpoint}, rb {readback}")
             out.append(v)
         if defaulted:
-            self.notes.append("PVs not in the map: setpoint = the variable's name, readback by Heron's naming "
-                              "(…:BCTRL→…:BACT, _PDES→_S_PV, _ADES→_S_AV, else _RBV), unit '': " + "; ".join(defaulted))
+            self.notes.append(
+                "PVs not in the map: setpoint = the variable's name, readback by Heron's naming "
+                "(…:BCTRL→…:BACT, _PDES→_S_PV, _ADES→_S_AV, else _RBV), unit '': " + "; ".join(defaulted)
+            )
         if by_fraction:
             how = "given" if "max_travel" in m.model_fields_set else "asked" if self.ask else "the default"
-            self.notes.append(f"max_travel: {fraction:g} × each variable's range per write ({how}) where the map "
-                              "gives no variables.NAME.max_travel")
+            self.notes.append(
+                f"max_travel: {fraction:g} × each variable's range per write ({how}) where the map "
+                "gives no variables.NAME.max_travel"
+            )
         if not all(m.variables.get(n, VariableMap()).atol is not None for n in self.problem.variables):
-            self.notes.append("tolerances: atol 0, rtol 1e-3 (Heron's defaults: settled when |sp − rb| ≤ "
-                              "max(atol, rtol·|sp|)) where the map gives no variables.NAME.atol/rtol")
+            self.notes.append(
+                "tolerances: atol 0, rtol 1e-3 (Heron's defaults: settled when |sp − rb| ≤ "
+                "max(atol, rtol·|sp|)) where the map gives no variables.NAME.atol/rtol"
+            )
         return out
 
     def output_pv(self, name: str, what: str) -> str:
         if name in self.mapping.outputs:
             return self.mapping.outputs[name]
         if name in self.formulas:
-            raise InterchangeError(f"outputs.{name}: the {what} {name} is a Badger formula, not a PV; give its PV in "
-                                   f"the map (outputs.{name}), or objective.pvs and objective.expression")
-        return self._get(f"outputs.{name}", f"{what} {name}: PV", name,
-                         f"outputs.{name}: the {what} is read from PV {name} (its name)")
+            raise InterchangeError(
+                f"outputs.{name}: the {what} {name} is a Badger formula, not a PV; give its PV in "
+                f"the map (outputs.{name}), or objective.pvs and objective.expression"
+            )
+        return self._get(
+            f"outputs.{name}",
+            f"{what} {name}: PV",
+            name,
+            f"outputs.{name}: the {what} is read from PV {name} (its name)",
+        )
 
     def objective(self) -> dict[str, Any]:
         objectives, om = self.problem.objectives, self.mapping.objective
@@ -394,15 +437,21 @@ class _Builder:
             raise InterchangeError(f"objective.name: {chosen!r} is not one of the file's objectives {list(objectives)}")
         if chosen is None and len(objectives) > 1:
             if self.ask is None:
-                raise InterchangeError(f"objectives: Heron optimizes one objective and the file has {len(objectives)} "
-                                       f"({', '.join(objectives)}); pick one with --objective NAME or objective.name")
-            chosen = self._get("objective.name", f"which objective ({', '.join(objectives)})", next(iter(objectives)), None)
+                raise InterchangeError(
+                    f"objectives: Heron optimizes one objective and the file has {len(objectives)} "
+                    f"({', '.join(objectives)}); pick one with --objective NAME or objective.name"
+                )
+            chosen = self._get(
+                "objective.name", f"which objective ({', '.join(objectives)})", next(iter(objectives)), None
+            )
             if chosen not in objectives:
                 raise InterchangeError(f"objective.name: {chosen!r} is not one of {list(objectives)}")
         chosen = chosen or next(iter(objectives))
         dropped = [n for n in objectives if n != chosen]
         if dropped:
-            self.notes.append(f"objectives: {chosen} is optimized; {', '.join(dropped)} dropped (Heron has one objective)")
+            self.notes.append(
+                f"objectives: {chosen} is optimized; {', '.join(dropped)} dropped (Heron has one objective)"
+            )
         if om.pvs:
             pvs = dict(om.pvs)
             if om.expression is None and len(pvs) > 1:
@@ -414,7 +463,9 @@ class _Builder:
         return {"name": chosen, "pvs": pvs, "expression": expression, "direction": objectives[chosen]}
 
     def constraints(self) -> list[dict[str, Any]]:
-        return [{"name": n, "pv": self.output_pv(n, "constraint"), **bound} for n, bound in self.problem.constraints.items()]
+        return [
+            {"name": n, "pv": self.output_pv(n, "constraint"), **bound} for n, bound in self.problem.constraints.items()
+        ]
 
     def constants(self, prior: Mapping[str, Any]) -> dict[str, float]:
         """Constants are model inputs held fixed; they mean something to Heron only with a prior model."""
@@ -422,16 +473,20 @@ class _Builder:
         if not consts:
             return {}
         if not prior.get("model"):
-            self.notes.append(f"constants {sorted(consts)}: dropped: Heron writes only the variables and has no prior "
-                              "model here to pass them to; set them on the machine, or give config.prior.model in the "
-                              "map to make them the model's fixed inputs")
+            self.notes.append(
+                f"constants {sorted(consts)}: dropped: Heron writes only the variables and has no prior "
+                "model here to pass them to; set them on the machine, or give config.prior.model in the "
+                "map to make them the model's fixed inputs"
+            )
             return {}
         numeric = {n: float(v) for n, v in consts.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
         if len(numeric) < len(consts):
             self.notes.append(f"constants {sorted(set(consts) - set(numeric))}: not numbers, dropped")
         if numeric:
-            self.notes.append(f"constants {sorted(numeric)}: prior.constants, the prior model's fixed inputs "
-                              "(a name the model lacks is refused when the run starts); Heron does not write them")
+            self.notes.append(
+                f"constants {sorted(numeric)}: prior.constants, the prior model's fixed inputs "
+                "(a name the model lacks is refused when the run starts); Heron does not write them"
+            )
         return numeric
 
 
@@ -440,8 +495,11 @@ def _acquisition(generator: Any, notes: list[str]) -> dict[str, Any]:
     name = settings.get("name") if settings else generator
     kind = _ACQUISITION.get(str(name))
     if kind is None:
-        notes.append(f"generator {name!r}: Heron runs Bayesian optimization with expected improvement"
-                     if name else "no generator: Heron runs Bayesian optimization with expected improvement")
+        notes.append(
+            f"generator {name!r}: Heron runs Bayesian optimization with expected improvement"
+            if name
+            else "no generator: Heron runs Bayesian optimization with expected improvement"
+        )
         return {"kind": "ei"}
     carried = {"name", "max_travel_distances"} | ({"beta"} if kind == "ucb" else set())
     ignored = sorted(k for k, v in settings.items() if k not in carried and v not in (None, {}, []))
@@ -506,8 +564,9 @@ def validate(config: Mapping[str, Any]) -> RunConfig:
         raise InterchangeError(f"the run config is refused: {describe(err)}") from None
 
 
-def _build(problem: _Problem, extras: _Extras, mapping: ImportMapping, ask: Ask | None,
-           notes: list[str]) -> dict[str, Any]:
+def _build(
+    problem: _Problem, extras: _Extras, mapping: ImportMapping, ask: Ask | None, notes: list[str]
+) -> dict[str, Any]:
     b = _Builder(problem, mapping, ask, notes, extras.formulas)
     cfg: dict[str, Any] = {"name": mapping.name or extras.name or ""}
     if extras.description:
@@ -528,30 +587,46 @@ def _build(problem: _Problem, extras: _Extras, mapping: ImportMapping, ask: Ask 
     if extras.steps is None and "steps" not in mapping.config:
         notes.append("steps: 20 (Heron's default; set config.steps in the map)")
     cfg["steps"] = extras.steps if extras.steps is not None else 20
-    abort = [{"channel": c["pv"], **({"above": c["below"]} if "below" in c else {}),
-              **({"below": c["above"]} if "above" in c else {})}
-             for c in constraints if c["name"] in extras.critical]
+    abort = [
+        {
+            "channel": c["pv"],
+            **({"above": c["below"]} if "below" in c else {}),
+            **({"below": c["above"]} if "above" in c else {}),
+        }
+        for c in constraints
+        if c["name"] in extras.critical
+    ]
     if abort:
         cfg["abort"] = abort
-        notes.append(f"critical constraints {extras.critical}: also abort conditions (Heron aborts and restores "
-                     "where Badger paused)")
+        notes.append(
+            f"critical constraints {extras.critical}: also abort conditions (Heron aborts and restores "
+            "where Badger paused)"
+        )
     if problem.observables:
-        notes.append(f"observables {problem.observables}: dropped (Heron records the objective's PVs and abort channels)")
+        notes.append(
+            f"observables {problem.observables}: dropped (Heron records the objective's PVs and abort channels)"
+        )
     _overlay(cfg, mapping.config)
     if "prior" in cfg and not cfg["prior"]:
         del cfg["prior"]
     validate(cfg)
     if constraints:
-        notes.append("constraints: written as `constraints: [{name, pv, below|above}]`; this Heron does not read "
-                     "that field yet and refuses the file until it does")
+        notes.append(
+            "constraints: written as `constraints: [{name, pv, below|above}]`; this Heron does not read "
+            "that field yet and refuses the file until it does"
+        )
     return cfg
 
 
 # --- the public functions ----------------------------------------------------------------------
 
 
-def vocs_to_config(vocs: Mapping[str, Any], mapping: ImportMapping | Mapping[str, Any] | None = None,
-                   ask: Ask | None = None, notes: list[str] | None = None) -> dict[str, Any]:
+def vocs_to_config(
+    vocs: Mapping[str, Any],
+    mapping: ImportMapping | Mapping[str, Any] | None = None,
+    ask: Ask | None = None,
+    notes: list[str] | None = None,
+) -> dict[str, Any]:
     """A Heron run-config dict from an Xopt VOCS, or from an Xopt config holding one (`generator.vocs` in
     Xopt 3, `vocs` in Xopt 2), whose generator gives the acquisition and max_travel_distances."""
     notes = [] if notes is None else notes
@@ -564,14 +639,18 @@ def vocs_to_config(vocs: Mapping[str, Any], mapping: ImportMapping | Mapping[str
         return _build(_parse_vocs(vocs, ""), extras, mapping, ask, notes)
     where, problem_vocs = inner  # an Xopt config: generator (holding the VOCS in Xopt 3), evaluator, ...
     generator = vocs.get("generator")
-    extras.generator = {k: v for k, v in generator.items() if k != "vocs"} if isinstance(generator, Mapping) else generator
+    extras.generator = (
+        {k: v for k, v in generator.items() if k != "vocs"} if isinstance(generator, Mapping) else generator
+    )
     stop = vocs.get("stopping_condition") or {}
     evals = vocs.get("max_evaluations", (vocs.get("xopt") or {}).get("max_evaluations"))
     if isinstance(stop, Mapping) and stop.get("name") == "MaxEvaluationsCondition":
         evals = stop.get("max_evaluations")
     elif stop:
-        notes.append(f"stopping_condition {stop.get('name') if isinstance(stop, Mapping) else stop!r}: not carried; "
-                     "Heron stops after `steps`")
+        notes.append(
+            f"stopping_condition {stop.get('name') if isinstance(stop, Mapping) else stop!r}: not carried; "
+            "Heron stops after `steps`"
+        )
     if evals is not None:
         extras.steps = int(_number(evals, "max_evaluations"))
         notes.append(f"steps: {extras.steps} from max_evaluations (Heron adds its initial points before these)")
@@ -589,12 +668,16 @@ def _initial_points(points: Any, variables: list[str]) -> list[dict[str, float]]
     unknown = sorted(set(points) - set(variables))
     if unknown:
         raise InterchangeError(f"initial_points: {unknown} are not variables")
-    columns = {n: list(c.values()) if isinstance(c, Mapping) else list(c) if isinstance(c, list) else [c]
-               for n, c in points.items()}
+    columns = {
+        n: list(c.values()) if isinstance(c, Mapping) else list(c) if isinstance(c, list) else [c]
+        for n, c in points.items()
+    }
     n = {len(c) for c in columns.values()}
     if len(n) != 1:
         raise InterchangeError("initial_points: columns of different lengths")
-    return [{name: _number(columns[name][i], f"initial_points.{name}[{i}]") for name in columns} for i in range(n.pop())]
+    return [
+        {name: _number(columns[name][i], f"initial_points.{name}[{i}]") for name in columns} for i in range(n.pop())
+    ]
 
 
 def _badger_initial(routine: Mapping[str, Any], variables: list[str], notes: list[str]) -> dict[str, Any] | None:
@@ -603,12 +686,16 @@ def _badger_initial(routine: Mapping[str, Any], variables: list[str], notes: lis
     if actions:
         kinds = [a.get("type") if isinstance(a, Mapping) else a for a in actions]
         if "add_rand" in kinds:
-            notes.append("initial_point_actions add_rand: random points near the current setting have no Heron "
-                         "equivalent; the run starts from the current setting (initial: {kind: random, n, box} draws "
-                         "from a fixed box instead)")
+            notes.append(
+                "initial_point_actions add_rand: random points near the current setting have no Heron "
+                "equivalent; the run starts from the current setting (initial: {kind: random, n, box} draws "
+                "from a fixed box instead)"
+            )
         if points:
-            notes.append(f"initial_points: {len(points)} saved points not used; Badger recomputes them from "
-                         "initial_point_actions at run time")
+            notes.append(
+                f"initial_points: {len(points)} saved points not used; Badger recomputes them from "
+                "initial_point_actions at run time"
+            )
         return {"kind": "current"}
     if points:
         if set(points[0]) != set(variables):
@@ -627,14 +714,20 @@ _BADGER_NOTES = {
     "data": "the saved evaluations are not imported",
     "script": "not run",
 }
-_BADGER_SILENT = {"id", "name", "description", "vocs", "generator", "algo", "algo_params", "environment", "env",
-                  "env_params", "config", "variables", "objectives", "constraints", "states", "observables",
-                  "initial_points", "initial_point_actions", "critical_constraint_names", "additional_variables",
-                  "tags", "badger_version", "xopt_version"}
+# Fields a routine may hold that need no note: read above, or meaningless to Heron.
+_BADGER_SILENT = set(
+    "id name description vocs generator algo algo_params environment env env_params config variables objectives"
+    " constraints states observables initial_points initial_point_actions critical_constraint_names"
+    " additional_variables tags badger_version xopt_version".split()
+)
 
 
-def badger_to_config(routine: Mapping[str, Any], mapping: ImportMapping | Mapping[str, Any] | None = None,
-                     ask: Ask | None = None, notes: list[str] | None = None) -> dict[str, Any]:
+def badger_to_config(
+    routine: Mapping[str, Any],
+    mapping: ImportMapping | Mapping[str, Any] | None = None,
+    ask: Ask | None = None,
+    notes: list[str] | None = None,
+) -> dict[str, Any]:
     """A Heron run-config dict from a Badger routine: a saved routine (environment, generator, vocs) or a
     routine config (variables/objectives/constraints as lists, as in Badger's examples)."""
     notes = [] if notes is None else notes
@@ -662,9 +755,11 @@ def badger_to_config(routine: Mapping[str, Any], mapping: ImportMapping | Mappin
     if missing:
         raise InterchangeError(f"critical_constraint_names: {missing} are not constraints")
     extras = _Extras(
-        name=routine.get("name"), description=routine.get("description") or "",
+        name=routine.get("name"),
+        description=routine.get("description") or "",
         generator=routine.get("generator", routine.get("algo")),
-        initial=_badger_initial(routine, list(problem.variables), notes), critical=critical,
+        initial=_badger_initial(routine, list(problem.variables), notes),
+        critical=critical,
         formulas={str(n) for key in ("formulas", "constraint_formulas") for n in (routine.get(key) or {})},
     )
     return _build(problem, extras, mapping, ask, notes)
@@ -693,11 +788,15 @@ def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) ->
         "observables": observables,
     }
     if observables:
-        notes.append(f"observables {observables}: the objective's PVs; the objective is {cfg.objective.expression!r} of them")
+        notes.append(
+            f"observables {observables}: the objective's PVs; the objective is {cfg.objective.expression!r} of them"
+        )
     if cfg.prior.constants:
         notes.append(f"constants {sorted(cfg.prior.constants)}: the prior model's fixed inputs")
-    notes.append("not in a VOCS (kept in the map, see --map-out): setpoint/readback PVs, units, tolerances, "
-                 "max_travel, the objective's PVs and expression, prior, acquisition, initial points, abort, settle")
+    notes.append(
+        "not in a VOCS (kept in the map, see --map-out): setpoint/readback PVs, units, tolerances, "
+        "max_travel, the objective's PVs and expression, prior, acquisition, initial points, abort, settle"
+    )
     return vocs
 
 
@@ -707,8 +806,14 @@ def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
     dumped = cfg.model_dump(mode="json", exclude_unset=True)
     variables = {}
     for v in cfg.variables:
-        entry = {"setpoint": v.setpoint_pv, "readback": v.readback_pv, "unit": v.unit, "atol": v.atol, "rtol": v.rtol,
-                 "max_travel": v.max_travel}
+        entry = {
+            "setpoint": v.setpoint_pv,
+            "readback": v.readback_pv,
+            "unit": v.unit,
+            "atol": v.atol,
+            "rtol": v.rtol,
+            "max_travel": v.max_travel,
+        }
         variables[v.name] = entry
     rest = {k: v for k, v in dumped.items() if k not in ("name", "variables", "objective", "prior")}
     objective = {k: v for k, v in dumped["objective"].items() if k not in ("name", "pvs", "expression", "direction")}

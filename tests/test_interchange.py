@@ -196,23 +196,41 @@ def without_constraints(cfg: dict) -> dict:
 
 
 def test_tnk_vocs_with_a_map_gives_the_run_config():
-    mapping = {"objective": {"name": "y1"}, "outputs": {"y1": "TNK:Y1", "c1": "TNK:C1"},
-               "variables": {"x1": {"setpoint": "TNK:X1:BCTRL", "unit": "rad", "max_travel": 0.5, "atol": 0.01}}}
+    mapping = {
+        "objective": {"name": "y1"},
+        "outputs": {"y1": "TNK:Y1", "c1": "TNK:C1"},
+        "variables": {"x1": {"setpoint": "TNK:X1:BCTRL", "unit": "rad", "max_travel": 0.5, "atol": 0.01}},
+    }
     notes: list[str] = []
     cfg = vocs_to_config(y(TNK_VOCS), mapping, notes=notes)
     x1, x2 = cfg["variables"]
     assert (x1["setpoint"], x1["readback"], x1["unit"], x1["max_travel"], x1["atol"]) == (
-        "TNK:X1:BCTRL", "TNK:X1:BACT", "rad", 0.5, 0.01)
+        "TNK:X1:BCTRL",
+        "TNK:X1:BACT",
+        "rad",
+        0.5,
+        0.01,
+    )
     assert (x2["setpoint"], x2["readback"], x2["unit"]) == ("x2", "x2_RBV", "")
     assert x2["max_travel"] == pytest.approx(0.1 * 3.14159)  # the stated default: 10 % of the range
     assert (x1["low"], x1["high"]) == (0.0, 3.14159)
     assert cfg["objective"] == {"name": "y1", "pvs": {"y1": "TNK:Y1"}, "expression": "y1", "direction": "minimize"}
-    assert cfg["constraints"] == [{"name": "c1", "pv": "TNK:C1", "above": 0.0}, {"name": "c2", "pv": "c2", "below": 0.5}]
+    assert cfg["constraints"] == [
+        {"name": "c1", "pv": "TNK:C1", "above": 0.0},
+        {"name": "c2", "pv": "c2", "below": 0.5},
+    ]
     assert "prior" not in cfg  # a constant prior: the constant has nowhere to go
     text = "\n".join(notes)
-    for words in ("y2 dropped", "constants ['a']: dropped", "outputs.c2: the constraint is read from PV c2",
-                  "max_travel: 0.1 × each variable's range", "x2 → sp x2, rb x2_RBV", "steps: 20",
-                  "initial: one point, the machine's current setting", "does not read that field yet"):
+    for words in (
+        "y2 dropped",
+        "constants ['a']: dropped",
+        "outputs.c2: the constraint is read from PV c2",
+        "max_travel: 0.1 × each variable's range",
+        "x2 → sp x2, rb x2_RBV",
+        "steps: 20",
+        "initial: one point, the machine's current setting",
+        "does not read that field yet",
+    ):
         assert words in text, words
     validate(cfg)  # everything but constraints by RunConfig, constraints by shape
 
@@ -228,8 +246,11 @@ def test_a_vocs_without_constraints_gives_a_config_that_runconfig_accepts():
 
 
 def test_constants_become_prior_constants_with_a_prior_model():
-    vocs = {"variables": {"QUAD:IN20:361:BCTRL": [-4.3, -2.1]}, "objectives": {"total_size": "MINIMIZE"},
-            "constants": {"SOLN:IN20:121:BCTRL": 0.48, "label": "run 7"}}
+    vocs = {
+        "variables": {"QUAD:IN20:361:BCTRL": [-4.3, -2.1]},
+        "objectives": {"total_size": "MINIMIZE"},
+        "constants": {"SOLN:IN20:121:BCTRL": 0.48, "label": "run 7"},
+    }
     notes: list[str] = []
     cfg = vocs_to_config(vocs, {"config": {"prior": {"model": "injector"}}}, notes=notes)
     assert cfg["prior"] == {"constants": {"SOLN:IN20:121:BCTRL": 0.48}, "model": "injector"}
@@ -285,9 +306,15 @@ def test_badger_routine_without_ranges_is_refused_then_taken_with_a_map():
     routine = y(BADGER_INJ_SURROGATE)
     with pytest.raises(InterchangeError, match=r"variables\.SOL1:solenoid_field_scale: the file gives no range"):
         badger_to_config(routine)
-    ranges = {"SOL1:solenoid_field_scale": (0.2, 0.4), "SQ01:b1_gradient": (-0.02, 0.02), "CQ01:b1_gradient": (-0.02, 0.02)}
-    mapping = {"variables": {n: {"low": lo, "high": hi} for n, (lo, hi) in ranges.items()},
-               "outputs": {"norm_emit": "OTRS:IN20:571:EMITN_X"}}
+    ranges = {
+        "SOL1:solenoid_field_scale": (0.2, 0.4),
+        "SQ01:b1_gradient": (-0.02, 0.02),
+        "CQ01:b1_gradient": (-0.02, 0.02),
+    }
+    mapping = {
+        "variables": {n: {"low": lo, "high": hi} for n, (lo, hi) in ranges.items()},
+        "outputs": {"norm_emit": "OTRS:IN20:571:EMITN_X"},
+    }
     rc = RunConfig.model_validate(badger_to_config(routine, mapping))
     assert {v.name: (v.low, v.high) for v in rc.variables} == ranges
     assert rc.objective.pvs == {"norm_emit": "OTRS:IN20:571:EMITN_X"} and rc.objective.direction == "minimize"
@@ -295,7 +322,9 @@ def test_badger_routine_without_ranges_is_refused_then_taken_with_a_map():
 
 def test_badger_tnk_cons_needs_one_objective_chosen():
     routine = y(BADGER_TNK_CONS)
-    with pytest.raises(InterchangeError, match=r"objectives: Heron optimizes one objective and the file has 2 \(c1, y2\)"):
+    with pytest.raises(
+        InterchangeError, match=r"objectives: Heron optimizes one objective and the file has 2 \(c1, y2\)"
+    ):
         badger_to_config(routine, {"variables": {"x1": {"low": 0, "high": 3.14159}}})
     cfg = badger_to_config(routine, {"variables": {"x1": {"low": 0, "high": 3.14159}}, "objective": {"name": "y2"}})
     assert cfg["constraints"] == [{"name": "y1", "pv": "y1", "above": 0.0}, {"name": "c2", "pv": "c2", "below": 0.5}]
@@ -328,10 +357,16 @@ def test_badger_initial_points_and_critical_constraints():
 
 def test_interactive_answers_fill_what_the_file_lacks():
     asked: list[tuple[str, str | None]] = []
-    answers = {"x1: low (the file gives no range)": "0", "x1: high": "3", "x1: setpoint PV": "TNK:X1",
-               "x1: readback PV": "TNK:X1:RB", "x1: unit": "rad",
-               "largest change per write, as a fraction of each range": "0.2",
-               "which objective (c1, y2)": "y2", "objective y2: PV": "TNK:Y2"}
+    answers = {
+        "x1: low (the file gives no range)": "0",
+        "x1: high": "3",
+        "x1: setpoint PV": "TNK:X1",
+        "x1: readback PV": "TNK:X1:RB",
+        "x1: unit": "rad",
+        "largest change per write, as a fraction of each range": "0.2",
+        "which objective (c1, y2)": "y2",
+        "objective y2: PV": "TNK:Y2",
+    }
 
     def ask(question: str, default: str | None) -> str:
         asked.append((question, default))
@@ -340,7 +375,13 @@ def test_interactive_answers_fill_what_the_file_lacks():
     notes: list[str] = []
     cfg = badger_to_config(y(BADGER_TNK_CONS), ask=ask, notes=notes)
     x1, x2 = cfg["variables"]
-    assert (x1["setpoint"], x1["readback"], x1["unit"], x1["low"], x1["high"]) == ("TNK:X1", "TNK:X1:RB", "rad", 0.0, 3.0)
+    assert (x1["setpoint"], x1["readback"], x1["unit"], x1["low"], x1["high"]) == (
+        "TNK:X1",
+        "TNK:X1:RB",
+        "rad",
+        0.0,
+        3.0,
+    )
     assert x1["max_travel"] == pytest.approx(0.6) and x2["max_travel"] == pytest.approx(0.2 * 3.14159)
     assert (x2["setpoint"], x2["readback"]) == ("x2", "x2_RBV")  # Enter took the defaults shown
     assert ("x2: readback PV", "x2_RBV") in asked and ("constraint y1: PV", "y1") in asked
@@ -351,16 +392,22 @@ def test_interactive_answers_fill_what_the_file_lacks():
 # --- refusals name the field ------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("change, words", [
-    ({"objectives": {"y1": "EXPLORE"}}, "objectives.y1: EXPLORE has no Heron equivalent"),
-    ({"variables": {"x1": {"type": "DiscreteVariable", "values": [1, 2]}}}, "variables.x1: DiscreteVariable is not supported"),
-    ({"variables": {"x1": [2, 1]}}, "variables.x1: low 2.0 > high 1.0"),
-    ({"variables": {"x1": [0, "pi"]}}, "variables.x1: expected a number, got 'pi'"),
-    ({"constraints": {"c1": ["EQUAL_TO", 0]}}, "constraints.c1: expected [LESS_THAN, x]"),
-    ({"objectives": {}}, "objectives: none given"),
-    ({"variables": {}}, "variables: give at least one"),
-    ({"domain": 1}, "unknown fields ['domain']"),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        ({"objectives": {"y1": "EXPLORE"}}, "objectives.y1: EXPLORE has no Heron equivalent"),
+        (
+            {"variables": {"x1": {"type": "DiscreteVariable", "values": [1, 2]}}},
+            "variables.x1: DiscreteVariable is not supported",
+        ),
+        ({"variables": {"x1": [2, 1]}}, "variables.x1: low 2.0 > high 1.0"),
+        ({"variables": {"x1": [0, "pi"]}}, "variables.x1: expected a number, got 'pi'"),
+        ({"constraints": {"c1": ["EQUAL_TO", 0]}}, "constraints.c1: expected [LESS_THAN, x]"),
+        ({"objectives": {}}, "objectives: none given"),
+        ({"variables": {}}, "variables: give at least one"),
+        ({"domain": 1}, "unknown fields ['domain']"),
+    ],
+)
 def test_bad_vocs_refused_naming_the_field(change, words):
     vocs = {**y(TNK_VOCS), "objectives": {"y1": "MINIMIZE"}, **change}
     with pytest.raises(InterchangeError) as err:
@@ -368,17 +415,23 @@ def test_bad_vocs_refused_naming_the_field(change, words):
     assert words in str(err.value)
 
 
-@pytest.mark.parametrize("mapping, words", [
-    ({"variables": {"x9": {"setpoint": "X9"}}}, "map: variables.x9: not in the file"),
-    ({"outputs": {"y9": "Y9"}}, "map: outputs.y9: not in the file"),
-    ({"variables": {"x1": {"tolerance": 1}}}, "map: variables.x1.tolerance: Extra inputs are not permitted"),
-    ({"max_travel": 2}, "map: max_travel: Input should be less than or equal to 1"),
-    ({"objective": {"name": "y3"}}, "objective.name: 'y3' is not one of the file's objectives"),
-    ({"objective": {"pvs": {"a": "A", "b": "B"}}}, "objective.expression: give it, to combine the pvs a, b"),
-    ({"objective": {"pvs": {"a": "A"}, "expression": "a + q"}}, "objective: expression 'a + q' uses unknown name 'q'"),
-    ({"config": {"steps": -1}}, "the run config is refused: steps: Input should be greater than or equal to 0"),
-    ({"config": {"variables": []}}, "map: config.variables: set these through the map's variables"),
-])
+@pytest.mark.parametrize(
+    "mapping, words",
+    [
+        ({"variables": {"x9": {"setpoint": "X9"}}}, "map: variables.x9: not in the file"),
+        ({"outputs": {"y9": "Y9"}}, "map: outputs.y9: not in the file"),
+        ({"variables": {"x1": {"tolerance": 1}}}, "map: variables.x1.tolerance: Extra inputs are not permitted"),
+        ({"max_travel": 2}, "map: max_travel: Input should be less than or equal to 1"),
+        ({"objective": {"name": "y3"}}, "objective.name: 'y3' is not one of the file's objectives"),
+        ({"objective": {"pvs": {"a": "A", "b": "B"}}}, "objective.expression: give it, to combine the pvs a, b"),
+        (
+            {"objective": {"pvs": {"a": "A"}, "expression": "a + q"}},
+            "objective: expression 'a + q' uses unknown name 'q'",
+        ),
+        ({"config": {"steps": -1}}, "the run config is refused: steps: Input should be greater than or equal to 0"),
+        ({"config": {"variables": []}}, "map: config.variables: set these through the map's variables"),
+    ],
+)
 def test_bad_maps_refused_naming_the_field(mapping, words):
     with pytest.raises(InterchangeError) as err:
         vocs_to_config({**y(TNK_VOCS), "objectives": {"y1": "MINIMIZE"}}, mapping)
@@ -398,7 +451,9 @@ def test_other_refusals():
         badger_to_config(routine)
     cfg = y((CONFIGS / "amis.yaml").read_text())
     cfg["variables"][0]["high"] = cfg["variables"][0]["low"]
-    with pytest.raises(InterchangeError, match="variables.AMIS:Q1:CURRENT: low = high = 0; an Xopt variable needs low < high"):
+    with pytest.raises(
+        InterchangeError, match="variables.AMIS:Q1:CURRENT: low = high = 0; an Xopt variable needs low < high"
+    ):
         config_to_vocs(cfg)
     with pytest.raises(InterchangeError, match=r"constraints\[0\]: give below and/or above"):
         config_to_vocs({**cfg, "constraints": [{"name": "c", "pv": "C"}]})
@@ -408,7 +463,9 @@ def test_other_refusals():
 
 
 def same_run(a: RunConfig, b: RunConfig) -> None:
-    assert [(v.setpoint_pv, v.readback_pv) for v in a.variables] == [(v.setpoint_pv, v.readback_pv) for v in b.variables]
+    assert [(v.setpoint_pv, v.readback_pv) for v in a.variables] == [
+        (v.setpoint_pv, v.readback_pv) for v in b.variables
+    ]
     strip = {"variables": {"__all__": {"setpoint", "readback"}}}
     assert a.model_dump(exclude=strip) == b.model_dump(exclude=strip)
 
@@ -429,10 +486,17 @@ def test_run_config_to_vocs_and_map_and_back(name):
 def test_vocs_to_config_and_back():
     vocs = {**y(TNK_VOCS), "objectives": {"y1": "MINIMIZE"}, "constants": {}, "observables": []}
     again = config_to_vocs(vocs_to_config(vocs))
-    assert again == {"variables": {"x1": [0.0, 3.14159], "x2": [0.0, 3.14159]}, "objectives": {"y1": "MINIMIZE"},
-                     "constraints": {"c1": ["GREATER_THAN", 0.0], "c2": ["LESS_THAN", 0.5]}, "constants": {},
-                     "observables": []}
-    assert config_to_vocs(vocs_to_config(y(LONGHAND_VOCS), {"objective": {"name": "y1"}}))["constraints"] == again["constraints"]
+    assert again == {
+        "variables": {"x1": [0.0, 3.14159], "x2": [0.0, 3.14159]},
+        "objectives": {"y1": "MINIMIZE"},
+        "constraints": {"c1": ["GREATER_THAN", 0.0], "c2": ["LESS_THAN", 0.5]},
+        "constants": {},
+        "observables": [],
+    }
+    assert (
+        config_to_vocs(vocs_to_config(y(LONGHAND_VOCS), {"objective": {"name": "y1"}}))["constraints"]
+        == again["constraints"]
+    )
 
 
 # --- the CLI, end to end ----------------------------------------------------------------------
@@ -440,8 +504,15 @@ def test_vocs_to_config_and_back():
 
 def heron(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, stdin=subprocess.DEVNULL, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        timeout=120,
+    )
 
 
 def test_cli_import_and_export(tmp_path):
@@ -450,11 +521,14 @@ def test_cli_import_and_export(tmp_path):
     out = tmp_path / "fel_heron.yaml"
     r = heron("config", "import", str(src), "--out", str(out), "--max-travel", "0.05")
     assert r.returncode == 0, r.stderr
-    assert "note: environment 'lcls_fel_surrogate': not used" in r.stderr and "0.05 × each variable's range" in r.stderr
+    assert "note: environment 'lcls_fel_surrogate': not used" in r.stderr
+    assert "0.05 × each variable's range" in r.stderr
     assert "# note: max_travel: 0.05" in out.read_text()  # the assumptions travel with the file
     rc = RunConfig.from_yaml(out)
     assert rc.variables[0].max_travel == pytest.approx(0.05 * (7.083395004272461 - 3.2707419395446777), rel=1e-5)
-    r = heron("config", "export", str(out), "--out", str(tmp_path / "vocs.yaml"), "--map-out", str(tmp_path / "map.yaml"))
+    r = heron(
+        "config", "export", str(out), "--out", str(tmp_path / "vocs.yaml"), "--map-out", str(tmp_path / "map.yaml")
+    )
     assert r.returncode == 0, r.stderr
     assert y((tmp_path / "vocs.yaml").read_text())["variables"] == y(BADGER_FEL)["vocs"]["variables"]
     back = tmp_path / "back.yaml"
@@ -467,7 +541,9 @@ def test_cli_import_to_stdout_with_a_map_and_refusals(tmp_path):
     src = tmp_path / "tnk.yaml"
     src.write_text(TNK_VOCS)
     (tmp_path / "map.yaml").write_text(yaml.safe_dump({"outputs": {"y1": "TNK:Y1"}}))
-    r = heron("config", "import", str(src), "--format", "vocs", "--map", str(tmp_path / "map.yaml"), "--objective", "y1")
+    r = heron(
+        "config", "import", str(src), "--format", "vocs", "--map", str(tmp_path / "map.yaml"), "--objective", "y1"
+    )
     assert r.returncode == 0, r.stderr
     cfg = y(r.stdout)
     assert cfg["name"] == "tnk" and cfg["objective"]["pvs"] == {"y1": "TNK:Y1"} and len(cfg["constraints"]) == 2
@@ -486,21 +562,34 @@ def test_cli_import_asks_on_a_terminal(tmp_path):
     out = tmp_path / "inj_heron.yaml"
     # max travel; per variable: low, high, setpoint, readback, unit; then the objective's PV (Enter: the default)
     answers = ["0.25"]
-    for low, high, sp in (("0.2", "0.4", "SOLN:IN20:121:BCTRL"), ("-0.02", "0.02", "QUAD:IN20:122:BCTRL"),
-                          ("-0.02", "0.02", "QUAD:IN20:121:BCTRL")):
+    for low, high, sp in (
+        ("0.2", "0.4", "SOLN:IN20:121:BCTRL"),
+        ("-0.02", "0.02", "QUAD:IN20:122:BCTRL"),
+        ("-0.02", "0.02", "QUAD:IN20:121:BCTRL"),
+    ):
         answers += [low, high, sp, "", "kG"]
     answers += ["OTRS:IN20:571:EMITN_X"]
     primary, secondary = pty.openpty()
     os.write(primary, ("\n".join(answers) + "\n").encode())
-    p = subprocess.run([sys.executable, "-m", "service.cli", "config", "import", str(src), "--out", str(out)],
-                       cwd=REPO, stdin=secondary, capture_output=True, text=True, timeout=120,
-                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    p = subprocess.run(
+        [sys.executable, "-m", "service.cli", "config", "import", str(src), "--out", str(out)],
+        cwd=REPO,
+        stdin=secondary,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     os.close(secondary)
     os.close(primary)
     assert p.returncode == 0, p.stderr
     assert "SOL1:solenoid_field_scale: readback PV [SOLN:IN20:121:BACT]" in p.stdout  # the prompt, with its default
     rc = RunConfig.from_yaml(out)
-    assert [v.setpoint_pv for v in rc.variables] == ["SOLN:IN20:121:BCTRL", "QUAD:IN20:122:BCTRL", "QUAD:IN20:121:BCTRL"]
+    assert [v.setpoint_pv for v in rc.variables] == [
+        "SOLN:IN20:121:BCTRL",
+        "QUAD:IN20:122:BCTRL",
+        "QUAD:IN20:121:BCTRL",
+    ]
     assert [v.readback_pv for v in rc.variables] == ["SOLN:IN20:121:BACT", "QUAD:IN20:122:BACT", "QUAD:IN20:121:BACT"]
     assert [v.unit for v in rc.variables] == ["kG"] * 3 and rc.variables[0].max_travel == pytest.approx(0.05)
     assert rc.objective.pvs == {"norm_emit": "OTRS:IN20:571:EMITN_X"}
@@ -512,15 +601,26 @@ def test_cli_import_asks_on_a_terminal(tmp_path):
 def test_runs_export_xopt(tmp_path):
     from service.store import Evaluation, RunStore
 
-    config = {"variables": [{"name": "Q1:BCTRL", "low": -1, "high": 1}, {"name": "Q2:BCTRL", "low": -1, "high": 1}],
-              "objective": {"name": "size", "pvs": {"s": "SIZE"}, "expression": "s"},
-              "constraints": [{"name": "loss", "pv": "BLM:1", "below": 3.0}]}
+    config = {
+        "variables": [{"name": "Q1:BCTRL", "low": -1, "high": 1}, {"name": "Q2:BCTRL", "low": -1, "high": 1}],
+        "objective": {"name": "size", "pvs": {"s": "SIZE"}, "expression": "s"},
+        "constraints": [{"name": "loss", "pv": "BLM:1", "below": 3.0}],
+    }
     store = RunStore(tmp_path / "runs.sqlite")
     run = store.create_run("toy", yaml.safe_dump(config))
     for i, (obj, observed) in enumerate([(2.0, True), (1.5, True), (math.nan, False), (1.2, False), (1.0, True)]):
-        store.add_evaluation(run, Evaluation(idx=i, step=i, kind="step", x={"Q1:BCTRL": 0.1 * i, "Q2:BCTRL": -0.1 * i},
-                                             objective=obj, observed=observed,
-                                             channel_values={"SIZE": obj, "BLM:1": 0.5 * i}))
+        store.add_evaluation(
+            run,
+            Evaluation(
+                idx=i,
+                step=i,
+                kind="step",
+                x={"Q1:BCTRL": 0.1 * i, "Q2:BCTRL": -0.1 * i},
+                objective=obj,
+                observed=observed,
+                channel_values={"SIZE": obj, "BLM:1": 0.5 * i},
+            ),
+        )
     store.close()
     out = tmp_path / "xopt.csv"
     r = heron("runs", "--store", str(tmp_path / "runs.sqlite"), "export", "--format", "xopt", "--out", str(out))
@@ -528,7 +628,7 @@ def test_runs_export_xopt(tmp_path):
     assert "3 evaluations" in r.stdout and "2 left out" in r.stdout
     with out.open() as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["Q1:BCTRL", "Q2:BCTRL", "size", "loss"]
+    assert list(rows[0]) == ["Q1:BCTRL", "Q2:BCTRL", "size", "loss", "SIZE"]  # SIZE: the objective's PV, an observable
     assert [float(r["size"]) for r in rows] == [2.0, 1.5, 1.0]
     assert [float(r["Q1:BCTRL"]) for r in rows] == pytest.approx([0.0, 0.1, 0.4])
     assert [float(r["loss"]) for r in rows] == [0.0, 0.5, 2.0]

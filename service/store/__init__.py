@@ -1,5 +1,7 @@
 """The run store (SQLite, WAL) and the `heron runs` command."""
 
-from service.store.db import DEFAULT_STORE, Evaluation, RunRecord, RunStore, evaluation_rows, overhead_s, xopt_rows
+from service.store.db import (DEFAULT_STORE, Evaluation, RunRecord, RunStore, evaluation_rows, overhead_s, xopt_columns,
+                              xopt_rows)
 
-__all__ = ["DEFAULT_STORE", "Evaluation", "RunRecord", "RunStore", "evaluation_rows", "overhead_s", "xopt_rows"]
+__all__ = ["DEFAULT_STORE", "Evaluation", "RunRecord", "RunStore", "evaluation_rows", "overhead_s", "xopt_columns",
+           "xopt_rows"]

@@ -38,21 +38,19 @@ def _export_xopt(rec: RunRecord, evals: list[Evaluation], out: str) -> int:
 
     import yaml
 
-    from service.store.db import xopt_rows
+    from service.store.db import xopt_columns, xopt_rows
 
     config = yaml.safe_load(rec.config_yaml)
     rows = xopt_rows(evals, config)
-    columns = [v["name"] for v in config["variables"]] + [config["objective"].get("name", "objective")]
-    columns += [c["name"] for c in config.get("constraints", [])]
     with open(out, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns)
+        writer = csv.DictWriter(f, fieldnames=[col for col, _, _ in xopt_columns(config)])
         writer.writeheader()
         writer.writerows({k: "" if v is None else repr(v) for k, v in row.items()} for row in rows)
     skipped = len(evals) - len(rows)
     why = f" ({skipped} left out: not observed or no objective)" if skipped else ""
     print(f"{len(rows)} evaluations → {out}{why}")
     for c in config.get("constraints", []):
-        if all(row[c["name"]] is None for row in rows):
+        if rows and all(row[c["name"]] is None for row in rows):
             print(f"constraint {c['name']}: PV {c['pv']} was not recorded in this run; its column is empty")
     return 0
 

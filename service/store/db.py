@@ -15,9 +15,9 @@ import threading
 import time
 import uuid
 from collections.abc import Iterable, Mapping
-from typing import Any
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from service.machine.guard import WriteRecord
 
@@ -246,18 +246,29 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
     return rows
 
 
-def xopt_rows(evaluations: Iterable[Evaluation], config: Mapping[str, Any]) -> list[dict[str, float | None]]:
-    """Rows Xopt takes as data (`X.add_data(pd.read_csv(f))`): one column per variable, the objective and
-    each constraint, named as in the VOCS `heron config export` writes. Only the evaluations the engine
-    learned from: a dry run's measurements are not taken at the proposed x."""
+def xopt_columns(config: Mapping[str, Any]) -> list[tuple[str, str, str]]:
+    """(column, source, key) for Xopt's data, named as in the VOCS that `heron config export` writes: each
+    variable (source "x"), the objective ("objective"), each constraint and each of the objective's PVs
+    (the VOCS's observables), read from the measured channels ("pv")."""
     variables = [v["name"] for v in config["variables"]]
     objective = config["objective"].get("name", "objective")
     constraints = [(c["name"], c["pv"]) for c in config.get("constraints", [])]
-    return [
-        {**{n: e.x.get(n) for n in variables}, objective: e.objective,
-         **{name: e.channel_values.get(pv) for name, pv in constraints}}
-        for e in evaluations if e.observed and e.objective is not None
-    ]
+    taken = {*variables, objective, *(name for name, _ in constraints)}
+    observables = [pv for pv in dict.fromkeys(config["objective"]["pvs"].values()) if pv not in taken]
+    return ([(n, "x", n) for n in variables] + [(objective, "objective", "")]
+            + [(name, "pv", pv) for name, pv in constraints] + [(pv, "pv", pv) for pv in observables])
+
+
+def xopt_rows(evaluations: Iterable[Evaluation], config: Mapping[str, Any]) -> list[dict[str, float | None]]:
+    """Rows Xopt takes as data (`X.add_data(pd.read_csv(f))`), columns as `xopt_columns`. Only the
+    evaluations the engine learned from: a dry run's measurements are not taken at the proposed x."""
+    columns = xopt_columns(config)
+
+    def value(e: Evaluation, source: str, key: str) -> float | None:
+        return e.x.get(key) if source == "x" else e.objective if source == "objective" else e.channel_values.get(key)
+
+    return [{col: value(e, source, key) for col, source, key in columns}
+            for e in evaluations if e.observed and e.objective is not None]
 
 
 def overhead_s(e: Evaluation) -> float | None:

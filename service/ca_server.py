@@ -4,18 +4,79 @@ caproto creates its TCP sockets with ``proto=0``, and asyncio sets TCP_NODELAY o
 whose proto is IPPROTO_TCP. With Nagle on, a response written while an earlier one is still
 unacknowledged waits for the client's delayed ACK (~40 ms on Linux): a read of 21 PVs in flight at
 once took 44 ms instead of 2 ms.
+
+A CA client asserts its own host and user names; nothing authenticates them. The one claim a
+server can check is "I am this host": a client connecting from another address that claims to be
+this host (or names an IP address it does not connect from) is known by its address instead.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import socket
 from collections.abc import Mapping, Sequence
 
-from caproto.asyncio.server import Context
+import caproto as ca
+from caproto.asyncio.server import Context, VirtualCircuit
+
+
+def this_host_names() -> frozenset[str]:
+    """The names a client on this host asserts (libca and caproto send ``gethostname()``), lower case."""
+    own = socket.gethostname().lower()
+    return frozenset({"localhost", "localhost.localdomain", "127.0.0.1", "::1", own, own.split(".")[0]})
+
+
+def believed_host(asserted: str | None, peer: str, ours: str) -> str:
+    """The host name to judge a client by: its own claim, unless the claim is one we can see is false.
+
+    ``peer`` is the client's address and ``ours`` the address it connected to; a client is on this
+    host when it connects over loopback or from the address it connected to.
+    """
+    local = is_loopback(peer) or peer == ours
+    if asserted is None:
+        return peer
+    if local:
+        return asserted
+    if asserted.lower() in this_host_names() or (_is_ip(asserted) and asserted != peer):
+        return peer
+    return asserted
+
+
+def _is_ip(text: str) -> bool:
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        return False
+    return True
+
+
+def is_loopback(address: str) -> bool:
+    return _is_ip(address) and ipaddress.ip_address(address).is_loopback
+
+
+class _Circuit(VirtualCircuit):
+    """A circuit that judges clients by :func:`believed_host`, and tells a PV who opens a channel to it."""
+
+    @property
+    def client_hostname(self) -> str:
+        return believed_host(self._asserted_host, self.circuit.address[0], self.circuit.our_address[0])
+
+    @client_hostname.setter
+    def client_hostname(self, asserted: str | None) -> None:
+        self._asserted_host = asserted  # None until the client's HostNameRequest
+
+    async def _process_command(self, command):
+        if isinstance(command, ca.CreateChanRequest):
+            opened = getattr(self.context.pvdb.get(command.name), "channel_opened", None)
+            if opened is not None:
+                opened(self.client_hostname, self.client_username)
+        return await super()._process_command(command)
 
 
 class NoDelayContext(Context):
+    CircuitClass = _Circuit
+
     async def tcp_handler(self, client, addr):
         client.writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         await super().tcp_handler(client, addr)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -28,6 +29,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import caproto as ca
 import epics
 
 
@@ -105,3 +107,70 @@ class ServerProcess:
         self.stop()
         if exc_type is None:
             os.unlink(self.log_path)
+
+
+class NamedClient:
+    """One CA circuit to a server on loopback whose client asserts the host and user names given.
+
+    CA servers believe these names (nothing authenticates them), so a test can be any client. Unlike
+    caproto's threading client, a put returns the server's reply, an ErrorResponse included::
+
+        with NamedClient(port, host="opi1", user="alice") as client:
+            assert client.access("HT:CMD") == AccessRights.READ | AccessRights.WRITE
+            assert isinstance(client.put("HT:CONFIG", "small"), ca.WriteNotifyResponse)
+    """
+
+    def __init__(self, port: int, host: str, user: str, timeout: float = 5.0):
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout)
+        self.circuit = ca.VirtualCircuit(our_role=ca.CLIENT, address=("127.0.0.1", port), priority=0)
+        self.circuit.our_address = self.sock.getsockname()
+        self.channels: dict[str, ca.ClientChannel] = {}
+        self._send(ca.VersionRequest(priority=0, version=ca.DEFAULT_PROTOCOL_VERSION),
+                   ca.HostNameRequest(host), ca.ClientNameRequest(user))
+
+    def _send(self, *commands: ca.Message) -> None:
+        self.sock.sendall(b"".join(self.circuit.send(*commands)))
+
+    def _until(self, done) -> ca.Message:
+        while True:
+            data = self.sock.recv(65536)
+            if not data:
+                raise ConnectionError("the server closed the circuit")
+            commands, _ = self.circuit.recv(data)
+            for command in commands:
+                self.circuit.process_command(command)
+                if done(command):
+                    return command
+
+    def channel(self, name: str) -> ca.ClientChannel:
+        if name not in self.channels:
+            chan = ca.ClientChannel(name, self.circuit)
+            self._send(chan.create())
+            self._until(lambda c: isinstance(c, (ca.CreateChanResponse, ca.CreateChFailResponse)))
+            if chan.states[ca.CLIENT] is not ca.CONNECTED:
+                raise LookupError(f"{name}: the server has no such PV")
+            self.channels[name] = chan
+        return self.channels[name]
+
+    def access(self, name: str) -> ca.AccessRights:
+        return self.channel(name).access_rights
+
+    def put(self, name: str, value: str | int | float) -> ca.Message:
+        """Write with notification; the server's WriteNotifyResponse or ErrorResponse."""
+        chan = self.channel(name)
+        if isinstance(value, str):
+            request = chan.write([value.encode()], data_type=ca.ChannelType.STRING, data_count=1, notify=True)
+        else:
+            request = chan.write([value], notify=True)
+        self._send(request)
+        return self._until(lambda c: isinstance(c, ca.ErrorResponse)
+                           or (isinstance(c, ca.WriteNotifyResponse) and c.ioid == request.ioid))
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> "NamedClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -8,7 +8,7 @@ own port (two on one port hide each other) and is listed as 127.0.0.1:PORT in th
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import pytest
 
@@ -20,16 +20,17 @@ class CAPorts:
     ioc: int
     ioc_aux: int
     daemon: int
+    daemon_aux: int  # a second daemon, e.g. with other access rules, beside the package's own
 
     def server_env(self, port: int) -> dict[str, str]:
         """Environment for a server subprocess that must serve on `port`."""
         return {**os.environ, "EPICS_CA_SERVER_PORT": str(port)}
 
 
-PORTS = CAPorts(ioc=free_port(), ioc_aux=free_port(), daemon=free_port())
+PORTS = CAPorts(ioc=free_port(), ioc_aux=free_port(), daemon=free_port(), daemon_aux=free_port())
 os.environ.update(
     {
-        "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in (PORTS.ioc, PORTS.ioc_aux, PORTS.daemon)),
+        "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in astuple(PORTS)),
         "EPICS_CA_AUTO_ADDR_LIST": "NO",
         "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
         "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",

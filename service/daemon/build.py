@@ -116,7 +116,7 @@ def load_config(configs: Path, name: str) -> RunConfig:
         path = path.with_name(path.name + ".yaml")
     if not path.exists():
         known = sorted(p.stem for p in configs.glob("*.yaml"))
-        raise ConfigError(f"no run config {name!r} in {configs}; known: {', '.join(known) or 'none'}")
+        raise ConfigError(f"no run config {name!r} in the configs folder; known: {', '.join(known) or 'none'}")
     return RunConfig.from_yaml(path)
 
 

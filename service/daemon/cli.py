@@ -1,13 +1,18 @@
 """`heron serve`: the optimizer daemon, run-control PVs over Channel Access.
 
 The CA environment (EPICS_CA_ADDR_LIST for the machine, EPICS_CA_SERVER_PORT for the PVs served
-here) is read by pyepics and caproto when they start, so set it before launching.
+here) is read by pyepics and caproto when they start, so set it before launching. The PVs are served
+on EPICS_CAS_INTF_ADDR_LIST's interfaces, loopback when it is unset.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+
+# How long a shutdown waits for an active run to be aborted and its snapshot restored: a run config's
+# default restore_timeout. The systemd unit's TimeoutStopSec and the container's --stop-timeout are longer.
+SHUTDOWN_WAIT_S = 600.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,6 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
                         help="run store (SQLite; default $HERON_STORE or ./heron-runs.sqlite)")
     parser.add_argument("--dry-run", action="store_true", help="start with DRY_RUN on")
+    parser.add_argument("--access", default=os.environ.get("HERON_ACCESS") or None, metavar="FILE",
+                        help="who may write the command PVs: an ACF-style rules file (default $HERON_ACCESS; "
+                             "without one, clients on this host only)")
+    parser.add_argument("--read-only", action="store_true",
+                        help="serve state only: every PV refuses writes (overrides --access)")
     parser.add_argument("--machine", default="epics",
                         help="epics (default), or sim:injector / sim:amis for an in-process simulated machine")
     parser.add_argument("--connect-timeout", type=float, default=2.0, help="seconds to wait for a machine PV")
@@ -33,13 +43,15 @@ def run(args: argparse.Namespace) -> int:
     import sdnotify
 
     from service.ca_server import serve
+    from service.daemon import access
     from service.daemon.runner import Runner
-    from service.daemon.server import RunControl
+    from service.daemon.server import RefusalFilter, RunControl
     from service.logs import get_logger
     from service.store import RunStore
 
     log = get_logger("heron.daemon")
     logging.getLogger("caproto").setLevel(logging.WARNING)
+    logging.getLogger("caproto.circ").addFilter(RefusalFilter())
     # Python warnings (e.g. from the acquisition optimizer) as JSON log lines too, one per event.
     warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: log.warning(
         "python warning", category=category.__name__, message=str(message), where=f"{filename}:{lineno}")
@@ -47,30 +59,49 @@ def run(args: argparse.Namespace) -> int:
     if not configs.is_dir():
         log.error("no configs folder", path=str(configs))
         return 2
+    try:
+        rules = access.read_only() if args.read_only else access.load(args.access) if args.access \
+            else access.loopback_only()
+    except access.AccessFileError as err:
+        log.error("access rules not loaded", error=str(err))
+        return 2
+    interfaces = _interfaces()
+    log.info("access", rules=rules.origin, writers=rules.writers(), interfaces=interfaces)
     notify = sdnotify.SystemdNotifier()  # a no-op when NOTIFY_SOCKET is unset (not under systemd)
     runner = Runner(RunStore(args.store), configs, _machine_factory(args), dry_run=args.dry_run)
     group = RunControl(
-        prefix=args.prefix, runner=runner,
+        prefix=args.prefix, runner=runner, access=rules,
         on_ready=lambda: (notify.notify("READY=1"), log.info("ready", prefix=args.prefix, store=args.store)),
         on_beat=lambda: notify.notify("WATCHDOG=1"),
     )
     runner.start()
     # SIGTERM as SIGINT: both end the event loop, then the run (if any) is aborted and restored.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    code = 0
     try:
-        serve(group.pvdb, interfaces=_interfaces())
+        serve(group.pvdb, interfaces=interfaces)
     except KeyboardInterrupt:
         pass
+    except OSError as err:  # e.g. an interface this host does not have
+        log.error("cannot serve", interfaces=interfaces, error=str(err))
+        code = 2
     finally:
         notify.notify("STOPPING=1")
         log.info("shutting down: aborting any run and restoring its snapshot")
-        runner.close()
+        runner.close(timeout=SHUTDOWN_WAIT_S)
         runner.store.close()
-    return 0
+    return code
 
 
 def _interfaces() -> list[str]:
-    return os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "0.0.0.0").split()
+    """EPICS_CAS_INTF_ADDR_LIST's interfaces, else loopback; a loopback-only daemon beacons on loopback only."""
+    from service.ca_server import is_loopback
+
+    interfaces = os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "").split() or ["127.0.0.1"]
+    beacons_unset = not {"EPICS_CAS_BEACON_ADDR_LIST", "EPICS_CAS_AUTO_BEACON_ADDR_LIST"} & set(os.environ)
+    if beacons_unset and all(is_loopback(i) for i in interfaces):
+        os.environ.update(EPICS_CAS_BEACON_ADDR_LIST="127.255.255.255", EPICS_CAS_AUTO_BEACON_ADDR_LIST="NO")
+    return interfaces
 
 
 def _machine_factory(args: argparse.Namespace):

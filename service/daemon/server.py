@@ -2,16 +2,23 @@
 
 Put handlers only ask the Runner (a quick check under a lock); a 10 Hz task copies the Runner's
 status into the PVs, and a 1 Hz heartbeat feeds the systemd watchdog. Nothing here blocks.
+
+Who may write a command PV is the group's AccessRules' decision (service.daemon.access), per client
+host and user: a refused client sees the PV without write access, and a write it sends anyway fails.
 """
 
 from __future__ import annotations
 
+import logging
 import math
+import re
 from collections.abc import Callable
 
-from caproto import AlarmSeverity, AlarmStatus, ChannelType
+import structlog
+from caproto import AccessRights, AlarmSeverity, AlarmStatus, ChannelType, Forbidden
 from caproto.server import PVGroup, pvproperty
 
+from service.daemon.access import AccessRules, loopback_only
 from service.daemon.runner import COMMANDS, STATES, Runner, Status
 from service.logs import get_logger
 
@@ -29,7 +36,42 @@ def _ro_wave(name: str, doc: str) -> pvproperty:
     return pvproperty(name=name, value=[], dtype=float, max_length=MAX_VARS, read_only=True, doc=doc)
 
 
+class WriteRefused(Forbidden):
+    """A write from a client the access rules do not let write this PV."""
+
+
+class RefusalFilter(logging.Filter):
+    """caproto logs a refused write as an error with a traceback; the daemon has logged it once already."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.exc_info and isinstance(record.exc_info[1], WriteRefused))
+
+
+class _Guarded:
+    """Mixin for the writable PV data classes: the group's access rules decide who may write."""
+
+    def check_access(self, hostname: str | None, username: str | None) -> AccessRights:
+        return self.group.access_rights(self, hostname, username)
+
+    def channel_opened(self, hostname: str | None, username: str | None) -> None:
+        """Called by service.ca_server's circuit for each channel a client opens to this PV."""
+        if AccessRights.WRITE not in self.check_access(hostname, username):
+            log.info("channel without write access", pv=self.pvname, host=hostname, user=username)
+
+    async def auth_write(self, hostname, username, data, data_type, metadata, **kwargs):
+        if AccessRights.WRITE not in self.check_access(hostname, username):
+            log.warning("write refused", pv=self.pvname, host=hostname, user=username)
+            raise WriteRefused(f"{self.pvname}: no write access for {username} on {hostname}")
+        log.info("pv write", pv=self.pvname, host=hostname, user=username)
+        # The put handler runs inside: its log lines (the runner's "command") name the client too.
+        with structlog.contextvars.bound_contextvars(host=hostname, user=username):
+            return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
+
+
 class RunControl(PVGroup):
+    # Every writable PV's data class asks access_rights(); read-only ones stay read-only for everyone.
+    type_map = {dtype: type(f"Guarded{cls.__name__}", (_Guarded, cls), {}) for dtype, cls in PVGroup.type_map.items()}
+
     cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM,
                      doc="momentary command; check CMD_SEQ to see it was accepted")
     cmd_seq = pvproperty(name="CMD_SEQ", value=0, read_only=True, doc="increments on every accepted command")
@@ -56,10 +98,11 @@ class RunControl(PVGroup):
     heartbeat = pvproperty(name="HEARTBEAT", value=0, read_only=True, doc="+1 per second")
     dry_run = pvproperty(name="DRY_RUN", value=False, doc="On: compute and log, never write (set while no run is active)")
 
-    def __init__(self, *args, runner: Runner, on_ready: Callable[[], None] = lambda: None,
-                 on_beat: Callable[[], None] = lambda: None, **kwargs):
+    def __init__(self, *args, runner: Runner, access: AccessRules | None = None,
+                 on_ready: Callable[[], None] = lambda: None, on_beat: Callable[[], None] = lambda: None, **kwargs):
         super().__init__(*args, **kwargs)
         self.runner = runner
+        self.access = access or loopback_only()
         self._on_ready = on_ready
         self._on_beat = on_beat
         self._shown: dict[str, object] = {}
@@ -94,12 +137,18 @@ class RunControl(PVGroup):
                 log.exception("publishing status failed")
             await async_lib.library.sleep(PUBLISH_PERIOD)
 
+    def access_rights(self, data, hostname: str | None, username: str | None) -> AccessRights:
+        pv = data.pvname.removeprefix(self.prefix)
+        if self.access.may_write(pv, hostname, username):
+            return AccessRights.READ | AccessRights.WRITE
+        return AccessRights.READ
+
     async def publish(self) -> None:
         """Copy the runner's status into the PVs that changed."""
         st: Status = self.runner.status()
         values = {
-            "cmd_seq": st.cmd_seq, "msg": st.msg[:255], "step": st.step, "max_steps": st.max_steps, "obj": st.obj,
-            "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
+            "cmd_seq": st.cmd_seq, "msg": hide_paths(st.msg)[:255], "step": st.step, "max_steps": st.max_steps,
+            "obj": st.obj, "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
             "var_best": st.var_best, "var_initial": st.var_initial, "prior_w": st.prior_w, "prior_r": st.prior_r,
             "prior_mae": st.prior_mae, "step_time": st.step_time, "run_id": st.run_id[:39], "dry_run": st.dry_run,
         }
@@ -112,6 +161,15 @@ class RunControl(PVGroup):
             status = AlarmStatus.STATE if st.state == "FAULT" else AlarmStatus.NO_ALARM
             await self.state.write(st.state, severity=severity, status=status, verify_value=False)
             self._shown["state"] = st.state
+
+
+# An absolute path: "/" not after a word character, ".", ":" or "/" (so not "a/b", "1/2", "http://h/p").
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.:/])(?:/[^\s/'\"]+)+/?")
+
+
+def hide_paths(text: str) -> str:
+    """``text`` with each absolute path cut to its last part: CA clients learn no file system layout."""
+    return _ABSOLUTE_PATH.sub(lambda m: m.group().rstrip("/").rsplit("/", 1)[-1], text)
 
 
 def _changed(old: object, new: object) -> bool:

@@ -122,7 +122,7 @@ def test_remote_claims_to_be_this_host_do_not_pass_the_default_rules():
 
 @pytest.mark.parametrize("text, shown", [
     ("no run config 'x' in /etc/heron/configs; known: a", "no run config 'x' in configs; known: a"),
-    ("prior.model: no model file /tmp/p-1/x/m.yaml; nothing written", "prior.model: no model file m.yaml; nothing written"),
+    ("no model file /tmp/p-1/x/m.yaml; nothing written", "no model file m.yaml; nothing written"),
     ("[Errno 13] Permission denied: '/var/lib/heron/runs.sqlite'", "[Errno 13] Permission denied: 'runs.sqlite'"),
     ("objective sx/sy at 1/2 of http://h/p, a / b", "objective sx/sy at 1/2 of http://h/p, a / b"),
 ])

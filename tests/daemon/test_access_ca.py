@@ -157,7 +157,7 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
     assert refused == {(h, u, P + pv) for h, u in [("opi1", "mallory"), ("opi2", "alice"), ("far-away-host", "mallory")]
                        for pv in PUTS}
     commands = [e for e in log if e["event"] == "command"]
-    assert [(e["cmd"], e["host"], e["user"]) for e in commands] == [("START", "opi1", "alice"), ("ABORT", "opi1", "alice")]
+    assert [(e["cmd"], e["host"], e["user"]) for e in commands] == [(c, "opi1", "alice") for c in ("START", "ABORT")]
 
 
 def test_read_only_refuses_every_write_even_from_this_host(ioc, ca_ports, folder):

@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import sdnotify
+    from caproto import CaprotoRuntimeError
 
     from service.ca_server import serve
     from service.daemon import access
@@ -82,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
         serve(group.pvdb, interfaces=interfaces)
     except KeyboardInterrupt:
         pass
-    except OSError as err:  # e.g. an interface this host does not have
-        log.error("cannot serve", interfaces=interfaces, error=str(err))
+    except CaprotoRuntimeError as err:  # e.g. an interface this host does not have
+        log.error("cannot serve", interfaces=interfaces, error=f"{err}: {err.__cause__}")
         code = 2
     finally:
         notify.notify("STOPPING=1")

@@ -145,10 +145,12 @@ def test_daemon_killed_mid_run_keeps_every_committed_evaluation(machine, daemon,
     assert setpoints() == OPERATOR
 
 
-def test_container_health_check_reads_the_heartbeat(machine):
+def test_container_health_check_asks_the_daemon_itself_not_the_gateway(machine, ca_ports):
     script = Path(__file__).parents[2] / "deploy" / "container" / "healthcheck.py"
-    ok = subprocess.run([sys.executable, str(script)], env={**os.environ, "HERON_PREFIX": "HT:"}, timeout=30)
-    assert ok.returncode == 0
-    bad = subprocess.run([sys.executable, str(script)], env={**os.environ, "HERON_PREFIX": "NOBODY:"}, timeout=30,
+    # as in the container: the env file's address list names the machine's gateway (here one that never answers)
+    env = {**ca_ports.server_env(ca_ports.daemon), "EPICS_CA_ADDR_LIST": "192.0.2.1", "HERON_PREFIX": "HT:"}
+    ok = subprocess.run([sys.executable, str(script)], env=env, timeout=30, capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    bad = subprocess.run([sys.executable, str(script)], env={**env, "HERON_PREFIX": "NOBODY:"}, timeout=30,
                          capture_output=True, text=True)
-    assert bad.returncode == 1 and "no answer" in bad.stderr
+    assert bad.returncode == 1 and f"no answer from 127.0.0.1:{ca_ports.daemon}" in bad.stderr

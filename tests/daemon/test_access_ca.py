@@ -137,7 +137,9 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
         assert get("CMD_SEQ") == seq and get("STATE", as_string=True) == "IDLE"
         assert get("CONFIG") == "" and get("TARGET_RUN") == "" and get("DRY_RUN") == 0
         assert len(RunStore(folder / "runs.sqlite").runs()) == n_runs and setpoints() == OPERATOR
-        assert not epics.PV(P + "CMD").wait_for_connection(5) or not epics.PV(P + "CMD").write_access
+        # pyepics (libca, as a screen on this host) sees no write access and refuses the put itself
+        with pytest.raises(epics.ca.CASeverityException, match="Write access denied"):
+            epics.caput(P + "CMD", "START", wait=True, timeout=5)
         with NamedClient(ca_ports.daemon_aux, host="OPI1", user="bob") as bob:  # host names ignore case
             assert bob.access(P + "DRY_RUN") == RW and bob.access(P + "CMD") == ca.AccessRights.READ
         with NamedClient(ca_ports.daemon_aux, host="opi1", user="alice") as alice:
@@ -156,6 +158,8 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
     refused = {(e["host"], e["user"], e["pv"]) for e in log if e["event"] == "write refused"}
     assert refused == {(h, u, P + pv) for h, u in [("opi1", "mallory"), ("opi2", "alice"), ("far-away-host", "mallory")]
                        for pv in PUTS}
+    opened = {(e["host"], e["user"], e["pv"]) for e in log if e["event"] == "channel without write access"}
+    assert (socket.gethostname(), getpass.getuser(), P + "CMD") in opened  # the screen's try, logged
     commands = [e for e in log if e["event"] == "command"]
     assert [(e["cmd"], e["host"], e["user"]) for e in commands] == [(c, "opi1", "alice") for c in ("START", "ABORT")]
 

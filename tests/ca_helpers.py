@@ -155,7 +155,7 @@ class NamedClient:
     def access(self, name: str) -> ca.AccessRights:
         return self.channel(name).access_rights
 
-    def put(self, name: str, value: str | int | float) -> ca.Message:
+    def put(self, name: str, value: str | float) -> ca.Message:
         """Write with notification; the server's WriteNotifyResponse or ErrorResponse."""
         chan = self.channel(name)
         if isinstance(value, str):
@@ -169,7 +169,7 @@ class NamedClient:
     def close(self) -> None:
         self.sock.close()
 
-    def __enter__(self) -> "NamedClient":
+    def __enter__(self) -> NamedClient:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -13,6 +13,7 @@ import logging
 import math
 import re
 from collections.abc import Callable
+from typing import ClassVar
 
 import structlog
 from caproto import AccessRights, AlarmSeverity, AlarmStatus, ChannelType, Forbidden
@@ -70,7 +71,9 @@ class _Guarded:
 
 class RunControl(PVGroup):
     # Every writable PV's data class asks access_rights(); read-only ones stay read-only for everyone.
-    type_map = {dtype: type(f"Guarded{cls.__name__}", (_Guarded, cls), {}) for dtype, cls in PVGroup.type_map.items()}
+    type_map: ClassVar[dict] = {
+        dtype: type(f"Guarded{cls.__name__}", (_Guarded, cls), {}) for dtype, cls in PVGroup.type_map.items()
+    }
 
     cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM,
                      doc="momentary command; check CMD_SEQ to see it was accepted")

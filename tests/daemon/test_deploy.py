@@ -71,21 +71,21 @@ def env_file() -> dict[str, str]:
 def test_systemd_unit_verifies(tmp_path):
     # As shipped, the only complaint may be that ExecStart's binary (/opt/heron/.venv/bin/heron) is not installed here.
     shipped = subprocess.run([_tool("systemd-analyze"), "verify", str(SYSTEMD / "heron.service")],
-                             capture_output=True, text=True, timeout=60)
+                             check=False, capture_output=True, text=True, timeout=60)
     complaints = {line for line in (shipped.stdout + shipped.stderr).splitlines() if line.strip()}
-    assert complaints <= {"heron.service: Command /opt/heron/.venv/bin/heron is not executable: "
-                          "No such file or directory"}, complaints
+    missing = "heron.service: Command /opt/heron/.venv/bin/heron is not executable: No such file or directory"
+    assert complaints <= {missing}, complaints
     # The same unit with ExecStart pointing at a binary that exists verifies clean.
     text = (SYSTEMD / "heron.service").read_text().replace("/opt/heron/.venv/bin/heron", sys.executable)
     (tmp_path / "heron.service").write_text(text)
     copy = subprocess.run([_tool("systemd-analyze"), "verify", str(tmp_path / "heron.service")],
-                          capture_output=True, text=True, timeout=60)
+                          check=False, capture_output=True, text=True, timeout=60)
     assert copy.returncode == 0 and not (copy.stdout + copy.stderr).strip(), copy.stdout + copy.stderr
 
 
 def test_systemd_unit_is_rated_ok_or_better_by_systemd_analyze_security():
     out = subprocess.run([_tool("systemd-analyze"), "security", "--offline=yes", str(SYSTEMD / "heron.service")],
-                         capture_output=True, text=True, timeout=60)
+                         check=False, capture_output=True, text=True, timeout=60)
     m = re.search(r"Overall exposure level for heron\.service: ([\d.]+) (\w+)", out.stdout)
     assert m, out.stdout + out.stderr
     assert m.group(2) in ("SAFE", "OK"), m.group(0)
@@ -152,7 +152,7 @@ def test_containerfile_entrypoint_passes_extra_options_to_heron_serve(tmp_path):
     heron.write_text(f"#!/bin/sh\ncd {Path(__file__).parents[2]} && exec {sys.executable} -m service.cli \"$@\"\n")
     heron.chmod(0o755)
     env = {**os.environ, "PATH": f"{tmp_path}:{os.environ['PATH']}", "HERON_PREFIX": "X:", "HERON_STORE": "s.sqlite"}
-    out = subprocess.run([*entrypoint, "--help"], capture_output=True, text=True, env=env, timeout=60)
+    out = subprocess.run([*entrypoint, "--help"], check=False, capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0 and "--read-only" in out.stdout and "--access FILE" in out.stdout, out.stderr
 
 

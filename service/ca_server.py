@@ -68,7 +68,11 @@ class _Circuit(VirtualCircuit):
 
     async def _process_command(self, command):
         if isinstance(command, ca.CreateChanRequest):
-            opened = getattr(self.context.pvdb.get(command.name), "channel_opened", None)
+            try:
+                entry = self.context[command.name]  # also "PV$", "PV.{...}": names with modifiers
+            except KeyError:
+                entry = None
+            opened = getattr(entry, "channel_opened", None)
             if opened is not None:
                 opened(self.client_hostname, self.client_username)
         return await super()._process_command(command)

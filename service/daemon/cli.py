@@ -60,12 +60,13 @@ def run(args: argparse.Namespace) -> int:
     if not configs.is_dir():
         log.error("no configs folder", path=str(configs))
         return 2
-    try:
-        rules = access.read_only() if args.read_only else access.load(args.access) if args.access \
-            else access.loopback_only()
-    except access.AccessFileError as err:
-        log.error("access rules not loaded", error=str(err))
-        return 2
+    rules = access.read_only() if args.read_only else access.loopback_only()
+    if args.access and not args.read_only:
+        try:
+            rules = access.load(args.access)
+        except access.AccessFileError as err:
+            log.error("access rules not loaded", error=str(err))
+            return 2
     interfaces = _interfaces()
     log.info("access", rules=rules.origin, writers=rules.writers(), interfaces=interfaces)
     notify = sdnotify.SystemdNotifier()  # a no-op when NOTIFY_SOCKET is unset (not under systemd)

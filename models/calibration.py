@@ -265,7 +265,7 @@ class CalibratedModel(MachineModel):
             iterations=iterations,
             seconds=time.perf_counter() - start,
         )
-        log.info("calibration_fitted", loss_before=self.report.loss_before, loss_after=self.report.loss_after,
+        log.info("calibration fitted", loss_before=self.report.loss_before, loss_after=self.report.loss_after,
                  iterations=iterations, seconds=round(self.report.seconds, 3))
         return self.report
 

@@ -22,12 +22,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+DAEMONS = ("serve", "sim-ioc")  # long-running servers: their logs are read by machines (journald, a collector)
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="heron", description="Heron: NN-prior Bayesian optimization for accelerators."
     )
     parser.add_argument("--log-level", default="INFO")
-    parser.add_argument("--log-json", action="store_true", help="structured JSON logs (the daemon's default)")
+    logs = parser.add_mutually_exclusive_group()
+    logs.add_argument("--log-json", action="store_true",
+                      help="one JSON object per log line (the default for `heron serve` and `heron sim-ioc`)")
+    logs.add_argument("--log-console", action="store_true", help="log lines as text (the default for the others)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     # Only the chosen sub-command's module is imported: the others may pull in heavy dependencies.
     chosen = next((a for a in argv if a in COMMANDS), None)
@@ -45,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(argv).parse_args(argv)
     from service.logs import configure_logging
 
-    configure_logging(json=args.log_json, level=args.log_level)
+    json = args.log_json or (args.command in DAEMONS and not args.log_console)
+    configure_logging(json=json, level=args.log_level)
     return int(args._run(args) or 0)
 
 

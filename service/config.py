@@ -113,11 +113,19 @@ class RunConfig(_Strict):
     def setpoints(self) -> list[str]:
         return [v.setpoint_pv for v in self.variables]
 
+    def clamped(self, point: Mapping[str, float]) -> dict[str, float]:
+        """`point` moved into the bounds, variable by variable (the nearest point of the box)."""
+        return {v.name: min(max(point[v.name], v.low), v.high) for v in self.variables}
+
     def initial_points(self, current: Mapping[str, float]) -> list[dict[str, float]]:
-        """The initial points of a new run, `current` being where the machine is."""
+        """The initial points of a new run, `current` being where the machine is.
+
+        `current` means where the machine is, moved into the bounds where it lies outside them (the run
+        ramps in by max_travel, dry run too).
+        """
         ini = self.initial
         if ini.kind == "current":
-            return [dict(current)]
+            return [self.clamped(current)]
         if ini.kind == "fixed":
             return [dict(p) for p in ini.points]
         return self.problem.random_points(ini.n, ini.seed, ini.box)

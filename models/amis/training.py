@@ -180,7 +180,7 @@ def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress
     }
     (out_dir / "amis_14N" / "accuracy.json").write_text(json.dumps(results, indent=2))
     plot_accuracy(models, x_test, y_test, out_dir / "amis_14N" / "accuracy.png")
-    log.info("amis_trained", out_dir=str(out_dir), table=results["table"], full=results["models"]["amis_14N"])
+    log.info("amis trained", out_dir=str(out_dir), table=results["table"], full=results["models"]["amis_14N"])
     return results
 
 

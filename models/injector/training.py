@@ -172,7 +172,7 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     full_accuracy = accuracy(full, x_test, y_test)
     clock["train full"] = time.perf_counter()
     paths = {"injector": save_model(full, out / "injector", metadata=_metadata(config, fit_config, full_accuracy))}
-    log.info("injector_trained", r=full_accuracy["f"]["r"], mae_mm=full_accuracy["f"]["mae"])
+    log.info("injector trained", r=full_accuracy["f"]["r"], mae_mm=full_accuracy["f"]["mae"])
 
     rows = []
     shipped_models = {"injector": full}

@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="epics (default), or sim:NAME[:SPECIES] for a registry machine's simulator in-process "
                              "(e.g. sim:injector, sim:amis:16O)")
     parser.add_argument("--connect-timeout", type=float, default=2.0, help="seconds to wait for a machine PV")
+    parser.add_argument("--no-ca-repeater", action="store_true",
+                        help="do not start a CA repeater when the host runs none (it makes reconnects to a "
+                             "restarted IOC prompt)")
     parser.add_argument("--ca-serial", action="store_true",
                         help="send CA requests one at a time, for servers that leave Nagle on "
                              "(caproto without TCP_NODELAY); the default sends a read's or write's requests together")
@@ -38,7 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
     import signal
-    import warnings
     from pathlib import Path
 
     import sdnotify
@@ -54,9 +56,6 @@ def run(args: argparse.Namespace) -> int:
     log = structlog.get_logger(__name__)
     logging.getLogger("caproto").setLevel(logging.WARNING)
     logging.getLogger("caproto.circ").addFilter(RefusalFilter())
-    # Python warnings (e.g. from the acquisition optimizer) as JSON log lines too, one per event.
-    warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: log.warning(
-        "python warning", category=category.__name__, message=str(message), where=f"{filename}:{lineno}")
     configs = Path(args.configs)
     if not configs.is_dir():
         log.error("no configs folder", path=str(configs))
@@ -81,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
         prefix=args.prefix, runner=runner, access=rules, on_ready=ready, on_beat=lambda: notify.notify("WATCHDOG=1")
     )
     runner.start()
-    # SIGTERM as SIGINT: both end the event loop, then the run (if any) is aborted and restored.
+    # SIGINT and SIGTERM end the event loop, then the run (if any) is aborted and restored; SIGINT too
+    # when started as a background job of a non-interactive shell, which passes it on as ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     code = 0
     try:
@@ -128,8 +129,10 @@ def _machine_spec(text: str) -> str:
 
 def _machine_factory(args: argparse.Namespace):
     if args.machine == "epics":
-        from service.machine.epics import EpicsMachine
+        from service.machine.epics import EpicsMachine, start_repeater
 
+        if not args.no_ca_repeater:
+            start_repeater()
         return lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial)
     from models.registry import simulator_of
     from service.machine import SimMachine

@@ -2,9 +2,14 @@
 observe → store, and what happens when it ends, is stopped, aborted or faults.
 
 A `Run` is built whole by `Run.begin`, which does everything that can fail before the first write
-(snapshot, connections, the prior, the engine); a failure there refuses the start and writes nothing.
-Every machine write goes through the run's `Guard`. The run reports its progress through `report`,
-the runner's status setter.
+(snapshot, connections, write access, the ramps, the prior, the engine); a failure there refuses the
+start and writes nothing. Every machine write goes through the run's `Guard`. The run reports its
+progress through `report`, the runner's status setter.
+
+Safety: however a run ends, the machine goes back first (`Guard.restore`, from the snapshot held in
+memory, retried until `restore_timeout`), and only then is the outcome recorded. The store's writes
+and the engine's compute run in the background (`service.daemon.background`), so a stalled store or
+a long suggest() never delays an ABORT.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import structlog
 from models.base import MachineModel
 from service.config import RunConfig
 from service.daemon import wiring
+from service.daemon.background import Worker
 from service.engine import Engine
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement
@@ -64,6 +70,7 @@ class Run:
         run_id: str,
         guard: Guard,
         store: RunStore,
+        store_writer: Worker,
         engine: Engine,
         prior_model: MachineModel | None,
         snapshot: Mapping[str, float],
@@ -74,6 +81,7 @@ class Run:
         report: Report,
     ):
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
+        self.store_writer, self.engine_worker = store_writer, Worker("engine")
         self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
         self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
         self.signals, self.report = signals, report
@@ -88,11 +96,19 @@ class Run:
         for e in done:
             self._track(e)
         self.step = max((e.step for e in done), default=0)
+        self.last_x = dict(done[-1].x) if done else dict(start)  # where the last evaluation put the machine
         self.t_end = time.perf_counter()  # when the last evaluation was done
 
     @classmethod
     def begin(
-        cls, cfg: RunConfig, guard: Guard, store: RunStore, dry_run: bool, signals: Signals, report: Report,
+        cls,
+        cfg: RunConfig,
+        guard: Guard,
+        store: RunStore,
+        store_writer: Worker,
+        dry_run: bool,
+        signals: Signals,
+        report: Report,
         resume: str | None = None,
     ) -> Run:
         """Check and build everything before the first write, then create (or reopen) the run in the store.
@@ -102,71 +118,77 @@ class Run:
         try:
             current_sp = guard.snapshot(cfg.setpoints)
             _check_connected(cfg, guard)
+            if not dry_run:
+                _check_write_access(cfg, guard)
+            current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
+            if resume is None:
+                _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
             prior_model = wiring.load_prior_model(cfg)
             done = store.evaluations(resume) if resume else []
-            pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
-            engine = wiring.engine_of(cfg, prior_model, pairs)
+            engine = wiring.engine_of(cfg, prior_model, _observed_inside(cfg, done))
+            wait = store_writer.wait
+            never = _never
+            if resume is None:
+                run_id = wait(never, store.create_run, cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run)
+                wait(never, store.save_snapshot, run_id, current_sp)
+                snapshot = current_sp
+            else:
+                run_id, snapshot = resume, store.snapshot(resume)
+                guard.allow(snapshot)
+                wait(never, store.set_status, run_id, "running", "resumed")
+                if not dry_run:
+                    wait(never, store.set_restore, run_id, "pending")
         except Exception as err:
             log.exception("start refused")
             raise StartRefused(str(err)) from err
-        current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
-        if resume is None:
-            run_id = store.create_run(cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run)
-            store.save_snapshot(run_id, current_sp)
-            snapshot = current_sp
-        else:
-            run_id, snapshot = resume, store.snapshot(resume)
-            guard.allow(snapshot)
-            store.set_status(run_id, "running", "resumed")
-        return cls(cfg, run_id, guard, store, engine, prior_model, snapshot, current, done, dry_run, signals, report)
+        return cls(cfg, run_id, guard, store, store_writer, engine, prior_model, snapshot, current, done, dry_run,
+                   signals, report)
 
     # --- the loop ---------------------------------------------------------------------------------
 
     def execute(self) -> None:
-        """Initial points (for a new run), the steps, the end action; any fault restores the snapshot."""
+        """Initial points (for a new run), the steps, the end action; however it ends, the machine is put
+        back (snapshot or best point) before the outcome is recorded. Every event it logs names the run."""
+        with structlog.contextvars.bound_contextvars(run_id=self.run_id):
+            self._execute()
+
+    def _execute(self) -> None:
         cfg = self.cfg
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
         self.report(
-            state="STOPPING" if self.signals.stop.is_set() else "RUNNING",
-            run_id=self.run_id,
-            step=self.step,
-            max_steps=cfg.steps,
-            var_names=names,
-            var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
-            var_values=[self.start[n] for n in names],
-            obj=math.nan,
-            obj_best=nan_if_none(self.best_y),
-            var_best=self._best_list(),
-            prior_w=math.nan,
-            prior_r=math.nan,
-            prior_mae=math.nan,
-            step_time=math.nan,
+            state="STOPPING" if self.signals.stop.is_set() else "RUNNING", run_id=self.run_id, step=self.step,
+            max_steps=cfg.steps, var_names=names, var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
+            var_values=[self.start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
+            var_best=self._best_list(), prior_w=math.nan, prior_r=math.nan, prior_mae=math.nan, step_time=math.nan,
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
             f"({cfg.name}{', dry run' if self.dry_run else ''})",
         )
         log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run)
         try:
-            if not resumed:
-                for point in cfg.initial_points(self.start):
+            try:
+                if not resumed:
+                    for point in cfg.initial_points(self.start):
+                        self._between_steps()
+                        self._evaluate(point, "initial", move=point != self.start)
+                while self.step < cfg.steps:
                     self._between_steps()
-                    self._evaluate(point, "initial", move=point != self.start)
-            while self.step < cfg.steps:
-                self._between_steps()
-                t0 = time.perf_counter()
-                x = self.engine.suggest(None if self.engine.state.n_observations else self.start)
-                self.step += 1
-                self._evaluate(x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - self.t_end)
-        except Stopped:
-            pass
+                    t0 = time.perf_counter()
+                    # the travel box is centred on the last evaluated point, moved into the (maybe tightened) bounds
+                    anchor = cfg.clamped(self.last_x)
+                    x = self.engine_worker.wait(self.signals.abort.is_set, self.engine.suggest, anchor)
+                    self.step += 1
+                    self._evaluate(x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - self.t_end)
+            except Stopped:
+                pass
+            self._finish()
         except Cancelled:
-            self._restore_after("aborted")
-            return
+            self._end("aborted", None)
         except Exception as err:
             log.exception("fault", run_id=self.run_id)
-            self._fault(err)
-            return
-        self._finish()
+            self._end("fault", err)
+        finally:
+            self.engine_worker.close()
 
     def _between_steps(self) -> None:
         if self.signals.abort.is_set():
@@ -176,7 +198,7 @@ class Run:
 
     def _settle(self, cancellable: bool = True) -> float:
         """Wait for the readbacks; ABORT interrupts it, except while restoring (`cancellable` False)."""
-        cancelled = self.signals.abort.is_set if cancellable else (lambda: False)
+        cancelled = self.signals.abort.is_set if cancellable else _never
         s = self.cfg.settle
         return self.guard.settle(self.cfg.variables, s.timeout, s.poll, cancelled=cancelled)
 
@@ -201,13 +223,8 @@ class Run:
         t_moved = time.perf_counter()
         o = cfg.objective
         m = guard.measure_objective(
-            self.expression,
-            o.pvs,
-            o.shots,
-            watch=self.watch,
-            max_retries=o.max_retries,
-            shot_interval=o.shot_interval,
-            cancelled=self.signals.abort.is_set,
+            self.expression, o.pvs, o.shots, watch=self.watch, max_retries=o.max_retries,
+            shot_interval=o.shot_interval, cancelled=self.signals.abort.is_set,
         )
         t_measured = time.perf_counter()
         self._check_abort_conditions(m)
@@ -225,61 +242,36 @@ class Run:
         t_observed = time.perf_counter()
         st = self.engine.state
         e = Evaluation(
-            idx=len(self.evaluations),
-            step=self.step,
-            kind=kind,
-            x=dict(x),
-            objective=m.objective,
-            observed=observed,
+            idx=len(self.evaluations), step=self.step, kind=kind, x=dict(x), objective=m.objective, observed=observed,
             readbacks={v.name: m.values[v.readback_pv] for v in cfg.variables},
-            channel_values={n: m.values[n] for n in self.channels},
-            severity=m.severity,
-            flags=flags,
-            prior_prediction=prediction,
-            prior_w=st.prior_w,
-            prior_r=st.prior_r,
-            prior_mae=st.prior_mae,
-            timings={
-                "suggest": suggest_s,
-                "write": t_moved - t0 - settle_s,
-                "settle": settle_s,
-                "measure": t_measured - t_moved,
-                "observe": t_observed - t_measured,
-            },
+            channel_values={n: m.values[n] for n in self.channels}, severity=m.severity, flags=flags,
+            prior_prediction=prediction, prior_w=st.prior_w, prior_r=st.prior_r, prior_mae=st.prior_mae,
+            timings={"suggest": suggest_s, "write": t_moved - t0 - settle_s, "settle": settle_s,
+                     "measure": t_measured - t_moved, "observe": t_observed - t_measured},
         )
-        self.store.add_evaluation(self.run_id, e)
+        # logged whole first (the log keeps it if the store cannot), committed before the next write; an ABORT
+        # does not wait for a slow store
+        log.info("evaluation", run_id=self.run_id, idx=e.idx, step=self.step, kind=kind, x=e.x, objective=m.objective,
+                 observed=observed, prior_w=st.prior_w, prior_r=st.prior_r)
+        self.store_writer.wait(self.signals.abort.is_set, self.store.add_evaluation, self.run_id, e)
         e.timings["store"] = time.perf_counter() - t_observed
         e.timings["between"] = between_s
         e.timings["total"] = time.perf_counter() - t0 + suggest_s + between_s
-        self.store.update_timings(self.run_id, e.idx, e.timings)
+        self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
+        self.last_x = dict(x)
         every = cfg.prior.recalibrate_every
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
         self.report(
-            step=self.step,
-            obj=m.objective,
-            obj_best=nan_if_none(self.best_y),
-            var_values=[x[v.name] for v in cfg.variables],
-            var_best=self._best_list(),
-            prior_w=nan_if_none(st.prior_w),
-            prior_r=nan_if_none(st.prior_r),
-            prior_mae=nan_if_none(st.prior_mae),
+            step=self.step, obj=m.objective, obj_best=nan_if_none(self.best_y),
+            var_values=[x[v.name] for v in cfg.variables], var_best=self._best_list(),
+            prior_w=nan_if_none(st.prior_w), prior_r=nan_if_none(st.prior_r), prior_mae=nan_if_none(st.prior_mae),
             step_time=suggest_s if kind == "step" else math.nan,
             msg=f"run {self.run_id}: {kind} {self.step}/{cfg.steps}, objective {m.objective:.6g}, "
             f"best {nan_if_none(self.best_y):.6g}",
         )
-        log.info(
-            "evaluation",
-            run_id=self.run_id,
-            idx=e.idx,
-            step=self.step,
-            objective=m.objective,
-            observed=observed,
-            prior_w=st.prior_w,
-            prior_r=st.prior_r,
-            timings=e.timings,
-        )
+        log.debug("evaluation timings", run_id=self.run_id, idx=e.idx, timings=e.timings)
         self.t_end = time.perf_counter()
 
     def _track(self, e: Evaluation) -> None:
@@ -297,23 +289,17 @@ class Run:
         """Online recalibration: refit the prior's calibration on this run's data, swap the prior."""
         assert self.prior_model is not None
         try:
-            prior, report = wiring.recalibrate(self.cfg, self.prior_model, self.evaluations)
+            prior, report = self.engine_worker.wait(
+                self.signals.abort.is_set, wiring.recalibrate, self.cfg, self.prior_model, self.evaluations
+            )
         except (ValueError, RuntimeError) as err:  # too few points, a failed fit: keep the prior as it was
             log.warning("recalibration failed; prior unchanged", run_id=self.run_id, error=str(err))
             return
         self.engine.set_prior(prior)
-        log.info(
-            "prior recalibrated",
-            run_id=self.run_id,
-            n=report.n_samples,
-            loss_before=report.loss_before,
-            loss_after=report.loss_after,
-            seconds=report.seconds,
-        )
-        self.report(
-            msg=f"run {self.run_id}: prior recalibrated on {report.n_samples} points "
-            f"(loss {report.loss_before:.3g} → {report.loss_after:.3g})"
-        )
+        log.info("prior recalibrated", run_id=self.run_id, n=report.n_samples, loss_before=report.loss_before,
+                 loss_after=report.loss_after, seconds=report.seconds)
+        self.report(msg=f"run {self.run_id}: prior recalibrated on {report.n_samples} points "
+                        f"(loss {report.loss_before:.3g} → {report.loss_after:.3g})")
 
     def _check_abort_conditions(self, m: Measurement) -> None:
         for a in self.cfg.abort:
@@ -326,78 +312,109 @@ class Run:
     # --- the end ----------------------------------------------------------------------------------
 
     def _finish(self) -> None:
-        stopped = self.signals.stop.is_set()
-        try:
-            if self.cfg.end_action == "set_best" and self.best_x is not None:
-                self.report(msg=f"run {self.run_id}: setting the best point")
-                best = {v.setpoint_pv: self.best_x[v.name] for v in self.cfg.variables}
-                self.guard.move(best, "end action: set best", self._settle)
-                end = "best point set"
-            else:
-                self.report(state="RESTORING", msg=f"run {self.run_id}: restoring the snapshot")
-                self.guard.move(self.snapshot, "end action: restore", self._settle)
-                end = "snapshot restored"
-        except Cancelled:
-            self._restore_after("aborted")
-            return
-        except Exception as err:  # noqa: BLE001
-            self._fault(err)
-            return
-        what = "stopped" if stopped else "done"
-        msg = f"run {self.run_id} {what} after {self.step} steps: best {nan_if_none(self.best_y):.6g}; {end}"
-        self.store.set_status(self.run_id, what, msg, ended=True)
-        self.report(state="DONE", msg=msg)
-        log.info("run finished", run_id=self.run_id, status=what, best=self.best_y)
+        """The end action of a run that was done or stopped (ABORT during it still restores the snapshot)."""
+        if self.cfg.end_action == "set_best" and self.best_x is not None:
+            self.report(msg=f"run {self.run_id}: setting the best point")
+            best = {v.setpoint_pv: self.best_x[v.name] for v in self.cfg.variables}
+            self.guard.move(best, "end action: set best", self._settle)
+            self._end("stopped" if self.signals.stop.is_set() else "done", None, end="best point set")
+        else:
+            self._end("stopped" if self.signals.stop.is_set() else "done", None)
 
-    def _restore_after(self, why: str) -> None:
-        self.report(state="RESTORING", msg=f"run {self.run_id} {why}: restoring the snapshot")
-        try:
-            self.guard.move(self.snapshot, f"{why}: restore snapshot", lambda: self._settle(cancellable=False))
-        except Exception as err:  # noqa: BLE001
-            self._fault(err, prefix=f"{why}, then ")
-            return
-        msg = f"run {self.run_id} {why} at step {self.step}; snapshot restored"
-        self.store.set_status(self.run_id, why, msg, ended=True)
-        self.report(state="IDLE", msg=msg)
+    def _end(self, how: str, err: Exception | None, end: str | None = None) -> None:
+        """Put the machine back (unless the best point was just set), then tell and record how the run ended.
 
-    def _fault(self, err: Exception, prefix: str = "") -> None:
-        reason = f"FAULT: {prefix}{type(err).__name__}: {err}"
-        self.store.set_status(self.run_id, "fault", reason[:500], ended=True)
-        self.report(state="FAULT", msg=f"{reason}; restoring the snapshot"[:255])
-        log.error("fault", run_id=self.run_id, reason=reason)
-        restored = self._restore_retrying()
-        tail = "snapshot restored" if restored is None else f"snapshot NOT restored ({restored}); use RESTORE"
-        self.store.set_status(self.run_id, "fault", f"{reason}; {tail}"[:500])
-        self.report(msg=f"{reason[:200]}; {tail}"[:255])
+        `how`: done | stopped | aborted | fault. The store is written last and not waited for: the
+        machine never waits for the store.
+        """
+        reason = None if err is None else f"FAULT: {type(err).__name__}: {err}"
+        if end is None:
+            self.report(state="FAULT" if reason else "RESTORING",
+                        msg=f"{reason or f'run {self.run_id} {how}'}; restoring the snapshot"[:255])
+            failed = self._restore("end action: restore" if how in ("done", "stopped") else f"{how}: restore snapshot")
+            if failed is not None and reason is None:  # an abort or an end action that could not restore
+                reason = f"FAULT: {how}, then the restore failed"
+            end = "snapshot restored" if failed is None else f"snapshot NOT restored ({failed}); use RESTORE"
+        else:
+            failed = None
+        if reason is not None:
+            msg, state, status = f"{reason[:200]}; {end}", "FAULT", "fault"
+            log.error("fault", run_id=self.run_id, reason=reason, restored=failed is None)
+        elif how == "aborted":
+            msg, state, status = f"run {self.run_id} aborted at step {self.step}; {end}", "IDLE", "aborted"
+        else:
+            msg = f"run {self.run_id} {how} after {self.step} steps: best {nan_if_none(self.best_y):.6g}; {end}"
+            state, status = "DONE", how
+            log.info("run finished", run_id=self.run_id, status=how, best=self.best_y)
+        self.report(state=state, msg=msg[:255])
+        self._record(status, msg, None if self.dry_run else ("failed" if failed else "done"))
 
-    def _restore_retrying(self) -> str | None:
-        """Restore, retrying while the machine does not answer; None on success, else the last error."""
+    def _record(self, status: str, msg: str, restore: str | None) -> None:
+        """The outcome into the store, in the background; if the store cannot take it, MSG says so and the
+        store's fallback file keeps it for the next start."""
+
+        def record() -> None:
+            self.store.set_status(self.run_id, status, msg[:500], ended=True)
+            if restore is not None:
+                self.store.set_restore(self.run_id, restore)
+
+        def unwritable(err: BaseException) -> None:
+            self.report(msg=f"{msg[:150]}; the store could not record it: {type(err).__name__}: {err}"[:255])
+            try:
+                self.store.keep_for_later(self.run_id, outcome={"status": status, "message": msg, "restore": restore})
+            except OSError as again:
+                log.error("outcome kept nowhere but this log", run_id=self.run_id, status=status, message=msg,
+                          restore=restore, error=str(again))
+
+        self.store_writer.later(record, on_error=unwritable)
+
+    def _restore(self, reason: str) -> str | None:
+        """Restore the snapshot, retrying on any error while the machine does not answer, until
+        restore_timeout; None on success, else the last error. `reason` goes with every write."""
         deadline = time.monotonic() + self.cfg.restore_timeout
         while True:
             try:
-                self.guard.move(self.snapshot, "fault: restore snapshot", lambda: self._settle(cancellable=False))
-                log.info("snapshot restored")
+                self.guard.restore(self.snapshot, reason, lambda: self._settle(cancellable=False))
+                log.info("snapshot restored", run_id=self.run_id)
                 return None
-            except MachineFault as err:
+            except Exception as err:  # noqa: BLE001 - whatever failed, try again while there is time
                 if time.monotonic() > deadline or self.signals.closing.is_set():
-                    return str(err)
-                log.warning("restore failed, retrying", error=str(err))
+                    return f"{type(err).__name__}: {err}"
+                log.warning("restore failed, retrying", run_id=self.run_id, error=str(err))
                 time.sleep(1.0)
 
 
-def restore_stored_run(cfg: RunConfig, run_id: str, guard: Guard, store: RunStore, report: Report) -> None:
-    """RESTORE: write a stored run's snapshot back (from wherever the machine is now)."""
+def restore_stored_run(
+    cfg: RunConfig, run_id: str, guard: Guard, store: RunStore, store_writer: Worker, report: Report
+) -> None:
+    """RESTORE: write a stored run's snapshot back, from wherever the machine is now."""
+    with structlog.contextvars.bound_contextvars(run_id=run_id):
+        _restore_stored_run(cfg, run_id, guard, store, store_writer, report)
+
+
+def _restore_stored_run(
+    cfg: RunConfig, run_id: str, guard: Guard, store: RunStore, store_writer: Worker, report: Report
+) -> None:
     snapshot = store.snapshot(run_id)
+    s = cfg.settle
     try:
-        guard.snapshot(cfg.setpoints)
-        guard.allow(snapshot)
-        s = cfg.settle
-        guard.move(snapshot, f"RESTORE of run {run_id}", lambda: guard.settle(cfg.variables, s.timeout, s.poll))
+        guard.restore(snapshot, f"RESTORE of run {run_id}", lambda: guard.settle(cfg.variables, s.timeout, s.poll))
     except Exception as err:  # noqa: BLE001
-        report(state="FAULT", msg=f"RESTORE of run {run_id} failed: {err}"[:255])
+        report(state="FAULT", msg=f"RESTORE of run {run_id} failed: {type(err).__name__}: {err}"[:255])
         return
-    store.set_status(run_id, "restored", f"snapshot restored by an operator at {time.strftime('%H:%M:%S')}", ended=True)
-    report(state="IDLE", run_id=run_id, msg=f"run {run_id}: snapshot restored")
+    msg = f"run {run_id}: snapshot restored"
+    report(state="IDLE", run_id=run_id, msg=msg)
+
+    def unwritable(err: BaseException) -> None:
+        report(msg=f"{msg}; the store could not record it: {type(err).__name__}: {err}"[:255])
+
+    note = f"snapshot restored by an operator at {time.strftime('%H:%M:%S')}"
+    store_writer.later(store.set_status, run_id, "restored", note, True, on_error=unwritable)
+    store_writer.later(store.set_restore, run_id, "done", on_error=unwritable)
+
+
+def _never() -> bool:
+    return False
 
 
 def _check_connected(cfg: RunConfig, guard: Guard) -> None:
@@ -407,3 +424,36 @@ def _check_connected(cfg: RunConfig, guard: Guard) -> None:
     bad = [n for n in names if not r[n].connected]
     if bad:
         raise MachineFault(f"cannot connect to {', '.join(bad[:5])}")
+
+
+def _check_write_access(cfg: RunConfig, guard: Guard) -> None:
+    denied = [pv for pv, ok in guard.write_access(cfg.setpoints).items() if not ok]
+    if denied:
+        raise MachineFault(f"no write access to {', '.join(denied[:5])}")
+
+
+def _check_ramps(cfg: RunConfig, guard: Guard, current: Mapping[str, float], points: list[dict[str, float]]) -> None:
+    """Every initial point must be reachable in at most the guard's ramp length (from outside the box too)."""
+    here = dict(current)
+    for point in points:
+        target = {v.setpoint_pv: point[v.name] for v in cfg.variables}
+        guard.check(target, None)
+        n = guard.ramp_length(here, target)
+        if n > guard.max_ramp:
+            raise MachineFault(f"an initial point needs {n} writes at the allowed max travel (more than "
+                               f"{guard.max_ramp}): start nearer to the box, or raise max_travel")
+        here = target
+
+
+def _observed_inside(cfg: RunConfig, done: list[Evaluation]) -> list[tuple[dict[str, float], float]]:
+    """The stored observations the engine may use: those inside the (maybe tightened) bounds."""
+    out = []
+    for e in done:
+        if e.observed and e.objective is not None:
+            try:
+                cfg.problem.point(e.x)
+            except ValueError:
+                continue
+            out.append((e.x, e.objective))
+    return out
+

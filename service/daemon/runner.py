@@ -1,16 +1,21 @@
 """The daemon's state machine: operator commands, the status the PVs show, and the worker thread.
 
-The caproto event loop only calls `command` (a quick check under a lock) and reads `status`; all
-machine and engine work happens in one worker thread (`service.daemon.run`), so a slow settle or GP
-fit never blocks the PVs. pyepics is used from this one thread only.
+The caproto event loop only calls `command` (from an executor thread: a START waits there until the
+run is accepted or refused) and reads `status`; all machine and engine work happens in one worker
+thread (`service.daemon.run`), so a slow settle or GP fit never blocks the PVs. pyepics is used from
+this one thread only.
 
 States: IDLE → STARTING → RUNNING → (STOPPING →) DONE; ABORT → RESTORING → IDLE; any fault → FAULT
 (the snapshot is restored in the background, retried until the machine answers). After a restart
 the daemon is IDLE; RESUME continues a stored run, RESTORE puts back a stored run's snapshot.
+
+Commands: CMD_SEQ advances only for an accepted command (a START once its run has passed every check
+before the first write); every refusal sets MSG and LAST_REFUSAL, which stays until the next command.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 import queue
@@ -26,6 +31,7 @@ from pydantic import ValidationError
 
 from service.config import ConfigError, RunConfig, describe
 from service.daemon import wiring
+from service.daemon.background import Worker
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
@@ -34,8 +40,9 @@ log = structlog.get_logger(__name__)
 
 STATES = ("IDLE", "STARTING", "RUNNING", "STOPPING", "RESTORING", "DONE", "FAULT")
 COMMANDS = ("NONE", "START", "STOP", "ABORT", "RESUME", "RESTORE")
+DECISION_WAIT_S = 30.0  # how long `command` waits for a START to be accepted or refused
 
-Job = Callable[[], None]
+Decision = concurrent.futures.Future  # resolves to (accepted, message)
 
 
 @dataclass
@@ -44,6 +51,8 @@ class RunStatus:
 
     state: str = "IDLE"
     msg: str = "idle"
+    last_refusal: str = ""  # the latest refused command and why; until the next command
+    unrestored: str = ""  # a run that may have left the machine away from its snapshot, until an operator acts
     cmd_seq: int = 0
     step: int = 0
     max_steps: int = 0
@@ -70,16 +79,26 @@ class Runner:
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
         self._lock = threading.Lock()
         self._status = RunStatus(dry_run=dry_run)
-        self._jobs: queue.Queue[Job | None] = queue.Queue()
+        self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
         self._busy = False
         self._signals = Signals(stop=threading.Event(), abort=threading.Event(), closing=threading.Event())
+        self._store_writer = Worker("store")
         self._thread = threading.Thread(target=self._work, name="heron-run", daemon=True)
+        recovered = store.recover_for_later()
+        if recovered:
+            log.warning("stored late what the store could not take before", n=recovered,
+                        source=str(store.fallback_path.name))
         interrupted = store.mark_interrupted()
-        if interrupted:
+        unrestored = store.unrestored()
+        if unrestored:
+            run = store.run(unrestored[-1])
+            self._set(unrestored=run.id, msg=f"idle; run {run.id} ({run.status}) may have left the machine away "
+                      "from its snapshot: RESTORE it, or START/RESUME to go on"[:255])
+            log.warning("runs not restored", runs=unrestored, interrupted=interrupted)
+        elif interrupted:
             self._set(msg=f"idle; interrupted run {interrupted[-1]} can be RESUMEd or RESTOREd")
-            log.warning("interrupted runs found", runs=interrupted)
 
-    # --- called from the event loop ------------------------------------------------------------
+    # --- called from the event loop (START and RESUME through an executor: they wait) ------------
 
     def start(self) -> None:
         self._thread.start()
@@ -88,40 +107,61 @@ class Runner:
         with self._lock:
             return dataclasses.replace(self._status)
 
-    def command(self, cmd: str, config: str = "", target_run: str = "") -> tuple[bool, str]:
-        """Accept or refuse an operator command; a refusal's reason goes to MSG."""
+    def command(
+        self, cmd: str, config: str = "", target_run: str = "", wait: float = DECISION_WAIT_S
+    ) -> tuple[bool, str]:
+        """Accept or refuse an operator command; a refusal's reason goes to MSG and LAST_REFUSAL.
+
+        A START or RESUME is decided once its run has passed its checks (or failed them): this waits for
+        that up to `wait` seconds, and says "undecided" if it takes longer (CMD_SEQ then tells).
+        """
+        decision: Decision = concurrent.futures.Future()
         with self._lock:
             state = self._status.state
-            why, job = self._check(cmd, state, config, target_run)
+            try:
+                why, job = self._check(cmd, state, config, target_run, decision)
+            except Exception as err:
+                log.exception("command check failed", cmd=cmd)
+                why, job = f"{type(err).__name__}: {err}", None
             if why is not None:
-                self._status.msg = f"{cmd} refused: {why}"
-                log.warning("command refused", cmd=cmd, state=state, reason=why)
-                return False, self._status.msg
-            self._status.cmd_seq += 1
+                return self._refuse(cmd, why, state)
             log.info("command", cmd=cmd, state=state, config=config, target_run=target_run)
             if cmd == "STOP":
+                self._accept()
                 self._signals.stop.set()
                 self._status.state, self._status.msg = "STOPPING", "stopping after the evaluation under way"
             elif cmd == "ABORT":
+                self._accept()
                 self._signals.abort.set()
                 self._status.msg = "aborting: restoring the snapshot"
             else:
                 self._busy = True
                 self._signals.stop.clear()
                 self._signals.abort.clear()
+                if cmd == "RESTORE":
+                    self._accept()
                 self._status.state, self._status.msg = {
                     "START": ("STARTING", "starting"),
                     "RESUME": ("STARTING", "resuming"),
                     "RESTORE": ("RESTORING", "restoring"),
                 }[cmd]
                 self._jobs.put(job)
-            return True, self._status.msg
+            if cmd in ("STOP", "ABORT", "RESTORE"):
+                return True, self._status.msg
+        try:
+            return decision.result(timeout=wait)
+        except concurrent.futures.TimeoutError:
+            return True, f"{cmd} undecided after {wait:g} s: watch CMD_SEQ and MSG"
+
+    def refuse(self, cmd: str, why: str) -> None:
+        """A command the PV server itself refused (e.g. a CMD value that is no command)."""
+        with self._lock:
+            self._refuse(cmd, why, self._status.state)
 
     def set_dry_run(self, on: bool) -> tuple[bool, str]:
         with self._lock:
             if self._busy:
-                self._status.msg = "DRY_RUN refused: it can only change while no run is active"
-                return False, self._status.msg
+                return self._refuse("DRY_RUN", "it can only change while no run is active", self._status.state)
             self._status.dry_run = bool(on)
             self._status.msg = f"dry run {'on: nothing will be written' if on else 'off'}"
             return True, self._status.msg
@@ -132,8 +172,22 @@ class Runner:
         self._signals.abort.set()
         self._jobs.put(None)
         self._thread.join(timeout)
+        self._store_writer.close()
 
-    def _check(self, cmd: str, state: str, config: str, target_run: str) -> tuple[str | None, Job | None]:
+    # --- under the lock ------------------------------------------------------------------------
+
+    def _refuse(self, cmd: str, why: str, state: str) -> tuple[bool, str]:
+        self._status.msg = self._status.last_refusal = f"{cmd} refused: {why}"[:255]
+        log.warning("command refused", cmd=cmd, state=state, reason=why)
+        return False, self._status.msg
+
+    def _accept(self) -> None:
+        self._status.cmd_seq += 1
+        self._status.last_refusal = ""
+
+    def _check(
+        self, cmd: str, state: str, config: str, target_run: str, decision: Decision
+    ) -> tuple[str | None, Callable[[], None] | None]:
         """(reason to refuse, None) or (None, the job to run; None for STOP/ABORT)."""
         if cmd not in COMMANDS or cmd == "NONE":
             return f"unknown command {cmd!r}", None
@@ -150,21 +204,22 @@ class Runner:
                 cfg = wiring.load_config(self.configs, config)
             except ConfigError as err:
                 return str(err), None
-            return None, lambda: self._with_guard(cfg, dry, lambda guard, journal: self._run(cfg, guard, journal, dry))
+            return None, lambda: self._with_guard(cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision))
         try:
             record = self.store.run(target_run.strip() or None)
-            cfg = _stored_config(record.config_yaml)
+            stored = _stored_config(record.config_yaml)
         except (KeyError, ConfigError) as err:
             return str(err.args[0]), None
         if cmd == "RESTORE":
-            return None, lambda: self._with_guard(
-                cfg, dry, lambda guard, journal: self._restore(cfg, record.id, guard, journal)
-            )
+            return None, lambda: self._with_guard(stored, dry, lambda g, j: self._restore(stored, record.id, g, j))
         if record.status == "done":
             return f"run {record.id} is complete; START a new one", None
+        try:
+            cfg = wiring.resumed_config(stored, self.configs)
+        except ConfigError as err:
+            return str(err), None
         return None, lambda: self._with_guard(
-            cfg, dry, lambda guard, journal: self._run(cfg, guard, journal, dry, resume=record.id)
-        )
+            cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision, resume=record.id))
 
     # --- the worker ----------------------------------------------------------------------------
 
@@ -189,37 +244,69 @@ class Runner:
 
     def _with_guard(self, cfg: RunConfig, dry_run: bool, body: Callable[[Guard, _Journal], None]) -> None:
         """Run `body` with a Guard around a fresh machine: the only machine object a run ever holds."""
-        journal = _Journal(self.store)
-        guard = Guard(self._new_machine(), cfg.variables, dry_run=dry_run, journal=journal)
+        journal = _Journal(self.store, self._store_writer, self._signals.abort.is_set)
+        guard = Guard(
+            self._new_machine(), cfg.variables, dry_run=dry_run, journal=journal, cancelled=self._signals.abort.is_set
+        )
         try:
             body(guard, journal)
         finally:
             guard.close()
 
-    def _run(self, cfg: RunConfig, guard: Guard, journal: _Journal, dry_run: bool, resume: str | None = None) -> None:
+    def _run(
+        self, cmd: str, cfg: RunConfig, guard: Guard, journal: _Journal, dry_run: bool, decision: Decision,
+        resume: str | None = None,
+    ) -> None:
         try:
-            run = Run.begin(cfg, guard, self.store, dry_run, self._signals, self._set, resume=resume)
+            run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume)
         except StartRefused as err:
-            self._set(state="IDLE", msg=f"start refused: {err}; nothing was written"[:255])
+            with self._lock:
+                self._status.state = "IDLE"
+                decision.set_result(self._refuse(cmd, f"{err}; nothing was written", "STARTING"))
             return
+        with self._lock:
+            self._accept()
+            self._status.unrestored = ""
+            decision.set_result((True, f"run {run.run_id}: {'resumed' if resume else 'started'}"))
+        self._store_writer.later(self.store.supersede, run.run_id)
         journal.run_id = run.run_id
         run.execute()
 
     def _restore(self, cfg: RunConfig, run_id: str, guard: Guard, journal: _Journal) -> None:
         journal.run_id = run_id
-        restore_stored_run(cfg, run_id, guard, self.store, self._set)
+        self._set(unrestored="")
+        self._store_writer.later(self.store.supersede, run_id)
+        restore_stored_run(cfg, run_id, guard, self.store, self._store_writer, self._set)
 
 
 class _Journal:
-    """The guard's write journal: each write goes to the store under the run's id, once the run exists."""
+    """The guard's write journal: each write goes to the store under the run's id, once the run exists.
 
-    def __init__(self, store: RunStore):
-        self.store = store
+    A write that must be journaled first waits for the commit (ABORT cuts the wait short: nothing is
+    written then). A restore's writes are queued; if the store cannot take them they go to the store's
+    fallback file (and they are in the log either way).
+    """
+
+    def __init__(self, store: RunStore, writer: Worker, cancelled: Callable[[], bool]):
+        self.store, self.writer, self.cancelled = store, writer, cancelled
         self.run_id: str | None = None
 
-    def __call__(self, records: Sequence[WriteRecord]) -> None:
-        if self.run_id is not None:
-            self.store.log_writes(self.run_id, records)
+    def __call__(self, records: Sequence[WriteRecord], wait: bool) -> None:
+        run_id = self.run_id
+        if run_id is None:
+            return
+        if wait:
+            self.writer.wait(self.cancelled, self.store.log_writes, run_id, records)
+        else:
+            fallback = lambda _: self._fallback(run_id, records)  # noqa: E731
+            self.writer.later(self.store.log_writes, run_id, records, on_error=fallback)
+
+    def _fallback(self, run_id: str, records: Sequence[WriteRecord]) -> None:
+        try:
+            self.store.keep_for_later(run_id, writes=records)
+        except OSError as err:
+            log.error("writes not journaled anywhere but this log", run_id=run_id, error=str(err),
+                      writes=[(r.pv, r.old, r.new, r.reason) for r in records])
 
 
 def _stored_config(text: str) -> RunConfig:

@@ -9,6 +9,9 @@ host and user: a refused client sees the PV without write access, and a write it
 
 from __future__ import annotations
 
+import asyncio
+import contextvars
+import functools
 import logging
 import math
 import re
@@ -68,7 +71,11 @@ class _Guarded(ChannelData):
         log.info("pv write", pv=self.pvname, host=hostname, user=username)
         # The put handler runs inside: its log lines (the runner's "command") name the client too.
         with structlog.contextvars.bound_contextvars(host=hostname, user=username):
-            return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
+            try:
+                return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
+            except Exception as err:  # e.g. a CMD value that is no command: refused by caproto before our putter
+                self.group.runner.refuse(self.pvname.removeprefix(self.group.prefix), f"{type(err).__name__}: {err}")
+                raise
 
 
 class RunControl(PVGroup):
@@ -80,13 +87,20 @@ class RunControl(PVGroup):
     cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM,
                      doc="momentary command; check CMD_SEQ to see it was accepted")
     cmd_seq = pvproperty(name="CMD_SEQ", value=0, read_only=True, doc="increments on every accepted command")
-    config = pvproperty(name="CONFIG", value="", dtype=ChannelType.STRING, doc="run config name to START")
-    target_run = pvproperty(name="TARGET_RUN", value="", dtype=ChannelType.STRING,
+    config = pvproperty(name="CONFIG", value="", dtype=ChannelType.STRING, string_encoding="utf-8",
+                        doc="run config name to START")
+    target_run = pvproperty(name="TARGET_RUN", value="", dtype=ChannelType.STRING, string_encoding="utf-8",
                             doc="run id (or prefix) for RESUME/RESTORE; empty: the latest run")
     state = pvproperty(name="STATE", value="IDLE", enum_strings=STATES, dtype=ChannelType.ENUM, read_only=True,
                        alarm_group="state", doc="FAULT is MAJOR")
     msg = pvproperty(name="MSG", value="", max_length=256, string_encoding="utf-8", read_only=True,
                      alarm_group="msg", doc="status line, and the reason for a refused command")
+    last_refusal = pvproperty(name="LAST_REFUSAL", value="", max_length=256, string_encoding="utf-8", read_only=True,
+                              doc="the latest refused command and why; stays until the next command")
+    unrestored = pvproperty(name="UNRESTORED", value="", dtype=ChannelType.STRING, read_only=True,
+                            alarm_group="unrestored",
+                            doc="a run that may have left the machine away from its snapshot (MINOR), until an "
+                                "operator acts")
     step = pvproperty(name="STEP", value=0, read_only=True)
     max_steps = pvproperty(name="MAX_STEPS", value=0, read_only=True)
     obj = _ro_double("OBJ", "last objective")
@@ -124,7 +138,11 @@ class RunControl(PVGroup):
     @cmd.putter
     async def cmd(self, instance, value):
         if value != "NONE":
-            self.runner.command(value, self.config.value, self.target_run.value)
+            # A START waits for its run's checks (the prior loads, the machine answers): in a thread, so
+            # that the server goes on answering; the put completes once the command is decided.
+            # (in this task's context: the runner's "command" log line names the client)
+            command = functools.partial(self.runner.command, value, self.config.value, self.target_run.value)
+            await asyncio.get_running_loop().run_in_executor(None, contextvars.copy_context().run, command)
             await self.publish()
         return "NONE"
 
@@ -165,6 +183,7 @@ class RunControl(PVGroup):
             "obj": st.obj, "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
             "var_best": st.var_best, "var_initial": st.var_initial, "prior_w": st.prior_w, "prior_r": st.prior_r,
             "prior_mae": st.prior_mae, "step_time": st.step_time, "run_id": st.run_id[:39], "dry_run": st.dry_run,
+            "last_refusal": hide_paths(st.last_refusal)[:255],
         }
         for name, value in values.items():
             if _changed(self._shown.get(name), value):
@@ -175,6 +194,11 @@ class RunControl(PVGroup):
             status = AlarmStatus.STATE if st.state == "FAULT" else AlarmStatus.NO_ALARM
             await self.state.write(st.state, severity=severity, status=status, verify_value=False)
             self._shown["state"] = st.state
+        if self._shown.get("unrestored") != st.unrestored:
+            severity = AlarmSeverity.MINOR_ALARM if st.unrestored else AlarmSeverity.NO_ALARM
+            status = AlarmStatus.STATE if st.unrestored else AlarmStatus.NO_ALARM
+            await self.unrestored.write(st.unrestored, severity=severity, status=status, verify_value=False)
+            self._shown["unrestored"] = st.unrestored
 
 
 # An absolute path: "/" not after a word character, ".", ":" or "/" (so not "a/b", "1/2", "http://h/p").

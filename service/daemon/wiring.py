@@ -6,9 +6,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import structlog
 from torch import nn
 
 from service.config import ConfigError, RunConfig
+
+log = structlog.get_logger(__name__)
 
 if TYPE_CHECKING:
     from models.base import MachineModel
@@ -31,6 +34,38 @@ def load_config(configs: Path, name: str) -> RunConfig:
         known = sorted(p.stem for p in configs.glob("*.yaml"))
         raise ConfigError(f"no run config {name!r} in the configs folder; known: {', '.join(known) or 'none'}")
     return RunConfig.from_yaml(path)
+
+
+def resumed_config(stored: RunConfig, configs: Path) -> RunConfig:
+    """The envelope a resumed run obeys: its stored config, tightened by the config file of the same name
+    as it is now (an operator may have narrowed the bounds or max_travel since), variable by variable.
+
+    Raises ConfigError if the file now names other variables, or leaves a variable no room.
+    """
+    try:
+        current = load_config(configs, stored.name)
+    except ConfigError as err:
+        if (configs / f"{stored.name}.yaml").exists():
+            raise  # the file is there but broken: the operator must fix it first
+        log.info("resume: no config file of that name; the stored envelope holds", config=stored.name, reason=str(err))
+        return stored
+    now = {v.setpoint_pv: v for v in current.variables}
+    if set(now) != set(stored.setpoints):
+        raise ConfigError(f"{stored.name}: the config file now tunes other setpoints than the stored run; "
+                          "START a new run")
+    variables = []
+    for v in stored.variables:
+        c = now[v.setpoint_pv]
+        low, high = max(v.low, c.low), min(v.high, c.high)
+        if low > high:
+            raise ConfigError(f"{stored.name}: variable {v.name}: the stored bounds [{v.low}, {v.high}] and the "
+                              f"file's [{c.low}, {c.high}] do not overlap")
+        travels = [t for t in (v.max_travel, c.max_travel) if t is not None]
+        travel = min(travels) if travels else None
+        variables.append(v.model_copy(update={"low": low, "high": high, "max_travel": travel}).model_dump())
+    data = stored.model_dump()
+    data["variables"] = variables
+    return RunConfig.model_validate(data)
 
 
 def load_prior_model(cfg: RunConfig) -> MachineModel | None:

@@ -113,6 +113,10 @@ class Machine(ABC):
     def close(self) -> None:  # noqa: B027 - optional: most machines hold nothing to release
         """Release connections."""
 
+    def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        """Whether each channel may be written (as far as the machine says; by default it may)."""
+        return dict.fromkeys(names, True)
+
     def settle(
         self,
         variables: Sequence[Variable],

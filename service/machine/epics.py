@@ -14,15 +14,49 @@ one EpicsMachine from one thread (the daemon's run thread).
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+import structlog
 from epics import ca
 
 from service.machine.base import Machine, Reading, Severity, WriteRefused
+
+log = structlog.get_logger(__name__)
+
+
+def start_repeater() -> str:
+    """A CA repeater in a thread of this process, unless one already runs on this host; returns its address.
+
+    libca learns that a restarted IOC is back from the IOC's beacons, which reach it through the host's
+    repeater; without one (pyepics ships no caRepeater), a channel whose IOC was down for minutes
+    reconnected 11 s after the IOC came back instead of 3 s (a 2-minute outage on loopback). It binds to
+    loopback when every address the daemon searches is on loopback, else to every interface, as
+    EPICS's own caRepeater does.
+    """
+    import os
+
+    from caproto.sync import repeater
+
+    from service.ca_server import is_loopback
+
+    hosts = [h.rsplit(":", 1)[0] for h in os.environ.get("EPICS_CA_ADDR_LIST", "").split()]
+    host = "127.0.0.1" if hosts and all(is_loopback(h) for h in hosts) else "0.0.0.0"
+    threading.Thread(target=repeater.run, args=(host,), name="ca-repeater", daemon=True).start()
+    return host
+
+
+@functools.cache
+def _route_libca_messages() -> None:
+    """libca prints its own messages (a circuit reset, a beacon anomaly) to stderr: make them log lines.
+
+    Through ctypes only the message's format string arrives (pyepics' caveat), which still says what happened.
+    """
+    ca.replace_printf_handler(lambda *parts: log.warning("ca message", message=" ".join(parts).strip()))
 
 
 def _scalar(value: object) -> float:
@@ -57,6 +91,7 @@ class EpicsMachine(Machine):
         # Join the process's one CA context (created here if this is the first CA use), so that a
         # machine made in a worker thread does not get a context of its own.
         ca.use_initial_context()
+        _route_libca_messages()
 
     def _check_thread(self) -> None:
         if threading.get_ident() != self._thread:
@@ -105,12 +140,15 @@ class EpicsMachine(Machine):
         missing = [n for n in setpoints if n not in chids]
         if missing:
             raise WriteRefused(f"cannot write {', '.join(missing)}: not connected")
-        if self.batch:
-            self._put_batched(chids, setpoints)
-        else:
-            for n, v in setpoints.items():
-                if ca.put(chids[n], float(v), wait=True, timeout=self.put_timeout) < 0:
-                    raise WriteRefused(f"put to {n} did not complete within {self.put_timeout:g} s")
+        try:
+            if self.batch:
+                self._put_batched(chids, setpoints)
+            else:
+                for n, v in setpoints.items():
+                    if ca.put(chids[n], float(v), wait=True, timeout=self.put_timeout) < 0:
+                        raise WriteRefused(f"put to {n} did not complete within {self.put_timeout:g} s")
+        except ca.ChannelAccessException as err:  # e.g. no write access: a refused write like any other
+            raise WriteRefused(f"put refused: {err}") from err
         back = self.read(list(setpoints))
         for n, v in setpoints.items():
             rb = back[n]
@@ -131,6 +169,11 @@ class EpicsMachine(Machine):
                 late = [n for n, ok in done.items() if not ok]
                 raise WriteRefused(f"put to {', '.join(late)} did not complete within {self.put_timeout:g} s")
             ca.poll(evt=1e-4, iot=0.01)
+
+    def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        self._check_thread()
+        chids = self._connected(names)
+        return {n: n in chids and bool(ca.write_access(chids[n])) for n in names}
 
     def close(self) -> None:
         # Channels are not cleared: pyepics caches them per name and hands a cleared one back to

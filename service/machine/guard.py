@@ -17,7 +17,7 @@ from types import MappingProxyType
 
 import structlog
 
-from service.machine.base import Machine, MachineFault, Reading
+from service.machine.base import Cancelled, Machine, MachineFault, Reading
 from service.problem import Variable
 
 log = structlog.get_logger(__name__)
@@ -37,7 +37,13 @@ class GuardViolation(MachineFault):
     """A write the guard refused; nothing was written."""
 
 
-Journal = Callable[[Sequence[WriteRecord]], None]
+# journal(records, wait): store the records; with wait, only return once they are committed (raise if
+# they cannot be), without wait (a restore) never block and never raise
+Journal = Callable[[Sequence[WriteRecord], bool], None]
+
+
+def _never() -> bool:
+    return False
 
 
 class Guard(Machine):
@@ -47,7 +53,8 @@ class Guard(Machine):
     limits). `write` checks and writes one point; `move` ramps to a target in as many writes as
     max_travel needs, calling `between` (settle) after each. A refused write raises GuardViolation and
     touches nothing. With `dry_run` nothing reaches the machine; `journal` receives every write
-    (WriteRecord: pv, old, new, reason) before the machine does.
+    (WriteRecord: pv, old, new, reason) before the machine does. Once `cancelled()` is true (ABORT),
+    every write but a `restore` raises Cancelled before it reaches the machine.
     """
 
     def __init__(
@@ -57,6 +64,7 @@ class Guard(Machine):
         *,
         dry_run: bool = False,
         journal: Journal | None = None,
+        cancelled: Callable[[], bool] = _never,
         max_ramp: int = 200,
     ):
         self.__machine = machine
@@ -64,6 +72,7 @@ class Guard(Machine):
         self._limits = {v.setpoint_pv: v for v in variables}
         self.dry_run = dry_run
         self._journal = journal
+        self._cancelled = cancelled
         self._dry_setpoints: dict[str, float] = {}  # what dry run "wrote", so ramps check travel from there
 
     @property
@@ -73,6 +82,9 @@ class Guard(Machine):
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
         return self.__machine.read(names)
+
+    def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        return self.__machine.write_access(names)
 
     def close(self) -> None:
         self.__machine.close()
@@ -127,8 +139,12 @@ class Guard(Machine):
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
         self._write(setpoints, reason, None)
 
-    def _write(self, setpoints: Mapping[str, float], reason: str, old: Mapping[str, float] | None) -> None:
+    def _write(
+        self, setpoints: Mapping[str, float], reason: str, old: Mapping[str, float] | None, restoring: bool = False
+    ) -> None:
         """`old`: the present setpoints if just read (by `move`), else they are read here."""
+        if not restoring and self._cancelled():
+            raise Cancelled(f"aborted before writing ({reason})")
         setpoints = {pv: float(v) for pv, v in setpoints.items()}
         unknown = [pv for pv in setpoints if pv not in self._limits]
         if unknown:
@@ -139,7 +155,7 @@ class Guard(Machine):
         now = time.time()
         records = [WriteRecord(pv, old[pv], new, reason, self.dry_run, now) for pv, new in setpoints.items()]
         if self._journal is not None:
-            self._journal(records)  # committed before the machine is touched
+            self._journal(records, not restoring)  # committed before the machine is touched (but a restore)
         for rec in records:
             log.info("write", pv=rec.pv, old=rec.old, new=rec.new, reason=reason, dry_run=self.dry_run)
         if self.dry_run:
@@ -147,7 +163,22 @@ class Guard(Machine):
         else:
             self.__machine.write(setpoints, reason)
 
-    def move(self, targets: Mapping[str, float], reason: str, between: Callable[[], object] | None = None) -> int:
+    def restore(self, snapshot: Mapping[str, float], reason: str, between: Callable[[], object] | None = None) -> int:
+        """Go back to `snapshot` (values known to be safe) from wherever the machine is, even outside the
+        bounds (an IOC that restarted at its defaults): the bounds are widened to hold both ends, max travel
+        still holds, ABORT does not stop it, and it never waits for the journal. The one restore path, for
+        end actions, aborts, faults and the operator's RESTORE."""
+        self.allow(self.current(list(snapshot)))
+        self.allow(snapshot)
+        return self.move(snapshot, reason, between, restoring=True)
+
+    def move(
+        self,
+        targets: Mapping[str, float],
+        reason: str,
+        between: Callable[[], object] | None = None,
+        restoring: bool = False,
+    ) -> int:
         """Go to `targets` in as few writes as max travel allows; `between` runs after each (settle).
 
         Returns the number of writes. Every intermediate point lies on the straight line from the
@@ -156,10 +187,7 @@ class Guard(Machine):
         targets = {pv: float(v) for pv, v in targets.items()}
         self.check(targets, None)
         old = self.current(list(targets))
-        travels = {pv: self._limits[pv].max_travel for pv in targets}
-        n = max(
-            [1] + [math.ceil(abs(t - old[pv]) / travel) for pv, t in targets.items() if (travel := travels[pv])]
-        )
+        n = self.ramp_length(old, targets)
         if n > self.max_ramp:
             raise GuardViolation(
                 f"move needs {n} writes at the allowed max travel (more than {self.max_ramp}); refusing"
@@ -169,10 +197,15 @@ class Guard(Machine):
         for k, point in enumerate(path, start=1):
             # the first step's travel is checked against the values read just above; later steps
             # (after `between`, which may take seconds) read the machine again
-            self._write(point, reason if n == 1 else f"{reason} (ramp {k}/{n})", old if k == 1 else None)
+            self._write(point, reason if n == 1 else f"{reason} (ramp {k}/{n})", old if k == 1 else None, restoring)
             if between is not None:
                 between()
         return n
+
+    def ramp_length(self, old: Mapping[str, float], targets: Mapping[str, float]) -> int:
+        """How many writes a move from `old` to `targets` takes at the allowed max travel."""
+        travels = {pv: self._limits[pv].max_travel for pv in targets}
+        return max([1] + [math.ceil(abs(t - old[pv]) / d) for pv, t in targets.items() if (d := travels[pv])])
 
     @staticmethod
     def _ramp(old: Mapping[str, float], targets: Mapping[str, float], n: int) -> list[dict[str, float]]:

@@ -237,6 +237,9 @@ class SimMachine(Machine):
             self.put(name, value)
         self.writes += 1
 
+    def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        return {n: n in self._index and self.inputs[self._index[n]].writable for n in names}
+
     def _check(self, i: int, value: float) -> None:
         pvs = self.inputs[i]
         c = pvs.channel

@@ -3,6 +3,14 @@
 Everything is committed as it happens (snapshot before the first write, each write before it reaches
 the machine, each evaluation before the next write), so a kill -9 loses at most the step under way.
 WAL lets `heron runs` read while the daemon writes.
+
+Each run also records whether the machine is back where the run found it (`restore`): 'pending' from
+its first write until its end action, 'done' after it, 'failed' if a restore gave up, 'superseded'
+once an operator started something else. A run left 'pending' or 'failed' (the daemon died, or the
+restore never succeeded) is reported at the next start until an operator acts.
+
+Writes that could not be journaled while the store was unwritable (a restore never waits for the
+store) are kept in a JSON-lines file beside it and moved into the store when it opens again.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     id TEXT PRIMARY KEY, config_name TEXT NOT NULL, config_yaml TEXT NOT NULL,
     started REAL NOT NULL, ended REAL, status TEXT NOT NULL, message TEXT NOT NULL DEFAULT '',
-    dry_run INTEGER NOT NULL DEFAULT 0, direction TEXT NOT NULL DEFAULT 'minimize'
+    dry_run INTEGER NOT NULL DEFAULT 0, direction TEXT NOT NULL DEFAULT 'minimize', restore TEXT
 );
 CREATE TABLE IF NOT EXISTS snapshot (
     run_id TEXT NOT NULL REFERENCES runs(id), pv TEXT NOT NULL, value REAL NOT NULL, PRIMARY KEY (run_id, pv)
@@ -94,9 +102,17 @@ class RunStore:
             self._db.execute("PRAGMA synchronous=NORMAL")  # durable across a process kill; WAL keeps it consistent
             self._db.execute("PRAGMA busy_timeout=5000")
             self._db.executescript(_SCHEMA)
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
+            if "restore" not in columns:  # a store written before restore outcomes were kept
+                self._db.execute("ALTER TABLE runs ADD COLUMN restore TEXT")
 
     def close(self) -> None:
         self._db.close()
+
+    @property
+    def fallback_path(self) -> Path:
+        """Where writes go that the store could not take (see the module doc)."""
+        return self.path.with_name(self.path.name + ".unjournaled.jsonl")
 
     def _tx(self, sql: str, rows: Iterable[tuple] | tuple = ()) -> None:
         with self._lock:
@@ -108,7 +124,10 @@ class RunStore:
                     self._db.executemany(sql, rows)
                 self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                # SQLite may have rolled back by itself (a full disk): a second ROLLBACK would raise and hide
+                # the real error
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
                 raise
 
     # --- written by the daemon ---------------------------------------------------------------
@@ -126,6 +145,8 @@ class RunStore:
             " VALUES (?,?,?,?,?,?,?)",
             (run_id, config_name, config_yaml, time.time(), "running", int(dry_run), direction),
         )
+        if not dry_run:
+            self.set_restore(run_id, "pending")
         return run_id
 
     def save_snapshot(self, run_id: str, values: Mapping[str, float]) -> None:
@@ -175,6 +196,25 @@ class RunStore:
             (status, message, time.time() if ended else None, run_id),
         )
 
+    def set_restore(self, run_id: str, state: str) -> None:
+        """'pending' | 'done' | 'failed' | 'superseded' (see the module doc)."""
+        self._tx("UPDATE runs SET restore = ? WHERE id = ?", (state, run_id))
+
+    def supersede(self, except_run: str) -> None:
+        """An operator acted (started `except_run`, or restored it): other runs' unfinished restores are
+        no longer reported."""
+        self._tx(
+            "UPDATE runs SET restore = 'superseded' WHERE restore IN ('pending', 'failed') AND id != ?", (except_run,)
+        )
+
+    def unrestored(self) -> list[str]:
+        """Runs that may have left the machine away from their snapshot, oldest first."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id FROM runs WHERE restore IN ('pending', 'failed') ORDER BY started"
+            ).fetchall()
+        return [r[0] for r in rows]
+
     def mark_interrupted(self) -> list[str]:
         """Runs left 'running' by a daemon that died; called at start-up. Returns their ids."""
         with self._lock:
@@ -182,6 +222,34 @@ class RunStore:
         for run_id in ids:
             self.set_status(run_id, "interrupted", "the daemon stopped during this run; RESUME or RESTORE it")
         return ids
+
+    def keep_for_later(self, run_id: str, writes: Iterable[WriteRecord] = (), outcome: Mapping[str, Any] | None = None
+                       ) -> None:
+        """Append what the store could not take (writes, or a run's outcome: status, message, restore) to the
+        fallback file; `recover_for_later` moves it in. Best effort: the log has it too."""
+        lines = [{"run_id": run_id, "write": asdict(r)} for r in writes]
+        if outcome is not None:
+            lines.append({"run_id": run_id, "outcome": dict(outcome)})
+        with open(self.fallback_path, "a") as out:
+            out.writelines(json.dumps(line) + "\n" for line in lines)
+            out.flush()
+            os.fsync(out.fileno())
+
+    def recover_for_later(self) -> int:
+        """Move the fallback file's lines into the store, in order; returns how many."""
+        if not self.fallback_path.exists():
+            return 0
+        lines = [json.loads(line) for line in self.fallback_path.read_text().splitlines() if line.strip()]
+        for line in lines:
+            if "write" in line:
+                self.log_writes(line["run_id"], [WriteRecord(**line["write"])])
+            else:
+                o = line["outcome"]
+                self.set_status(line["run_id"], o["status"], o["message"], ended=True)
+                if o.get("restore"):
+                    self.set_restore(line["run_id"], o["restore"])
+        self.fallback_path.unlink()
+        return len(lines)
 
     # --- read by anyone ----------------------------------------------------------------------
 

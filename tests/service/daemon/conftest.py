@@ -103,41 +103,44 @@ def settle_readbacks(timeout=10.0):
     raise AssertionError("IOC readbacks did not settle")
 
 
-def get(name, **kw):
-    return epics.caget(PREFIX + name, use_monitor=False, timeout=5, **kw)
+def get(name, prefix=PREFIX, **kw):
+    return epics.caget(prefix + name, use_monitor=False, timeout=5, **kw)
 
 
-def state() -> str:
-    return get("STATE", as_string=True)
+def state(prefix=PREFIX) -> str:
+    return get("STATE", prefix, as_string=True)
 
 
-def msg() -> str:
+def msg(prefix=PREFIX) -> str:
     # MSG is a CHAR waveform: ask for its full length, or pyepics asks for the length it had when it
     # first connected and a longer message comes back cut.
-    return get("MSG", as_string=True, count=256) or ""
+    return get("MSG", prefix, as_string=True, count=256) or ""
 
 
 def command(cmd: str, config: str | None = None) -> int:
-    """Write CMD; return how much CMD_SEQ advanced (0: refused, the reason is in MSG)."""
+    """Write CMD; return how much CMD_SEQ advanced (0: refused, the reason is in MSG).
+
+    The put completes once the command is decided (a START after its run's checks), hence the timeout.
+    """
     before = get("CMD_SEQ")
     if config is not None:
         assert epics.caput(PREFIX + "CONFIG", config, wait=True, timeout=5) == 1
-    assert epics.caput(PREFIX + "CMD", cmd, wait=True, timeout=5) == 1  # 1 even when refused: check CMD_SEQ
+    assert epics.caput(PREFIX + "CMD", cmd, wait=True, timeout=60) == 1  # 1 even when refused: check CMD_SEQ
     return get("CMD_SEQ") - before
 
 
-def wait_state(states, timeout=90.0, poll=0.05) -> str:
+def wait_state(states, timeout=90.0, poll=0.05, prefix=PREFIX) -> str:
     t0 = time.monotonic()
     last = None
     while time.monotonic() - t0 < timeout:
         try:
-            last = state()
+            last = state(prefix)
         except Exception:  # noqa: BLE001 - the daemon may be restarting
             last = None
         if last in states:
             return last
         time.sleep(poll)
-    raise AssertionError(f"STATE {last} ({msg() if last else 'no answer'}) never became one of {states}")
+    raise AssertionError(f"STATE {last} ({msg(prefix) if last else 'no answer'}) never became one of {states}")
 
 
 def setpoints() -> dict[str, float]:

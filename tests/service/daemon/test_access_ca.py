@@ -116,7 +116,7 @@ def test_default_serves_on_loopback_and_lets_only_this_host_write(ioc, ca_ports,
             t0 = time.monotonic()
             while "missing.yaml" not in (msg := get("MSG", as_string=True, count=256)) and time.monotonic() - t0 < 30:
                 time.sleep(0.1)
-            assert "start refused" in msg and "missing.yaml" in msg and "/" not in msg, msg
+            assert "START refused" in msg and "missing.yaml" in msg and "/" not in msg, msg
         # pyepics asserts this host's name: a screen on this host may write
         assert epics.caput(P + "CONFIG", "small", wait=True, timeout=5) == 1 and get("CONFIG") == "small"
         log = events(daemon)

@@ -1,5 +1,6 @@
 """The daemon and the simulated IOC as separate processes, talking Channel Access on loopback."""
 
+import json
 import math
 import os
 import signal
@@ -155,3 +156,17 @@ def test_container_health_check_asks_the_daemon_itself_not_the_gateway(machine, 
     bad = subprocess.run([sys.executable, str(script)], env={**env, "HERON_PREFIX": "NOBODY:"}, timeout=30,
                          capture_output=True, text=True)
     assert bad.returncode == 1 and f"no answer from 127.0.0.1:{ca_ports.daemon}" in bad.stderr
+
+
+def test_every_log_line_is_json_and_a_runs_events_name_it(machine, daemon, store_path):
+    run_id = start("small", store_path)
+    assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
+    lines = [line.lstrip("<0123456789>") for line in daemon.log_path.read_text().splitlines() if line.strip()]
+    events = [json.loads(line) for line in lines]  # a line that is not JSON fails here
+    assert all({"event", "level", "logger", "timestamp"} <= set(e) for e in events)
+    mine = [e for e in events if e.get("run_id") == run_id]
+    kinds = {e["event"] for e in mine}
+    assert {"run", "write", "evaluation", "run finished", "snapshot restored"} <= kinds, kinds
+    writes = [e for e in events if e["event"] == "write"]
+    assert all("run_id" in e for e in writes)  # every machine write says which run made it
+    assert sum(e["run_id"] == run_id for e in writes) == len(RunStore(store_path).writes(run_id))

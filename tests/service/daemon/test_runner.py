@@ -50,7 +50,8 @@ def rig(tmp_path):
 
 def test_start_runs_to_done_improves_stores_everything_and_restores(rig):
     runner, machine, _ = rig
-    assert runner.command("START", "bowl") == (True, "starting")
+    ok, msg = runner.command("START", "bowl")
+    assert ok and msg.startswith("run ") and msg.endswith(": started")
     st = wait_for(runner, {"DONE", "FAULT"})
     assert st.state == "DONE", st.msg
     run = runner.store.run()

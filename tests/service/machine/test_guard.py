@@ -78,7 +78,7 @@ def test_refused_write_touches_nothing_and_names_the_reason():
 def test_dry_run_journals_but_never_writes():
     machine = Recorder({"A": 0.0})
     journal = []
-    guard = Guard(machine, [var("A", -1, 1, 0.25)], dry_run=True, journal=journal.extend)
+    guard = Guard(machine, [var("A", -1, 1, 0.25)], dry_run=True, journal=lambda recs, wait: journal.extend(recs))
     guard.move({"A": 1.0}, "dry")
     assert machine.writes == []
     assert [(r.old, r.new, r.dry_run) for r in journal] == [
@@ -100,7 +100,7 @@ def test_journal_is_written_before_the_machine():
     guard = Guard(
         Watching({"A": 0.0}),
         [var("A", -1, 1)],
-        journal=lambda recs: order.append(("journal", recs[0].old, recs[0].new, recs[0].reason)),
+        journal=lambda recs, wait: order.append(("journal", recs[0].old, recs[0].new, recs[0].reason)),
     )
     guard.write({"A": 0.5}, "why")
     assert order == [("journal", 0.0, 0.5, "why"), "machine"]

@@ -1,0 +1,328 @@
+"""The fault matrix (issue 11): the simulated IOC and the daemon as separate processes over CA, one test per
+way a run can go wrong. Each checks that the machine ends at the snapshot (or the stated end action), that
+MSG names the cause, and that no committed evaluation is lost."""
+
+from __future__ import annotations
+
+import resource
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import epics
+import pytest
+import yaml
+from ca_helpers import ServerProcess
+
+from service.store import RunStore
+from tests.service.daemon.conftest import (
+    OPERATOR,
+    PREFIX,
+    QUADS,
+    SMALL,
+    command,
+    get,
+    msg,
+    setpoints,
+    state,
+    wait_state,
+)
+
+pytestmark = pytest.mark.timeout(240)
+
+QE01 = QUADS[2]  # QUAD:IN20:425:BCTRL, the operator leaves it at -1.9
+
+
+def config(configs: Path, name: str, **changes) -> str:
+    data = {**SMALL, **changes}
+    (configs / f"{name}.yaml").write_text(yaml.safe_dump(data))
+    return name
+
+
+def with_variable(name: str, **changes) -> list[dict]:
+    return [{**v, **changes} if v["name"] == name else v for v in SMALL["variables"]]
+
+
+def start(name: str, store_path: Path, prefix: str = PREFIX) -> str:
+    store = RunStore(store_path)
+    before = {r.id for r in store.runs()}
+    seq = epics.caget(prefix + "CMD_SEQ", use_monitor=False, timeout=5)
+    assert epics.caput(prefix + "CONFIG", name, wait=True, timeout=5) == 1
+    assert epics.caput(prefix + "CMD", "START", wait=True, timeout=60) == 1
+    assert epics.caget(prefix + "CMD_SEQ", use_monitor=False, timeout=5) == seq + 1, msg()
+    new = [r.id for r in store.runs() if r.id not in before]
+    store.close()
+    assert len(new) == 1, new
+    return new[0]
+
+
+def wait_evaluations(store_path: Path, run_id: str, n: int, timeout: float = 60.0) -> None:
+    store = RunStore(store_path)
+    t0 = time.monotonic()
+    try:
+        while store.run(run_id).n_evaluations < n:
+            assert time.monotonic() - t0 < timeout, f"fewer than {n} evaluations after {timeout} s: {msg()}"
+            time.sleep(0.05)
+    finally:
+        store.close()
+
+
+def wait_msg(text: str, timeout: float = 60.0, prefix: str = PREFIX) -> str:
+    t0 = time.monotonic()
+    while text not in (now := epics.caget(prefix + "MSG", as_string=True, count=256, use_monitor=False, timeout=5)):
+        assert time.monotonic() - t0 < timeout, f"MSG never said {text!r}: {now!r}"
+        time.sleep(0.05)
+    return now
+
+
+# --- 1. a full disk under the store -----------------------------------------------------------------
+
+
+@contextmanager
+def own_daemon(ca_ports, folder: Path, prefix: str):
+    """A daemon of this module's own (its store in `folder`), on the auxiliary daemon port."""
+    argv = [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", prefix,
+            "--configs", str(folder / "configs"), "--store", str(folder / "runs.sqlite")]
+    with ServerProcess(argv, ca_ports.server_env(ca_ports.daemon_aux), ready_pv=prefix + "HEARTBEAT") as server:
+        yield server
+
+
+def test_a_store_that_fills_up_mid_run_restores_first_and_names_the_real_error(machine, ca_ports, tmp_path):
+    (tmp_path / "configs").mkdir()
+    config(tmp_path / "configs", "long", steps=200)
+    store_path = tmp_path / "runs.sqlite"
+    with own_daemon(ca_ports, tmp_path, "HF:") as daemon:
+        run_id = start("long", store_path, prefix="HF:")
+        wait_evaluations(store_path, run_id, 3)
+        # no file the daemon writes may grow any more: the store's next commit fails as on a full disk
+        limit = max(p.stat().st_size for p in tmp_path.glob("runs.sqlite*"))
+        resource.prlimit(daemon.process.pid, resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+        assert wait_state({"FAULT"}, prefix="HF:") == "FAULT"
+        text = wait_msg("snapshot restored", prefix="HF:")
+        assert "disk I/O error" in text and "rollback" not in text, text
+        assert setpoints() == OPERATOR
+        committed = RunStore(store_path).evaluations(run_id)
+        assert len(committed) >= 3
+        resource.prlimit(daemon.process.pid, resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY,) * 2)
+    # the next start takes in what the store could not: the restore's writes and the run's outcome
+    with own_daemon(ca_ports, tmp_path, "HF:"):
+        store = RunStore(store_path)
+        restores = [w for w in store.writes(run_id) if "restore" in w.reason]
+        assert restores and restores[-1].new == OPERATOR[restores[-1].pv]
+        assert store.run(run_id).status == "fault" and store.unrestored() == []
+        assert [e.idx for e in store.evaluations(run_id)] == [e.idx for e in committed]
+
+
+# --- 2. and 3. ABORT acts at once, whatever the run is doing -------------------------------------------
+
+
+def aborted(store_path: Path, run_id: str) -> tuple[float, list]:
+    """ABORT now; returns its time and, once restored, every write made after it."""
+    t_abort = time.time()
+    assert command("ABORT") == 1
+    assert wait_state({"IDLE", "FAULT"}) == "IDLE", msg()
+    time.sleep(0.5)  # the journal's queued writes
+    return t_abort, [w for w in RunStore(store_path).writes(run_id) if w.timestamp >= t_abort]
+
+
+@pytest.mark.parametrize("delay", [0.3, 1.1, 2.4])
+def test_abort_writes_nothing_but_the_restore_and_starts_it_within_a_second(machine, configs, store_path, delay):
+    machine.set_slew(0.3)  # moves take seconds: an abort meets settles as well as suggest() and measurements
+    run_id = start(config(configs, "slow", steps=200), store_path)
+    wait_evaluations(store_path, run_id, 1)
+    time.sleep(delay)
+    t_abort, after = aborted(store_path, run_id)
+    assert after and all("restore" in w.reason for w in after), [w.reason for w in after]
+    assert after[0].timestamp - t_abort < 1.0
+    assert setpoints() == OPERATOR and "snapshot restored" in msg()
+
+
+def test_abort_while_the_store_is_stalled_restores_at_once(machine, configs, store_path):
+    run_id = start(config(configs, "long", steps=200), store_path)
+    wait_evaluations(store_path, run_id, 2)
+    lock = sqlite3.connect(store_path, isolation_level=None)
+    lock.execute("BEGIN EXCLUSIVE")  # every write of the daemon's now waits (its busy timeout is 5 s)
+    try:
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        assert command("ABORT") == 1
+        while setpoints() != OPERATOR:
+            assert time.monotonic() - t0 < 3.0, "the restore waited for the store"
+            time.sleep(0.02)
+    finally:
+        lock.execute("ROLLBACK")
+        lock.close()
+    assert wait_state({"IDLE", "FAULT"}) == "IDLE" and "snapshot restored" in msg(), msg()
+
+
+# --- 4. an expression that would freeze the daemon ----------------------------------------------------
+
+
+@pytest.mark.parametrize("expression", ["sx + 10**10**10", "-" * 30000 + "sx", "sx+" * 5000 + "sy", "min(sx)"])
+def test_a_runaway_expression_is_refused_at_start_and_the_pvs_keep_answering(machine, configs, expression):
+    name = config(configs, "runaway", objective={**SMALL["objective"], "expression": expression})
+    beat = get("HEARTBEAT")
+    t0 = time.monotonic()
+    assert command("START", name) == 0
+    assert time.monotonic() - t0 < 5.0
+    assert "START refused" in msg() and "objective" in get("LAST_REFUSAL", as_string=True, count=256)
+    time.sleep(1.5)
+    assert get("HEARTBEAT") > beat and setpoints() == OPERATOR
+
+
+# --- 5. RESUME obeys a config tightened since -----------------------------------------------------------
+
+
+def test_resume_obeys_the_config_file_as_tightened_since(machine, configs, store_path):
+    name = config(configs, "resumable", steps=200, initial={"kind": "current"})
+    run_id = start(name, store_path)
+    wait_evaluations(store_path, run_id, 3)
+    aborted(store_path, run_id)
+    config(configs, name, steps=200, initial={"kind": "current"},
+           variables=with_variable(QE01, low=-2.6, high=-2.4, max_travel=0.05))
+    n_writes = len(RunStore(store_path).writes(run_id))
+    epics.caput(PREFIX + "TARGET_RUN", run_id, wait=True)
+    assert command("RESUME") == 1, msg()
+    wait_evaluations(store_path, run_id, RunStore(store_path).run(run_id).n_evaluations + 3)
+    _, after = aborted(store_path, run_id)
+    resumed = [w for w in RunStore(store_path).writes(run_id)[n_writes:] if w.pv == QE01]
+    steps = [w for w in resumed if "restore" not in w.reason]
+    assert steps and all(abs(w.new - w.old) <= 0.05 + 1e-12 for w in resumed)
+    assert all(-2.6 <= w.new <= -2.4 for w in steps if "ramp" not in w.reason)
+    assert setpoints() == OPERATOR
+
+
+# --- 6. and 7. a restore from outside the box, and a crash during one ------------------------------------
+
+
+def test_a_fault_restore_ramps_back_from_outside_the_box(machine, ioc, configs, store_path):
+    # the operator's QE01 (-1.9) lies outside this box; a restarted IOC comes back at -1.0808, further out
+    outside = config(configs, "outside", steps=200, initial={"kind": "current"},
+                     variables=with_variable(QE01, low=-3.5, high=-2.0))
+    run_id = start(outside, store_path)
+    wait_evaluations(store_path, run_id, 3)
+    ioc.process.kill()
+    ioc.process.wait()
+    assert wait_state({"FAULT"}) == "FAULT"
+    ioc.start()
+    text = wait_msg("snapshot restored")
+    assert "NOT" not in text and setpoints() == OPERATOR
+
+
+def test_a_crash_during_a_fault_restore_is_reported_until_an_operator_acts(machine, ioc, daemon, configs, store_path):
+    run_id = start(config(configs, "long", steps=200), store_path)
+    wait_evaluations(store_path, run_id, 3)
+    ioc.process.kill()
+    ioc.process.wait()
+    assert wait_state({"FAULT"}) == "FAULT"
+    time.sleep(1.5)  # the daemon is retrying its restore against a machine that does not answer
+    daemon.process.kill()
+    daemon.process.wait()
+    ioc.start()
+    daemon.start()
+    assert state() == "IDLE" and run_id in msg() and "RESTORE" in msg()
+    unrestored = epics.PV(PREFIX + "UNRESTORED").get_with_metadata(form="time", as_string=True, use_monitor=False)
+    assert unrestored["value"] == run_id and unrestored["severity"] == 1  # MINOR until an operator acts
+    epics.caput(PREFIX + "TARGET_RUN", run_id, wait=True)
+    assert command("RESTORE") == 1
+    assert wait_state({"IDLE", "FAULT"}) == "IDLE" and setpoints() == OPERATOR
+    time.sleep(0.3)
+    assert get("UNRESTORED", as_string=True) == "" and RunStore(store_path).unrestored() == []
+
+
+# --- 8. a setpoint the IOC will not let anyone write ----------------------------------------------------
+
+
+def test_a_read_only_setpoint_refuses_the_start_before_any_write(machine, configs, store_path):
+    laser = {"name": "CAMR:IN20:186:R_DIST", "readback": "CAMR:IN20:186:R_DIST", "low": 300.0, "high": 450.0}
+    name = config(configs, "readonly", variables=[*SMALL["variables"], laser],
+                  initial={"kind": "current"})
+    n_runs = len(RunStore(store_path).runs())
+    assert command("START", name) == 0
+    assert "no write access to CAMR:IN20:186:R_DIST" in get("LAST_REFUSAL", as_string=True, count=256)
+    assert len(RunStore(store_path).runs()) == n_runs and setpoints() == OPERATOR
+
+
+# --- 9. refusals always say why, and CMD_SEQ counts only accepted commands ------------------------------
+
+
+@pytest.mark.parametrize("value", [6, 7, 99, 65535])
+def test_a_cmd_value_that_is_no_command_is_refused_with_a_reason(machine, value):
+    seq = get("CMD_SEQ")
+    epics.caput(PREFIX + "CMD", value, wait=True, timeout=5)
+    assert get("CMD_SEQ") == seq
+    assert "CMD refused" in get("LAST_REFUSAL", as_string=True, count=256) and "CMD refused" in msg()
+
+
+def test_a_refusal_stays_in_last_refusal_while_the_run_goes_on(machine, configs, store_path):
+    run_id = start(config(configs, "long", steps=200), store_path)
+    assert command("START", "long") == 0
+    wait_evaluations(store_path, run_id, 2)
+    assert "START refused: busy" in get("LAST_REFUSAL", as_string=True, count=256)
+    assert "busy" not in msg()  # MSG shows the progress again
+    assert command("STOP") == 1 and get("LAST_REFUSAL", as_string=True) == ""
+    wait_state({"DONE", "FAULT"})
+
+
+def test_a_start_refused_while_loading_leaves_cmd_seq_and_run_id_alone(machine, configs):
+    name = config(configs, "noprior", prior={"model": "no_such_model"})
+    run_id = get("RUN_ID")
+    assert command("START", name) == 0
+    assert "no_such_model" in get("LAST_REFUSAL", as_string=True, count=256) and get("RUN_ID") == run_id
+
+
+def test_nan_and_infinite_bounds_are_refused_by_field(machine, configs):
+    for bad in (float("nan"), float("inf")):
+        name = config(configs, "nanbound", variables=with_variable(QE01, low=bad))
+        assert command("START", name) == 0
+        assert "variables.2.low" in get("LAST_REFUSAL", as_string=True, count=256)
+
+
+# --- 10. a start from outside the box ramps in, live and dry ---------------------------------------------
+
+
+@pytest.mark.parametrize("dry", [True, False])
+def test_a_start_from_outside_the_box_ramps_in(machine, configs, store_path, dry):
+    # QE01 at -1.9 is 0.8 above this box; max travel 0.1 per write
+    name = config(configs, "ramp_in", steps=2, initial={"kind": "current"},
+                  variables=with_variable(QE01, low=-3.0, high=-2.7, max_travel=0.1))
+    epics.caput(PREFIX + "DRY_RUN", int(dry), wait=True)
+    try:
+        run_id = start(name, store_path)
+        assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
+    finally:
+        epics.caput(PREFIX + "DRY_RUN", 0, wait=True)
+    writes = [w for w in RunStore(store_path).writes(run_id) if w.pv == QE01]
+    assert len([w for w in writes if "initial point" in w.reason]) >= 8
+    assert all(abs(w.new - w.old) <= 0.1 + 1e-12 and w.dry_run == dry for w in writes)
+    assert setpoints() == OPERATOR
+
+
+# --- 11. the smaller ones -------------------------------------------------------------------------------
+
+
+def test_a_daemon_started_with_sigint_ignored_still_stops_on_sigint(ca_ports, tmp_path):
+    (tmp_path / "configs").mkdir()
+    argv = [sys.executable, "-m", "service.cli", "serve", "--prefix", "HS:", "--configs", str(tmp_path / "configs"),
+            "--store", str(tmp_path / "runs.sqlite")]
+
+    def ignore_sigint() -> None:  # as a background job of a non-interactive shell starts it
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    server = ServerProcess(argv, ca_ports.server_env(ca_ports.daemon_aux), ready_pv="HS:HEARTBEAT")
+    with open(server.log_path, "ab") as out:
+        server.process = subprocess.Popen(argv, env=server.env, stdout=out, stderr=subprocess.STDOUT,
+                                          preexec_fn=ignore_sigint)
+    server.wait_ready()
+    server.process.send_signal(signal.SIGINT)
+    assert server.process.wait(20) == 0
+
+
+def test_config_names_are_utf8_end_to_end(machine):
+    assert command("START", "größe") == 0
+    raw = get("MSG", count=256)  # the bytes as served (pyepics itself decodes text as latin-1)
+    assert "no run config 'größe'" in bytes(raw.astype("uint8")).rstrip(b"\0").decode("utf-8")

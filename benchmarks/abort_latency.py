@@ -39,6 +39,7 @@ CONFIG = {
     "steps": 200,
     "settle": {"timeout": 30.0, "poll": 0.02},
 }
+OPERATOR = {"QUAD:IN20:361:BCTRL": -2.5, "QUAD:IN20:371:BCTRL": 2.4, "QUAD:IN20:425:BCTRL": -1.9}  # where runs start
 RESULTS = Path(__file__).resolve().parent / "results" / "abort-latency"
 
 
@@ -67,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ioc.wait_for("SIM:INJECTOR:TICK", 120)
         daemon.wait_for(PREFIX + "HEARTBEAT", 120)
+        for pv, value in OPERATOR.items():
+            epics.caput(pv, value, wait=True)
         store = RunStore(work / "runs.sqlite")
         for i in range(args.aborts):
             epics.caput(PREFIX + "CONFIG", "abort", wait=True)

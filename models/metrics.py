@@ -1,8 +1,9 @@
 """The seed paper's two measures of a prior's quality, Pearson r and the MAE, and the "± spread" of
 its tables. One implementation for the engine, the training and the benchmarks.
 
-r is undefined (None) with fewer than 3 pairs or when either side is constant: two points always lie
-on a line, so r = ±1 there says nothing about the prior.
+r is undefined (None) with fewer than 3 distinct pairs or when either side is constant: two points
+always lie on a line, so r = ±1 there says nothing about the prior (a run stuck between two settings
+repeats two pairs many times).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def _pair(prediction: ArrayLike, truth: ArrayLike) -> tuple[np.ndarray, np.ndarr
 def pearson(prediction: ArrayLike, truth: ArrayLike) -> float | None:
     """Pearson's r of two equally long sequences; None where it is undefined (see the module doc)."""
     p, t = _pair(prediction, truth)
-    if p.size < 3 or np.all(p == p[0]) or np.all(t == t[0]):
+    if p.size < 3 or np.all(p == p[0]) or np.all(t == t[0]) or len(set(zip(p.tolist(), t.tolist()))) < 3:
         return None
     dp, dt = p - p.mean(), t - t.mean()
     r = float(np.dot(dp, dt) / np.sqrt(np.dot(dp, dp) * np.dot(dt, dt)))

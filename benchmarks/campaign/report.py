@@ -14,6 +14,7 @@ import torch
 from benchmarks.campaign.plotting import plot_best_seen
 from benchmarks.campaign.provenance import git_commit, machine_info, versions
 from benchmarks.campaign.spec import Arm, Scenario, World
+from benchmarks.campaign.stats import BAND, compare, steps_to_match
 from models.metrics import mae, pearson
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
@@ -44,27 +45,36 @@ def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, s
 
 
 def table_steps(steps: int) -> list[int]:
-    return sorted({s for s in (1, 5, 10, steps) if s <= steps})
+    return sorted({s for s in (1, 5, 10, 20, steps) if s <= steps})
 
 
 def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accuracy: dict[str, dict]) -> list[dict]:
+    """Per arm: accuracy, and per table step the median best-seen with its 5–95 % band and, for the NN
+    arms, the comparison with the constant prior (paired by run) and the steps it needs to match."""
+    by_arm = {a.label: [r for r in runs if r["arm"] == a.label and "error" not in r] for a in scenario.arms}
+    by_arm = {label: sorted(mine, key=lambda r: r["run"]) for label, mine in by_arm.items() if mine}
+    constant = next((a.label for a in scenario.arms if a.constant and a.label in by_arm), None)
+    constant_best = np.array([r["best"] for r in by_arm[constant]]) if constant else None
     rows = []
-    for arm in scenario.arms:
-        mine = [r for r in runs if r["arm"] == arm.label and "error" not in r]
-        if not mine:
-            continue
+    for label, mine in by_arm.items():
         best = np.array([r["best"] for r in mine])
         final_r = [r["prior_r"][-1] for r in mine if r["prior_r"] and r["prior_r"][-1] is not None]
-        rows.append(
-            {
-                "arm": arm.label,
-                "runs": len(mine),
-                **accuracy.get(arm.label, {}),
-                "in_run_r": float(np.median(final_r)) if final_r else None,
-                "median_best": {str(s): float(np.median(best[:, s])) for s in table_steps(steps)},
-                "suggest_s_median": float(np.median([t for r in mine for t in r["suggest_s"]])) if steps else None,
-            }
-        )
+        lo, hi = np.percentile(best, BAND, axis=0)
+        row: dict[str, Any] = {
+            "arm": label,
+            "runs": len(mine),
+            **accuracy.get(label, {}),
+            "in_run_r": float(np.median(final_r)) if final_r else None,
+            "median_best": {str(s): float(np.median(best[:, s])) for s in table_steps(steps)},
+            "band_best": {str(s): [float(lo[s]), float(hi[s])] for s in table_steps(steps)},
+            "suggest_s_median": float(np.median([t for r in mine for t in r["suggest_s"]])) if steps else None,
+        }
+        if constant_best is not None and label != constant:
+            row["vs_constant"] = {str(s): compare(best[:, s], constant_best[:, s], scenario.maximize)
+                                  for s in table_steps(steps)}
+            matched = steps_to_match(np.median(best, axis=0), np.median(constant_best, axis=0), scenario.maximize)
+            row["constant_matches_at"] = {str(s): matched[s] for s in table_steps(steps)}
+        rows.append(row)
     return rows
 
 
@@ -74,10 +84,15 @@ def _fmt(v: float | None, digits: int = 3) -> str:
     return f"{v:.{digits}g}"
 
 
+def _p(v: float | None) -> str:
+    return "–" if v is None else (f"{v:.2g}" if v >= 1e-3 else f"{v:.0e}")
+
+
 def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str = "") -> str:
+    """Two tables: best seen per step (median and 5–95 % band), and each NN prior against the constant one."""
     cols = table_steps(steps)
     head = ["prior", "runs", "r (random pts)", "MAE (random pts)", "r in run (median, last step)"]
-    head += [f"median best @ {s}" for s in cols]
+    head += [f"best @ {s}: median [5–95 %]" for s in cols]
     lines = [
         f"# {scenario.title}",
         "",
@@ -91,8 +106,27 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
         r = f"{_fmt(row['r'], 2)} ± {_fmt(row['r_std'], 2)}" if "r" in row else "–"
         m = f"{_fmt(row['mae'])} ± {_fmt(row['mae_std'], 2)}" if "mae" in row else "–"
         cells = [row["arm"], str(row["runs"]), r, m, _fmt(row["in_run_r"], 2)]
-        cells += [_fmt(row["median_best"][str(s)], 4) for s in cols]
+        for s in cols:
+            lo, hi = row["band_best"][str(s)]
+            cells.append(f"{_fmt(row['median_best'][str(s)], 3)} [{_fmt(lo, 2)}–{_fmt(hi, 2)}]")
         lines.append("| " + " | ".join(cells) + " |")
+    compared = [row for row in rows if "vs_constant" in row]
+    if compared:
+        head = ["prior"] + [f"@ {s}: better / p Wilcoxon / p M–W" for s in cols] + ["constant matches at (steps)"]
+        lines += ["", "Against the constant prior, run i against run i (the same initial points and noise): how "
+                  "many runs the prior beats its twin in (ties apart), the two-sided paired Wilcoxon and "
+                  "Mann–Whitney p-values, and the step at which the constant prior's median reaches the "
+                  "prior's median at each table step (– : not within the campaign).", "",
+                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for row in compared:
+            cells = [row["arm"]]
+            for s in cols:
+                c = row["vs_constant"][str(s)]
+                cells.append(f"{c['better']}/{c['n']} ({c['tied']} tied) / {_p(c['p_wilcoxon'])} / "
+                             f"{_p(c['p_mann_whitney'])}")
+            match = [row["constant_matches_at"][str(s)] for s in cols]
+            cells.append(", ".join(f"{s}→{'–' if m is None else m}" for s, m in zip(cols, match)))
+            lines.append("| " + " | ".join(cells) + " |")
     if extra:
         lines += ["", extra]
     return "\n".join(lines) + "\n"

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 BAND = (5.0, 95.0)  # percentiles of the paper's 90 % band
 
@@ -20,3 +21,35 @@ def band(curves: Sequence[Sequence[float]]) -> dict[str, list[float]]:
     a = np.asarray(curves, dtype=float)
     lo, hi = np.percentile(a, BAND, axis=0)
     return {"median": np.median(a, axis=0).tolist(), "low": lo.tolist(), "high": hi.tolist()}
+
+
+def compare(arm: npt.ArrayLike, constant: npt.ArrayLike, maximize: bool) -> dict[str, float | int | None]:
+    """An arm against the constant prior at one step, run i against run i (common random numbers).
+
+    Paired Wilcoxon signed-rank test and Mann–Whitney U test, two-sided; `better` counts the runs
+    where the arm's best-seen beats its constant-prior twin. p is None where a test is undefined
+    (every pair tied, or fewer than 2 runs).
+    """
+    from scipy import stats
+
+    a, c = np.asarray(arm, dtype=float), np.asarray(constant, dtype=float)
+    n = min(len(a), len(c))
+    a, c = a[:n], c[:n]
+    gain = (a - c) if maximize else (c - a)
+    wilcoxon = None
+    if n >= 2 and np.any(gain != 0):
+        wilcoxon = float(stats.wilcoxon(a, c, zero_method="wilcox", alternative="two-sided").pvalue)
+    mann_whitney = float(stats.mannwhitneyu(a, c, alternative="two-sided").pvalue) if n >= 2 else None
+    return {"n": n, "better": int(np.sum(gain > 0)), "tied": int(np.sum(gain == 0)), "p_wilcoxon": wilcoxon,
+            "p_mann_whitney": mann_whitney}
+
+
+def steps_to_match(arm_median: npt.ArrayLike, constant_median: npt.ArrayLike, maximize: bool) -> list[int | None]:
+    """Per step s: the first step at which the constant prior's median best-seen reaches the arm's at s
+    (None: not within the campaign). The paper's "steps the constant prior needs to match"."""
+    c = np.asarray(constant_median, dtype=float)
+    out: list[int | None] = []
+    for target in np.asarray(arm_median, dtype=float):
+        reached = np.nonzero(c >= target if maximize else c <= target)[0]
+        out.append(int(reached[0]) if reached.size else None)
+    return out

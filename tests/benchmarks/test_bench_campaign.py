@@ -35,7 +35,8 @@ def test_smoke_campaign_on_a_local_cluster(tmp_path):
     assert "r" not in doc["summary"][0] and -1 <= doc["summary"][1]["r"] <= 1 and doc["summary"][1]["mae"] > 0
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = paths["md"].read_text()
-    assert all(f"| {a} |" in table for a in arms) and "median best @ 4" in table
+    assert all(f"| {a} |" in table for a in arms) and "best @ 4: median [5–95 %]" in table
+    assert "p Wilcoxon" in table and "| 14N prior | 2/2" in table
 
 
 def test_the_14N_prior_beats_the_constant_prior_at_step_5_on_16O():
@@ -70,3 +71,42 @@ def test_injector_worlds_are_built_as_documented():
     nominal = get_scenario("sim-to-machine").arm("NN prior (nominal)")
     accuracy = prior_accuracy(machine, nominal)
     assert 0.5 < accuracy["r"] < 0.99 and accuracy["mae"] > 0.1  # informative, but not the machine
+
+
+def test_a_campaign_runs_on_a_separately_started_scheduler_and_workers(tmp_path):
+    """What a campaign of the paper's size is run on: `dask scheduler` and `dask worker` processes
+    (here two, on loopback), addressed with --scheduler."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from service.ca_server import free_port
+
+    port = free_port()
+    dask = [sys.executable, "-m", "dask"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              **quiet)]
+    address = f"tcp://127.0.0.1:{port}"
+    procs += [subprocess.Popen([*dask, "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                                "--host", "127.0.0.1"], **quiet) for _ in range(2)]
+    try:
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            t0 = time.monotonic()
+            while len(client.scheduler_info()["workers"]) < 2:
+                assert time.monotonic() - t0 < 120, "the workers did not join"
+                time.sleep(0.5)
+        scenario = get_scenario("amis-transfer")
+        results = run_campaign(scenario, runs=2, steps=2, arms=["constant prior", "14N prior"], scheduler=address,
+                               progress=False)
+        assert [r.get("error") for r in results] == [None] * 4
+        assert {len(r["best"]) for r in results} == {3}
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(30)

@@ -22,6 +22,7 @@ def test_undefined_r_is_none():
     y = np.array([1.0, 2.0, 3.0, 4.0])
     assert pearson(np.ones(4), y) is None and pearson(y, np.ones(4)) is None  # a constant side
     assert pearson([1.0, 2.0], [3.0, 5.0]) is None  # two points always lie on a line
+    assert pearson([1.0, 2.0, 1.0, 2.0], [3.0, 5.0, 3.0, 5.0]) is None  # nor do two points seen twice
     assert mae([], []) is None
     with pytest.raises(ValueError, match="3 predictions for 2 observations"):
         pearson([1, 2, 3], [1, 2])

@@ -10,8 +10,10 @@ The variants reproduce the paper's Table of models trained for 1, 2 and 10 epoch
 architecture, where an epoch is one pass over the first ``variant_samples`` training samples in
 batches of ``variant_batch_size`` at a constant learning rate: 20 Adam steps per epoch, chosen so that
 1, 2 and 10 epochs span the paper's range of prior quality (poor, fair, good).
-Each is restarted from several seeds; the table gives mean ± standard deviation over the restarts and
-the restart closest to the median r is shipped.
+Each is restarted from several seeds; the table gives mean ± standard deviation over the restarts.
+The shipped restart of each variant is the one whose held-out r is closest to the paper's r for that
+number of epochs (−0.13, 0.35, 0.69): the studies need priors of those qualities, an anti-correlated
+one among them, and picking by target r (not, say, the median restart) is what gives them.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import structlog
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tqdm.auto import tqdm
 
 from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS
@@ -60,17 +62,24 @@ class InjectorTraining(BaseModel):
     batch_size: int = Field(256, gt=0)
     lr: float = Field(2e-3, gt=0)
     variant_epochs: tuple[int, ...] = (1, 2, 10)
-    variant_restarts: int = Field(5, gt=0)
+    variant_target_r: tuple[float, ...] = (-0.13, 0.35, 0.69)  # the paper's r of each; the nearest restart ships
+    variant_restarts: int = Field(20, gt=0)
     variant_samples: int = Field(1280, gt=0)
     variant_batch_size: int = Field(64, gt=0)
     variant_lr: float = Field(5e-4, gt=0)
     variant_warmup_steps: int = Field(0, ge=0)
 
+    @model_validator(mode="after")
+    def _one_target_per_variant(self) -> InjectorTraining:
+        if len(self.variant_target_r) != len(self.variant_epochs):
+            raise ValueError("variant_target_r: give one target r per entry of variant_epochs")
+        return self
+
     @classmethod
     def quick(cls, seed: int = 0) -> InjectorTraining:
         """A tiny run that exercises every step in seconds (tests, smoke checks); its models are poor."""
-        return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(1, 2), variant_restarts=3,
-                   variant_samples=128, variant_batch_size=64)
+        return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(1, 2), variant_target_r=(-0.13, 0.35),
+                   variant_restarts=3, variant_samples=128, variant_batch_size=64)
 
 
 def objective_mm(y: torch.Tensor) -> torch.Tensor:
@@ -135,14 +144,14 @@ class InjectorReport(BaseModel):
             "",
             f"## Variants ({self.config.variant_restarts} restarts each)",
             "",
-            "| epochs | r ± spread | MAE ± spread (mm) | shipped restart (r, MAE) |",
-            "|---|---|---|---|",
+            "| epochs | r ± spread | MAE ± spread (mm) | target r (paper) | shipped restart (r, MAE) |",
+            "|---|---|---|---|---|",
         ]
-        for row in self.variants:
+        for row, target in zip(self.variants, self.config.variant_target_r):
             shipped = row.restarts[row.shipped_restart]
             lines.append(
                 f"| {row.epochs} | {row.r_mean:.2f} ± {row.r_std:.2f} | {row.mae_mean:.2f} ± {row.mae_std:.2f} "
-                f"| {row.shipped_restart} ({shipped['r']:.2f}, {shipped['mae']:.2f}) |"
+                f"| {target:.2f} | {row.shipped_restart} ({shipped['r']:.2f}, {shipped['mae']:.2f}) |"
             )
         lines += ["", "Runtime (s): " + ", ".join(f"{k} {v:.0f}" for k, v in self.runtime_s.items()), ""]
         return "\n".join(lines)
@@ -177,8 +186,8 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     rows = []
     shipped_models = {"injector": full}
     bar = tqdm(total=len(config.variant_epochs) * config.variant_restarts, desc="variants", disable=not progress)
-    for epochs in config.variant_epochs:
-        row, model, variant_fit = _train_variant(config, epochs, x, y, x_test, y_test, bar)
+    for epochs, target in zip(config.variant_epochs, config.variant_target_r):
+        row, model, variant_fit = _train_variant(config, epochs, target, x, y, x_test, y_test, bar)
         rows.append(row)
         name = f"injector_epochs_{epochs}"
         shipped_models[name] = model
@@ -227,16 +236,17 @@ def plot_accuracy(models: Mapping[str, torch.nn.Module], x: torch.Tensor, y: tor
 def _train_variant(
     config: InjectorTraining,
     epochs: int,
+    target: float,
     x: torch.Tensor,
     y: torch.Tensor,
     x_test: torch.Tensor,
     y_test: torch.Tensor,
     bar: tqdm,
 ) -> tuple[VariantRow, SurrogateModel, FitConfig]:
-    """All restarts of one variant; returns its table row and the restart closest to the median r."""
+    """All restarts of one variant; returns its table row and the restart whose r is closest to `target`."""
     runs, scores = [], []  # scores: {"r", "mae"} of f per restart
     for restart in range(config.variant_restarts):
-        seed = config.seed * 1000 + 10 * epochs + restart
+        seed = config.seed * 10_000 + 100 * epochs + restart
         model = new_surrogate(y, seed=seed)
         variant_fit = FitConfig(
             epochs=epochs,
@@ -256,8 +266,7 @@ def _train_variant(
         bar.update()
     r_mean, r_std = spread([s["r"] for s in scores])
     mae_mean, mae_std = spread([s["mae"] for s in scores])
-    median_r = sorted(s["r"] for s in scores)[len(scores) // 2]
-    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - median_r))
+    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - target))
     row = VariantRow(
         epochs=epochs,
         r_mean=r_mean,

@@ -38,10 +38,18 @@ class Bounded(BaseModel):
 
 class Channel(Bounded):
     """One scalar input or output of a machine model, named as the control system names it. Its range
-    may be unbounded (±inf) where a model does not say."""
+    may be unbounded (±inf) where a model does not say; its default lies in the range. A `read_only`
+    input stays at its default (lume-torch's read-only variables): no tuner or IOC client sets it."""
 
     default: float
     description: str = ""
+    read_only: bool = False
+
+    @model_validator(mode="after")
+    def _default_in_range(self) -> Channel:
+        if not self.low <= self.default <= self.high:
+            raise ValueError(f"default {self.default} is outside the range [{self.low}, {self.high}]")
+        return self
 
 
 class MachineModel(nn.Module):

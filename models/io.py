@@ -24,13 +24,20 @@ cannot say, the architecture, goes into an extra ``heron:`` block that lume-torc
       metadata: {...}                            # free-form: training seed, epochs, accuracy
 
 A YAML without the ``heron:`` block is another lab's lume-torch model. Heron loads it only with
-``trust=True`` and then wraps it as a :class:`LumeTorchModel`, a MachineModel like any other.
+``trust=True`` (and, where ``trusted_folders`` are given, only if every file it unpickles lies under
+one of them) and then wraps it as a :class:`LumeTorchModel`, a MachineModel like any other.
+:func:`export_lume_torch` writes Heron's models the other way round, for lume-torch itself.
+
+Every save and load checks that each variable's default lies in its ``value_range`` (lume-torch
+refuses a file where it does not) and names the variable that breaks it.
 """
 
 from __future__ import annotations
 
+import math
 import re
-from collections.abc import Mapping
+import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -55,7 +62,11 @@ _DTYPE = {v: k for k, v in _PRECISION.items()}
 
 
 class UntrustedModelError(PermissionError):
-    """A model file would have to be unpickled, and the caller has not said it trusts the file."""
+    """A model file would have to be unpickled, and a trust rule refuses it (the message says which)."""
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be loaded; the message names the file and what is wrong."""
 
 
 class _HeronBlock(BaseModel):
@@ -77,17 +88,25 @@ def _describe(err: ValidationError, prefix: str) -> str:
 # --- saving -------------------------------------------------------------------------------------
 
 
-def _variables(channels: tuple[Channel, ...]) -> dict[str, dict[str, Any]]:
-    return {
-        c.name: {
+def _variables(channels: tuple[Channel, ...], field: str) -> dict[str, dict[str, Any]]:
+    """The lume-torch variables of ``channels``, each checked again (a ``model_copy`` skips validation)."""
+    out = {}
+    for c in channels:
+        try:
+            Channel.model_validate(c.model_dump())
+        except ValidationError as err:
+            raise ValueError(_describe(err, f"{field}.{c.name}")) from None
+        var: dict[str, Any] = {
             "variable_class": "TorchScalarVariable",
             "description": c.description,
             "default_value": c.default,
             "value_range": [c.low, c.high],
             "unit": c.unit,
         }
-        for c in channels
-    }
+        if c.read_only:
+            var["read_only"] = True
+        out[c.name] = var
+    return out
 
 
 def _affine(offset: torch.Tensor, scale: torch.Tensor) -> AffineInputTransform:
@@ -107,6 +126,7 @@ def save_model(
     if dtype not in _PRECISION:
         raise ValueError(f"network dtype {dtype} is neither float32 nor float64")
     files = {"model": "model.pt", "input": "input_transformer.pt", "output": "output_transformer.pt"}
+    variables = _variables(model.inputs, "input_variables"), _variables(model.outputs, "output_variables")
     torch.save(model.net.state_dict(), directory / files["model"])
     torch.save(_affine(model.input_offset, model.input_scale).state_dict(), directory / files["input"])
     torch.save(_affine(model.output_offset, model.output_scale).state_dict(), directory / files["output"])
@@ -118,8 +138,8 @@ def save_model(
     )
     config = {
         "model_class": "TorchModel",
-        "input_variables": _variables(model.inputs),
-        "output_variables": _variables(model.outputs),
+        "input_variables": variables[0],
+        "output_variables": variables[1],
         "model": files["model"],
         "input_transformers": [files["input"]],
         "output_transformers": [files["output"]],
@@ -135,16 +155,20 @@ def save_model(
     return path
 
 
+def _frozen_net(model: SurrogateModel) -> torch.nn.Module:
+    net = build_mlp(model.spec).to(next(model.net.parameters()).dtype)
+    net.load_state_dict(model.net.state_dict())
+    return net.eval().requires_grad_(False)
+
+
 def to_lume_torch(model: SurrogateModel):
     """The same model as a lume-torch ``TorchModel`` (in memory), for tools built on lume-torch."""
     from lume_torch.models import TorchModel
 
-    net = build_mlp(model.spec)
-    net.load_state_dict(model.net.state_dict())
     return TorchModel(
-        model=net,
-        input_variables=_variables(model.inputs),
-        output_variables=_variables(model.outputs),
+        model=_frozen_net(model),
+        input_variables=_variables(model.inputs, "input_variables"),
+        output_variables=_variables(model.outputs, "output_variables"),
         input_transformers=[_affine(model.input_offset, model.input_scale)],
         output_transformers=[_affine(model.output_offset, model.output_scale)],
         precision=_PRECISION[next(model.net.parameters()).dtype],
@@ -152,14 +176,39 @@ def to_lume_torch(model: SurrogateModel):
 
 
 def export_lume_torch(model: SurrogateModel, directory: str | Path) -> Path:
-    """Write ``model`` as lume-torch itself dumps models (pickled modules), for labs without Heron.
+    """Write ``model`` as a lume-torch TorchModel folder, for labs that use lume-torch without Heron.
 
-    Heron reads such a file back only with ``trust=True``; its own format is :func:`save_model`.
+    The network is TorchScript (``model.jit``: it loads without Heron's classes), the transformers
+    are pickled botorch ``AffineInputTransform`` modules, as lume-torch writes them. lume-torch
+    evaluates it to Heron's own outputs. Heron reads such a folder back only with ``trust=True``;
+    its own format is :func:`save_model`.
     """
+    if not isinstance(model, SurrogateModel):
+        raise TypeError(f"export_lume_torch writes Heron's SurrogateModel, not {type(model).__name__}")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
+    files = {"model": "model.jit", "input": "input_transformer.pt", "output": "output_transformer.pt"}
+    variables = _variables(model.inputs, "input_variables"), _variables(model.outputs, "output_variables")
+    with warnings.catch_warnings():  # torch 2.13 deprecates TorchScript; lume-torch loads it (torch.jit.load)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.jit.save(torch.jit.script(_frozen_net(model)), str(directory / files["model"]))
+    torch.save(_affine(model.input_offset, model.input_scale).eval(), directory / files["input"])
+    torch.save(_affine(model.output_offset, model.output_scale).eval(), directory / files["output"])
+    config = {
+        "model_class": "TorchModel",
+        "input_variables": variables[0],
+        "output_variables": variables[1],
+        "model": files["model"],
+        "input_transformers": [files["input"]],
+        "output_transformers": [files["output"]],
+        "output_format": "tensor",
+        "device": "cpu",
+        "fixed_model": True,
+        "precision": _PRECISION[next(model.net.parameters()).dtype],
+    }
     path = directory / YAML_NAME
-    to_lume_torch(model).dump(str(path))
+    path.write_text(yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
+    log.info("model_exported", path=str(path), format="lume-torch")
     return path
 
 
@@ -169,26 +218,34 @@ def export_lume_torch(model: SurrogateModel, directory: str | Path) -> Path:
 def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"model file {path} does not exist")
-    config = yaml.safe_load(path.read_text())
+    try:
+        config = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ModelFileError(f"{path}: not readable as YAML: {err}") from None
     if not isinstance(config, dict):
-        raise ValueError(f"{path}: not a model YAML (top level is {type(config).__name__}, expected a mapping)")
+        raise ModelFileError(f"{path}: not a model YAML (top level is {type(config).__name__}, expected a mapping)")
     if config.get("model_class") != "TorchModel":
-        raise ValueError(
+        raise ModelFileError(
             f"{path}: model_class is {config.get('model_class')!r}; Heron loads lume-torch 'TorchModel' files"
         )
     for field in ("input_variables", "output_variables", "model"):
         if field not in config:
-            raise ValueError(f"{path}: field '{field}' is missing")
+            raise ModelFileError(f"{path}: field '{field}' is missing")
+    for field in ("input_variables", "output_variables"):
+        if not isinstance(config[field], dict) or not all(isinstance(v, dict) for v in config[field].values()):
+            raise ModelFileError(f"{path}: field '{field}' must map each variable's name to its fields")
     return config
 
 
 def _channels(variables: Mapping[str, Mapping[str, Any]], path: Path, field: str) -> list[Channel]:
+    """Channels of lume-torch variables. A missing range is unbounded; a missing default (lume-torch
+    allows one for outputs) is the range's point nearest 0."""
     channels = []
     for name, var in variables.items():
         var_class = var.get("variable_class", "TorchScalarVariable")
         if var_class not in ("TorchScalarVariable", "ScalarVariable"):
-            raise ValueError(f"{path}: {field}.{name} is a {var_class}; Heron models take scalar variables only")
-        low, high = var.get("value_range") or (float("-inf"), float("inf"))
+            raise ModelFileError(f"{path}: {field}.{name} is a {var_class}; Heron models take scalar variables only")
+        low, high = var.get("value_range") or (-math.inf, math.inf)
         default = var.get("default_value")
         try:
             channels.append(
@@ -197,36 +254,38 @@ def _channels(variables: Mapping[str, Mapping[str, Any]], path: Path, field: str
                     unit=var.get("unit") or "",
                     low=low,
                     high=high,
-                    default=0.0 if default is None else default,
+                    default=min(max(0.0, low), high) if default is None else default,
                     description=var.get("description") or "",
+                    read_only=bool(var.get("read_only", var.get("is_constant", False))),
                 )
             )
-        except ValidationError as err:
-            raise ValueError(f"{path}: {_describe(err, f'{field}.{name}')}") from None
+        except (ValidationError, TypeError) as err:
+            what = _describe(err, f"{field}.{name}") if isinstance(err, ValidationError) else f"{field}.{name}: {err}"
+            raise ModelFileError(f"{path}: {what}") from None
     return channels
 
 
 def _state_dict(directory: Path, name: Any, field: str) -> dict[str, torch.Tensor]:
     if not isinstance(name, str):
-        raise ValueError(f"{directory / YAML_NAME}: field '{field}' must name one file, got {name!r}")
+        raise ModelFileError(f"{directory / YAML_NAME}: field '{field}' must name one file, got {name!r}")
     file = directory / name
     if not file.is_file():
         raise FileNotFoundError(f"{field} file {file} does not exist")
     try:
         return torch.load(file, weights_only=True, map_location="cpu")
     except Exception as err:  # the unpickler's errors name no field; say which file failed
-        raise ValueError(f"{field} file {file} is not a state dict loadable with weights_only=True: {err}") from err
+        raise ModelFileError(f"{field} file {file} is not a state dict loadable with weights_only=True: {err}") from err
 
 
 def _load_affine(directory: Path, config: Mapping[str, Any], field: str, d: int) -> tuple[torch.Tensor, torch.Tensor]:
     files = config.get(field)
     if not isinstance(files, list) or len(files) != 1:
-        raise ValueError(f"field '{field}' must list exactly one AffineInputTransform file, got {files!r}")
+        raise ModelFileError(f"field '{field}' must list exactly one AffineInputTransform file, got {files!r}")
     transform = AffineInputTransform(d, coefficient=torch.ones(d), offset=torch.zeros(d))
     try:
         transform.load_state_dict(_state_dict(directory, files[0], f"{field}[0]"))
     except RuntimeError as err:
-        raise ValueError(f"{field}[0] does not fit an AffineInputTransform of dimension {d}: {err}") from err
+        raise ModelFileError(f"{field}[0] does not fit an AffineInputTransform of dimension {d}: {err}") from err
     return transform.offset.detach().to(torch.float64), transform.coefficient.detach().to(torch.float64)
 
 
@@ -234,10 +293,10 @@ def _load_heron(path: Path, config: dict[str, Any]) -> SurrogateModel:
     try:
         heron = _HeronBlock.model_validate(config["heron"])
     except ValidationError as err:
-        raise ValueError(f"{path}: {_describe(err, 'heron')}") from None
+        raise ModelFileError(f"{path}: {_describe(err, 'heron')}") from None
     precision = config.get("precision", "single")
     if precision not in _DTYPE:
-        raise ValueError(f"{path}: precision {precision!r} is neither 'single' nor 'double'")
+        raise ModelFileError(f"{path}: precision {precision!r} is neither 'single' nor 'double'")
     inputs = _channels(config["input_variables"], path, "input_variables")
     outputs = _channels(config["output_variables"], path, "output_variables")
     in_offset, in_scale = _load_affine(path.parent, config, "input_transformers", len(inputs))
@@ -247,37 +306,107 @@ def _load_heron(path: Path, config: dict[str, Any]) -> SurrogateModel:
     try:
         model.net.load_state_dict(_state_dict(path.parent, config["model"], "model"))
     except RuntimeError as err:
-        raise ValueError(f"{path}: model weights do not fit the architecture {heron.architecture}: {err}") from err
+        raise ModelFileError(f"{path}: model weights do not fit the architecture {heron.architecture}: {err}") from err
     return model.eval().requires_grad_(False)  # loaded to be used: a prior's weights take no gradient
 
 
-def load_model(path: str | Path, trust: bool = False) -> MachineModel:
+def _pickled_files(path: Path, config: Mapping[str, Any]) -> dict[str, Path]:
+    """The files a lume-torch YAML has unpickled (field → resolved path), each relative to the YAML's
+    folder. lume-torch would also look in the working directory; Heron loads only what lies beside
+    the names it checked."""
+    named: list[tuple[str, Any]] = [("model", config["model"])]
+    for field in ("input_transformers", "output_transformers"):
+        files = config.get(field) or []
+        if not isinstance(files, list):
+            raise ModelFileError(f"{path}: field '{field}' must be a list of files")
+        named += [(f"{field}[{i}]", f) for i, f in enumerate(files)]
+    out = {}
+    for field, name in named:
+        if not isinstance(name, str):
+            raise ModelFileError(f"{path}: field '{field}' must name a file, got {name!r}")
+        file = (path.parent / name).resolve()
+        if not file.is_file():
+            raise FileNotFoundError(f"{path}: {field} file {file} does not exist")
+        out[field] = file
+    return out
+
+
+def _check_trust(path: Path, files: Mapping[str, Path], trust: bool, folders: Sequence[Path] | None) -> None:
+    if not trust:
+        raise UntrustedModelError(
+            f"{path} is a lume-torch model whose model and transformer files are pickled torch modules. "
+            "Unpickling runs any code stored in them, so Heron loads it only if you say you trust it: "
+            "--trust-model on the command line, `prior.trust: true` in a run config (the daemon also needs "
+            "the file under `heron serve --trusted-models DIR`). Heron's own models are state dicts and need no trust."
+        )
+    if folders is None:
+        return
+    roots = [Path(f).resolve() for f in folders]
+    outside = [f"{field} {file}" for field, file in files.items() if not any(file.is_relative_to(r) for r in roots)]
+    if outside:
+        where = ", ".join(map(str, roots)) if roots else "none: the daemon was started without --trusted-models"
+        raise UntrustedModelError(
+            f"{path}: prior.trust is set, but {', '.join(outside)} lies outside the trusted model folders "
+            f"(heron serve --trusted-models: {where}); the daemon unpickles only files under them"
+        )
+
+
+def load_model(
+    path: str | Path, trust: bool = False, trusted_folders: Sequence[str | Path] | None = None
+) -> MachineModel:
     """Load a model YAML: Heron's own (state dicts only) or any lume-torch TorchModel with scalar variables.
 
     Another lab's lume-torch files are pickles; unpickling executes code from the file, so they load
-    only with ``trust=True``. Heron's own files never need it. The model comes back frozen, in eval
-    mode: ``requires_grad_(True)`` it to train further.
+    only with ``trust=True``, and, when ``trusted_folders`` is given (the daemon's rule), only if every
+    file to unpickle lies under one of them (symbolic links resolved). Heron's own files never need it.
+    The model comes back frozen, in eval mode: ``requires_grad_(True)`` it to train further.
     """
     path = Path(path)
     config = _read_yaml(path)
     model: MachineModel
     if "heron" in config:
         model = _load_heron(path, config)
-    elif not trust:
-        raise UntrustedModelError(
-            f"{path} is a lume-torch model whose model and transformer files are pickled torch modules. "
-            "Unpickling runs arbitrary code stored in the file, so Heron loads it only if you trust where "
-            "it came from: load_model(path, trust=True). Heron's own models are state dicts and need no trust."
-        )
     else:
         from lume_torch.models import TorchModel
 
-        log.warning("loading_pickled_model", path=str(path), reason="trust=True")
-        _channels(config["input_variables"], path, "input_variables")  # scalar-only check before unpickling
+        # scalar-only and default-in-range checks, and the trust rules, before anything is unpickled
+        _channels(config["input_variables"], path, "input_variables")
         _channels(config["output_variables"], path, "output_variables")
-        model = LumeTorchModel(TorchModel(str(path)))
+        files = _pickled_files(path, config)
+        _check_trust(path, files, trust, None if trusted_folders is None else [Path(f) for f in trusted_folders])
+        log.warning("loading_pickled_model", path=str(path), files=[str(f) for f in files.values()])
+        resolved = {
+            **config,
+            "model": str(files["model"]),
+            "input_transformers": [str(f) for k, f in files.items() if k.startswith("input_transformers")],
+            "output_transformers": [str(f) for k, f in files.items() if k.startswith("output_transformers")],
+        }
+        try:
+            model = LumeTorchModel(TorchModel(resolved))
+        except Exception as err:  # unpickled code may raise anything: say which file failed
+            raise ModelFileError(f"{path}: lume-torch could not load it: {type(err).__name__}: {err}") from err
     log.info("model_loaded", path=str(path), kind=type(model).__name__)
-    return model
+    return model.eval().requires_grad_(False)
+
+
+def update_variables(path: str | Path, channels: Sequence[Channel]) -> Path:
+    """Rewrite the variables of Heron's model YAML at `path` from `channels` (by name): ranges,
+    defaults, units and descriptions as the machine defines them now. The weight files stay as they
+    are; the file must load afterwards. For models saved before a channel definition was corrected."""
+    path = Path(path)
+    config = _read_yaml(path)
+    if "heron" not in config:
+        raise ModelFileError(f"{path}: not a Heron model (no heron: block); only Heron's own files are rewritten")
+    by_name = {c.name: c for c in channels}
+    for field in ("input_variables", "output_variables"):
+        unknown = [n for n in config[field] if n not in by_name]
+        if unknown:
+            raise ModelFileError(f"{path}: {field} {unknown} are not channels of the machine")
+        config[field] = _variables(tuple(by_name[n] for n in config[field]), field)
+    path.write_text(yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
+    load_model(path)
+    log.info("model_variables_updated", path=str(path))
+    return path
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
@@ -291,8 +420,11 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
 class LumeTorchModel(MachineModel):
     """A lume-torch ``TorchModel`` with scalar variables as a MachineModel (PV units in and out).
 
-    Forward runs lume-torch's own transformer chain, so the semantics are exactly lume-torch's;
-    it skips lume-torch's range validation (Heron's guard checks bounds before any write).
+    Forward runs lume-torch's own transformer chain in the model's precision (float32 or float64;
+    Heron's float64 goes in and comes out), so the semantics are exactly lume-torch's. It skips
+    lume-torch's input validation: ranges, dtype and read-only inputs (Heron's guard checks bounds
+    before any write; a read-only input is served read-only at its default). An output without a
+    default takes the model's value at the default inputs.
     """
 
     def __init__(self, torch_model):
@@ -301,9 +433,14 @@ class LumeTorchModel(MachineModel):
         path = Path("<in memory>")
         for var in torch_model.input_variables + torch_model.output_variables:
             if not isinstance(var, TorchScalarVariable):
-                raise ValueError(f"variable {var.name} is a {type(var).__name__}; Heron takes scalar variables only")
-        inputs = _channels({v.name: v.model_dump() for v in torch_model.input_variables}, path, "input_variables")
-        outputs = _channels({v.name: v.model_dump() for v in torch_model.output_variables}, path, "output_variables")
+                raise ModelFileError(
+                    f"variable {var.name} is a {type(var).__name__}; Heron takes scalar variables only"
+                )
+        dump = {v.name: v.model_dump() for v in torch_model.input_variables}, {
+            v.name: v.model_dump() for v in torch_model.output_variables
+        }
+        inputs = _channels(dump[0], path, "input_variables")
+        outputs = _channels(dump[1], path, "output_variables")
         super().__init__(inputs, outputs)
         self.torch_model = torch_model
         # Registered so that .eval(), .to() and parameters() see the wrapped modules.
@@ -313,6 +450,15 @@ class LumeTorchModel(MachineModel):
             for t in torch_model.input_transformers + torch_model.output_transformers
             if isinstance(t, torch.nn.Module)
         )
+        if any(v.get("default_value") is None for v in dump[1].values()):
+            with torch.no_grad():
+                y = self(self.defaults())
+            self.outputs = tuple(
+                c.model_copy(update={"default": float(y[i])})
+                if dump[1][c.name].get("default_value") is None and c.low <= float(y[i]) <= c.high
+                else c
+                for i, c in enumerate(outputs)
+            )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch = x.shape[:-1]
@@ -331,6 +477,11 @@ def shipped_path(name: str) -> Path:
     if not _NAME.match(name):
         raise ValueError(f"shipped model name {name!r}: use letters, digits and underscores only")
     return SHIPPED_DIR / name / YAML_NAME
+
+
+def is_shipped(name: str) -> bool:
+    """Whether `name` is a shipped model (False for anything that is not a valid name)."""
+    return bool(_NAME.match(name)) and shipped_path(name).exists()
 
 
 def shipped_names() -> list[str]:

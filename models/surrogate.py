@@ -1,7 +1,9 @@
 """A trained NN behind fixed affine transforms, in PV units on both sides.
 
 The transforms play the part of lume-torch's input and output transformers:
-``nn_input = (x - input_offset) / input_scale`` and ``y = nn_output * output_scale + output_offset``.
+``nn_input = (x - input_offset) / input_scale`` and ``y = nn_output * output_scale + output_offset``,
+computed as lume-torch computes them (botorch's AffineInputTransform, in the network's precision), so
+that the model exported for lume-torch gives the same numbers as Heron.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ class SurrogateModel(MachineModel):
             self.register_buffer(name, value)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        z = (x.to(torch.float64) - self.input_offset) / self.input_scale
         dtype = next(self.net.parameters()).dtype
-        y = self.net(z.to(dtype)).to(torch.float64)
-        return y * self.output_scale + self.output_offset
+        z = (x.to(dtype) - self.input_offset.to(dtype)) / self.input_scale.to(dtype)
+        y = self.output_scale.to(dtype) * self.net(z) + self.output_offset.to(dtype)
+        return y.to(torch.float64)

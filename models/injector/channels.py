@@ -45,7 +45,8 @@ INJECTOR_INPUTS: tuple[Channel, ...] = (
     Channel(name="ACCL:IN20:400:L0B_PDES", unit="deg", low=-25.0, high=10.0, default=9.856, description="L0B phase"),
     Channel(name=MAIN_QUADS[0], unit="kG", low=-4.318, high=-1.080, default=-2.0006, description="QA01"),
     Channel(name=MAIN_QUADS[1], unit="kG", low=1.091, high=4.310, default=2.0006, description="QA02"),
-    Channel(name=MAIN_QUADS[2], unit="kG", low=-7.560, high=-1.081, default=-1.0808, description="QE01"),
+    # QE01's default sits on its range's upper edge: both are rounded alike (-1.08076), or the default falls outside.
+    Channel(name=MAIN_QUADS[2], unit="kG", low=-7.5598, high=-1.08076, default=-1.08076, description="QE01"),
     Channel(name=MAIN_QUADS[3], unit="kG", low=-1.078, high=7.560, default=-0.1794, description="QE02"),
     Channel(name=MAIN_QUADS[4], unit="kG", low=-1.079, high=7.558, default=2.8522, description="QE03"),
     Channel(name=MAIN_QUADS[5], unit="kG", low=-7.558, high=-1.080, default=-3.2184, description="QE04"),
@@ -67,7 +68,7 @@ OBJECTIVE_UM_TO_MM = 1e-3  # f of the sizes in µm, times this, is f in mm (f is
 
 # Table "LCLS Simulation Parameter Ranges" of the paper: the 13 free variables (charge and the two
 # amplitudes are fixed there). The paper rounds the solenoid and QE04 limits a little outside the
-# machine's own (0.377 < 0.3774, -7.560 < -7.558); those edges would be refused by the IOC, so the
+# machine's own (0.377 < 0.3774, -7.560 < -7.5598 and -7.558); those edges would be refused by the IOC, so the
 # ranges below are the paper's clipped to the channel limits.
 _PAPER_THIRTEEN_D: dict[str, tuple[float, float]] = {
     "CAMR:IN20:186:R_DIST": (210.2, 500.0),

@@ -214,8 +214,10 @@ def test_reset_restores_defaults_and_clears_faults(injector):
     drifted = get("SIM:INJECTOR:DRIFT:ELAPSED")
     injector.reset()
     assert get("SIM:INJECTOR:DRIFT:ELAPSED") < min(drifted, 1.0)  # the drift clock restarts
-    assert get(QE01) == pytest.approx(-1.0808)
-    assert get(QE01_BACT) == pytest.approx(-1.0808, abs=1e-2)
+    default = next(c.default for c in INJECTOR_INPUTS if c.name == QE01)
+    assert default == -1.08076  # on its range's upper edge: inside the IOC's own DRVH
+    assert get(QE01) == pytest.approx(default) and get(QE01 + ".DRVH") == pytest.approx(default)
+    assert get(QE01_BACT) == pytest.approx(default, abs=1e-2)
     assert read(XRMS)["severity"] == 0
     assert get("SIM:INJECTOR:NOISE:OUTPUT") == 0.01
     assert get("SIM:INJECTOR:FAULT:INVALID") == 0

@@ -135,7 +135,7 @@ def _foreign_lume_model(tmp_path):
 
 def test_pickled_lume_model_refused_without_trust(tmp_path, weights_only_loads):
     _, path = _foreign_lume_model(tmp_path)
-    with pytest.raises(io.UntrustedModelError, match=r"arbitrary code.*trust=True"):
+    with pytest.raises(io.UntrustedModelError, match=r"runs any code.*--trust-model.*prior\.trust: true"):
         io.load_model(path)
     assert weights_only_loads == []  # refused before any file was opened
 
@@ -209,3 +209,140 @@ def test_missing_files_and_shipped_names(tmp_path):
         io.load_shipped("not_a_model")
     with pytest.raises(TypeError, match="SurrogateModel"):
         io.save_model(torch.nn.Linear(2, 2), tmp_path)
+
+
+# --- defaults in range, read-only inputs -------------------------------------------------------
+
+
+def test_a_default_outside_its_range_is_refused_on_save_and_on_load_naming_the_variable(tmp_path):
+    model = _surrogate()
+    bad = model.inputs[1].model_copy(update={"default": 7.5})  # model_copy skips validation, as a bug might
+    model.inputs = (model.inputs[0], bad, model.inputs[2])
+    with pytest.raises(ValueError, match=r"input_variables\.Q2:BCTRL: .*default 7\.5 is outside the range \[0\.0, 5"):
+        io.save_model(model, tmp_path / "a")
+    path = io.save_model(_surrogate(), tmp_path / "b")
+    config = yaml.safe_load(path.read_text())
+    config["output_variables"]["YRMS"]["default_value"] = -1.0
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    with pytest.raises(io.ModelFileError, match=r"output_variables\.YRMS: .*default -1\.0 is outside the range"):
+        io.load_model(path)
+
+
+def test_read_only_inputs_round_trip(tmp_path):
+    model = _surrogate()
+    model.inputs = (*model.inputs[:2], model.inputs[2].model_copy(update={"read_only": True}))
+    path = io.save_model(model, tmp_path)
+    assert yaml.safe_load(path.read_text())["input_variables"]["FIXED"]["read_only"] is True
+    assert [c.read_only for c in io.load_model(path).inputs] == [False, False, True]
+
+
+def test_update_variables_rewrites_ranges_and_keeps_the_weights(tmp_path):
+    model = _surrogate()
+    path = io.save_model(model, tmp_path)
+    weights = (tmp_path / "model.pt").read_bytes()
+    wider = INPUTS[0].model_copy(update={"low": -12.0, "description": "first quad, wider"})
+    io.update_variables(path, [wider, *INPUTS[1:], *OUTPUTS])
+    loaded = io.load_model(path)
+    assert loaded.inputs[0].low == -12.0 and loaded.inputs[0].description == "first quad, wider"
+    assert loaded.inputs[1:] == model.inputs[1:] and loaded.outputs == model.outputs
+    assert (tmp_path / "model.pt").read_bytes() == weights
+    torch.testing.assert_close(loaded(_x()), model(_x()), rtol=0, atol=0)
+    with pytest.raises(io.ModelFileError, match=r"input_variables \['FIXED'\] are not channels"):
+        io.update_variables(path, [*INPUTS[:2], *OUTPUTS])
+
+
+# --- Heron → lume-torch -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", io.shipped_names())
+def test_lume_torch_loads_every_shipped_model_export_and_evaluates_as_heron(tmp_path, name):
+    model = io.load_shipped(name)
+    path = io.export_lume_torch(model, tmp_path)
+    assert yaml.safe_load(path.read_text())["model"] == "model.jit"  # TorchScript: no Heron class needed
+    lume = TorchModel(str(path))  # lume-torch's own loader, its own validation of every variable
+    assert lume.input_names == model.input_names and lume.output_names == model.output_names
+    g = torch.Generator().manual_seed(0)
+    low = torch.tensor([c.low for c in model.inputs], dtype=torch.float64)
+    high = torch.tensor([c.high for c in model.inputs], dtype=torch.float64)
+    x = low + (high - low) * torch.rand(256, len(low), generator=g, dtype=torch.float64)
+    out = lume.evaluate({n: x[:, i].to(lume.dtype) for i, n in enumerate(model.input_names)})
+    got = torch.stack([out[n].squeeze(-1).to(torch.float64) for n in model.output_names], dim=-1)
+    torch.testing.assert_close(got, model(x), rtol=1e-6, atol=0)
+
+
+def test_export_refuses_what_is_not_a_heron_surrogate(tmp_path):
+    with pytest.raises(TypeError, match="SurrogateModel"):
+        io.export_lume_torch(torch.nn.Linear(2, 2), tmp_path)
+
+
+# --- other labs' models: float32, read-only inputs, outputs without a range ------------------------
+
+
+def _lab_model(tmp_path):
+    """A float32 lume-torch model with a read-only input and an output that has no range or default."""
+    from lume_torch.variables import TorchScalarVariable
+
+    torch.manual_seed(5)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Tanh(), torch.nn.Linear(8, 2))
+    lume = TorchModel(
+        model=net,
+        input_variables=[
+            TorchScalarVariable(name="LAB:Q1:I", value_range=(-3.0, 3.0), default_value=0.5, unit="A"),
+            TorchScalarVariable(name="LAB:Q2:I", value_range=(-3.0, 3.0), default_value=-0.5, unit="A"),
+            TorchScalarVariable(
+                name="LAB:GUN:E", value_range=(4.0, 6.0), default_value=5.0, unit="MeV", read_only=True
+            ),
+        ],
+        output_variables=[
+            TorchScalarVariable(name="LAB:SCR:SIGMA", unit="mm"),
+            TorchScalarVariable(name="LAB:SCR:X", value_range=(-10.0, 10.0), default_value=0.0, unit="mm"),
+        ],
+        input_transformers=[
+            AffineInputTransform(3, coefficient=torch.tensor([3.0, 3.0, 1.0]), offset=torch.tensor([0.0, 0.0, 5.0]))
+        ],
+        output_transformers=[
+            AffineInputTransform(2, coefficient=torch.tensor([2.0, 1.0]), offset=torch.tensor([3.0, 0.0]))
+        ],
+        precision="single",
+    )
+    path = tmp_path / "lab" / "model.yaml"
+    path.parent.mkdir()
+    lume.dump(str(path))
+    return lume, path
+
+
+def test_a_float32_lab_model_with_read_only_inputs_and_unbounded_outputs_works(tmp_path):
+    lume, path = _lab_model(tmp_path)
+    model = io.load_model(path, trust=True)
+    assert [c.read_only for c in model.inputs] == [False, False, True]
+    sigma = model.outputs[0]
+    assert (sigma.low, sigma.high, sigma.unit) == (-float("inf"), float("inf"), "mm")
+    at_defaults = lume.evaluate({})  # lume-torch's own prediction at the defaults
+    assert sigma.default == pytest.approx(float(at_defaults["LAB:SCR:SIGMA"]), rel=1e-6)  # no default given: predicted
+    x = torch.tensor([[1.0, -2.0, 5.0], [0.1, 0.2, 5.0]], dtype=torch.float64)  # Heron's float64
+    y = model(x)
+    assert y.dtype == torch.float64
+    want = lume.evaluate({"LAB:Q1:I": x[:, 0].float(), "LAB:Q2:I": x[:, 1].float()})
+    torch.testing.assert_close(y[:, 0], want["LAB:SCR:SIGMA"].squeeze(-1).double())
+
+
+def test_trusted_folders_rule_covers_every_file_unpickled(tmp_path):
+    _, path = _lab_model(tmp_path)
+    lab = path.parent
+    assert isinstance(io.load_model(path, trust=True, trusted_folders=[lab]), io.LumeTorchModel)
+    assert isinstance(io.load_model(path, trust=True, trusted_folders=[tmp_path]), io.LumeTorchModel)
+    with pytest.raises(io.UntrustedModelError, match=r"prior\.trust is set, but model .* lies outside .*none"):
+        io.load_model(path, trust=True, trusted_folders=[])
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    with pytest.raises(io.UntrustedModelError, match=r"outside the trusted model folders .*elsewhere"):
+        io.load_model(path, trust=True, trusted_folders=[elsewhere])
+    # A YAML inside the trusted folder that names a transformer outside it (a symbolic link or ../) is refused.
+    (elsewhere / "model.yaml").write_text(path.read_text().replace("model_input_transformers_0.pt",
+                                                                   "../lab/model_input_transformers_0.pt"))
+    for f in ("model_model.pt", "model_output_transformers_0.pt"):
+        (elsewhere / f).symlink_to(lab / f)
+    with pytest.raises(io.UntrustedModelError, match=r"model .*lab/model_model\.pt, input_transformers\[0\]"):
+        io.load_model(elsewhere / "model.yaml", trust=True, trusted_folders=[elsewhere])
+    with pytest.raises(io.UntrustedModelError, match="--trust-model"):
+        io.load_model(path, trusted_folders=[lab])  # the folder alone is not trust either

@@ -75,8 +75,8 @@ input_variables:
   QUAD:IN20:425:BCTRL:
     variable_class: TorchScalarVariable
     description: QE01
-    default_value: -1.0808
-    value_range: [-7.56, -1.081]
+    default_value: -1.08076
+    value_range: [-7.5598, -1.08076]
     unit: kG
   QUAD:IN20:441:BCTRL:
     variable_class: TorchScalarVariable

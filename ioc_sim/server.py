@@ -115,8 +115,19 @@ class SimControlGroup(PVGroup):
 
 
 def _precision(channel: Channel) -> int:
-    span = channel.high - channel.low or abs(channel.default) or 1.0
+    """Digits after the point: four significant ones of the range, or of the default where the range is
+    unbounded or a single value (a lab model's output without a range)."""
+    span = channel.high - channel.low
+    if not (math.isfinite(span) and span > 0):
+        span = abs(channel.default) or 1.0
     return max(0, 3 - math.floor(math.log10(span)))
+
+
+def _limits(channel: Channel) -> tuple[float, float]:
+    """The range as EPICS limits: an unbounded one is (0, 0), EPICS' "no limits" (clients autoscale; a
+    put is checked by the simulated machine itself)."""
+    bounded = math.isfinite(channel.low) and math.isfinite(channel.high)
+    return (channel.low, channel.high) if bounded else (0.0, 0.0)
 
 
 async def _put_setpoint(group: SimIoc, instance, value: float) -> float:
@@ -242,14 +253,14 @@ class SimIoc(PVGroup):
             await self.species.write(self.start_species, verify_value=False)
         self.machine.reset()
         for i, pv in self.setpoint_pvs.items():
-            channel = self.machine.inputs[i].channel
+            low, high = _limits(self.machine.inputs[i].channel)
             await pv.write(
                 float(self.machine.setpoints[i]),
                 verify_value=False,
                 status=AlarmStatus.NO_ALARM,
                 severity=AlarmSeverity.NO_ALARM,
-                upper_ctrl_limit=channel.high,  # undo any change of .DRVH/.DRVL
-                lower_ctrl_limit=channel.low,
+                upper_ctrl_limit=high,  # undo any change of .DRVH/.DRVL
+                lower_ctrl_limit=low,
             )
         await self.publish_settings()
         await self.publish()
@@ -292,6 +303,7 @@ def make_ioc(
     body: dict[str, object] = {}
     for i, p in enumerate(machine.inputs):
         c = p.channel
+        low, high = _limits(c)
         common = dict(dtype=float, value=c.default, precision=_precision(c), units=c.unit, doc=c.description or c.name)
         if p.readback is None:  # measured only: one read-only PV
             body[f"in{i}"] = pvproperty(name=p.setpoint, read_only=True, alarm_group=p.setpoint, **common)
@@ -302,8 +314,8 @@ def make_ioc(
             read_only=not p.writable,
             put=_put_setpoint if p.writable else None,
             alarm_group=p.setpoint,
-            upper_ctrl_limit=c.high,
-            lower_ctrl_limit=c.low,
+            upper_ctrl_limit=high,
+            lower_ctrl_limit=low,
             **common,
         )
         setpoint.fields.drive_high_limit.getter(_get_drvh)
@@ -315,8 +327,8 @@ def make_ioc(
             name=p.readback,
             read_only=True,
             alarm_group=p.readback,
-            upper_disp_limit=c.high,
-            lower_disp_limit=c.low,
+            upper_disp_limit=high,
+            lower_disp_limit=low,
             **common,
         )
         if p.trim:
@@ -324,6 +336,7 @@ def make_ioc(
                 name=p.trim, value=0, read_only=True, alarm_group=p.trim, doc="non-zero while the magnet trims"
             )
     for j, c in enumerate(machine.model.outputs):
+        low, high = _limits(c)
         body[f"out{j}"] = pvproperty(
             name=c.name,
             value=c.default,
@@ -331,8 +344,8 @@ def make_ioc(
             alarm_group=c.name,
             precision=_precision(c),
             units=c.unit,
-            upper_disp_limit=c.high,
-            lower_disp_limit=c.low,
+            upper_disp_limit=high,
+            lower_disp_limit=low,
             doc=c.description or c.name,
         )
     sim_prefix = f"SIM:{entry.name.upper()}:"

@@ -58,9 +58,9 @@ class InputPVs:
 
 
 def input_pvs(channel: Channel, read_only_inputs: Collection[str] = ()) -> InputPVs:
-    """Inputs the machine only measures are one read-only channel; the others a setpoint/readback pair
-    (read-only setpoint if the input is fixed, low == high)."""
-    if channel.name in read_only_inputs:
+    """Inputs the machine only measures (and a model's read-only inputs) are one read-only channel; the
+    others a setpoint/readback pair (read-only setpoint if the input is fixed, low == high)."""
+    if channel.name in read_only_inputs or channel.read_only:
         return InputPVs(channel, channel.name, None, None, writable=False)
     return InputPVs(
         channel, channel.name, default_readback(channel.name), trim_status(channel.name), writable=not channel.fixed
@@ -76,6 +76,13 @@ class Faults:
     beam_loss: bool = False  # intensity-like outputs collapse to BEAM_LOSS_RESIDUAL, MAJOR/LOLO
     stuck: dict[str, float] = field(default_factory=dict)  # setpoint name → frozen readback value
     forced: dict[str, Reading] = field(default_factory=dict)  # channel name → what it reads, whatever happens
+
+
+def _span(c: Channel) -> float:
+    """What slew and readback noise are fractions of: the range (0 for a fixed input), or for an unbounded
+    input its default's size."""
+    span = c.high - c.low
+    return span if math.isfinite(span) else max(abs(c.default), 1.0)
 
 
 class SimMachine(Machine):
@@ -99,7 +106,7 @@ class SimMachine(Machine):
         self._index = {p.setpoint: i for i, p in enumerate(self.inputs)}
         self._readback_index = {p.readback: i for i, p in enumerate(self.inputs) if p.readback}
         self._trim_index = {p.trim: i for i, p in enumerate(self.inputs) if p.trim}
-        self._span = np.array([c.high - c.low for c in model.inputs])
+        self._span = np.array([_span(c) for c in model.inputs])
         self._writable = np.array([p.writable for p in self.inputs])
         self.configured = settings
         self._clock = clock
@@ -236,6 +243,14 @@ class SimMachine(Machine):
         for name, value in changes.items():
             self.put(name, value)
         self.writes += 1
+
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """A setpoint's channel range (what the IOC serves as DRVL/DRVH); None for other names."""
+        out: dict[str, tuple[float, float] | None] = {}
+        for name in names:
+            i = self._index.get(name)
+            out[name] = None if i is None else (self.inputs[i].channel.low, self.inputs[i].channel.high)
+        return out
 
     def _check(self, i: int, value: float) -> None:
         pvs = self.inputs[i]

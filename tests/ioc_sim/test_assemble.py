@@ -12,6 +12,7 @@ from models.amis.beam_currents import WithBeamCurrents
 from models.base import Channel, MachineModel
 from models.mismatch import Mismatch
 from service.cli import main
+from tests.lab_model import GUN, Q1, SIGMA, X, make_lab_model
 
 
 @pytest.fixture(autouse=True)
@@ -73,3 +74,51 @@ def test_a_transmission_model_gets_the_beam_currents_it_is_made_of():
     assert model.outputs == AMIS_OUTPUTS
     y = model(torch.tensor([[25.0, 0, 0, 0, 0], [50.0, 0, 0, 0, 0]], dtype=torch.float64))
     assert y.tolist() == [[80.0, 20.0, 0.25], [80.0, 40.0, 0.5]]
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    return make_lab_model(tmp_path_factory.mktemp("lab"))
+
+
+def test_a_lab_model_is_served_with_every_pv_listed_and_its_read_only_input_read_only(lab, capsys):
+    lume, path = lab
+    assert main(["sim-ioc", "--machine", "injector", "--model", str(path), "--trust-model", "--list-pvs"]) == 0
+    rows = {line.split("\t")[0]: line.split("\t")[2] for line in capsys.readouterr().out.splitlines() if "\t" in line}
+    assert {n: rows[n] for n in (Q1, Q1 + "_RBV", GUN, SIGMA, X)} == {
+        Q1: "RW", Q1 + "_RBV": "RO", GUN: "RO", SIGMA: "RO", X: "RO"}
+    assert GUN + "_RBV" not in rows  # read-only: one PV at its default, nothing to set
+
+
+def test_a_lab_output_without_a_range_gets_no_limits_and_a_precision_from_its_value(lab):
+    lume, path = lab
+    ioc = assemble("injector", model=path, trust_model=True)
+    sigma = ioc.output_pvs[SIGMA]
+    value = float(lume.evaluate({})[SIGMA])  # ≈ 5.8 mm: 4 significant digits are 3 after the point
+    assert sigma.value == pytest.approx(value, rel=1e-6)
+    assert (sigma.lower_disp_limit, sigma.upper_disp_limit) == (0.0, 0.0)  # EPICS' "no limits"
+    assert sigma.precision == 3
+    assert (ioc.output_pvs[X].lower_disp_limit, ioc.output_pvs[X].upper_disp_limit) == (-20.0, 20.0)
+    q1 = ioc.setpoint_pvs[0]
+    assert (q1.lower_ctrl_limit, q1.upper_ctrl_limit, q1.units) == (-3.0, 3.0, "A")
+    gun = ioc.pvdb[GUN]
+    assert gun.value == 5.0 and gun.units == "MeV"
+
+
+@pytest.mark.parametrize(
+    "break_it, words",
+    [
+        (lambda p: None, "--trust-model"),  # not trusted: refused before anything is unpickled
+        (lambda p: (p.parent / "model_config_model.pt").write_bytes(b"not a pickle"), "lume-torch could not load it"),
+        (lambda p: p.write_text("model_class: TorchModel\ninput_variables: [\n"), "not readable as YAML"),
+    ],
+)
+def test_a_model_that_cannot_be_served_is_one_clear_line(tmp_path, break_it, words, capsys):
+    _, path = make_lab_model(tmp_path)
+    break_it(path)
+    trust = [] if words == "--trust-model" else ["--trust-model"]
+    assert main(["sim-ioc", "--machine", "injector", "--model", str(path), *trust, "--list-pvs"]) == 2
+    out = capsys.readouterr()
+    lines = [line for line in (out.out + out.err).splitlines() if "cannot start the IOC" in line]
+    assert len(lines) == 1 and words in lines[0], out.out + out.err
+    assert "Traceback" not in out.out + out.err

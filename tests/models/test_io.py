@@ -13,6 +13,8 @@ from models import io
 from models.base import Channel
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
+from tests import lab_model
+from tests.lab_model import make_lab_model
 
 INPUTS = [
     Channel(name="Q1:BCTRL", unit="A", low=-10.0, high=10.0, default=1.0, description="first quad"),
@@ -278,56 +280,25 @@ def test_export_refuses_what_is_not_a_heron_surrogate(tmp_path):
 # --- other labs' models: float32, read-only inputs, outputs without a range ------------------------
 
 
-def _lab_model(tmp_path):
-    """A float32 lume-torch model with a read-only input and an output that has no range or default."""
-    from lume_torch.variables import TorchScalarVariable
-
-    torch.manual_seed(5)
-    net = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Tanh(), torch.nn.Linear(8, 2))
-    lume = TorchModel(
-        model=net,
-        input_variables=[
-            TorchScalarVariable(name="LAB:Q1:I", value_range=(-3.0, 3.0), default_value=0.5, unit="A"),
-            TorchScalarVariable(name="LAB:Q2:I", value_range=(-3.0, 3.0), default_value=-0.5, unit="A"),
-            TorchScalarVariable(
-                name="LAB:GUN:E", value_range=(4.0, 6.0), default_value=5.0, unit="MeV", read_only=True
-            ),
-        ],
-        output_variables=[
-            TorchScalarVariable(name="LAB:SCR:SIGMA", unit="mm"),
-            TorchScalarVariable(name="LAB:SCR:X", value_range=(-10.0, 10.0), default_value=0.0, unit="mm"),
-        ],
-        input_transformers=[
-            AffineInputTransform(3, coefficient=torch.tensor([3.0, 3.0, 1.0]), offset=torch.tensor([0.0, 0.0, 5.0]))
-        ],
-        output_transformers=[
-            AffineInputTransform(2, coefficient=torch.tensor([2.0, 1.0]), offset=torch.tensor([3.0, 0.0]))
-        ],
-        precision="single",
-    )
-    path = tmp_path / "lab" / "model.yaml"
-    path.parent.mkdir()
-    lume.dump(str(path))
-    return lume, path
-
-
 def test_a_float32_lab_model_with_read_only_inputs_and_unbounded_outputs_works(tmp_path):
-    lume, path = _lab_model(tmp_path)
+    lume, path = make_lab_model(tmp_path / "lab")
     model = io.load_model(path, trust=True)
+    assert model.input_names == [lab_model.Q1, lab_model.Q2, lab_model.GUN]
     assert [c.read_only for c in model.inputs] == [False, False, True]
+    assert [c.unit for c in model.inputs] == ["A", "A", "MeV"]
     sigma = model.outputs[0]
-    assert (sigma.low, sigma.high, sigma.unit) == (-float("inf"), float("inf"), "mm")
+    assert (sigma.name, sigma.low, sigma.high, sigma.unit) == (lab_model.SIGMA, -float("inf"), float("inf"), "mm")
     at_defaults = lume.evaluate({})  # lume-torch's own prediction at the defaults
-    assert sigma.default == pytest.approx(float(at_defaults["LAB:SCR:SIGMA"]), rel=1e-6)  # no default given: predicted
-    x = torch.tensor([[1.0, -2.0, 5.0], [0.1, 0.2, 5.0]], dtype=torch.float64)  # Heron's float64
+    assert sigma.default == float(at_defaults[lab_model.SIGMA])  # no default in the file: the model's value
+    x = torch.tensor([[1.0, -2.0, 5.0], [0.1, 0.2, 5.0]], dtype=torch.float64)  # Heron's float64 goes in
     y = model(x)
     assert y.dtype == torch.float64
-    want = lume.evaluate({"LAB:Q1:I": x[:, 0].float(), "LAB:Q2:I": x[:, 1].float()})
-    torch.testing.assert_close(y[:, 0], want["LAB:SCR:SIGMA"].squeeze(-1).double())
+    want = lume.evaluate({lab_model.Q1: x[:, 0].float(), lab_model.Q2: x[:, 1].float()})
+    torch.testing.assert_close(y[:, 0], want[lab_model.SIGMA].squeeze(-1).double(), rtol=0, atol=0)
 
 
 def test_trusted_folders_rule_covers_every_file_unpickled(tmp_path):
-    _, path = _lab_model(tmp_path)
+    _, path = make_lab_model(tmp_path / "lab")
     lab = path.parent
     assert isinstance(io.load_model(path, trust=True, trusted_folders=[lab]), io.LumeTorchModel)
     assert isinstance(io.load_model(path, trust=True, trusted_folders=[tmp_path]), io.LumeTorchModel)
@@ -338,11 +309,11 @@ def test_trusted_folders_rule_covers_every_file_unpickled(tmp_path):
     with pytest.raises(io.UntrustedModelError, match=r"outside the trusted model folders .*elsewhere"):
         io.load_model(path, trust=True, trusted_folders=[elsewhere])
     # A YAML inside the trusted folder that names a transformer outside it (a symbolic link or ../) is refused.
-    (elsewhere / "model.yaml").write_text(path.read_text().replace("model_input_transformers_0.pt",
-                                                                   "../lab/model_input_transformers_0.pt"))
-    for f in ("model_model.pt", "model_output_transformers_0.pt"):
+    (elsewhere / "model.yaml").write_text(path.read_text().replace("model_config_input_transformers_0.pt",
+                                                                   "../lab/model_config_input_transformers_0.pt"))
+    for f in ("model_config_model.pt", "model_config_output_transformers_0.pt"):
         (elsewhere / f).symlink_to(lab / f)
-    with pytest.raises(io.UntrustedModelError, match=r"model .*lab/model_model\.pt, input_transformers\[0\]"):
+    with pytest.raises(io.UntrustedModelError, match=r"model .*lab/model_config_model\.pt, input_transformers\[0\]"):
         io.load_model(elsewhere / "model.yaml", trust=True, trusted_folders=[elsewhere])
     with pytest.raises(io.UntrustedModelError, match="--trust-model"):
         io.load_model(path, trusted_folders=[lab])  # the folder alone is not trust either

@@ -9,12 +9,16 @@ from pydantic import ValidationError
 
 from ioc_sim.server import SimIoc, make_ioc
 from models.mismatch import Mismatch
+from models.registry import MachineEntry
 from models.registry import machine as registry_machine
 from service.machine.sim import SimMachine, SimSettings
 
+# A model served alone (--model without --machine): no measured-only inputs, beam-loss outputs or species.
+MODEL_ONLY = "model"
+
 
 def assemble(
-    machine: str,
+    machine: str | None,
     *,
     model: str | Path | None = None,
     trust_model: bool = False,
@@ -25,9 +29,15 @@ def assemble(
     scan_rate: float = 10.0,
     tune_measured: bool = False,
 ) -> SimIoc:
-    """The IOC of ``machine``. ``model`` replaces the default model (of ``species``, for AMIS).
-    ``tune_measured`` serves the inputs the machine only measures as setpoints too."""
-    entry = registry_machine(machine)
+    """The IOC of ``machine``. ``model`` replaces the default model (of ``species``, for AMIS); with no
+    machine, ``model`` is served alone, its controls under SIM:MODEL:. ``tune_measured`` serves the
+    inputs the machine only measures as setpoints too."""
+    if machine is None:
+        if model is None:
+            raise ValueError("give a machine, or a model to serve alone")
+        entry = MachineEntry(name=MODEL_ONLY, simulator="")  # never simulated: the model file is served
+    else:
+        entry = registry_machine(machine)
     species = entry.check_species(species)
     if not scan_rate > 0:
         raise ValueError(f"--scan-rate must be positive, got {scan_rate}")

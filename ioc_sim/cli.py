@@ -14,8 +14,10 @@ from models.registry import machines
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--machine", choices=sorted(machines()), required=True, help="a machine of the registry")
-    parser.add_argument("--model", metavar="PATH", help="a lume-torch model YAML to serve instead of the default")
+    parser.add_argument("--machine", choices=sorted(machines()),
+                        help="a machine of the registry (without it, --model is served alone: SIM:MODEL:)")
+    parser.add_argument("--model", metavar="PATH",
+                        help="a lume-torch model YAML to serve instead of the machine's default model")
     parser.add_argument("--trust-model", action="store_true", help="allow --model to unpickle code (lume-torch .pt)")
     parser.add_argument("--species", help="AMIS: the ion species at start, and the one --model is for (default 14N)")
     parser.add_argument(
@@ -60,6 +62,9 @@ def run(args: argparse.Namespace) -> int:
     if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
         logging.getLogger("caproto").setLevel(logging.WARNING)  # its INFO is one line per client connect
     logging.getLogger("caproto.circ").addFilter(_RefusedPuts(log))
+    if args.machine is None and args.model is None:
+        log.error("cannot start the IOC", error="give --machine NAME, or --model PATH to serve a model alone")
+        return 2
     try:
         ioc = ioc_from_args(args)
     except (ValueError, KeyError, OSError) as e:  # bad flags, mismatch file or model file
@@ -74,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     # background job of a non-interactive shell passes SIG_IGN on to its children).
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _interrupt)
-    log.info("serving", machine=args.machine, pvs=len(ioc.pvdb), prefix=args.prefix)
+    log.info("serving", machine=ioc.entry.name, model=args.model, pvs=len(ioc.pvdb), prefix=args.prefix)
     serve(ioc.pvdb)
     log.info("stopped")
     return 0

@@ -341,13 +341,17 @@ def _check_trust(path: Path, files: Mapping[str, Path], trust: bool, folders: Se
         )
     if folders is None:
         return
+    if not folders:
+        raise UntrustedModelError(
+            f"{path}: prior.trust is set, but the daemon was started without --trusted-models, so it unpickles "
+            "no file: the config alone is not enough (heron serve --trusted-models DIR, or HERON_TRUSTED_MODELS)"
+        )
     roots = [Path(f).resolve() for f in folders]
     outside = [f"{field} {file}" for field, file in files.items() if not any(file.is_relative_to(r) for r in roots)]
     if outside:
-        where = ", ".join(map(str, roots)) if roots else "none: the daemon was started without --trusted-models"
         raise UntrustedModelError(
-            f"{path}: prior.trust is set, but {', '.join(outside)} lies outside the trusted model folders "
-            f"(heron serve --trusted-models: {where}); the daemon unpickles only files under them"
+            f"{path}: prior.trust is set, but {len(outside)} of the files to unpickle lie outside the trusted "
+            f"model folders (heron serve --trusted-models: {', '.join(map(str, roots))}): {'; '.join(outside)}"
         )
 
 

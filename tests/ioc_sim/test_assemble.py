@@ -83,16 +83,23 @@ def lab(tmp_path_factory):
 
 def test_a_lab_model_is_served_with_every_pv_listed_and_its_read_only_input_read_only(lab, capsys):
     lume, path = lab
-    assert main(["sim-ioc", "--machine", "injector", "--model", str(path), "--trust-model", "--list-pvs"]) == 0
+    assert main(["sim-ioc", "--model", str(path), "--trust-model", "--list-pvs"]) == 0  # the model alone
     rows = {line.split("\t")[0]: line.split("\t")[2] for line in capsys.readouterr().out.splitlines() if "\t" in line}
     assert {n: rows[n] for n in (Q1, Q1 + "_RBV", GUN, SIGMA, X)} == {
         Q1: "RW", Q1 + "_RBV": "RO", GUN: "RO", SIGMA: "RO", X: "RO"}
     assert GUN + "_RBV" not in rows  # read-only: one PV at its default, nothing to set
+    assert rows["SIM:MODEL:RESET"] == "RW"  # the simulator's controls, named for no machine
+
+
+def test_sim_ioc_needs_a_machine_or_a_model(capsys):
+    assert main(["sim-ioc", "--list-pvs"]) == 2
+    out = capsys.readouterr()
+    assert "give --machine NAME, or --model PATH" in out.out + out.err
 
 
 def test_a_lab_output_without_a_range_gets_no_limits_and_a_precision_from_its_value(lab):
     lume, path = lab
-    ioc = assemble("injector", model=path, trust_model=True)
+    ioc = assemble("injector", model=path, trust_model=True)  # a registry machine's IOC serving the lab's model
     sigma = ioc.output_pvs[SIGMA]
     value = float(lume.evaluate({})[SIGMA])  # ≈ 5.8 mm: 4 significant digits are 3 after the point
     assert sigma.value == pytest.approx(value, rel=1e-6)

@@ -302,18 +302,18 @@ def test_trusted_folders_rule_covers_every_file_unpickled(tmp_path):
     lab = path.parent
     assert isinstance(io.load_model(path, trust=True, trusted_folders=[lab]), io.LumeTorchModel)
     assert isinstance(io.load_model(path, trust=True, trusted_folders=[tmp_path]), io.LumeTorchModel)
-    with pytest.raises(io.UntrustedModelError, match=r"prior\.trust is set, but model .* lies outside .*none"):
+    with pytest.raises(io.UntrustedModelError, match=r"prior\.trust is set, but the daemon was started without"):
         io.load_model(path, trust=True, trusted_folders=[])
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    with pytest.raises(io.UntrustedModelError, match=r"outside the trusted model folders .*elsewhere"):
+    with pytest.raises(io.UntrustedModelError, match=r"3 of the files .* outside the trusted .*elsewhere"):
         io.load_model(path, trust=True, trusted_folders=[elsewhere])
     # A YAML inside the trusted folder that names a transformer outside it (a symbolic link or ../) is refused.
     (elsewhere / "model.yaml").write_text(path.read_text().replace("model_config_input_transformers_0.pt",
                                                                    "../lab/model_config_input_transformers_0.pt"))
     for f in ("model_config_model.pt", "model_config_output_transformers_0.pt"):
         (elsewhere / f).symlink_to(lab / f)
-    with pytest.raises(io.UntrustedModelError, match=r"model .*lab/model_config_model\.pt, input_transformers\[0\]"):
+    with pytest.raises(io.UntrustedModelError, match=r"3 of the files.*: model .*/lab/model_config_model\.pt; input"):
         io.load_model(elsewhere / "model.yaml", trust=True, trusted_folders=[elsewhere])
     with pytest.raises(io.UntrustedModelError, match="--trust-model"):
         io.load_model(path, trusted_folders=[lab])  # the folder alone is not trust either

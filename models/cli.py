@@ -53,9 +53,12 @@ def _list(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from models.io import export_lume_torch, load_model, read_metadata, save_model
+    from models.surrogate import SurrogateModel
 
     source = _path(args.model)
     model = load_model(source)
+    if not isinstance(model, SurrogateModel):
+        raise TypeError(f"{args.model} is a {type(model).__name__}; only Heron's own models are exported")
     if args.lume_torch:
         path = export_lume_torch(model, args.directory)
     else:

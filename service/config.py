@@ -70,6 +70,9 @@ class RunConfig(_Strict):
     end_action: Literal["restore", "set_best"] = "restore"
     settle: SettleConfig = Field(default_factory=SettleConfig)
     restore_timeout: float = Field(600.0, gt=0, description="seconds to keep trying to restore after a fault")
+    drive_limits: Literal["refuse", "clip"] = Field(
+        "refuse", description="at START, a box leaving a setpoint's drive limits is refused, or clipped to them"
+    )
     seed: int = 0
 
     _source: Path | None = None  # the file it came from: relative model paths are resolved from there
@@ -109,6 +112,12 @@ class RunConfig(_Strict):
             raise ValueError(f"prior.constants: {sorted(overlap)} are variables")
         return self
 
+    def beside(self, name: str) -> Path:
+        """A file the config names: a relative path is relative to the config file's folder (else to the
+        working directory)."""
+        path = Path(name)
+        return path if path.is_absolute() or self._source is None else self._source.parent / path
+
     @property
     def setpoints(self) -> list[str]:
         return [v.setpoint_pv for v in self.variables]
@@ -142,6 +151,35 @@ class RunConfig(_Strict):
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+    def with_variables(self, variables: list[Variable]) -> RunConfig:
+        """The same config with other variables, validated again (the initial points must still fit)."""
+        try:
+            cfg = RunConfig.model_validate({**self.model_dump(), "variables": [v.model_dump() for v in variables]})
+        except ValidationError as err:
+            raise ConfigError(describe(err)) from None
+        cfg._source = self._source
+        return cfg
+
+    def with_paths_resolved(self) -> RunConfig:
+        """The same config with prior.model and prior.calibration paths absolute, as stored with a run, so
+        that a RESUME finds them wherever the daemon runs (it has no config file to be relative to)."""
+        prior = self.prior
+        changes = {}
+        if prior.model is not None and is_model_path(prior.model):
+            changes["model"] = str(self.beside(prior.model).resolve())
+        if prior.calibration is not None:
+            changes["calibration"] = str(self.beside(prior.calibration).resolve())
+        if not changes:
+            return self
+        cfg = RunConfig.model_validate({**self.model_dump(), "prior": {**prior.model_dump(), **changes}})
+        cfg._source = self._source
+        return cfg
+
+
+def is_model_path(name: str) -> bool:
+    """Whether prior.model names a model file (else a shipped model's name or sim:NAME)."""
+    return Path(name).suffix in (".yaml", ".yml") or "/" in name or "\\" in name
 
 
 class ConfigError(ValueError):

@@ -2,7 +2,8 @@
 observe → store, and what happens when it ends, is stopped, aborted or faults.
 
 A `Run` is built whole by `Run.begin`, which does everything that can fail before the first write
-(snapshot, connections, the prior, the engine); a failure there refuses the start and writes nothing.
+(connections, the setpoints' drive limits, snapshot, the prior, the engine); a failure there refuses
+the start and writes nothing.
 Every machine write goes through the run's `Guard`. The run reports its progress through `report`,
 the runner's status setter.
 """
@@ -12,13 +13,14 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import structlog
 
 from models.base import MachineModel
-from service.config import RunConfig
+from service.config import ConfigError, RunConfig
 from service.daemon import wiring
 from service.engine import Engine
 from service.expression import Expression
@@ -72,7 +74,9 @@ class Run:
         dry_run: bool,
         signals: Signals,
         report: Report,
+        note: str = "",
     ):
+        self.note = note  # said when the run starts (e.g. which bounds were clipped)
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
         self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
         self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
@@ -93,16 +97,18 @@ class Run:
     @classmethod
     def begin(
         cls, cfg: RunConfig, guard: Guard, store: RunStore, dry_run: bool, signals: Signals, report: Report,
-        resume: str | None = None,
+        resume: str | None = None, trusted_models: Sequence[Path] = (),
     ) -> Run:
         """Check and build everything before the first write, then create (or reopen) the run in the store.
 
         Raises StartRefused with the reason if anything is missing; nothing is then written anywhere.
+        `trusted_models`: the folders a pickled prior model may be loaded from (`heron serve --trusted-models`).
         """
         try:
-            current_sp = guard.snapshot(cfg.setpoints)
             _check_connected(cfg, guard)
-            prior_model = wiring.load_prior_model(cfg)
+            cfg, clipped = _fit_drive_limits(cfg, guard)
+            current_sp = guard.snapshot(cfg.setpoints)
+            prior_model = wiring.load_prior_model(cfg, trusted_models)
             done = store.evaluations(resume) if resume else []
             pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
             engine = wiring.engine_of(cfg, prior_model, pairs)
@@ -111,14 +117,17 @@ class Run:
             raise StartRefused(str(err)) from err
         current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
         if resume is None:
-            run_id = store.create_run(cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run)
+            run_id = store.create_run(cfg.name, cfg.with_paths_resolved().to_yaml(), cfg.objective.direction, dry_run)
             store.save_snapshot(run_id, current_sp)
             snapshot = current_sp
         else:
             run_id, snapshot = resume, store.snapshot(resume)
             guard.allow(snapshot)
             store.set_status(run_id, "running", "resumed")
-        return cls(cfg, run_id, guard, store, engine, prior_model, snapshot, current, done, dry_run, signals, report)
+        note = f"; bounds clipped to the drive limits: {', '.join(clipped)}" if clipped else ""
+        return cls(
+            cfg, run_id, guard, store, engine, prior_model, snapshot, current, done, dry_run, signals, report, note
+        )
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -143,7 +152,7 @@ class Run:
             prior_mae=math.nan,
             step_time=math.nan,
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
-            f"({cfg.name}{', dry run' if self.dry_run else ''})",
+            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}"[:255],
         )
         log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run)
         try:
@@ -394,10 +403,39 @@ def restore_stored_run(cfg: RunConfig, run_id: str, guard: Guard, store: RunStor
         s = cfg.settle
         guard.move(snapshot, f"RESTORE of run {run_id}", lambda: guard.settle(cfg.variables, s.timeout, s.poll))
     except Exception as err:  # noqa: BLE001
-        report(state="FAULT", msg=f"RESTORE of run {run_id} failed: {err}"[:255])
+        report(state="FAULT", run_id=run_id, msg=f"RESTORE of run {run_id} failed: {err}"[:255])
         return
     store.set_status(run_id, "restored", f"snapshot restored by an operator at {time.strftime('%H:%M:%S')}", ended=True)
     report(state="IDLE", run_id=run_id, msg=f"run {run_id}: snapshot restored")
+
+
+def _fit_drive_limits(cfg: RunConfig, guard: Guard) -> tuple[RunConfig, list[str]]:
+    """The run's box inside each setpoint's drive limits (DRVL/DRVH, read from the machine): a box that
+    leaves them is refused, naming the variables, or with `drive_limits: clip` narrowed to them (logged,
+    and the guard narrowed alike), so that the optimizer never proposes a write the IOC would refuse.
+    Returns the config to run and the names of the variables clipped."""
+    limits = guard.drive_limits(cfg.setpoints)
+    fitted, outside = [], []
+    for v in cfg.variables:
+        lim = limits.get(v.setpoint_pv)
+        if lim is None or lim[0] <= v.low <= v.high <= lim[1]:
+            fitted.append(v)
+            continue
+        outside.append(f"{v.name} [{v.low:.9g}, {v.high:.9g}] leaves [{lim[0]:.9g}, {lim[1]:.9g}]")
+        low, high = max(v.low, lim[0]), min(v.high, lim[1])
+        if cfg.drive_limits == "clip" and low > high:
+            raise ConfigError(f"{v.name}: bounds [{v.low:.9g}, {v.high:.9g}] lie outside its drive limits "
+                              f"[{lim[0]:.9g}, {lim[1]:.9g}]; nothing to clip to")
+        fitted.append(v.model_copy(update={"low": low, "high": high}))
+    if not outside:
+        return cfg, []
+    if cfg.drive_limits == "refuse":
+        raise ConfigError(f"variables outside their setpoints' drive limits: {'; '.join(outside)} "
+                          "(narrow the bounds, or set drive_limits: clip)")
+    log.warning("bounds clipped to the drive limits", config=cfg.name, variables=outside)
+    clipped = cfg.with_variables(fitted)
+    guard.narrow(clipped.variables)
+    return clipped, [v.name for v, f in zip(cfg.variables, fitted) if v is not f]
 
 
 def _check_connected(cfg: RunConfig, guard: Guard) -> None:

@@ -63,10 +63,17 @@ class RunStatus:
 
 class Runner:
     def __init__(
-        self, store: RunStore, configs: Path, machine_factory: Callable[[], Machine], *, dry_run: bool = False
+        self,
+        store: RunStore,
+        configs: Path,
+        machine_factory: Callable[[], Machine],
+        *,
+        dry_run: bool = False,
+        trusted_models: Sequence[Path] = (),
     ):
         self.store = store
         self.configs = Path(configs)
+        self.trusted_models = tuple(trusted_models)  # folders a pickled prior model may be loaded from
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
         self._lock = threading.Lock()
         self._status = RunStatus(dry_run=dry_run)
@@ -109,6 +116,7 @@ class Runner:
                 self._busy = True
                 self._signals.stop.clear()
                 self._signals.abort.clear()
+                self._status.run_id = ""  # until the run (or the restored one) is known: no stale id
                 self._status.state, self._status.msg = {
                     "START": ("STARTING", "starting"),
                     "RESUME": ("STARTING", "resuming"),
@@ -198,9 +206,12 @@ class Runner:
 
     def _run(self, cfg: RunConfig, guard: Guard, journal: _Journal, dry_run: bool, resume: str | None = None) -> None:
         try:
-            run = Run.begin(cfg, guard, self.store, dry_run, self._signals, self._set, resume=resume)
+            run = Run.begin(
+                cfg, guard, self.store, dry_run, self._signals, self._set, resume=resume,
+                trusted_models=self.trusted_models,
+            )
         except StartRefused as err:
-            self._set(state="IDLE", msg=f"start refused: {err}; nothing was written"[:255])
+            self._set(state="IDLE", run_id="", msg=f"start refused: {err}; nothing was written"[:255])
             return
         journal.run_id = run.run_id
         run.execute()

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 from torch import nn
 
-from service.config import ConfigError, RunConfig
+from service.config import ConfigError, RunConfig, is_model_path
 
 if TYPE_CHECKING:
     from models.base import MachineModel
@@ -33,44 +33,48 @@ def load_config(configs: Path, name: str) -> RunConfig:
     return RunConfig.from_yaml(path)
 
 
-def load_prior_model(cfg: RunConfig) -> MachineModel | None:
+def load_prior_model(cfg: RunConfig, trusted_folders: Sequence[Path] = ()) -> MachineModel | None:
     """The machine model named by prior.model (and its calibration), or None for a constant prior.
 
-    prior.model is a shipped model's name, a model YAML path (relative paths from the config's
-    folder), or `sim:NAME[:SPECIES]` for a machine's own simulator (see models.registry).
+    prior.model is a model YAML path (relative paths from the config's folder), `sim:NAME[:SPECIES]`
+    for a machine's own simulator (see models.registry), or a shipped model's name. A lume-torch model
+    of pickled files loads only if prior.trust is true AND every file lies under one of
+    `trusted_folders` (the daemon's --trusted-models): a config alone can never make the daemon
+    unpickle a file. Every failure is a ConfigError naming the field and the rule that refused.
     """
     name = cfg.prior.model
     if name is None:
         return None
-    if name.startswith("sim:"):
-        from models.registry import simulator_of
+    from models.io import UntrustedModelError, is_shipped, load_model, load_shipped, shipped_names
 
-        try:
-            return simulator_of(name)
-        except (KeyError, ValueError) as err:
-            raise ConfigError(f"prior.model: {err.args[0]}") from None
-    from models.io import load_model, load_shipped, shipped_path
+    is_path = is_model_path(name)
+    path = cfg.beside(name)
+    if is_path and not path.is_file():
+        raise ConfigError(f"prior.model: no model file {path}")
+    if not (is_path or name.startswith("sim:") or is_shipped(name)):
+        raise ConfigError(
+            f"prior.model: {name!r} is none of the shipped models ({', '.join(shipped_names())}), "
+            "a model YAML path or sim:NAME[:SPECIES]"
+        )
+    try:
+        if name.startswith("sim:"):
+            from models.registry import simulator_of
 
-    if shipped_path(name).exists():
-        model = load_shipped(name)
-    elif Path(name).suffix in (".yaml", ".yml"):
-        path = _beside_config(cfg, name)
-        if not path.exists():
-            raise ConfigError(f"prior.model: no model file {path}")
-        model = load_model(path, trust=cfg.prior.trust)
-    else:
-        raise ConfigError(f"prior.model: {name!r} is neither a shipped model nor a model YAML path")
+            model = simulator_of(name)
+        elif is_path:
+            model = load_model(path, trust=cfg.prior.trust, trusted_folders=trusted_folders)
+        else:
+            model = load_shipped(name)
+    except (UntrustedModelError, FileNotFoundError, KeyError, ValueError) as err:  # ModelFileError: a ValueError
+        raise ConfigError(f"prior.model: {err.args[0] if err.args else err}") from None
     if cfg.prior.calibration:
         from models.calibration import CalibratedModel
 
-        model = CalibratedModel.load(_beside_config(cfg, cfg.prior.calibration), model)
+        try:
+            model = CalibratedModel.load(cfg.beside(cfg.prior.calibration), model)
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"prior.calibration: {err}") from None
     return model
-
-
-def _beside_config(cfg: RunConfig, name: str) -> Path:
-    """A relative path is relative to the config file's folder (else to the working directory)."""
-    path = Path(name)
-    return path if path.is_absolute() or cfg.source is None else cfg.source.parent / path
 
 
 def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:

@@ -113,6 +113,11 @@ class Machine(ABC):
     def close(self) -> None:  # noqa: B027 - optional: most machines hold nothing to release
         """Release connections."""
 
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Per setpoint, the (low, high) a write to it must stay within (an IOC's DRVL/DRVH), None
+        where the machine does not say. This base knows of none."""
+        return dict.fromkeys(names)
+
     def settle(
         self,
         variables: Sequence[Variable],

@@ -117,6 +117,21 @@ class EpicsMachine(Machine):
             if not rb.connected or abs(rb.value - v) > max(self.confirm_atol, self.confirm_rtol * abs(v)):
                 raise WriteRefused(f"{n}: wrote {v:.9g} but it reads back {rb.value:.9g} (refused by the IOC?)")
 
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Each channel's control limits: what the server checks a put against (an ao record's DRVL/DRVH,
+        a caproto PV's control limits). None where the channel does not connect or sets none (both 0)."""
+        self._check_thread()
+        chids = self._connected(names)
+        out: dict[str, tuple[float, float] | None] = {}
+        for n in names:
+            ctrl = ca.get_ctrlvars(chids[n], timeout=self.get_timeout) if n in chids else None
+            low, high = (ctrl or {}).get("lower_ctrl_limit"), (ctrl or {}).get("upper_ctrl_limit")
+            if low is None or high is None or (low, high) == (0, 0) or low > high:
+                out[n] = None
+            else:
+                out[n] = (float(low), float(high))
+        return out
+
     def _put_batched(self, chids: Mapping[str, object], setpoints: Mapping[str, float]) -> None:
         done = dict.fromkeys(setpoints, False)
 

@@ -77,6 +77,21 @@ class Guard(Machine):
     def close(self) -> None:
         self.__machine.close()
 
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        return self.__machine.drive_limits(names)
+
+    def narrow(self, variables: Sequence[Variable]) -> None:
+        """Take the bounds of `variables` where they are narrower (a box clipped to the drive limits at
+        START); never widens (only `allow` does)."""
+        for v in variables:
+            lim = self._limits.get(v.setpoint_pv)
+            if lim is None:
+                raise GuardViolation(f"{v.setpoint_pv} is not a setpoint of this run")
+            low, high = max(lim.low, v.low), min(lim.high, v.high)
+            if low > high:
+                raise GuardViolation(f"{v.setpoint_pv}: [{v.low}, {v.high}] does not overlap [{lim.low}, {lim.high}]")
+            self._limits[v.setpoint_pv] = lim.model_copy(update={"low": low, "high": high})
+
     def current(self, names: Sequence[str]) -> dict[str, float]:
         """Present setpoints (dry-run values where dry run moved them); fault if one is unreadable."""
         r = self.__machine.read(names)

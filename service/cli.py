@@ -17,7 +17,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim-ioc": ("ioc_sim.cli", "serve a simulated machine over Channel Access"),
     "serve": ("service.daemon.cli", "run the optimizer daemon"),
     "runs": ("service.store.cli", "list, show, export and plot stored runs"),
-    "config": ("service.config_cli", "import run configs from Xopt/Badger files, export them as VOCS"),
+    "config": ("service.config_cli", "check run configs; import them from Xopt/Badger files, export them as VOCS"),
+    "models": ("models.cli", "list the shipped models, export them (lume-torch), update their channels"),
+    "init": ("service.site_files", "write the example run configs and the Phoebus screen into a folder"),
     "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios"),
 }
 

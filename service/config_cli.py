@@ -1,5 +1,8 @@
-"""`heron config import | export`: run configs from and to Xopt VOCS and Badger routines.
+"""`heron config check | import | export`: check a run config; run configs from and to Xopt VOCS and
+Badger routines.
 
+`check` validates a run config and loads its prior model under the daemon's trust rules, without
+touching a machine; it prints one line per problem, by field, and exits 1 if there is any.
 `import` asks on a terminal for what the file lacks (Enter takes the default shown); with a map
 file, flags, or no terminal, it takes the stated defaults and prints each one. The YAML goes to
 --out or stdout; assumptions go to stderr and, as comments, into the written file.
@@ -9,13 +12,21 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from service.config import RunConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True)
+    chk = sub.add_parser("check", help="validate a run config and its prior model; touches no machine")
+    chk.add_argument("file", help="run config YAML")
+    chk.add_argument("--trusted-models", action="append", metavar="DIR", type=Path,
+                     help="as `heron serve --trusted-models`: where a pickled prior model may lie "
+                          "(default $HERON_TRUSTED_MODELS)")
     imp = sub.add_parser("import", help="a run config from an Xopt VOCS / Xopt config or a Badger routine")
     imp.add_argument("file", help="YAML or JSON file")
     imp.add_argument(
@@ -130,7 +141,83 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
-ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {"import": _import, "export": _export}
+def _check(args: argparse.Namespace) -> int:
+    import yaml
+    from pydantic import ValidationError
+
+    from service.config import ConfigError, RunConfig
+    from service.daemon.cli import trusted_model_folders
+
+    path = Path(args.file)
+    problems: list[str] = []
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        return _report(path, [f"config: {err}"])
+    if not isinstance(data, dict):
+        return _report(path, [f"config: expected a mapping of fields, got {type(data).__name__}"])
+    data.setdefault("name", path.stem)
+    try:
+        RunConfig.model_validate(data)
+    except ValidationError as err:
+        for e in err.errors():
+            where = ".".join(str(p) for p in e["loc"]) or "config"
+            problems.append(f"{where}: {e['msg'].removeprefix('Value error, ')}")
+        return _report(path, problems)
+    cfg = RunConfig.from_yaml(path)  # the same, with its source: prior paths are relative to it
+    try:
+        notes = _check_prior(cfg, trusted_model_folders(args.trusted_models))
+    except ConfigError as err:
+        return _report(path, [str(err)])
+    return _report(path, [], notes)
+
+
+def _check_prior(cfg: RunConfig, trusted: Sequence[Path]) -> list[str]:
+    """Load the prior as the daemon would and evaluate it once; returns notes (not problems)."""
+    import math
+
+    import torch
+
+    from service.config import ConfigError
+    from service.daemon import wiring
+
+    model = wiring.load_prior_model(cfg, trusted)
+    if model is None:
+        return ["prior: constant"]
+    try:
+        prior = wiring.objective_prior(cfg, model)
+    except ValueError as err:
+        raise ConfigError(f"prior: {err}") from None
+    centre = [(v.low + v.high) / 2 for v in cfg.variables]
+    with torch.no_grad():
+        value = float(prior(torch.tensor([centre], dtype=torch.float64)))
+    if not math.isfinite(value):
+        raise ConfigError(f"prior: the objective of the prior model at the box's centre is {value}")
+    inputs = {c.name: c for c in model.inputs}
+    notes = [f"prior: {cfg.prior.model} ({type(model).__name__}, {len(model.inputs)} inputs, "
+             f"{len(model.outputs)} outputs); objective at the box's centre {value:.6g}"]
+    for i, v in enumerate(cfg.variables):
+        c = inputs[v.name]
+        if c.read_only:
+            notes.append(f"warning: variables.{i} ({v.name}): the prior model's input is read-only (fixed at "
+                         f"{c.default:g}); the prior is evaluated away from it")
+        elif v.low < c.low or v.high > c.high:
+            notes.append(f"warning: variables.{i} ({v.name}): bounds [{v.low:g}, {v.high:g}] leave the prior "
+                         f"model's range [{c.low:g}, {c.high:g}]; the prior extrapolates there")
+    return notes
+
+
+def _report(path: Path, problems: list[str], notes: Sequence[str] = ()) -> int:
+    for line in problems:
+        print(f"{path}: {line}")
+    for line in notes:
+        print(f"{path}: {line}")
+    if not problems:
+        print(f"{path}: ok (no machine was contacted; its drive limits are checked at START)")
+    return 1 if problems else 0
+
+
+ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {"check": _check, "import": _import, "export": _export}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,15 +9,23 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 
 # How long a shutdown waits for an active run to be aborted and its snapshot restored: a run config's
 # default restore_timeout. The systemd unit's TimeoutStopSec and the container's --stop-timeout are longer.
 SHUTDOWN_WAIT_S = 600.0
+TRUSTED_ENV = "HERON_TRUSTED_MODELS"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prefix", default="HERON:", help="prefix of the run-control PVs (default HERON:)")
-    parser.add_argument("--configs", default="deploy/configs", help="folder of run config YAML files")
+    parser.add_argument("--configs", default=os.environ.get("HERON_CONFIGS") or "configs",
+                        help="folder of run config YAML files (default $HERON_CONFIGS, else ./configs; "
+                             "`heron init DIR` writes the example configs into DIR/configs)")
+    parser.add_argument("--trusted-models", action="append", metavar="DIR", type=Path,
+                        help="a folder of lume-torch models (pickles) a run config with prior.trust may load; "
+                             "repeatable (default: $HERON_TRUSTED_MODELS, folders separated by ':'; none: "
+                             "no pickled model is ever loaded)")
     parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
                         help="run store (SQLite; default $HERON_STORE or ./heron-runs.sqlite)")
     parser.add_argument("--dry-run", action="store_true", help="start with DRY_RUN on")
@@ -39,7 +47,6 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import signal
     import warnings
-    from pathlib import Path
 
     import sdnotify
     import structlog
@@ -59,7 +66,13 @@ def run(args: argparse.Namespace) -> int:
         "python warning", category=category.__name__, message=str(message), where=f"{filename}:{lineno}")
     configs = Path(args.configs)
     if not configs.is_dir():
-        log.error("no configs folder", path=str(configs))
+        log.error("no configs folder", path=str(configs),
+                  hint="give --configs DIR; `heron init DIR` writes the example configs into DIR/configs")
+        return 2
+    trusted = trusted_model_folders(args.trusted_models)
+    missing = [str(d) for d in trusted if not d.is_dir()]
+    if missing:
+        log.error("no such trusted models folder", paths=missing)
         return 2
     rules = access.read_only() if args.read_only else access.loopback_only()
     if args.access and not args.read_only:
@@ -70,8 +83,10 @@ def run(args: argparse.Namespace) -> int:
             return 2
     interfaces = _interfaces()
     log.info("access", rules=rules.origin, writers=rules.writers(), interfaces=interfaces)
+    log.info("configs", path=str(configs.resolve()), trusted_models=[str(d.resolve()) for d in trusted])
     notify = sdnotify.SystemdNotifier()  # a no-op when NOTIFY_SOCKET is unset (not under systemd)
-    runner = Runner(RunStore(args.store), configs, _machine_factory(args), dry_run=args.dry_run)
+    runner = Runner(RunStore(args.store), configs, _machine_factory(args), dry_run=args.dry_run,
+                    trusted_models=trusted)
 
     def ready() -> None:
         notify.notify("READY=1")
@@ -97,6 +112,13 @@ def run(args: argparse.Namespace) -> int:
         runner.close(timeout=SHUTDOWN_WAIT_S)
         runner.store.close()
     return code
+
+
+def trusted_model_folders(given: list[Path] | None) -> tuple[Path, ...]:
+    """--trusted-models, else $HERON_TRUSTED_MODELS (os.pathsep-separated); empty: none."""
+    if given is not None:
+        return tuple(given)
+    return tuple(Path(p) for p in os.environ.get(TRUSTED_ENV, "").split(os.pathsep) if p.strip())
 
 
 def _interfaces() -> list[str]:

@@ -17,10 +17,10 @@ from pathlib import Path
 import yaml
 
 from service.ca_server import free_port
+from service.site_files import example_config
 
 PREFIX = "DEMO:"
 CONFIG = "injector_9d"
-REPO = Path(__file__).resolve().parents[2]
 # The "machine" differs from what the prior learned, as the real injector differs from simulation.
 MISMATCH = {
     "input_offset": {"SOLN:IN20:121:BCTRL": 0.0001, "QUAD:IN20:525:BCTRL": 0.05},
@@ -93,7 +93,7 @@ def run_demo(steps: int, keep: bool) -> int:
     work = Path(tempfile.mkdtemp(prefix="heron-demo-"))
     configs = work / "configs"
     configs.mkdir()
-    cfg = yaml.safe_load((REPO / "deploy" / "configs" / f"{CONFIG}.yaml").read_text())
+    cfg = yaml.safe_load(example_config(CONFIG).read_text())  # shipped in the package, as the models are
     prior, prior_text = _prior_model()
     cfg.update(steps=steps, end_action="set_best")
     cfg["prior"]["model"] = prior

@@ -1,11 +1,10 @@
-from pathlib import Path
-
 import pytest
 import yaml
 
+from service import site_files
 from service.config import ConfigError, RunConfig
 
-CONFIGS = Path(__file__).parents[2] / "deploy" / "configs"
+CONFIGS = site_files.CONFIGS
 
 
 @pytest.mark.parametrize("name", ["injector_9d", "injector_13d", "amis"])

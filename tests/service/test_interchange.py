@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from service import site_files
 from service.config import RunConfig
 from service.interchange import (
     InterchangeError,
@@ -28,7 +29,7 @@ from service.interchange import (
 )
 
 REPO = Path(__file__).parents[2]
-CONFIGS = REPO / "deploy" / "configs"
+CONFIGS = site_files.CONFIGS
 
 # Xopt's TNK problem: xopt/resources/test_functions/tnk.py (tnk_vocs) in xopt-org/Xopt.
 TNK_VOCS = """

@@ -15,7 +15,7 @@ variables:
   - {name: "ACCL:IN20:400:L0B_PDES", unit: "deg", low: -25.0, high: 10.0, atol: 0.035, rtol: 0.0, max_travel: 17.5}
   - {name: "QUAD:IN20:361:BCTRL", unit: "kG", low: -4.318, high: -1.08, atol: 0.0032, rtol: 0.0, max_travel: 1.62}
   - {name: "QUAD:IN20:371:BCTRL", unit: "kG", low: 1.091, high: 4.31, atol: 0.0032, rtol: 0.0, max_travel: 1.61}
-  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -7.56, high: -1.081, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
+  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -7.5598, high: -1.081, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
   - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.078, high: 7.56, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
   - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: -1.079, high: 7.558, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
   - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -7.558, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 3.24}

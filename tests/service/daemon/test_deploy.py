@@ -11,6 +11,7 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from service import site_files
 from service.daemon import access
 from service.daemon.runner import Runner
 from service.daemon.server import RunControl
@@ -25,7 +26,7 @@ def served_pvs(tmp_path) -> set[str]:
 
 
 def test_operator_screen_uses_only_served_pvs_and_every_command(tmp_path):
-    root = ET.parse(DEPLOY / "phoebus" / "heron.bob").getroot()
+    root = ET.parse(site_files.PHOEBUS_SCREEN).getroot()
     used = {m.group(1) for e in root.iter() if e.text for m in re.finditer(r"\$\(P\)([A-Z_]+)", e.text)}
     served = served_pvs(tmp_path)
     assert used <= served, used - served

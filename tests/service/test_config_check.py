@@ -1,0 +1,82 @@
+"""`heron config check FILE`: a run config and its prior model, checked as the daemon would, no machine."""
+
+from __future__ import annotations
+
+import pytest
+import structlog
+import yaml
+
+from service import site_files
+from service.cli import main
+from tests.lab_model import Q1, Q2, SIGMA, make_lab_model
+
+
+@pytest.fixture(autouse=True)
+def _unconfigured_logging():
+    yield  # `main` points structlog at this test's captured stderr, which is closed after the test
+    structlog.reset_defaults()
+
+
+def check(capsys, *args: str) -> tuple[int, list[str]]:
+    code = main(["config", "check", *args])
+    return code, [line for line in capsys.readouterr().out.splitlines() if line.startswith(args[0])]
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    return make_lab_model(tmp_path_factory.mktemp("lab") / "lab")[1]
+
+
+def write(tmp_path, name: str, data: dict) -> str:
+    path = tmp_path / "configs" / f"{name}.yaml"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def lab_run(lab, **prior) -> dict:
+    return {
+        "variables": [{"name": Q1, "low": -2.0, "high": 2.0}, {"name": Q2, "low": -4.0, "high": 2.0}],
+        "objective": {"pvs": {"s": SIGMA}, "expression": "s"},
+        "prior": {"model": str(lab), **prior},
+    }
+
+
+@pytest.mark.parametrize("name", ["injector_9d", "injector_13d", "amis"])
+def test_the_example_configs_check_out(capsys, name):
+    code, lines = check(capsys, str(site_files.example_config(name)))
+    assert code == 0 and lines[-1].endswith("ok (no machine was contacted; its drive limits are checked at START)")
+    assert "prior: " in lines[0] and "SurrogateModel" in lines[0]
+
+
+def test_every_problem_is_one_line_naming_its_field(tmp_path, capsys):
+    bad = {
+        "variables": [{"name": "Q1", "low": 1, "high": -1}, {"name": "Q2", "low": 0, "high": 1, "tolerance": 3}],
+        "objective": {"pvs": {"s": "SIZE"}, "expression": "s", "direction": "down"},
+        "steps": "many",
+    }
+    code, lines = check(capsys, write(tmp_path, "bad", bad))
+    assert code == 1
+    assert [line.split(": ", 2)[1] for line in lines] == [
+        "variables.0", "variables.1.tolerance", "objective.direction", "steps"]
+
+
+def test_the_prior_must_take_the_variables(tmp_path, capsys):
+    run = {"variables": [{"name": "NOPE", "low": 0, "high": 1}], "objective": {
+        "pvs": {"sx": "OTRS:IN20:571:XRMS"}, "expression": "sx"}, "prior": {"model": "injector"}}
+    code, lines = check(capsys, write(tmp_path, "run", run))
+    assert code == 1 and len(lines) == 1
+    assert lines[0].startswith(f"{tmp_path}/configs/run.yaml: prior: variable names ['NOPE'] are not model inputs")
+
+
+def test_a_pickled_prior_is_checked_with_the_daemons_trust_rules(tmp_path, capsys, lab):
+    code, lines = check(capsys, write(tmp_path, "untrusted", lab_run(lab)))
+    assert code == 1 and "prior.model: not trusted" in lines[0] and "--trust-model" in lines[0]
+    path = write(tmp_path, "trusted", lab_run(lab, trust=True))
+    code, lines = check(capsys, path)
+    assert code == 1 and "started without --trusted-models" in lines[0]
+    code, lines = check(capsys, path, "--trusted-models", str(lab.parent))
+    assert code == 0, lines
+    assert "LumeTorchModel, 3 inputs, 2 outputs" in lines[0]
+    assert lines[1].endswith(f"warning: variables.1 ({Q2}): bounds [-4, 2] leave the prior model's range [-3, 3]; "
+                             "the prior extrapolates there")

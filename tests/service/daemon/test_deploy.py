@@ -131,6 +131,13 @@ def test_the_env_file_names_one_interface_and_the_access_file():
     assert "deploy/systemd/heron.acf /etc/heron/" in (SYSTEMD / "heron.service").read_text()
 
 
+def test_the_env_file_says_where_trusted_models_go_and_trusts_none_as_shipped():
+    from service.daemon.cli import TRUSTED_ENV
+
+    assert f"#{TRUSTED_ENV}=" in (SYSTEMD / "heron.env").read_text()  # documented, commented out
+    assert TRUSTED_ENV not in env_file()
+
+
 def containerfile() -> list[tuple[str, str]]:
     """(INSTRUCTION, arguments) of the Containerfile, continuation lines joined, comments dropped."""
     text = re.sub(r"\\\n\s*", " ", (CONTAINER / "Containerfile").read_text())

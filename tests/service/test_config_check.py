@@ -80,3 +80,25 @@ def test_a_pickled_prior_is_checked_with_the_daemons_trust_rules(tmp_path, capsy
     assert "LumeTorchModel, 3 inputs, 2 outputs" in lines[0]
     assert lines[1].endswith(f"warning: variables.1 ({Q2}): bounds [-4, 2] leave the prior model's range [-3, 3]; "
                              "the prior extrapolates there")
+
+
+def test_a_calibration_fitted_for_the_lab_model_is_loaded_with_it(tmp_path, capsys, lab):
+    """The README's recipe: fit calibration terms of the lab's model to measured pairs, save them beside the
+    config, name both in it."""
+    import torch
+
+    from models.calibration import CalibratedModel
+    from models.io import load_model
+
+    model = load_model(lab, trust=True)
+    x = torch.rand(64, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 4 - 2
+    x[:, 2] = 5.0  # the gun energy: read-only, at its default
+    machine = model(x + torch.tensor([0.3, 0.0, 0.0], dtype=torch.float64))[:, :1]  # Q1 reads 0.3 A low
+    calibrated = CalibratedModel(model, input_offsets=[Q1], input_scales=[])
+    report = calibrated.fit(x, machine, output_names=[SIGMA])
+    assert report.loss_after < 1e-6 * report.loss_before and abs(calibrated.terms()[0][Q1].offset - 0.3) < 1e-4
+    (tmp_path / "configs").mkdir()
+    calibrated.save(tmp_path / "configs" / "calibration.yaml")
+    path = write(tmp_path, "calibrated", lab_run(lab, trust=True, calibration="calibration.yaml"))
+    code, lines = check(capsys, path, "--trusted-models", str(lab.parent))
+    assert code == 0 and "CalibratedModel, 3 inputs, 2 outputs" in lines[0], lines

@@ -20,7 +20,11 @@ class Square(MachineModel):
 
     def __init__(self):
         super().__init__(
-            [Channel(name=n, unit="", low=-2, high=2, default=d) for n, d in (("a", 0.5), ("b", 1.0), ("c", 7.0))],
+            [
+                Channel(name="a", unit="", low=-2, high=2, default=0.5),
+                Channel(name="b", unit="", low=-2, high=2, default=1.0),
+                Channel(name="c", unit="", low=0, high=10, default=7.0),  # a default lies in its range
+            ],
             [Channel(name=n, unit="", low=-10, high=10, default=0) for n in ("y0", "y1")],
         )
 

@@ -58,7 +58,7 @@ def test_the_cli_serves_its_pvs_and_trains_it(tmp_path):
     assert surrogate.input_names == ["PARA:Q1:BCTRL", "PARA:Q2:BCTRL"] and surrogate.output_names == ["PARA:SPOT"]
 
 
-@pytest.fixture(scope="package")
+@pytest.fixture(scope="module")  # a package fixture defined in a test module would last to the session's end
 def served(ca_ports, tmp_path_factory):
     """The parabola's IOC and a daemon that tunes it, as two processes over CA on this session's ports."""
     configs = tmp_path_factory.mktemp("configs")

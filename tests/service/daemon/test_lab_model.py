@@ -53,10 +53,15 @@ def rig(ca_ports, tmp_path_factory):
          "--store", str(root / "runs.sqlite"), "--trusted-models", str(root / "lab")],
         ca_ports.server_env(ca_ports.daemon_aux), ready_pv=P + "HEARTBEAT",
     )
-    with ioc.launch(), daemon.launch():
-        ioc.wait_ready(90)
-        daemon.wait_ready(90)
+    try:
+        for server in (ioc, daemon):  # both start together
+            server.launch()
+        for server in (ioc, daemon):
+            server.wait_ready(90)
         yield lume, root
+    finally:
+        for server in (daemon, ioc):
+            server.stop()
 
 
 def get(name, **kw):

@@ -332,26 +332,26 @@ def _pickled_files(path: Path, config: Mapping[str, Any]) -> dict[str, Path]:
 
 
 def _check_trust(path: Path, files: Mapping[str, Path], trust: bool, folders: Sequence[Path] | None) -> None:
+    """The trust rules, each refusal saying which (the rule first: a status line may be cut short)."""
     if not trust:
         raise UntrustedModelError(
-            f"{path} is a lume-torch model whose model and transformer files are pickled torch modules. "
-            "Unpickling runs any code stored in them, so Heron loads it only if you say you trust it: "
-            "--trust-model on the command line, `prior.trust: true` in a run config (the daemon also needs "
-            "the file under `heron serve --trusted-models DIR`). Heron's own models are state dicts and need no trust."
+            "not trusted: a lume-torch model of pickled files, which run any code they hold when loaded. Trust it "
+            "with --trust-model (command line) or `prior.trust: true` (run config; the daemon also needs it under "
+            f"`heron serve --trusted-models DIR`). Heron's own models are state dicts and need no trust: {path}"
         )
     if folders is None:
         return
     if not folders:
         raise UntrustedModelError(
-            f"{path}: prior.trust is set, but the daemon was started without --trusted-models, so it unpickles "
-            "no file: the config alone is not enough (heron serve --trusted-models DIR, or HERON_TRUSTED_MODELS)"
+            "prior.trust is set, but the daemon was started without --trusted-models (HERON_TRUSTED_MODELS), "
+            f"so it unpickles no file: {path}"
         )
     roots = [Path(f).resolve() for f in folders]
     outside = [f"{field} {file}" for field, file in files.items() if not any(file.is_relative_to(r) for r in roots)]
     if outside:
         raise UntrustedModelError(
-            f"{path}: prior.trust is set, but {len(outside)} of the files to unpickle lie outside the trusted "
-            f"model folders (heron serve --trusted-models: {', '.join(map(str, roots))}): {'; '.join(outside)}"
+            f"prior.trust is set, but {len(outside)} of the files to unpickle lie outside the trusted model folders "
+            f"(--trusted-models {' '.join(map(str, roots))}): {'; '.join(outside)}"
         )
 
 

@@ -137,7 +137,7 @@ def _foreign_lume_model(tmp_path):
 
 def test_pickled_lume_model_refused_without_trust(tmp_path, weights_only_loads):
     _, path = _foreign_lume_model(tmp_path)
-    with pytest.raises(io.UntrustedModelError, match=r"runs any code.*--trust-model.*prior\.trust: true"):
+    with pytest.raises(io.UntrustedModelError, match=r"not trusted: .*run any code.*--trust-model.*prior\.trust: true"):
         io.load_model(path)
     assert weights_only_loads == []  # refused before any file was opened
 

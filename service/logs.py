@@ -17,6 +17,8 @@ from typing import Any
 
 import structlog
 
+# libraries whose INFO lines are chatter for an operator (lume-torch announces every model it builds)
+QUIET_LIBRARIES = ("lume_torch", "botorch", "gpytorch", "linear_operator", "caproto", "distributed", "matplotlib")
 # journald's PRIORITY of each level (syslog severities)
 PRIORITY = {"critical": 2, "exception": 3, "error": 3, "warning": 4, "warn": 4, "info": 6, "debug": 7}
 
@@ -49,6 +51,8 @@ def configure_logging(json: bool = False, level: str = "INFO") -> None:
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level_no)
+    for name in QUIET_LIBRARIES:
+        logging.getLogger(name).setLevel(max(level_no, logging.WARNING))
     logging.captureWarnings(True)  # Python warnings (e.g. from the acquisition optimizer) as log lines too
 
 

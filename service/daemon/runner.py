@@ -72,10 +72,17 @@ class RunStatus:
 
 class Runner:
     def __init__(
-        self, store: RunStore, configs: Path, machine_factory: Callable[[], Machine], *, dry_run: bool = False
+        self,
+        store: RunStore,
+        configs: Path,
+        machine_factory: Callable[[], Machine],
+        *,
+        dry_run: bool = False,
+        trusted_models: Sequence[Path] = (),
     ):
         self.store = store
         self.configs = Path(configs)
+        self.trusted_models = tuple(trusted_models)  # folders a pickled prior model may be loaded from
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
         self._lock = threading.Lock()
         self._status = RunStatus(dry_run=dry_run)
@@ -140,6 +147,7 @@ class Runner:
                 self._signals.abort.clear()
                 if cmd == "RESTORE":
                     self._accept()
+                self._status.run_id = ""  # until the run (or the restored one) is known: no stale id
                 self._status.state, self._status.msg = {
                     "START": ("STARTING", "starting"),
                     "RESUME": ("STARTING", "resuming"),
@@ -258,10 +266,11 @@ class Runner:
         resume: str | None = None,
     ) -> None:
         try:
-            run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume)
+            run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume,
+                            trusted_models=self.trusted_models)
         except StartRefused as err:
             with self._lock:
-                self._status.state = "IDLE"
+                self._status.state, self._status.run_id = "IDLE", ""
                 decision.set_result(self._refuse(cmd, f"{err}; nothing was written", "STARTING"))
             return
         with self._lock:

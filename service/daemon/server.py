@@ -75,6 +75,7 @@ class _Guarded(ChannelData):
                 return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
             except Exception as err:  # e.g. a CMD value that is no command: refused by caproto before our putter
                 self.group.runner.refuse(self.pvname.removeprefix(self.group.prefix), f"{type(err).__name__}: {err}")
+                await self.group.publish()  # before the client hears of the refusal and reads LAST_REFUSAL
                 raise
 
 

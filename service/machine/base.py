@@ -117,6 +117,11 @@ class Machine(ABC):
         """Whether each channel may be written (as far as the machine says; by default it may)."""
         return dict.fromkeys(names, True)
 
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Per setpoint, the (low, high) a write to it must stay within (an IOC's DRVL/DRVH), None
+        where the machine does not say. This base knows of none."""
+        return dict.fromkeys(names)
+
     def settle(
         self,
         variables: Sequence[Variable],

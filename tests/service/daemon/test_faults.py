@@ -268,11 +268,11 @@ def test_a_refusal_stays_in_last_refusal_while_the_run_goes_on(machine, configs,
     wait_state({"DONE", "FAULT"})
 
 
-def test_a_start_refused_while_loading_leaves_cmd_seq_and_run_id_alone(machine, configs):
+def test_a_start_refused_while_loading_leaves_cmd_seq_alone_and_names_no_run(machine, configs):
     name = config(configs, "noprior", prior={"model": "no_such_model"})
-    run_id = get("RUN_ID")
     assert command("START", name) == 0
-    assert "no_such_model" in get("LAST_REFUSAL", as_string=True, count=256) and get("RUN_ID") == run_id
+    # no run id, not the previous run's: a client reading RUN_ID must not attribute the refusal to it
+    assert "no_such_model" in get("LAST_REFUSAL", as_string=True, count=256) and get("RUN_ID") == ""
 
 
 def test_nan_and_infinite_bounds_are_refused_by_field(machine, configs):

@@ -1,98 +1,142 @@
-"""A multi-slice envelope simulator of the LCLS copper injector, from the gun exit to the OTR2 screen.
+"""A multi-slice envelope simulator of the LCLS copper injector, from the cathode to the OTR2 screen.
+
+The bunch is cut into longitudinal slices; each carries its own transverse second moments in
+(x, βγx', y, βγy') (``moments.Moments``), its charge, energy and arrival time, and the screen sees the
+charge-weighted sum. Emittance growth and its compensation come out of the slice dynamics.
 
 Physics included
 ----------------
-* The bunch is cut into longitudinal slices (a flat-top laser pulse of 1.65 × the FWHM PV, with
-  Gaussian rise and fall). Each slice carries its own 4D transverse sigma matrix (x, x', y, y'), its
-  own current and energy; the screen sees the charge-weighted sum of the slices. So the projected
-  emittance and its *emittance compensation* by the solenoid come out of the slice dynamics (slices
-  of different current rotate differently in phase space), not from a fitted formula.
-* Cathode: rms spot size from ``R_DIST``; thermal emittance from the spot size and a mean transverse
-  energy of 0.4 eV. Gun: 6 MeV at its exit, with the RF defocusing kick of the exit iris, whose
-  strength depends on the slice's RF phase (this is the gun's RF emittance).
-* Linear space charge of every slice (uniform elliptical slice of a long beam, any tilt), applied as
-  kicks along all drifts, the solenoid and the cavities, with the slice's current and energy.
-* SOL1 as a thick solenoid (kG·m → T: 0.51427; the hard-edge equivalent of a bell-shaped field,
-  same ∫B dz and ∫B² dz, from the gun exit), with CQ01 and the π/4-tilted SQ01 (0.21 m integrated
-  strength, kG → T/m: −0.47619) spread over it: their 0.36 m centre lies inside SOL1's field. The skew quad couples x and y, and so does the normal one through the
-  solenoid's rotation; the coupling shows in the projected emittances.
-* L0A and L0B as 3 m π-mode standing-wave cavities (Rosenzweig–Serafini): energy gain V·cos φ per
-  slice, edge focusing, ponderomotive focusing and adiabatic damping. Slices at different RF phases
-  gain different energies and see different focusing (RF-phase dependent emittance growth and
-  energy spread), and velocity bunching in L0A changes the bunch length slightly.
-* Thick quadrupoles QA01, QA02, QE01–QE04 (0.108 m, kG → T/m: −0.92593) seen at each slice's own
-  energy (chromatic focusing; the sign is that of the electron's charge), drifts to OTR2 at
-  14.236 m. XRMS/YRMS add a 30 µm rms screen resolution in quadrature, as a measured size would.
+* Laser and cathode: R_DIST is the σ of a radial Gaussian cut at 1.5 σ (the public IMPACT-T model's
+  distgen input; the same rms as R_DIST = √(XRMS² + YRMS²) of the laser camera), so the rms spot is
+  0.677 R_DIST; the pulse is a Tukey window of length 1.65 × the FWHM PV whose taper (0.79) makes its
+  FWHM the PV; thermal emittance from a mean transverse energy of 0.414 eV.
+* Gun (``gun``): a 1.6-cell π-mode standing wave integrated from the cathode (RK4 for γ and time; the
+  paraxial RF force (r/2)(∂ℰ/∂z + (β/c)∂ℰ/∂t) on the envelope), scaled so its crest gives 6 MeV;
+  the bunch centre launched at 30° from the zero crossing, each slice at its own phase (RF emittance).
+* SOL1 as a continuous field (cos² ends, flat over 8.5 % of its 0.194 m effective length; peak
+  0.51427 T per kG·m), integrated in its Larmor frame from the cathode, where the field is zero as
+  with the bucking coil; CQ01 and SQ01 (0.21 m effective length, peak 0.47619 T/m per kG) share its
+  centre at 0.196 m and are seen turned by the Larmor angle; the beam turns back to the lab at the end
+  of the field. A slice's rotation depends on its energy.
+* Space charge: every slice a uniform disk of the rms-equivalent radius; the near-axis radial and the
+  on-axis longitudinal fields at each slice are summed over all slices in the bunch's rest frame
+  (uniform cylinders), while γ < 40; beyond, the long-beam field of the slice's own line density. The
+  transverse kick is that of a uniform elliptical slice of any tilt. The longitudinal field changes the
+  slices' energies once the pulse has left the cathode (debunching).
+* L0A and L0B as 3 m travelling-wave structures (Cheetah's model): focusing γ'/2γ at the entrance
+  coupler, defocusing at the exit, pure acceleration in between; each slice gains V cos φ at its own
+  RF phase (0 = crest); velocity differences change the arrival times all along.
+* Thick quadrupoles QA01–QE04 (0.108 m, −0.92593 T/m per kG) at the public IMPACT-T deck's field
+  centres, each slice at its own momentum (chromatic); drifts to OTR2 at 14.236 m.
+* Apertures: the 16 mm quad bores and the 11.6 mm irises at the linacs' ends cut each slice (as the
+  equal-area square) and lose its charge; what passes is taken as Gaussian again.
+* XRMS/YRMS add a 30 µm screen resolution in quadrature.
 
-Calibrated on the reference's sanity ranges, with the gun's unlisted parameters (effective exit
-field, laser rise time) chosen so that the emittance is 0.57 µm at the defaults, with its
-compensation minimum at the default solenoid: defaults give σx ≈ 610 µm, σy ≈ 470 µm (the
-reference: 300 and 125 µm), uniform random inputs 85–95 % of sizes in 0.05–5 mm, and the best of
-the 9-variable problem f ≈ 0.044 mm with both sizes ≈ 31 µm.
+Calibration, and the public IMPACT-T run
+----------------------------------------
+``impact_check`` compares the part from the cathode to L0A with the public lume-impact LCLS injector
+run (250 pC, σxy 0.4 mm, 7.5 ps Tukey, SOL1 0.243 T; its fort.24/26). With SOL1 flat over 30 % of its
+effective length this model gives 1.09 / 1.52 / 0.58 / 0.25 mm rms at 0.084 / 0.5 / 0.99 / 1.485 m
+against IMPACT-T's 0.98 / 1.40 / 0.68 / 0.26 mm, εn 1.03 µm at L0A's entrance against 1.19, σz 411 µm
+against 515. The published surrogate's landscape asks for a weaker solenoid: the flat part, 8.5 % (∫B²
+3 % smaller), is the one parameter chosen on the surrogate's figures (its defaults and 9-variable box),
+and with it the same run reaches L0A at 0.65 mm; the launch phase (30°) is the LCLS gun's operating one.
+What each choice changes: benchmarks/results/injector-landscape/table.md (``python -m
+benchmarks.injector_landscape``).
 
 Left out
 --------
-Non-linear space charge and the emittance growth it causes, wakefields, CSR, image charges on the
-cathode, space-charge debunching, the gun's own phase and field (fixed), fringe-field shapes,
-apertures and particle loss (the 16 mm quad bores), misalignments and dispersion, the Schottky
-effect, and the slices' own longitudinal dynamics beyond velocity bunching in L0A. The result is an
-envelope model: it reproduces the trends of the machine and lands near the reference's ranges; it
-is not IMPACT-T.
+Non-linear space charge and the emittance it causes, image charges and the emission itself (the
+longitudinal field acts from 1 mm on), slices overtaking one another (their spacing is held at a
+quarter of the initial one), wakefields, CSR, the laser heater chicane and TCAV (drifts here, as in
+IMPACT-T), dispersion and misalignments, the linacs' phase slippage, fringe-field shapes of the quads,
+and the Schottky effect. It is an envelope model, not IMPACT-T: a 2000-setting batch takes about 1 s
+of one core.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import torch
 
 from models.base import MachineModel
-from models.injector import optics
+from models.injector import gun as gun_field
 from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS
+from models.injector.moments import Moments, circle_as_square, quadrupole
 
-MC2_EV = 0.51099895e6
-C_LIGHT = 299_792_458.0
+MC2_EV = gun_field.MC2_EV
+C_LIGHT = gun_field.C_LIGHT
+OMEGA = gun_field.OMEGA
 ALFVEN_A = 17_045.0
-RF_K = 2 * math.pi * 2.856e9 / C_LIGHT  # S-band wave number, 1/m
+E_OVER_MC = C_LIGHT / MC2_EV  # e/(mc) in 1/(T·m): P = βγ x' changes by (e/mc) ∫ B dz
 
 # PV unit → simulation unit (reference table)
-SOLENOID_T_PER_KGM = 0.51427
-CORRECTOR_T_PER_M_PER_KG = -0.47619
-MAIN_QUAD_T_PER_M_PER_KG = -0.92593
-FWHM_TO_FLAT_TOP = 1.65
+SOLENOID_T_PER_KGM = 0.51427  # peak field of SOL1 per kG·m of field integral
+CORRECTOR_T_PER_M_PER_KG = -0.47619  # peak gradient of CQ01/SQ01 (0.21 m effective length)
+MAIN_QUAD_T_PER_M_PER_KG = -0.92593  # gradient of the 0.108 m main quads
+FWHM_TO_TUKEY = 1.65
 
 
 @dataclass(frozen=True)
 class Lattice:
-    """Positions (m from the cathode) and lengths of the hard-edge elements."""
+    """Element positions (m from the cathode), as in the public IMPACT-T model of the injector."""
 
-    gun_exit: float = 0.10
-    # SOL1's field as the hard-edge solenoid with the same ∫B dz and ∫B² dz as a bell-shaped field of
-    # 0.194 m effective length (∫B dz per peak field): √2 longer, √2 weaker. It starts at the gun exit.
-    solenoid_center: float = 0.10 + 0.5 * math.sqrt(2) * 0.1 / SOLENOID_T_PER_KGM
-    solenoid_length: float = math.sqrt(2) * 0.1 / SOLENOID_T_PER_KGM
-    corrector_length: float = 0.21
-    l0a_start: float = 1.485
-    l0b_start: float = 5.329
-    cavity_length: float = 3.0
-    main_quads: tuple[float, ...] = (4.753, 5.081, 8.398, 8.793, 11.478, 11.871)
+    solenoid_center: float = 0.196
+    # SOL1's field integral per peak field (0.1 T·m per kG·m over 0.51427 T per kG·m)
+    solenoid_effective_length: float = 0.1 / SOLENOID_T_PER_KGM
+    # the fraction of that length over which SOL1's field is flat (cos² ends); chosen on the published
+    # surrogate's landscape (0.3 reproduces the public IMPACT-T run's envelope; see the module docstring)
+    solenoid_flat: float = 0.085
+    corrector_effective_length: float = 0.21
+    l0a: tuple[float, float] = (1.485, 4.527856)
+    l0b: tuple[float, float] = (5.328756, 8.371612)
+    # quad centres: the model's element starts plus half its 0.204 m (QE01: 0.1912 m, QE03: 0.178 m) field region
+    main_quads: tuple[float, ...] = (4.854856, 5.182856, 8.493212, 8.894725, 11.56652, 11.972919)
     quad_length: float = 0.108
-    otr2: float = 14.236
+    quad_bore: float = 0.016
+    iris_radius: float = 0.0116
+    otr2: float = 14.236304
 
 
 @dataclass(frozen=True)
 class Gun:
-    """The parts of the photo-injector that are not among the 16 inputs."""
+    """The photo-injector's fixed parts: the cathode, the laser's shape, the gun's energy."""
 
-    kinetic_mev: float = 6.0
-    mte_ev: float = 0.4
-    # Net RF defocusing at the exit iris, κ = e E sin φ / (2 γ mc²). E is the effective field left
-    # after the first cell's focusing; near φ = 90° its slice-to-slice variation (the gun's RF
-    # emittance) is second order in the slice phase, as in Kim's analysis.
-    exit_field_mv_per_m: float = 55.0
-    exit_phase_deg: float = 90.0
-    rise_time_ps: float = 0.1  # rms of the laser's rise and fall
+    # the peak field gives 6 MeV (total) at the phase of highest energy; the bunch centre is launched
+    # at 30° from the field's zero crossing, the LCLS gun's operating phase, below that crest
+    crest_energy_mev: float = 6.0
+    launch_phase_deg: float = 30.0
+    mte_ev: float = 0.414
+    # the longitudinal space-charge field acts once the whole pulse has left the cathode; before, the
+    # emission and the cathode's image charge (not modelled) decide the bunch's shape
+    emitted_beyond_m: float = 1e-3
+    # R_DIST is the σ of a radial Gaussian cut at 1.5 σ (the laser's aperture)
+    laser_cutoff_sigmas: float = 1.5
+    # the Tukey pulse's tapered fraction that makes its FWHM the PV when its length is 1.65 × FWHM
+    tukey_ratio: float = 2 * (1 - 1 / FWHM_TO_TUKEY)
+
+
+def truncated_gaussian_rms(cutoff_sigmas: float) -> float:
+    """rms of x per σ for a round Gaussian cut at radius cutoff·σ.
+
+    ⟨r²⟩ = 2σ²(1 − u e⁻ᵘ/(1 − e⁻ᵘ)) with u = cutoff²/2, and ⟨x²⟩ = ⟨r²⟩/2."""
+    u = cutoff_sigmas**2 / 2
+    return math.sqrt(1 - u * math.exp(-u) / (1 - math.exp(-u)))
+
+
+def bell(z: float, center: float, effective_length: float, flat: float = 0.0) -> float:
+    """A field profile of unit peak whose integral is ``effective_length``: flat over the central fraction
+    ``flat`` of that length, with cos² ends; zero beyond ``bell_extent``."""
+    u = max(abs(z - center) - flat * effective_length / 2, 0.0) / ((1 - flat) * effective_length)
+    return math.cos(math.pi / 2 * u) ** 2 if u < 1 else 0.0
+
+
+def bell_extent(effective_length: float, flat: float = 0.0) -> float:
+    """Half-width of the region where ``bell`` is non-zero."""
+    return flat * effective_length / 2 + (1 - flat) * effective_length
 
 
 class InjectorSimulator(MachineModel):
@@ -102,17 +146,25 @@ class InjectorSimulator(MachineModel):
         self,
         lattice: Lattice = Lattice(),
         gun: Gun = Gun(),
-        n_slices: int = 21,
-        sc_step_m: float = 0.1,
-        cavity_steps: int = 10,
-        solenoid_steps: int = 6,
+        n_slices: int = 11,
+        gun_steps: int = 96,
+        solenoid_step_m: float = 0.01,
+        sc_step_m: float = 0.05,
+        space_charge: bool = True,
+        kernel_gamma: float = 40.0,
+        apertures: bool = True,
         screen_resolution_um: float = 30.0,
     ):
         super().__init__(INJECTOR_INPUTS, INJECTOR_OUTPUTS)
+        if n_slices < 1 or gun_steps < 2:
+            raise ValueError(f"n_slices must be ≥ 1 and gun_steps ≥ 2, got {n_slices} and {gun_steps}")
         self.lattice, self.gun = lattice, gun
-        self.n_slices, self.sc_step_m = n_slices, sc_step_m
-        self.cavity_steps, self.solenoid_steps = cavity_steps, solenoid_steps
+        self.n_slices, self.gun_steps = n_slices, gun_steps
+        self.solenoid_step_m, self.sc_step_m = solenoid_step_m, sc_step_m
+        self.space_charge, self.kernel_gamma, self.apertures = space_charge, kernel_gamma, apertures
         self.screen_resolution_um = screen_resolution_um
+        self.gun_field, self.crest_phase = gun_field.phase_and_scale(gun.crest_energy_mev * 1e6, gun.mte_ev, gun_steps)
+        self.gun_phase = math.radians(gun.launch_phase_deg)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=torch.float64)
@@ -123,158 +175,293 @@ class InjectorSimulator(MachineModel):
         return y.reshape(*batch, len(self.outputs))
 
 
+def _tukey(t: torch.Tensor, length: torch.Tensor, ratio: float) -> torch.Tensor:
+    flat = (1 - ratio) * length / 2
+    u = torch.clamp((t.abs() - flat) / (ratio * length / 2), 0.0, 1.0)
+    return torch.where(t.abs() <= length / 2, 0.5 * (1 + torch.cos(math.pi * u)), torch.zeros_like(t))
+
+
 class _Tracker:
-    """One pass of a batch of settings through the beamline; slices live in the last batch dim."""
+    """One pass of a batch of settings through the beamline; slices live in the last dimension."""
 
     def __init__(self, sim: InjectorSimulator, x: torch.Tensor):
-        self.lat, self.gun, self.sim = sim.lattice, sim.gun, sim
-        self.x = x
-        self._init_bunch()
+        self.sim, self.lat, self.gun, self.x = sim, sim.lattice, sim.gun, x
+        n = sim.n_slices
+        length = x[:, 1:2] * 1e-12 * FWHM_TO_TUKEY
+        # equal time bins across the Tukey pulse, head (earliest) first; charge from the profile in each bin
+        edges = torch.linspace(-0.5, 0.5, n + 1, dtype=torch.float64)
+        sub = torch.linspace(0, 1, 9, dtype=torch.float64)[:-1] + 1 / 16
+        points = (edges[:-1, None] + (edges[1:] - edges[:-1])[:, None] * sub) * length[..., None]
+        share = _tukey(points, length[..., None], self.gun.tukey_ratio).mean(-1)
+        self.charge = x[:, 2:3] * 1e-9 * share / share.sum(-1, keepdim=True)  # C per slice
+        self.bin = length / n  # s, each slice's duration at emission
+        self.emit = (edges[:-1] + edges[1:]) / 2 * length  # s, emission time of each slice
+        self.phase0 = sim.gun_phase + OMEGA * self.emit
+        spot = x[:, 0:1] * 1e-6 * truncated_gaussian_rms(self.gun.laser_cutoff_sigmas)
+        self.gamma, self.flight = gun_field.start(sim.gun_field, self.phase0, self.gun.mte_ev)
+        thermal = torch.full_like(self.emit, self.gun.mte_ev / MC2_EV)  # ⟨Px²⟩ = MTE / mc²
+        self.beam = Moments.round((spot**2).expand_as(self.emit).clone(), thermal)
+        self.larmor = torch.zeros_like(self.emit)
+        self.z = gun_field.START
 
-    # --- the bunch at the gun exit ---------------------------------------------------------------
-
-    def _init_bunch(self) -> None:
-        x, gun, n = self.x, self.gun, self.sim.n_slices
-        spot = x[:, 0:1] * 1e-6
-        flat_top = x[:, 1:2] * 1e-12 * FWHM_TO_FLAT_TOP
-        charge = x[:, 2:3] * 1e-9
-        rise = gun.rise_time_ps * 1e-12
-        # slice times across the pulse, head (t > 0) first
-        half_span = flat_top / 2 + 2 * rise
-        t = (torch.linspace(-1.0, 1.0, n, dtype=torch.float64) if n > 1 else torch.zeros(1, dtype=torch.float64)) * half_span
-        root2 = math.sqrt(2.0) * rise
-        profile = 0.5 * (torch.erf((t + flat_top / 2) / root2) - torch.erf((t - flat_top / 2) / root2))
-        self.weight = profile / profile.sum(-1, keepdim=True)
-        self.current = charge / flat_top * profile  # A
-        self.z = C_LIGHT * t  # m, head positive
-        self.slice_width = 2 * C_LIGHT * half_span / max(n - 1, 1)
-        self.gamma = torch.full_like(t, 1.0 + gun.kinetic_mev * 1e6 / MC2_EV)
-
-        divergence = math.sqrt(gun.mte_ev / MC2_EV) / self._beta_gamma()
-        sigma = torch.zeros(*t.shape, 4, 4, dtype=torch.float64)
-        sigma[..., 0, 0] = sigma[..., 2, 2] = spot**2
-        sigma[..., 1, 1] = sigma[..., 3, 3] = divergence**2
-        # exit iris: x' += κ x, κ = e E sin(φ_exit + k z) / (2 γ mc²), defocusing
-        phase = math.radians(gun.exit_phase_deg) + RF_K * self.z
-        kappa = gun.exit_field_mv_per_m * 1e6 * torch.sin(phase) / (2 * self.gamma * MC2_EV)
-        self.sigma = optics.transport(sigma, optics.thin_kick(self.gamma, -kappa, torch.zeros_like(kappa), -kappa))
-        self.position = self.lat.gun_exit
+    # --- the bunch ---------------------------------------------------------------------------------
 
     def _beta_gamma(self) -> torch.Tensor:
         return torch.sqrt(self.gamma**2 - 1.0)
 
-    def _brho(self) -> torch.Tensor:
-        return self._beta_gamma() * MC2_EV / C_LIGHT  # T·m
+    def _arrival(self) -> torch.Tensor:
+        return self.emit + self.flight
 
-    # --- elements --------------------------------------------------------------------------------
+    def _weights(self) -> torch.Tensor:
+        return self.charge / self.charge.sum(-1, keepdim=True)
 
-    def _space_charge(self, ds: float) -> None:
-        perveance = 2 * self.current / (ALFVEN_A * self._beta_gamma() ** 3)
-        self.sigma = optics.transport(self.sigma, optics.space_charge_kick(self.sigma, perveance, ds))
+    def _space_charge(self, ds: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """The linear space-charge kick of every slice over ``ds`` (Px −= kxx x + kxy y, …), or None
+        without space charge; the longitudinal field changes the slices' energies on the way.
+
+        Each slice is a uniform disk of the rms-equivalent radius, as long as its share of the bunch;
+        the near-axis radial and on-axis longitudinal fields at a slice are summed over all slices in
+        the bunch's rest frame (uniform cylinders). The transverse kick is the long-beam kick of a
+        uniform elliptical slice (any tilt) at the slice's own line density, scaled by the ratio of the
+        summed field to that slice's own long-beam field."""
+        if not self.sim.space_charge:
+            return None
+        m, bg = self.beam, self._beta_gamma()
+        beta = bg / self.gamma
+        arrival = self._arrival()
+        # each slice's duration from the spacing of arrival times (bunching changes it); slices that
+        # would overtake one another (wave breaking, beyond a slice model) keep a quarter of theirs
+        spacing = torch.gradient(arrival, dim=-1)[0].abs() if arrival.shape[-1] > 1 else self.bin.expand_as(arrival)
+        spacing = torch.maximum(spacing, self.bin / 4)
+        form, longitudinal = self._fields(arrival, spacing, bg)
+        strength = self.charge / spacing / (ALFVEN_A * beta**2 * self.gamma**2) * form * ds
+        s = torch.sqrt(torch.clamp(m.xx * m.yy - m.xy**2, min=1e-30))
+        axx, ayy = m.xx + s, m.yy + s
+        c = strength / (axx * ayy - m.xy**2)
+        if self.z > self.gun.emitted_beyond_m:
+            self.gamma = self.gamma + longitudinal * ds
+        return -c * ayy, c * m.xy, -c * axx
+
+    def _sc_kick(self, ds: float) -> None:
+        kick = self._space_charge(ds)
+        if kick is not None:
+            self.beam = self.beam.kick(*kick)
+
+    def _fields(self, arrival: torch.Tensor, spacing: torch.Tensor, bg: torch.Tensor,
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per slice: the near-axis radial field from all slices per the long-beam field of the slice's
+        own line density, and dγ/dz from the on-axis longitudinal field (head pushed forward).
+
+        Slice j fills the rest-frame interval between the midpoints to its neighbours with line density
+        λj; the fields at slice i are those of uniform disks of slice i's radius R (near-axis):
+        Er/r ∝ Σ λj [u/√(R²+u²)] and Ez ∝ Σ λj [|u| − √(R²+u²)] over each interval's ends u."""
+        if float(self.gamma.detach().min()) > self.sim.kernel_gamma:
+            # a long bunch: each slice sees its own line density, and the longitudinal field is negligible
+            return torch.ones_like(arrival), torch.zeros_like(arrival)
+        radius2 = 2 * (self.beam.xx + self.beam.yy)  # uniform-disk radius² of the rms-equivalent beam
+        # the bunch's rest frame: slices a time Δt apart are βγcΔt apart, at the bunch's mean βγ
+        bg = (self._weights() * bg).sum(-1, keepdim=True)
+        pos = -bg * C_LIGHT * (arrival - arrival.mean(-1, keepdim=True))  # head ahead, m
+        half = bg * C_LIGHT * spacing / 2
+        mid = (pos[..., 1:] + pos[..., :-1]) / 2
+        edges = torch.cat([pos[..., :1] + half[..., :1], mid, pos[..., -1:] - half[..., -1:]], -1)
+        width = torch.maximum((edges[..., :-1] - edges[..., 1:]).abs(), bg * C_LIGHT * self.bin / 4)
+        density = self.charge / width  # rest-frame line density, C/m
+        # summing by parts, Σj λj [f(e_j) − f(e_j+1)] = Σk f(e_k) (λk − λk−1), with λ−1 = λn = 0
+        zero = torch.zeros_like(density[..., :1])
+        steps = (torch.cat([density, zero], -1) - torch.cat([zero, density], -1))[..., :, None]
+        # the [slices × edges] kernels cost most of a run: single precision when no gradient is taken
+        # (they are smooth; the outputs move by ~1e-7), double precision for gradients
+        kernel = arrival.dtype if torch.is_grad_enabled() else torch.float32
+        u = edges.to(kernel)[..., None, :] - pos.to(kernel)[..., :, None]  # [.., field slice i, edge k]
+        r2 = radius2.to(kernel)[..., None]
+        root = torch.sqrt(r2 + u * u)
+        radial = torch.matmul(u / root, steps.to(kernel))[..., 0].to(arrival.dtype)
+        # |u| − √(R² + u²), written without the cancellation
+        axial = -torch.matmul(r2 / (u.abs() + root), steps.to(kernel))[..., 0].to(arrival.dtype)
+        form = 0.5 * radial / density
+        # Ez = Σ λ/(2π ε0 R²) […]; dγ/dz = e Ez / mc², with e/(2π ε0 mc²) = 2c/I_A
+        longitudinal = -2 * C_LIGHT / ALFVEN_A * axial / radius2
+        return form, longitudinal
+
+    def _clip(self, radius: float) -> None:
+        if not self.sim.apertures:
+            return
+        self.beam, transmitted = self.beam.clip(circle_as_square(radius))
+        self.charge = self.charge * transmitted
+
+    # --- the gun and SOL1, in SOL1's Larmor frame --------------------------------------------------
+
+    def _magnets(self, z: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The kick per unit length (Px −= kxx x + kxy y, …) of SOL1 and its correctors at z, in the
+        Larmor frame, and SOL1's field (T) there."""
+        lat, bg = self.lat, self._beta_gamma()
+        field = SOLENOID_T_PER_KGM * self.x[:, 3:4] * bell(z, lat.solenoid_center, lat.solenoid_effective_length,
+                                                            lat.solenoid_flat)
+        focus = (E_OVER_MC * field / 2) ** 2 / bg  # Larmor-frame focusing of the solenoid, both planes
+        profile = -E_OVER_MC * CORRECTOR_T_PER_M_PER_KG * bell(z, lat.solenoid_center, lat.corrector_effective_length)
+        # a normal quad tilted by τ kicks as g[[cos 2τ, sin 2τ], [sin 2τ, −cos 2τ]] (electrons: g = −(e/mc) G);
+        # the Larmor frame turns the lab-fixed CQ01 (τ = 0) and SQ01 (τ = π/4) by θ
+        g_normal, g_skew = profile * self.x[:, 4:5], profile * self.x[:, 5:6]
+        c2, s2 = torch.cos(2 * self.larmor), torch.sin(2 * self.larmor)
+        kxx = g_normal * c2 - g_skew * s2
+        kxy = g_normal * s2 + g_skew * c2
+        return focus + kxx, kxy, focus - kxx, field
+
+    def _kick(self, ds: float, rf: torch.Tensor | None = None) -> torch.Tensor:
+        """SOL1, its correctors, the gun's RF (``rf``: κ per unit offset) and space charge over ``ds``,
+        as one thin kick (they all act on positions only); returns SOL1's Larmor rate dθ/dz here."""
+        kxx, kxy, kyy, field = self._magnets(self.z)
+        if rf is not None:
+            kxx, kyy = kxx + rf, kyy + rf
+        kxx, kxy, kyy = kxx * ds, kxy * ds, kyy * ds
+        sc = self._space_charge(ds)
+        if sc is not None:
+            kxx, kxy, kyy = kxx + sc[0], kxy + sc[1], kyy + sc[2]
+        self.beam = self.beam.kick(kxx, kxy, kyy)
+        return E_OVER_MC * field / (2 * self._beta_gamma())
+
+    def _gun(self) -> None:
+        sim = self.sim
+        z = gun_field.grid(sim.gun_steps)
+        dz = [b - a for a, b in itertools.pairwise(z)]
+
+        def kick(ds: float) -> torch.Tensor:
+            rf = gun_field.rf_focusing(self.z, self.gamma, self.flight, sim.gun_field, self.phase0)
+            return self._kick(ds, rf)
+
+        rate = kick(dz[0] / 2)
+        for i in range(sim.gun_steps):
+            inv_bg = 1 / self._beta_gamma()
+            self.gamma, self.flight = gun_field.rk4(z[i], z[i + 1], self.gamma, self.flight, sim.gun_field, self.phase0)
+            self.z = z[i + 1]
+            self.beam = self.beam.drift(dz[i] / 2 * (inv_bg + 1 / self._beta_gamma()))
+            # the Larmor angle by the trapezoid rule; the kick's rate is the one at the new node
+            before = rate
+            rate = kick(dz[i] / 2 + (dz[i + 1] / 2 if i + 1 < sim.gun_steps else 0.0))
+            self.larmor = self.larmor + dz[i] / 2 * (before + rate)
+
+    def _solenoid(self) -> None:
+        """From the gun exit through SOL1's and its correctors' fields, then back to the lab frame."""
+        lat = self.lat
+        end = lat.solenoid_center + max(bell_extent(lat.solenoid_effective_length, lat.solenoid_flat),
+                                        bell_extent(lat.corrector_effective_length))
+        steps = max(1, math.ceil((end - self.z) / self.sim.solenoid_step_m))
+        start, ds = self.z, (end - self.z) / steps
+        inv_bg = 1 / self._beta_gamma()
+        rate = self._kick(ds / 2)
+        for i in range(steps):
+            self._drift(ds, inv_bg)
+            self.z = start + ds * (i + 1)
+            before = rate
+            rate = self._kick(ds if i + 1 < steps else ds / 2)
+            self.larmor = self.larmor + ds / 2 * (before + rate)
+        # lab = the Larmor frame turned by the rotation the slice has accumulated
+        self.beam = self.beam.rotate(self.larmor)
+
+    # --- the linac -----------------------------------------------------------------------------------
+
+    def _drift(self, ds: float, inv_bg: torch.Tensor) -> None:
+        self.beam = self.beam.drift(ds * inv_bg)
+        self.flight = self.flight + ds / (C_LIGHT * torch.sqrt(1 - self.gamma**-2))
+
+    def _sc_step(self) -> float:
+        """Space-charge step length: it weakens as 1/γ², and steps grow with γ."""
+        return self.sim.sc_step_m * float(self.gamma.detach().min()) / (self.sim.gun.crest_energy_mev * 1e6 / MC2_EV)
 
     def _drift_to(self, end: float) -> None:
-        """Drift with space charge, split-step: half drift, kick, half drift."""
-        length = end - self.position
-        if length < -1e-12:
-            raise ValueError(f"element at {end} m overlaps the previous one ending at {self.position} m")
-        # space charge weakens as 1/γ³: longer steps once the beam is accelerated
-        step = self.sim.sc_step_m * float(self.gamma.detach().min()) / (1.0 + self.gun.kinetic_mev * 1e6 / MC2_EV)
-        steps = max(1, math.ceil(length / step))
-        half = optics.drift(length / steps / 2, self.gamma)
-        for _ in range(steps):
-            self.sigma = optics.transport(self.sigma, half)
-            self._space_charge(length / steps)
-            self.sigma = optics.transport(self.sigma, half)
-        self.position = end
+        length = end - self.z
+        if length < -1e-9:
+            raise ValueError(f"element at {end} m overlaps the previous one ending at {self.z} m")
+        if length <= 0:
+            return
+        steps = max(1, math.ceil(length / self._sc_step()))
+        ds = length / steps
+        inv_bg = 1 / self._beta_gamma()
+        self._sc_kick(ds / 2)
+        for i in range(steps):
+            self._drift(ds, inv_bg)
+            self._sc_kick(ds if i + 1 < steps else ds / 2)
+        self.z = end
 
-    def _solenoid_with_correctors(self) -> None:
-        lat, n = self.lat, self.sim.solenoid_steps
-        self._drift_to(lat.solenoid_center - lat.solenoid_length / 2)
-        brho = self._brho()
-        k_sol = self.x[:, 3:4] * SOLENOID_T_PER_KGM / math.sqrt(2) / (2 * brho)
-        # CQ01/SQ01 integrated strengths, spread over the solenoid they sit in
-        kl_normal = self.x[:, 4:5] * CORRECTOR_T_PER_M_PER_KG * lat.corrector_length / brho / n
-        kl_skew = self.x[:, 5:6] * CORRECTOR_T_PER_M_PER_KG * lat.corrector_length / brho / n
-        ds = lat.solenoid_length / n
-        half = optics.solenoid(k_sol, ds / 2)
-        kick = optics.thin_kick(self.gamma, kl_normal, kl_skew, -kl_normal)
-        for _ in range(n):
-            self.sigma = optics.transport(self.sigma, half)
-            self.sigma = optics.transport(self.sigma, kick)
-            self._space_charge(ds)
-            self.sigma = optics.transport(self.sigma, half)
-        self.position = lat.solenoid_center + lat.solenoid_length / 2
-
-    def _cavity(self, start: float, amplitude: torch.Tensor, phase_deg: torch.Tensor) -> None:
+    def _cavity(self, span: tuple[float, float], amplitude_mv: torch.Tensor, phase_deg: torch.Tensor) -> None:
+        """A travelling-wave structure (Cheetah's model, Rosenzweig–Serafini): the couplers' fields focus
+        at the entrance and defocus at the exit by γ'/2γ; the body only accelerates (no ponderomotive
+        focusing for the synchronous wave). Slices gain V cos φ at their own RF phase."""
+        start, end = span
         self._drift_to(start)
-        length, n = self.lat.cavity_length, self.sim.cavity_steps
-        phase = torch.deg2rad(phase_deg) - RF_K * self.z  # the head arrives earlier
-        cos_phi = torch.cos(phase)
-        gain = amplitude * 1e6 / MC2_EV * cos_phi
-        gamma_prime = gain / length
-        gamma_in = self.gamma
-        self.sigma = optics.transport(self.sigma, optics.cavity_edge(gamma_prime, self.gamma, entrance=True))
-        ds = length / n
-        for i in range(1, n + 1):
-            gamma_next = gamma_in + gain * i / n
-            body = optics.cavity_body(self.gamma, gamma_next, gamma_prime, cos_phi)
-            self.sigma = optics.transport(self.sigma, body)
-            self.gamma = gamma_next
-            self._space_charge(ds)
-        self.sigma = optics.transport(self.sigma, optics.cavity_edge(gamma_prime, self.gamma, entrance=False))
-        # R–S damp x' by γi/γf (β = 1); the exact factor is (βγ)i/(βγ)f, so εn stays conserved
-        beta_ratio = torch.sqrt(1 - gamma_in**-2) / torch.sqrt(1 - self.gamma**-2)
-        one = torch.ones_like(beta_ratio)
-        self.sigma = optics.transport(self.sigma, torch.diag_embed(torch.stack([one, beta_ratio, one, beta_ratio], -1)))
-        # velocity bunching: a slice lags light by ∫ ds / 2γ², less when it gains more energy
-        lag = (1 / gamma_in - 1 / self.gamma) / (2 * gamma_prime)
-        self.z = self.z - (lag - (self.weight * lag).sum(-1, keepdim=True))
-        self.position = start + length
+        self._clip(self.lat.iris_radius)
+        arrival = self._arrival()
+        w = self._weights()
+        phase = torch.deg2rad(phase_deg) + OMEGA * (arrival - (w * arrival).sum(-1, keepdim=True))
+        gain = amplitude_mv * 1e6 / MC2_EV * torch.cos(phase)
+        length = end - start
+        slope = gain / length  # γ' (1/m)
+        edge = torch.sqrt(1 - self.gamma**-2) * slope / 2
+        self.beam = self.beam.kick(edge, torch.zeros_like(edge), edge)
+        # steps that grow with γ, as in the drifts: ln(γf/γi) γ_gun / (γ' · sc step) of them
+        growth = float(torch.log(torch.clamp((self.gamma + gain) / self.gamma, min=1.0)).detach().max())
+        scale = self.sim.gun.crest_energy_mev * 1e6 / MC2_EV / self.sim.sc_step_m
+        steps = max(2, math.ceil(growth * scale / max(float(slope.detach().abs().mean()), 1e-9)))
+        ds = length / steps
+        safe = torch.where(slope.abs() > 1e-9, slope, torch.full_like(slope, 1e-9))
+        self._sc_kick(ds / 2)
+        for i in range(steps):
+            g0, g1 = self.gamma, self.gamma + slope * ds
+            # ∫ dz/βγ and ∫ dz/βc along a linear ramp of γ
+            self.beam = self.beam.drift((torch.acosh(g1) - torch.acosh(g0)) / safe)
+            self.flight = self.flight + (torch.sqrt(g1**2 - 1) - torch.sqrt(g0**2 - 1)) / (C_LIGHT * safe)
+            self.gamma = g1
+            self.z = start + ds * (i + 1)
+            self._sc_kick(ds if i + 1 < steps else ds / 2)
+        edge = torch.sqrt(1 - self.gamma**-2) * slope / 2
+        self.beam = self.beam.kick(-edge, torch.zeros_like(edge), -edge)
+        self._clip(self.lat.iris_radius)
+        self.z = end
 
     def _quad(self, center: float, pv_kg: torch.Tensor) -> None:
-        self._drift_to(center - self.lat.quad_length / 2)
-        # k1 = q G / p with the electron's charge: a positive gradient defocuses electrons in x
-        k1 = -pv_kg * MAIN_QUAD_T_PER_M_PER_KG / self._brho()
-        self.sigma = optics.transport(self.sigma, optics.quadrupole(k1, self.lat.quad_length))
-        self.position = center + self.lat.quad_length / 2
+        half = self.lat.quad_length / 2
+        self._drift_to(center - half)
+        self._clip(self.lat.quad_bore)
+        bg = self._beta_gamma()
+        # k1 = −eG/p for electrons (x'' = −k1 x): a positive PV focuses in x
+        k1 = -E_OVER_MC * MAIN_QUAD_T_PER_M_PER_KG * pv_kg / bg
+        mx, my = quadrupole(k1, self.lat.quad_length, bg)
+        self.beam = self.beam.planes(mx, my)
+        self.flight = self.flight + self.lat.quad_length / (C_LIGHT * torch.sqrt(1 - self.gamma**-2))
+        self.z = center + half
 
     # --- the beamline ----------------------------------------------------------------------------
 
     def run(self) -> torch.Tensor:
         x, lat = self.x, self.lat
-        self._solenoid_with_correctors()
-        self._cavity(lat.l0a_start, x[:, 6:7], x[:, 7:8])
+        self._gun()
+        self._solenoid()
+        self._cavity(lat.l0a, x[:, 6:7], x[:, 7:8])
         self._quad(lat.main_quads[0], x[:, 10:11])
         self._quad(lat.main_quads[1], x[:, 11:12])
-        self._cavity(lat.l0b_start, x[:, 8:9], x[:, 9:10])
+        self._cavity(lat.l0b, x[:, 8:9], x[:, 9:10])
         for center, column in zip(lat.main_quads[2:], range(12, 16)):
             self._quad(center, x[:, column : column + 1])
         self._drift_to(lat.otr2)
         return self._observe()
 
     def _observe(self) -> torch.Tensor:
-        w = self.weight[..., None, None]
-        projected = (w * self.sigma).sum(-3)
-        # normalized phase space: x' → βγ x' slice by slice, then summed
-        scale = torch.ones(*self.gamma.shape, 4, dtype=torch.float64)
-        scale[..., 1] = scale[..., 3] = self._beta_gamma()
-        normalized = (w * self.sigma * scale[..., :, None] * scale[..., None, :]).sum(-3)
-
-        def emittance(i: int) -> torch.Tensor:
-            block = normalized[..., i : i + 2, i : i + 2]
-            return torch.sqrt(torch.clamp(torch.linalg.det(block), min=0.0))
-
-        z_mean = (self.weight * self.z).sum(-1, keepdim=True)
-        sigma_z = torch.sqrt((self.weight * (self.z - z_mean) ** 2).sum(-1) + self.slice_width[:, 0] ** 2 / 12)
+        w = self._weights()
+        projected = self.beam.weighted_sum(w)
+        emit_x, emit_y = projected.emittances()
+        arrival = self._arrival()
+        mean = (w * arrival).sum(-1, keepdim=True)
+        sigma_t = torch.sqrt((w * (arrival - mean) ** 2).sum(-1) + (w * self.bin**2).sum(-1) / 12)
         # XRMS/YRMS are what the screen measures: the beam size and the imaging resolution in quadrature
         resolution = (self.sim.screen_resolution_um * 1e-6) ** 2
         return torch.stack(
             [
-                torch.sqrt(projected[..., 0, 0] + resolution) * 1e6,
-                torch.sqrt(projected[..., 2, 2] + resolution) * 1e6,
-                sigma_z,
-                emittance(0),
-                emittance(2),
+                torch.sqrt(projected.xx + resolution) * 1e6,
+                torch.sqrt(projected.yy + resolution) * 1e6,
+                C_LIGHT * sigma_t,
+                emit_x,
+                emit_y,
             ],
             dim=-1,
         )

@@ -17,8 +17,9 @@ AMIS_BEST = torch.tensor([83.0, 71.0, 62.0, 46.4, 50.5], dtype=torch.float64)
 
 @pytest.fixture(scope="module")
 def injector() -> InjectorSimulator:
-    # coarser integration than the default: same physics, ~10x faster, so 200-sample fits stay quick
-    return InjectorSimulator(n_slices=3, sc_step_m=0.5, cavity_steps=2, solenoid_steps=2)
+    # coarser integration than the default (3 slices, 24 gun steps): same physics, far faster, so
+    # 200-sample fits with gradients stay quick
+    return InjectorSimulator(n_slices=3, gun_steps=24, solenoid_step_m=0.04, sc_step_m=0.2)
 
 
 @pytest.fixture(scope="module")
@@ -47,12 +48,12 @@ def test_recovers_solenoid_offset_and_quad_scale(injector):
     cal = CalibratedModel(injector, input_offsets=[SOL], input_scales=[QUAD])
     report = cal.fit(x, y, output_names=SIZES, loss="log", steps=50)
 
-    # measured over 8 noise seeds: offset 0.00386-0.00411 kG·m, scale 1.0499-1.0503
+    # measured over noise seeds 0-3: offset 0.00399-0.00400 kG·m, scale 1.0500-1.0502
     assert report.inputs_fitted[SOL].offset == pytest.approx(0.004, abs=3e-4)
     assert report.inputs_fitted[QUAD].scale == pytest.approx(1.05, abs=2e-3)
     assert set(report.inputs_fitted) == {SOL, QUAD}
     assert report.inputs_fitted[SOL].scale == 1.0 and report.inputs_fitted[QUAD].offset == 0.0  # masked terms
-    # MAE falls to the noise (measured: by 3.5x to 4.5x)
+    # MAE falls to the noise (measured: by 9x to 13x)
     for name in SIZES:
         assert report.mae_after[name] < 0.4 * report.mae_before[name]
     assert report.loss_after < 0.05 * report.loss_before

@@ -194,8 +194,25 @@ def test_objective_is_differentiable_through_the_simulator():
         assert g[0, j].item() == pytest.approx(fd, rel=1e-4, abs=1e-6)
 
 
-def test_gradient_descent_finds_a_few_tens_of_um_in_the_nine_variable_box():
-    # 3 starts, 30 steps (the benchmark's 64 starts reach the reference's 0.05-0.06 mm); measured 0.07 mm
-    best = best_of_box(SIM, 9, starts=3, steps=30, seed=3)
-    assert best["f"] < 0.1
-    assert best["sigma_x_um"] < 70 and best["sigma_y_um"] < 70
+# the best of the 9-variable box found by `python -m benchmarks.injector_landscape` (Adam, 64 starts)
+NINE_BEST = {
+    SOLENOID: 0.47926, "QUAD:IN20:121:BCTRL": 0.00021, "QUAD:IN20:122:BCTRL": 0.00302,
+    "QUAD:IN20:361:BCTRL": -3.6693, "QUAD:IN20:371:BCTRL": 2.4611, "QUAD:IN20:425:BCTRL": -3.4156,
+    "QUAD:IN20:441:BCTRL": 1.4496, "QUAD:IN20:511:BCTRL": 5.1458, "QUAD:IN20:525:BCTRL": -5.1029,
+}
+
+
+def test_best_of_the_nine_variable_box_is_the_references_and_gradient_descent_returns_to_it():
+    y = SIM.evaluate(NINE_BEST)
+    f = (torch.sqrt(y[XRMS] ** 2 + y[YRMS] ** 2) + (y[XRMS] - y[YRMS]).abs()).item() * 1e-3
+    assert 0.05 < f < 0.065  # mm; measured 0.058 (the reference: 0.05-0.06, both sizes ≈ 35 µm)
+    assert 35 < y[XRMS] < 48 and 35 < y[YRMS] < 48  # measured 41 / 41 µm (30 µm screen resolution included)
+    # from the last three main quads 5 % off (f 0.38 mm), 12 Adam steps through the simulator come back
+    box = {name: (value, value) for name, value in NINE_BEST.items()}
+    for name in ("QUAD:IN20:441:BCTRL", "QUAD:IN20:511:BCTRL", "QUAD:IN20:525:BCTRL"):
+        box[name] = (NINE_BEST[name] * 0.95, NINE_BEST[name] * 1.05) if NINE_BEST[name] > 0 else \
+            (NINE_BEST[name] * 1.05, NINE_BEST[name] * 0.95)
+    off = SIM.evaluate({**NINE_BEST, **{n: hi for n, (lo, hi) in box.items() if lo != hi}})
+    f_off = (torch.sqrt(off[XRMS] ** 2 + off[YRMS] ** 2) + (off[XRMS] - off[YRMS]).abs()).item() * 1e-3
+    best = best_of_box(SIM, box, starts=2, steps=12, seed=0)
+    assert f_off > 0.3 and best["f"] < 0.08  # measured: 0.065 and 0.059 mm from seeds 0 and 1

@@ -100,31 +100,31 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 610.0
+    default_value: 370.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 472.0
+    default_value: 95.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
     variable_class: TorchScalarVariable
     description: rms bunch length at OTR2
-    default_value: 0.000265
+    default_value: 0.00036
     value_range: [0.0, 0.01]
     unit: m
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 5.7e-07
+    default_value: 8.9e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 5.7e-07
+    default_value: 9.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -164,9 +164,9 @@ heron:
     fit: {epochs: 30, batch_size: 256, lr: 0.002, lr_final: 1.0e-05, warmup_steps: 0,
       seed: 0}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.9954331238878611, mae: 164.77168200024292}
-      OTRS:IN20:571:YRMS: {r: 0.9943389253664685, mae: 105.70115938465767}
-      sigma_z: {r: 0.9912084466464792, mae: 2.3142783214994656e-05}
-      norm_emit_x: {r: 0.9915674082200313, mae: 8.519548663568687e-07}
-      norm_emit_y: {r: 0.9943298798030397, mae: 6.028648470892202e-07}
-      f: {r: 0.9945553523220905, mae: 0.3978343677547613}
+      OTRS:IN20:571:XRMS: {r: 0.9898957966467125, mae: 424.4836256417192}
+      OTRS:IN20:571:YRMS: {r: 0.9904753147963956, mae: 256.5333156410108}
+      sigma_z: {r: 0.3026264787605511, mae: 4.6759585092424547e-05}
+      norm_emit_x: {r: 0.9809273979372907, mae: 2.6833727665073144e-06}
+      norm_emit_y: {r: 0.9785483669875299, mae: 1.7378103945311516e-06}
+      f: {r: 0.9879128784328518, mae: 0.9739651828030105}

@@ -100,31 +100,31 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 610.0
+    default_value: 370.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 472.0
+    default_value: 95.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
     variable_class: TorchScalarVariable
     description: rms bunch length at OTR2
-    default_value: 0.000265
+    default_value: 0.00036
     value_range: [0.0, 0.01]
     unit: m
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 5.7e-07
+    default_value: 8.9e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 5.7e-07
+    default_value: 9.7e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -162,6 +162,6 @@ heron:
       variant_lr: 0.0005
       variant_warmup_steps: 0
     fit: {epochs: 2, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 21}
+      seed: 20}
     accuracy_held_out:
-      f: {r: 0.4739027750230626, mae: 4.008637941776837}
+      f: {r: 0.3754902993502947, mae: 7.303227844029894}

@@ -15,6 +15,8 @@ import torch
 
 from models.base import MachineModel
 from models.injector.channels import INJECTOR_INPUTS, NINE_D_RANGES, THIRTEEN_D_RANGES
+from models.training.data import simulate
+from models.training.injector import objective_mm
 
 _LASER = ("CAMR:IN20:186:R_DIST", "Pulse_length")
 _CHANNEL_RANGES = {c.name: (c.low, c.high) for c in INJECTOR_INPUTS}
@@ -36,12 +38,6 @@ REFERENCE: dict[int, dict[str, float]] = {
 REFERENCE_DEFAULT_SIZES_UM = (305.0, 124.0)
 
 
-def objective_mm(y: torch.Tensor) -> torch.Tensor:
-    """f = √(σx² + σy²) + |σx − σy| in mm from outputs whose first two are XRMS, YRMS in µm."""
-    sx, sy = y[..., 0] * 1e-3, y[..., 1] * 1e-3
-    return torch.sqrt(sx**2 + sy**2) + (sx - sy).abs()
-
-
 def box_inputs(box: int | Mapping[str, tuple[float, float]], n: int, seed: int) -> torch.Tensor:
     """``n`` uniform settings over ``box`` (a key of BOXES or name → range), the other inputs at defaults."""
     ranges = BOXES[box] if isinstance(box, int) else box
@@ -56,16 +52,11 @@ def box_inputs(box: int | Mapping[str, tuple[float, float]], n: int, seed: int) 
     return x
 
 
-def simulate(model: MachineModel, x: torch.Tensor, batch_size: int = 2000) -> torch.Tensor:
-    with torch.no_grad():
-        return torch.cat([model(x[i : i + batch_size]) for i in range(0, len(x), batch_size)])
-
-
 def landscape(model: MachineModel, box: int | Mapping[str, tuple[float, float]], n: int = 20_000,
               seed: int = 0) -> dict[str, float]:
     """Quantiles of f (mm) over ``n`` uniform settings of ``box``, and the share of samples whose two sizes
     both lie within 0.05–5 mm (``in_range``)."""
-    y = simulate(model, box_inputs(box, n, seed))
+    y = simulate(model, box_inputs(box, n, seed), progress=False)
     f = objective_mm(y)
     table = {key: float(torch.quantile(f, q)) for key, q in QUANTILES.items()}
     table["in_range"] = float(((y[:, :2] > 50) & (y[:, :2] < 5000)).all(-1).double().mean())

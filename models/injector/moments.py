@@ -10,7 +10,7 @@ lets a batch of settings be tracked with many space-charge steps.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -146,9 +146,6 @@ class Moments:
         out, tx = _truncate(self, half_width, "x")
         out, ty = _truncate(out, half_width, "y")
         return out, tx * ty
-
-    def with_(self, **changes: torch.Tensor) -> Moments:
-        return replace(self, **changes)
 
 
 def circle_as_square(radius: float) -> float:

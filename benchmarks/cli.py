@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import argparse
 
-SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer")
+SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "sim-to-machine-experiment",
+                  "amis-transfer")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
 
 

@@ -24,7 +24,7 @@ import torch
 from benchmarks.campaign.spec import Arm, Scenario, World
 from models.metrics import pearson
 
-EPOCHS = (1, 2, 10)
+EPOCHS = (0, 1, 2, 10)  # 0: the initial weights, the anti-correlated prior (models/injector/training.py)
 # the paper's laser and charge inputs, held at the model's defaults in the simulation studies
 LASER_AND_CHARGE = ("CAMR:IN20:186:R_DIST", "Pulse_length", "FBCK:BCI0:1:CHRG_S")
 
@@ -107,10 +107,21 @@ def _recovery() -> World:
     return world
 
 
-def lcls_mismatch():
-    """The documented sim-to-machine mismatch (benchmarks/results/README.md)."""
+def lcls_mismatch(regime: str = "mild"):
+    """The documented sim-to-machine mismatches (benchmarks/results/README.md).
+
+    mild: offsets, scales and screen scales that keep the nominal prior well correlated (r ≈ 0.9 on
+    random points). experiment: every magnet offset (the machine's optimum moves), chosen so that on the
+    best fifth of random points, where a run spends its time, the prior's r ≈ 0.4 and its MAE ≈ 0.3 mm:
+    the paper's experiment had r = 0.29 ± 0.06 and MAE 0.25 mm in its runs.
+    """
     from models.mismatch import Mismatch
 
+    if regime == "experiment":
+        return Mismatch(input_offset={"SOLN:IN20:121:BCTRL": 0.004, "QUAD:IN20:361:BCTRL": 0.6,
+                                      "QUAD:IN20:371:BCTRL": -0.6, "QUAD:IN20:425:BCTRL": 0.6,
+                                      "QUAD:IN20:441:BCTRL": -0.8, "QUAD:IN20:511:BCTRL": 1.0,
+                                      "QUAD:IN20:525:BCTRL": -1.0})
     return Mismatch(
         input_offset={"SOLN:IN20:121:BCTRL": 0.004, "QUAD:IN20:361:BCTRL": 0.25},
         input_scale={"QUAD:IN20:425:BCTRL": 1.08, "QUAD:IN20:511:BCTRL": 0.93},
@@ -118,12 +129,12 @@ def lcls_mismatch():
     )
 
 
-def _sim_to_machine() -> World:
+def _sim_to_machine(regime: str = "mild") -> World:
     from models.injector.channels import NINE_D_RANGES
     from models.mismatch import MismatchedModel
 
     nominal = _shipped("injector")
-    mismatch = lcls_mismatch()
+    mismatch = lcls_mismatch(regime)
     machine = MismatchedModel(nominal, mismatch).eval()
     problem, constants, bounds = _problem(nominal, NINE_D_RANGES, "minimize")
     expression, aliases = lcls_objective()
@@ -168,7 +179,7 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             "imperfect-priors", "LCLS injector surrogate, magnets + RF phases (11 free), EI: priors of graded accuracy",
             "Fig. 'LCLS BO with imperfect models'",
-            (_CONST, *(Arm(f"NN {e} epoch{'s' if e > 1 else ''}", f"injector_epochs_{e}") for e in EPOCHS),
+            (_CONST, *(Arm(f"NN {e} epoch{'' if e == 1 else 's'}", f"injector_epochs_{e}") for e in EPOCHS),
              Arm("ideal prior", "ideal")),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 10, 30, log_y=True,
         ),
@@ -188,17 +199,27 @@ SCENARIOS: dict[str, Scenario] = {
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02, _sim_to_machine, 10, 20, log_y=True,
         ),
         Scenario(
+            "sim-to-machine-experiment", "9-D injector: nominal prior, machine mismatched as in the experiment (EI)",
+            "Fig. 'LCLS BO with NN prior' (experiment), in its regime: a poorly correlated prior",
+            (_CONST, Arm("NN prior (nominal)", "injector"),
+             Arm("NN prior, recalibrated every 5 steps", "injector", recalibrate_every=5),
+             Arm("NN prior, correlation-adaptive w0=0.2", "injector", _CORR)),
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02,
+            functools.partial(_sim_to_machine, "experiment"), 10, 20, log_y=True,
+        ),
+        Scenario(
             "amis-transfer", "AMIS 16O machine, UCB β=2: priors trained on 14N",
             "Figs. 'ATLAS NN prior' and 'ATLAS corr'",
             (_CONST, Arm("14N prior", "amis_14N"),
-             *(Arm(f"14N prior, {e} epoch{'s' if e > 1 else ''}", f"amis_14N_epochs_{e}") for e in (1, 10, 100))),
+             *(Arm(f"14N prior, {e} epoch{'' if e == 1 else 's'}", f"amis_14N_epochs_{e}") for e in (0, 1, 10, 100))),
             {"kind": "ucb", "beta": 2.0}, True, "transmission", 0.02, _amis, 10, 20,
         ),
     )
 }
 
 BO_SCENARIOS = tuple(SCENARIOS)
-ALL_SCENARIOS = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer")
+ALL_SCENARIOS = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "sim-to-machine-experiment",
+                 "amis-transfer")
 
 
 def get_scenario(name: str) -> Scenario:

@@ -17,7 +17,7 @@ import torch
 from models.base import MachineModel
 from models.injector.channels import INJECTOR_INPUTS, NINE_D_RANGES, THIRTEEN_D_RANGES
 from models.training.data import simulate
-from models.training.injector import objective_mm
+from models.injector.training import objective_mm
 
 _LASER = ("CAMR:IN20:186:R_DIST", "Pulse_length")
 _CHANNEL_RANGES = {c.name: (c.low, c.high) for c in INJECTOR_INPUTS}

@@ -13,7 +13,9 @@ batches of ``variant_batch_size`` at a constant learning rate: 20 Adam steps per
 Each is restarted from several seeds; the table gives mean ± standard deviation over the restarts.
 The shipped restart of each variant is the one whose held-out r is closest to the paper's r for that
 number of epochs (−0.13, 0.35, 0.69): the studies need priors of those qualities, an anti-correlated
-one among them, and picking by target r (not, say, the median restart) is what gives them.
+one among them, and picking by target r (not, say, the median restart) is what gives them. One
+pass of 20 Adam steps already lifts r to about 0.27 here, so the anti-correlated prior is a 0-epoch
+variant (the initial weights, r = 0.02 ± 0.12 over 30 seeds), shipped as ``injector_epochs_0``.
 """
 
 from __future__ import annotations
@@ -61,8 +63,9 @@ class InjectorTraining(BaseModel):
     epochs: int = Field(30, ge=0)
     batch_size: int = Field(256, gt=0)
     lr: float = Field(2e-3, gt=0)
-    variant_epochs: tuple[int, ...] = (1, 2, 10)
-    variant_target_r: tuple[float, ...] = (-0.13, 0.35, 0.69)  # the paper's r of each; the nearest restart ships
+    # 0 epochs: the initial weights, untrained; the paper's 1-epoch models (r = -0.13 ± 0.13) were no better
+    variant_epochs: tuple[int, ...] = (0, 1, 2, 10)
+    variant_target_r: tuple[float, ...] = (-0.13, -0.13, 0.35, 0.69)  # the paper's r of each; nearest restart ships
     variant_restarts: int = Field(20, gt=0)
     variant_samples: int = Field(1280, gt=0)
     variant_batch_size: int = Field(64, gt=0)
@@ -78,7 +81,7 @@ class InjectorTraining(BaseModel):
     @classmethod
     def quick(cls, seed: int = 0) -> InjectorTraining:
         """A tiny run that exercises every step in seconds (tests, smoke checks); its models are poor."""
-        return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(1, 2), variant_target_r=(-0.13, 0.35),
+        return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(0, 2), variant_target_r=(-0.13, 0.35),
                    variant_restarts=3, variant_samples=128, variant_batch_size=64)
 
 

@@ -62,10 +62,10 @@ def test_quick_train_command_writes_loadable_models_and_the_table(tmp_path, caps
     printed = capsys.readouterr().out
     assert "| epochs | r ± spread |" in printed
     report = json.loads((tmp_path / "injector" / "accuracy.json").read_text())
-    assert [row["epochs"] for row in report["variants"]] == [1, 2]
+    assert [row["epochs"] for row in report["variants"]] == [0, 2]
     assert (tmp_path / "injector" / "accuracy.md").read_text().startswith("# Injector surrogates")
     x = uniform_inputs(INJECTOR_INPUTS, 8, seed=9)
-    for name in ("injector", "injector_epochs_1", "injector_epochs_2"):
+    for name in ("injector", "injector_epochs_0", "injector_epochs_2"):
         model = load_model(tmp_path / name / "model.yaml")
         assert model.input_names == [c.name for c in INJECTOR_INPUTS]
         assert model(x).shape == (8, 5)
@@ -76,13 +76,15 @@ def test_shipped_models_have_the_accuracy_their_table_claims():
     x = uniform_inputs(INJECTOR_INPUTS, 400, seed=12345)
     f = objective_mm(simulate(InjectorSimulator(), x, progress=False))
     r, err = {}, {}
-    for name in ("injector", "injector_epochs_1", "injector_epochs_2", "injector_epochs_10"):
+    names = ("injector", "injector_epochs_0", "injector_epochs_1", "injector_epochs_2", "injector_epochs_10")
+    for name in names:
         with torch.no_grad():
             predicted = objective_mm(load_model(shipped_path(name))(x))
         r[name], err[name] = pearson(predicted, f), mae(predicted, f)
-    # measured: r 0.989 / 0.42 / 0.44 / 0.60, MAE 0.95 / 8.1 / 7.9 / 6.6 mm
+    # measured: r 0.990 / -0.115 / 0.016 / 0.409 / 0.639, MAE 0.95 / 8.4 / 8.4 / 8.3 / 6.5 mm
     assert r["injector"] > 0.98 and err["injector"] < 1.3
-    assert r["injector_epochs_1"] < r["injector_epochs_10"] < 0.9
+    assert r["injector_epochs_0"] < -0.05  # the anti-correlated prior the paper's studies need
+    assert r["injector_epochs_0"] < r["injector_epochs_2"] < r["injector_epochs_10"] < 0.9
     assert err["injector_epochs_10"] > 3 * err["injector"]
 
 

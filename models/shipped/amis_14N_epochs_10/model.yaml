@@ -56,4 +56,5 @@ heron:
     output_activation: sigmoid
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata: {trained_on: AmisSimulator('14N'), n_train: 3000, seed: 0, evaluated_on: AmisSimulator('16O'),
-    n_test: 2000, quick: false, epochs: 10, r_16O: 0.5161477237649265, mae_16O: 0.08455204501487688}
+    n_test: 2000, quick: false, epochs: 10, restart: 16, r_16O: 0.18726432758968398,
+    mae_16O: 0.100780204945039, target_r: -0.21}

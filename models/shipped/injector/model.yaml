@@ -155,8 +155,9 @@ heron:
       epochs: 30
       batch_size: 256
       lr: 0.002
-      variant_epochs: [1, 2, 10]
-      variant_restarts: 5
+      variant_epochs: [0, 1, 2, 10]
+      variant_target_r: [-0.13, -0.13, 0.35, 0.69]
+      variant_restarts: 20
       variant_samples: 1280
       variant_batch_size: 64
       variant_lr: 0.0005
@@ -164,9 +165,9 @@ heron:
     fit: {epochs: 30, batch_size: 256, lr: 0.002, lr_final: 1.0e-05, warmup_steps: 0,
       seed: 0}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.9898957966467125, mae: 424.4836256417192}
-      OTRS:IN20:571:YRMS: {r: 0.9904753147963956, mae: 256.5333156410108}
-      sigma_z: {r: 0.3026264787605511, mae: 4.6759585092424547e-05}
-      norm_emit_x: {r: 0.9809273979372907, mae: 2.6833727665073144e-06}
-      norm_emit_y: {r: 0.9785483669875299, mae: 1.7378103945311516e-06}
-      f: {r: 0.9879128784328518, mae: 0.9739651828030105}
+      OTRS:IN20:571:XRMS: {r: 0.9900434885139349, mae: 422.82636517605965}
+      OTRS:IN20:571:YRMS: {r: 0.9904862564852839, mae: 257.1122953513899}
+      sigma_z: {r: 0.30538058050642825, mae: 4.671516535546362e-05}
+      norm_emit_x: {r: 0.9813839700035762, mae: 2.67645354138085e-06}
+      norm_emit_y: {r: 0.9784943860066159, mae: 1.741921963256271e-06}
+      f: {r: 0.9880747892416073, mae: 0.9695967550521855}

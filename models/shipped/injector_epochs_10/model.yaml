@@ -155,13 +155,14 @@ heron:
       epochs: 30
       batch_size: 256
       lr: 0.002
-      variant_epochs: [1, 2, 10]
-      variant_restarts: 5
+      variant_epochs: [0, 1, 2, 10]
+      variant_target_r: [-0.13, -0.13, 0.35, 0.69]
+      variant_restarts: 20
       variant_samples: 1280
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
     fit: {epochs: 10, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 102}
+      seed: 1007}
     accuracy_held_out:
-      f: {r: 0.5672215412400431, mae: 6.354074426015903}
+      f: {r: 0.6018612008947746, mae: 6.291790992178017}

@@ -20,6 +20,8 @@ from botorch.optim.initializers import gen_batch_initial_conditions
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
+from service.cancel import CancelCheck, check
+
 
 class LogEI(BaseModel):
     """Analytic log expected improvement (q = 1) over the best observation."""
@@ -48,17 +50,26 @@ Acquisition = Annotated[LogEI | UCB, Field(discriminator="kind")]
 
 
 class OptimizerSettings(BaseModel):
-    """Budgets of the acquisition and prior optimizers (what suggest() costs)."""
+    """Budgets of the acquisition and prior optimizers (what suggest() costs).
+
+    L-BFGS-B keeps scipy's default tolerance: the injector's objective has a kink (|sx - sy|) at its
+    optimum, where line searches take 5-10 evaluations per iteration, so ftol = 1e-6 halved the
+    acquisition's evaluations, but made the median best-seen of 5-seed injector_9d runs worse with
+    the perfect, an imperfect and the constant prior alike.
+    """
 
     model_config = ConfigDict(frozen=True)
 
     raw_samples: int = Field(128, gt=0)
     num_restarts: int = Field(4, gt=0)
-    # The prior is cheap: search it widely, so that its global optimum is among the seeds (with 256
-    # samples and 2 restarts a perfect Hartmann-6 prior led to its second-best minimum in 1 of 6 runs).
-    prior_raw_samples: int = Field(512, gt=0)
-    prior_restarts: int = Field(4, gt=0)
     maxiter: int = Field(100, gt=0)
+    # The prior's own optima are searched once per prior, over the whole bounds, so the search can be
+    # wide: on the injector prior (9-D) 512 samples and 4 restarts found a best local minimum of
+    # 145 um, 4096 and 16 one of 113 um, for 0.5 s of CPU once. The best `prior_seeds` of them,
+    # projected into each step's max-travel box, start the acquisition's local searches.
+    prior_raw_samples: int = Field(4096, gt=0)
+    prior_restarts: int = Field(16, gt=0)
+    prior_seeds: int = Field(4, gt=0)
 
 
 class UnitCube:
@@ -75,21 +86,34 @@ class UnitCube:
 
 
 class _OnUnitCube(AcquisitionFunction):
-    def __init__(self, acq: AcquisitionFunction, cube: UnitCube):
+    """The acquisition on the unit cube; every evaluation first asks `cancelled` (see service.cancel)."""
+
+    def __init__(self, acq: AcquisitionFunction, cube: UnitCube, cancelled: CancelCheck | None = None):
         super().__init__(model=acq.model)
-        self.acq, self.cube = acq, cube
+        self.acq, self.cube, self.cancelled = acq, cube, cancelled
 
     def forward(self, X: Tensor) -> Tensor:
+        check(self.cancelled, "optimizing the acquisition")
         return self.acq(self.cube.from_unit(X))
 
 
 def prior_optima(
-    maximand: Callable[[Tensor], Tensor], box: Tensor, cube: UnitCube, settings: OptimizerSettings, seed: int
+    maximand: Callable[[Tensor], Tensor],
+    box: Tensor,
+    cube: UnitCube,
+    settings: OptimizerSettings,
+    seed: int,
+    cancelled: CancelCheck | None = None,
 ) -> Tensor:
-    """Local maxima of the prior's maximand within `box` (2 x d, physical): `prior_restarts x d`."""
-    model = GenericDeterministicModel(lambda u: maximand(cube.from_unit(u)).unsqueeze(-1), num_outputs=1)
-    candidates, _ = optimize_acqf(
-        PosteriorMean(model),
+    """The best `prior_seeds` local maxima of the prior's maximand within `box` (2 x d, physical),
+    best first: `prior_seeds x d`."""
+
+    def on_cube(u: Tensor) -> Tensor:
+        check(cancelled, "searching the prior's optima")
+        return maximand(cube.from_unit(u)).unsqueeze(-1)
+
+    candidates, values = optimize_acqf(
+        PosteriorMean(GenericDeterministicModel(on_cube, num_outputs=1)),
         bounds=cube.to_unit(box),
         q=1,
         num_restarts=settings.prior_restarts,
@@ -98,14 +122,22 @@ def prior_optima(
         return_best_only=False,
         retry_on_optimization_warning=False,  # see maximize()
     )
-    return inside(cube.from_unit(candidates.squeeze(-2)), box)
+    assert values is not None  # return_best_only=False: one value per restart
+    best = values.argsort(descending=True)[: settings.prior_seeds]
+    return inside(cube.from_unit(candidates.squeeze(-2)[best]), box)
 
 
 def maximize(
-    acq: AcquisitionFunction, box: Tensor, cube: UnitCube, seeds: Tensor, settings: OptimizerSettings, seed: int
+    acq: AcquisitionFunction,
+    box: Tensor,
+    cube: UnitCube,
+    seeds: Tensor,
+    settings: OptimizerSettings,
+    seed: int,
+    cancelled: CancelCheck | None = None,
 ) -> Tensor:
     """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw samples."""
-    on_cube = _OnUnitCube(acq, cube)
+    on_cube = _OnUnitCube(acq, cube, cancelled)
     unit_box = cube.to_unit(box)
     starts = gen_batch_initial_conditions(
         on_cube,

@@ -16,6 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 from torch import Tensor, nn
 from torch.quasirandom import SobolEngine
 
+from service.cancel import CancelCheck
+from service.engine import closed_form
 from service.engine.acquisition import (
     Acquisition,
     LogEI,
@@ -92,6 +94,7 @@ class Engine:
         self._y: list[float] = []
         self._m: list[float] = []  # the prior's prediction at each x
         self._prior: PriorFunction | None = None
+        self._prior_optima: Tensor | None = None  # the prior's own maxima within the bounds: found once per prior
         self._model: SingleTaskGP | None = None  # None when stale: refitted lazily on demand
         self._hyper: Hyperparameters | None = None  # last good fit, the next fit's warm start
         self._fit = FitResult(True, "not fitted yet", 0.0)
@@ -138,19 +141,26 @@ class Engine:
     def set_prior(self, module: nn.Module | None) -> None:
         """Use `module` as the prior mean from now on (None: constant prior), e.g. after a recalibration."""
         self._prior = PriorFunction(module, self.problem) if module is not None else None
+        self._prior_optima = None
         if self._x:
             self._m = self._predict_prior(torch.stack(self._x)).tolist() if self._prior else [math.nan] * len(self._x)
         self._model = None
 
     # --- ask --------------------------------------------------------------------------------------
 
-    def suggest(self, current: Mapping[str, float] | None = None) -> dict[str, float]:
+    def suggest(
+        self, current: Mapping[str, float] | None = None, cancelled: CancelCheck | None = None
+    ) -> dict[str, float]:
         """The next setpoints: {name: value} of every variable, in problem order and physical units,
         inside bounds ∩ the max-travel box (so a guard with the same variables accepts the write).
 
         The box is centred on `current` (where the machine is, {name: value}, may lie outside the
         bounds by up to one max_travel) if given, else on the last evaluated point; with neither it
         is the bounds. Fits the GP if the data changed since the last fit.
+
+        `cancelled` (e.g. an ABORT event's is_set) is asked at every step of the fit and every
+        evaluation of the acquisition: once it is true, suggest() raises service.cancel.Cancelled
+        within milliseconds, and the engine is as it was before the call (ready for the next one).
         """
         box = self._box(current)
         seed = _step_seed(self.seed, len(self._y))
@@ -158,28 +168,44 @@ class Engine:
         with _threads(self.settings.threads):
             if not self._y:
                 self._fit = FitResult(True, "no data to fit", 0.0)
-            model = self._fitted() if self._y else None
+            model = self._fitted(cancelled=cancelled) if self._y else None
             t0 = time.perf_counter()
             # BoTorch draws restart points from the global RNG: seed it per step, and leave the caller's alone.
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed)
-                x_free = self._maximize(model, box, w, seed)
+                x_free = self._maximize(model, box, w, seed, cancelled)
             self._acq_s = time.perf_counter() - t0
         _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
         return self.problem.as_dict(self._fill(x_free).tolist())
 
-    def _maximize(self, model: SingleTaskGP | None, box: Tensor, w: float, seed: int) -> Tensor:
+    def _maximize(
+        self, model: SingleTaskGP | None, box: Tensor, w: float, seed: int, cancelled: CancelCheck | None
+    ) -> Tensor:
         seeds = torch.empty(0, len(self._free), dtype=torch.float64)
         if self._prior is not None and w > 0:
-            seeds = prior_optima(self._prior.maximand, box, self._cube, self.settings.optimizer, seed)
+            seeds = inside(self._optima_of_prior(cancelled), box)  # projected into this step's max-travel box
         if model is not None:
-            acq = self.acquisition.build(model, best_f=max(self._internal_y()))
-            return maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed)
+            gp = closed_form.ClosedFormGP(model) if closed_form.supports(model) else model
+            acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
+            return maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed, cancelled)
         if self._prior is not None and len(seeds):  # no data: the posterior is the prior, its optimum the best guess
             with torch.no_grad():
                 return seeds[self._prior.maximand(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
         return inside(box[0] + u * (box[1] - box[0]), box)
+
+    def _optima_of_prior(self, cancelled: CancelCheck | None = None) -> Tensor:
+        """The prior's local maxima within the bounds. They depend on the prior and the bounds alone
+        (not on the data, the weight or the box), so they are searched once per prior, seeded by the
+        engine's seed: an engine rebuilt from the same evaluations finds the same ones."""
+        assert self._prior is not None
+        if self._prior_optima is None:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(self.seed)
+                self._prior_optima = prior_optima(
+                    self._prior.maximand, self._bounds, self._cube, self.settings.optimizer, self.seed, cancelled
+                )
+        return self._prior_optima
 
     # --- inspect ----------------------------------------------------------------------------------
 
@@ -248,7 +274,7 @@ class Engine:
 
     # --- internals --------------------------------------------------------------------------------
 
-    def _fitted(self, refit: bool = True) -> SingleTaskGP:
+    def _fitted(self, refit: bool = True, cancelled: CancelCheck | None = None) -> SingleTaskGP:
         if self._model is not None:
             return self._model
         x = torch.stack(self._x)[:, self._free]
@@ -256,7 +282,7 @@ class Engine:
         prior = self._prior.maximand if self._prior else None
         model = build_gp(x, y, self._bounds, prior, self.prior_weight)
         if refit:
-            self._fit = fit_gp(model, self.settings.fit, start=self._hyper)
+            self._fit = fit_gp(model, self.settings.fit, start=self._hyper, cancelled=cancelled)
             if self._fit.ok:
                 self._hyper = hyperparameters(model)
             else:

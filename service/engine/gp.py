@@ -18,6 +18,7 @@ from gpytorch.mlls import ExactMarginalLogLikelihood
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
+from service.cancel import CancelCheck, Cancelled, check
 from service.engine.prior import PriorMean
 
 Hyperparameters = dict[str, Tensor]
@@ -79,11 +80,17 @@ def load_hyperparameters(model: SingleTaskGP, values: Mapping[str, Tensor]) -> N
                 p.copy_(values[name])
 
 
-def fit_gp(model: SingleTaskGP, settings: FitSettings, start: Mapping[str, Tensor] | None = None) -> FitResult:
+def fit_gp(
+    model: SingleTaskGP,
+    settings: FitSettings,
+    start: Mapping[str, Tensor] | None = None,
+    cancelled: CancelCheck | None = None,
+) -> FitResult:
     """Maximize the marginal likelihood from `start` (warm start) or the model's initial values.
 
     One L-BFGS-B run, no random restarts: from a warm start they cost time and rarely help. If the fit
-    fails, the model keeps the hyperparameters it started from and the result says so.
+    fails, the model keeps the hyperparameters it started from and the result says so. `cancelled` is
+    asked after every iteration: Cancelled is raised, the model's hyperparameters put back as they were.
     """
     t0 = time.perf_counter()
     if start is not None:
@@ -94,8 +101,16 @@ def fit_gp(model: SingleTaskGP, settings: FitSettings, start: Mapping[str, Tenso
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", OptimizationWarning)
-            result = fit_gpytorch_mll_scipy(mll, options={"maxiter": settings.maxiter, "ftol": settings.ftol})
+            result = fit_gpytorch_mll_scipy(
+                mll,
+                options={"maxiter": settings.maxiter, "ftol": settings.ftol},
+                callback=lambda parameters, result: check(cancelled, "fitting the GP"),
+            )
         problem = _problem(result.status, result.fval, model, caught)
+    except Cancelled:
+        load_hyperparameters(model, before)
+        mll.eval()
+        raise
     except Exception as err:  # noqa: BLE001 - a failed fit must never leave a half-fitted model behind
         problem = f"{type(err).__name__}: {err}"
     if problem is not None:

@@ -50,6 +50,8 @@ class ObjectivePrior(nn.Module):
             base[inputs.index(name)] = float(value)
         self.register_buffer("base_input", base)
         self.register_buffer("variable_index", torch.tensor([inputs.index(n) for n in self.variable_names]))
+        # In its model's mode (a loaded model is in eval): the engine then has no modes to switch per call.
+        self.training = model.training
 
     def forward(self, x: Tensor) -> Tensor:
         return self.objective_of(self.model(self.full_inputs(x)))

@@ -33,13 +33,19 @@ class PriorFunction:
         self._free = torch.tensor(problem.free)
         self._all_free = len(problem.free) == len(problem.variables)
         self._dtype = _input_dtype(module)
+        # The acquisition optimizer calls the prior hundreds of times per step: look its parts up once.
+        self._submodules = list(module.modules())
+        self._parameters = dict(module.named_parameters())
 
     def __call__(self, x: Tensor) -> Tensor:
         """Objective values `[...]` at `x` `[..., n_variables]` in physical units, float64."""
-        params = {name: p.detach() for name, p in self.module.named_parameters()}
-        buffers = dict(self.module.named_buffers())
-        with _eval_mode(self.module):
-            y = torch.func.functional_call(self.module, (params, buffers), (x.to(self._dtype),))
+        with _eval_mode(self._submodules):
+            if any(p.requires_grad for p in self._parameters.values()):  # detached copies: no gradient reaches them
+                params = {name: p.detach() for name, p in self._parameters.items()}
+                buffers = dict(self.module.named_buffers())
+                y = torch.func.functional_call(self.module, (params, buffers), (x.to(self._dtype),))
+            else:  # a frozen model (every loaded one): a plain call, without functional_call's re-binding
+                y = self.module(x.to(self._dtype))
         if y.shape == (*x.shape[:-1], 1):
             y = y.squeeze(-1)
         if y.shape != x.shape[:-1]:
@@ -121,16 +127,18 @@ def _input_dtype(module: nn.Module) -> torch.dtype:
 
 
 @contextmanager
-def _eval_mode(module: nn.Module) -> Iterator[None]:
+def _eval_mode(modules: list[nn.Module]) -> Iterator[None]:
     """Eval mode for the call, then every submodule's own mode back (a calibration wrapper may train
-    its offset layers while its frozen NN stays in eval)."""
-    modes = [(m, m.training) for m in module.modules()]
-    if not any(training for _, training in modes):
+    its offset layers while its frozen NN stays in eval). Flags are set directly: `.eval()` would walk
+    the module tree once more per call."""
+    modes = [m.training for m in modules]
+    if not any(modes):
         yield
         return
-    module.eval()
+    for m in modules:
+        m.training = False
     try:
         yield
     finally:
-        for m, training in modes:
+        for m, training in zip(modules, modes):
             m.training = training

@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from service.cancel import Cancelled
 from service.expression import Expression
 from service.problem import Variable
 
@@ -71,10 +72,6 @@ class MeasurementFault(MachineFault):
 
 class AlarmFault(MachineFault):
     """A reading at MAJOR severity: the policy is to fault and restore."""
-
-
-class Cancelled(Exception):
-    """An operator command (STOP/ABORT) interrupted a wait."""
 
 
 @dataclass

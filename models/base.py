@@ -10,38 +10,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
+from models.bounded import Bounded, Channel
 
-class Bounded(BaseModel):
-    """A named scalar with a unit and a range [low, high]: what a model's channels and a run's
-    variables (service.problem.Variable) have in common. low == high means the value is fixed."""
-
-    model_config = ConfigDict(frozen=True)
-
-    name: str = Field(min_length=1)
-    unit: str = ""
-    low: float
-    high: float
-
-    @model_validator(mode="after")
-    def _ordered(self) -> Bounded:
-        if self.low > self.high:
-            raise ValueError(f"low {self.low} > high {self.high}")
-        return self
-
-    @property
-    def fixed(self) -> bool:
-        return self.low == self.high
-
-
-class Channel(Bounded):
-    """One scalar input or output of a machine model, named as the control system names it. Its range
-    may be unbounded (±inf) where a model does not say."""
-
-    default: float
-    description: str = ""
+__all__ = ["Bounded", "Channel", "MachineModel"]
 
 
 class MachineModel(nn.Module):

@@ -29,20 +29,23 @@ A YAML without the ``heron:`` block is another lab's lume-torch model. Heron loa
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import structlog
 import torch
 import yaml
-from botorch.models.transforms.input import AffineInputTransform
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from models.base import Channel, MachineModel
 from models.nn import MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
+
+if TYPE_CHECKING:  # BoTorch only to write transformers: loading a model must not need it
+    from botorch.models.transforms.input import AffineInputTransform
 
 log = structlog.get_logger(__name__)
 
@@ -92,6 +95,8 @@ def _variables(channels: tuple[Channel, ...]) -> dict[str, dict[str, Any]]:
 
 def _affine(offset: torch.Tensor, scale: torch.Tensor) -> AffineInputTransform:
     """lume-torch's transformer for ``(x - offset) / scale`` in front, ``y · scale + offset`` behind."""
+    from botorch.models.transforms.input import AffineInputTransform
+
     return AffineInputTransform(len(offset), coefficient=scale.clone(), offset=offset.clone())
 
 
@@ -222,12 +227,16 @@ def _load_affine(directory: Path, config: Mapping[str, Any], field: str, d: int)
     files = config.get(field)
     if not isinstance(files, list) or len(files) != 1:
         raise ValueError(f"field '{field}' must list exactly one AffineInputTransform file, got {files!r}")
-    transform = AffineInputTransform(d, coefficient=torch.ones(d), offset=torch.zeros(d))
-    try:
-        transform.load_state_dict(_state_dict(directory, files[0], f"{field}[0]"))
-    except RuntimeError as err:
-        raise ValueError(f"{field}[0] does not fit an AffineInputTransform of dimension {d}: {err}") from err
-    return transform.offset.detach().to(torch.float64), transform.coefficient.detach().to(torch.float64)
+    # An AffineInputTransform(d)'s state dict, read without importing BoTorch (a second on a loaded box,
+    # at every IOC and daemon start): exactly its two buffers, d values each.
+    state = _state_dict(directory, files[0], f"{field}[0]")
+    shapes = {k: tuple(v.shape) for k, v in state.items()}
+    if set(state) != {"_offset", "_coefficient"} or any(math.prod(shape) != d for shape in shapes.values()):
+        raise ValueError(
+            f"{field}[0] does not fit an AffineInputTransform of dimension {d}: "
+            f"expected _offset and _coefficient of {d} values, got {shapes}"
+        )
+    return state["_offset"].reshape(d).to(torch.float64), state["_coefficient"].reshape(d).to(torch.float64)
 
 
 def _load_heron(path: Path, config: dict[str, Any]) -> SurrogateModel:

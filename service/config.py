@@ -13,7 +13,8 @@ from typing import Annotated, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from service.engine import Acquisition, FixedWeight, LogEI, WeightPolicy
+from service.engine.choices import Acquisition, LogEI
+from service.engine.policies import FixedWeight, WeightPolicy
 from service.problem import Objective, Problem, Variable
 
 

@@ -18,10 +18,9 @@ import ast
 import functools
 import math
 import operator
+import sys
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, NamedTuple
-
-import torch
 
 MAX_LENGTH = 2000  # characters: ~60x the LCLS objective, far below what strains Python's parser
 MAX_NODES = 500  # numbers, names, operators and calls
@@ -29,8 +28,15 @@ MAX_DEPTH = 100  # nesting of those; a sum of n terms nests n deep
 MAX_EXPONENT = 100.0  # |constant exponent|: objectives use squares, roots, inverses
 
 
+def _is_tensor(value: Any) -> bool:
+    """A torch tensor? torch is not imported for this: a caller with tensors has imported it already
+    (the run loop evaluates floats and stays free of torch)."""
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(value, torch.Tensor)
+
+
 def _power(base: Any, exponent: Any) -> Any:
-    if isinstance(base, torch.Tensor) or isinstance(exponent, torch.Tensor):
+    if _is_tensor(base) or _is_tensor(exponent):
         return base**exponent
     # math.pow raises ValueError for a negative base with a fractional exponent, where ** returns a complex
     return math.pow(base, exponent)
@@ -46,12 +52,15 @@ _BINARY: dict[type[ast.operator], Callable[[Any, Any], Any]] = {
 _UNARY: dict[type[ast.unaryop], Callable[[Any], Any]] = {ast.USub: operator.neg, ast.UAdd: operator.pos}
 
 
-def _dispatch(scalar: Callable[..., float], tensor: Callable[..., torch.Tensor]) -> Callable[..., Any]:
+def _dispatch(scalar: Callable[..., float], tensor: str) -> Callable[..., Any]:
+    """`scalar` on numbers; on tensors, the torch function named `tensor`."""
+
     def call(*args: Any) -> Any:
-        like = next((a for a in args if isinstance(a, torch.Tensor)), None)
+        like = next((a for a in args if _is_tensor(a)), None)
         if like is None:
             return scalar(*args)
-        return tensor(*(torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in args))
+        torch = sys.modules["torch"]
+        return getattr(torch, tensor)(*(torch.as_tensor(a, dtype=like.dtype, device=like.device) for a in args))
 
     return call
 
@@ -68,13 +77,13 @@ class _Function(NamedTuple):
 
 
 FUNCTIONS: dict[str, _Function] = {
-    "sqrt": _Function(_dispatch(math.sqrt, torch.sqrt), 1, 1),
-    "abs": _Function(_dispatch(abs, torch.abs), 1, 1),
-    "exp": _Function(_dispatch(math.exp, torch.exp), 1, 1),
-    "log": _Function(_dispatch(math.log, torch.log), 1, 1),
-    "log10": _Function(_dispatch(math.log10, torch.log10), 1, 1),
-    "min": _Function(_pairwise(_dispatch(min, torch.minimum)), 2, None),
-    "max": _Function(_pairwise(_dispatch(max, torch.maximum)), 2, None),
+    "sqrt": _Function(_dispatch(math.sqrt, "sqrt"), 1, 1),
+    "abs": _Function(_dispatch(abs, "abs"), 1, 1),
+    "exp": _Function(_dispatch(math.exp, "exp"), 1, 1),
+    "log": _Function(_dispatch(math.log, "log"), 1, 1),
+    "log10": _Function(_dispatch(math.log10, "log10"), 1, 1),
+    "min": _Function(_pairwise(_dispatch(min, "minimum")), 2, None),
+    "max": _Function(_pairwise(_dispatch(max, "maximum")), 2, None),
 }
 
 # A compiled expression: a float (constant) or a function of the named values.
@@ -91,7 +100,7 @@ def _short(text: str, limit: int = 80) -> str:
 
 def _number(value: Any) -> Any:
     """Tensors stay tensors; anything else becomes a float, so arithmetic on it stays in bounded time."""
-    return value if isinstance(value, torch.Tensor) else float(value)
+    return value if _is_tensor(value) else float(value)
 
 
 class Expression:
@@ -106,6 +115,10 @@ class Expression:
             self._compiled = self._compile(self._parse())
         except (RecursionError, MemoryError) as err:  # the limits should prevent it; never let it escape
             raise ExpressionError(f"expression {_short(source)} is too complex ({type(err).__name__})") from None
+
+    def __reduce__(self) -> tuple[type[Expression], tuple[str, tuple[str, ...]]]:
+        # Pickled as its source, compiled again on arrival (a prior sent to the engine's worker process)
+        return Expression, (self.source, self.names)
 
     def _refuse(self, problem: str) -> ExpressionError:
         return ExpressionError(f"expression {_short(self.source)} {problem}")

@@ -7,12 +7,16 @@ from __future__ import annotations
 
 import logging
 import sys
+from typing import Any
 
 import structlog
+
+_current: dict[str, Any] = {"json": False, "level": "INFO"}
 
 
 def configure_logging(json: bool = False, level: str = "INFO") -> None:
     """Route structlog (and stdlib logging) to stderr, as JSON for daemons or console text for people."""
+    _current.update(json=json, level=level)
     level_no = logging.getLevelName(level.upper())
     renderer = structlog.processors.JSONRenderer() if json else structlog.dev.ConsoleRenderer(colors=False)
     structlog.configure(
@@ -30,6 +34,11 @@ def configure_logging(json: bool = False, level: str = "INFO") -> None:
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=level_no, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
+
+
+def current() -> dict[str, Any]:
+    """The arguments of the last configure_logging(), for a worker process to log alike."""
+    return dict(_current)
 
 
 class _NamedStderrLogger(structlog.PrintLogger):

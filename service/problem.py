@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from models.base import Bounded
+from models.bounded import Bounded
 from service.expression import Expression, ExpressionError
 from service.naming import default_readback
 

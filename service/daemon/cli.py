@@ -9,6 +9,11 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from service.machine import Machine
 
 # How long a shutdown waits for an active run to be aborted and its snapshot restored: a run config's
 # default restore_timeout. The systemd unit's TimeoutStopSec and the container's --stop-timeout are longer.
@@ -30,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="epics (default), or sim:NAME[:SPECIES] for a registry machine's simulator in-process "
                              "(e.g. sim:injector, sim:amis:16O)")
     parser.add_argument("--connect-timeout", type=float, default=2.0, help="seconds to wait for a machine PV")
+    parser.add_argument("--engine", choices=("process", "inline"), default="process",
+                        help="where runs' engines compute: a worker process of their own (default), or in the "
+                             "daemon's own process (inline)")
     parser.add_argument("--ca-serial", action="store_true",
                         help="send CA requests one at a time, for servers that leave Nagle on "
                              "(caproto without TCP_NODELAY); the default sends a read's or write's requests together")
@@ -38,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
     import signal
+    import threading
     import warnings
     from pathlib import Path
 
@@ -47,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
     from service.ca_server import serve
     from service.daemon import access
+    from service.daemon.engine_host import EngineHost
     from service.daemon.runner import Runner
     from service.daemon.server import RefusalFilter, RunControl
     from service.store import RunStore
@@ -71,11 +81,15 @@ def run(args: argparse.Namespace) -> int:
     interfaces = _interfaces()
     log.info("access", rules=rules.origin, writers=rules.writers(), interfaces=interfaces)
     notify = sdnotify.SystemdNotifier()  # a no-op when NOTIFY_SOCKET is unset (not under systemd)
-    runner = Runner(RunStore(args.store), configs, _machine_factory(args), dry_run=args.dry_run)
+    machine_factory = _machine_factory(args)
+    engines = EngineHost() if args.engine == "process" else None
+    runner = Runner(RunStore(args.store), configs, machine_factory, dry_run=args.dry_run, engines=engines)
 
     def ready() -> None:
         notify.notify("READY=1")
         log.info("ready", prefix=args.prefix, store=args.store)
+        # Served: now build the simulated machine (torch), so that the first START does not wait for it.
+        threading.Thread(target=machine_factory, name="heron-warm-up", daemon=True).start()
 
     group = RunControl(
         prefix=args.prefix, runner=runner, access=rules, on_ready=ready, on_beat=lambda: notify.notify("WATCHDOG=1")
@@ -126,13 +140,29 @@ def _machine_spec(text: str) -> str:
     return text
 
 
-def _machine_factory(args: argparse.Namespace):
+def _machine_factory(args: argparse.Namespace) -> Callable[[], Machine]:
     if args.machine == "epics":
-        from service.machine.epics import EpicsMachine
 
-        return lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial)
-    from models.registry import simulator_of
-    from service.machine import SimMachine
+        def epics_machine() -> Machine:
+            from service.machine.epics import EpicsMachine
 
-    machine = SimMachine(simulator_of(args.machine))
-    return lambda: machine  # one machine for the daemon's life, as a real one would be
+            return EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial)
+
+        return epics_machine
+
+    import threading
+
+    lock = threading.Lock()
+    built: list[Machine] = []
+
+    def sim_machine() -> Machine:
+        """One machine for the daemon's life, as a real one would be; built on first use (torch)."""
+        with lock:  # the warm-up thread and a first START may both ask
+            if not built:
+                from models.registry import simulator_of
+                from service.machine import SimMachine
+
+                built.append(SimMachine(simulator_of(args.machine)))
+            return built[0]
+
+    return sim_machine

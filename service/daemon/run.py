@@ -14,16 +14,19 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import structlog
 
-from models.base import MachineModel
 from service.config import RunConfig
 from service.daemon import wiring
-from service.engine import Engine
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement
 from service.store import Evaluation, RunStore
+
+if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engine_host), not to serve PVs
+    from models.base import MachineModel
+    from service.daemon.engine_host import EngineFactory, Tuner
 
 log = structlog.get_logger(__name__)
 
@@ -64,7 +67,7 @@ class Run:
         run_id: str,
         guard: Guard,
         store: RunStore,
-        engine: Engine,
+        engine: Tuner,
         prior_model: MachineModel | None,
         snapshot: Mapping[str, float],
         start: Mapping[str, float],
@@ -94,6 +97,7 @@ class Run:
     def begin(
         cls, cfg: RunConfig, guard: Guard, store: RunStore, dry_run: bool, signals: Signals, report: Report,
         resume: str | None = None,
+        engine_of: EngineFactory = wiring.engine_of,
     ) -> Run:
         """Check and build everything before the first write, then create (or reopen) the run in the store.
 
@@ -105,7 +109,7 @@ class Run:
             prior_model = wiring.load_prior_model(cfg)
             done = store.evaluations(resume) if resume else []
             pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
-            engine = wiring.engine_of(cfg, prior_model, pairs)
+            engine = engine_of(cfg, prior_model, pairs)  # in-process, or EngineHost.engine_of: its own process
         except Exception as err:
             log.exception("start refused")
             raise StartRefused(str(err)) from err
@@ -154,7 +158,8 @@ class Run:
             while self.step < cfg.steps:
                 self._between_steps()
                 t0 = time.perf_counter()
-                x = self.engine.suggest(None if self.engine.state.n_observations else self.start)
+                current = None if self.engine.state.n_observations else self.start
+                x = self.engine.suggest(current, cancelled=self.signals.abort.is_set)  # ABORT: raises Cancelled
                 self.step += 1
                 self._evaluate(x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - self.t_end)
         except Stopped:

@@ -26,6 +26,7 @@ from pydantic import ValidationError
 
 from service.config import ConfigError, RunConfig, describe
 from service.daemon import wiring
+from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
@@ -63,9 +64,17 @@ class RunStatus:
 
 class Runner:
     def __init__(
-        self, store: RunStore, configs: Path, machine_factory: Callable[[], Machine], *, dry_run: bool = False
+        self,
+        store: RunStore,
+        configs: Path,
+        machine_factory: Callable[[], Machine],
+        *,
+        dry_run: bool = False,
+        engines: EngineHost | None = None,
     ):
+        """`engines`: where runs' engines live (a worker process; None: in this process)."""
         self.store = store
+        self._engines = engines
         self.configs = Path(configs)
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
         self._lock = threading.Lock()
@@ -82,6 +91,8 @@ class Runner:
     # --- called from the event loop ------------------------------------------------------------
 
     def start(self) -> None:
+        if self._engines is not None:
+            self._engines.start()
         self._thread.start()
 
     def status(self) -> RunStatus:
@@ -132,6 +143,8 @@ class Runner:
         self._signals.abort.set()
         self._jobs.put(None)
         self._thread.join(timeout)
+        if self._engines is not None:
+            self._engines.close()
 
     def _check(self, cmd: str, state: str, config: str, target_run: str) -> tuple[str | None, Job | None]:
         """(reason to refuse, None) or (None, the job to run; None for STOP/ABORT)."""
@@ -198,7 +211,10 @@ class Runner:
 
     def _run(self, cfg: RunConfig, guard: Guard, journal: _Journal, dry_run: bool, resume: str | None = None) -> None:
         try:
-            run = Run.begin(cfg, guard, self.store, dry_run, self._signals, self._set, resume=resume)
+            engine_of = self._engines.engine_of if self._engines is not None else wiring.engine_of
+            run = Run.begin(
+                cfg, guard, self.store, dry_run, self._signals, self._set, resume=resume, engine_of=engine_of
+            )
         except StartRefused as err:
             self._set(state="IDLE", msg=f"start refused: {err}; nothing was written"[:255])
             return

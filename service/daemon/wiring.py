@@ -6,11 +6,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from torch import nn
-
 from service.config import ConfigError, RunConfig
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # torch and the engine: imported by the functions that use them
+    from torch import nn
+
     from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine

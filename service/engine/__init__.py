@@ -8,19 +8,49 @@
     engine.state.prior_w          # the prior's weight, its r and MAE, fit status and timings
 """
 
-from service.engine.acquisition import UCB, Acquisition, LogEI, OptimizerSettings
-from service.engine.engine import Engine, EngineSettings, EngineState
-from service.engine.gp import FitSettings, build_gp
-from service.engine.objective_prior import ObjectivePrior
-from service.engine.policies import (
-    CorrelationAdaptive,
-    FixedWeight,
-    LinearFlattening,
-    PriorQuality,
-    WeightPolicy,
-)
-from service.engine.prior import PriorFunction, PriorMean
-from service.problem import Objective, Problem, Variable
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# Where each public name lives. They are imported on first use (PEP 562): configs need the specs
+# (choices, policies, problem) without torch and BoTorch, which only the engine itself needs.
+_WHERE = {
+    **dict.fromkeys(("UCB", "Acquisition", "LogEI"), "service.engine.choices"),
+    "OptimizerSettings": "service.engine.acquisition",
+    **dict.fromkeys(("Engine", "EngineSettings", "EngineState"), "service.engine.engine"),
+    **dict.fromkeys(("FitSettings", "build_gp"), "service.engine.gp"),
+    "ObjectivePrior": "service.engine.objective_prior",
+    **dict.fromkeys(
+        ("CorrelationAdaptive", "FixedWeight", "LinearFlattening", "PriorQuality", "WeightPolicy"),
+        "service.engine.policies",
+    ),
+    **dict.fromkeys(("PriorFunction", "PriorMean"), "service.engine.prior"),
+    **dict.fromkeys(("Objective", "Problem", "Variable"), "service.problem"),
+}
+
+if TYPE_CHECKING:
+    from service.engine.acquisition import OptimizerSettings
+    from service.engine.choices import UCB, Acquisition, LogEI
+    from service.engine.engine import Engine, EngineSettings, EngineState
+    from service.engine.gp import FitSettings, build_gp
+    from service.engine.objective_prior import ObjectivePrior
+    from service.engine.policies import (
+        CorrelationAdaptive,
+        FixedWeight,
+        LinearFlattening,
+        PriorQuality,
+        WeightPolicy,
+    )
+    from service.engine.prior import PriorFunction, PriorMean
+    from service.problem import Objective, Problem, Variable
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'service.engine' has no attribute {name!r}")
+
 
 __all__ = [
     "UCB",

@@ -1,4 +1,4 @@
-"""Acquisition functions, and their optimization inside bounds ∩ the max-travel box.
+"""The acquisition's optimization inside bounds ∩ the max-travel box (the functions: service.engine.choices).
 
 Optimization runs on the unit cube of the variables' bounds, where L-BFGS-B is well scaled whatever
 the units. The prior is cheap and differentiable, so its own optima within the box are found first
@@ -9,44 +9,21 @@ one step, however small the raw-sample budget.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated, Literal
 
 import torch
-from botorch.acquisition import AcquisitionFunction, PosteriorMean, analytic
+from botorch.acquisition import AcquisitionFunction, PosteriorMean
 from botorch.models.deterministic import GenericDeterministicModel
-from botorch.models.model import Model
 from botorch.optim import optimize_acqf
 from botorch.optim.initializers import gen_batch_initial_conditions
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
 from service.cancel import CancelCheck, check
+from service.engine.choices import UCB, Acquisition, LogEI
+
+__all__ = ["UCB", "Acquisition", "LogEI", "OptimizerSettings", "UnitCube", "inside", "maximize", "prior_optima"]
 
 
-class LogEI(BaseModel):
-    """Analytic log expected improvement (q = 1) over the best observation."""
-
-    model_config = ConfigDict(frozen=True)
-
-    kind: Literal["ei"] = "ei"
-
-    def build(self, model: Model, best_f: float) -> AcquisitionFunction:
-        return analytic.LogExpectedImprovement(model, best_f=best_f)
-
-
-class UCB(BaseModel):
-    """Upper confidence bound μ + sqrt(beta)·σ (BoTorch's convention for beta)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    kind: Literal["ucb"] = "ucb"
-    beta: float = Field(2.0, ge=0.0)
-
-    def build(self, model: Model, best_f: float) -> AcquisitionFunction:
-        return analytic.UpperConfidenceBound(model, beta=self.beta)
-
-
-Acquisition = Annotated[LogEI | UCB, Field(discriminator="kind")]
 
 
 class OptimizerSettings(BaseModel):

@@ -1,4 +1,12 @@
-"""Machine interface: read and write named channels, settle, measure. Knows nothing of GPs."""
+"""Machine interface: read and write named channels, settle, measure. Knows nothing of GPs.
+
+The simulated machine (torch, for its model) is imported on first use: a daemon on a real machine
+serves its PVs without torch.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
 
 from service.machine.base import (
     AlarmFault,
@@ -14,7 +22,18 @@ from service.machine.base import (
     WriteRefused,
 )
 from service.machine.guard import Guard, GuardViolation, WriteRecord
-from service.machine.sim import SimMachine, SimSettings
+
+if TYPE_CHECKING:
+    from service.machine.sim import SimMachine, SimSettings
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("SimMachine", "SimSettings"):
+        from service.machine import sim
+
+        return getattr(sim, name)
+    raise AttributeError(f"module 'service.machine' has no attribute {name!r}")
+
 
 __all__ = [
     "AlarmFault",

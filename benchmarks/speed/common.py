@@ -1,0 +1,120 @@
+"""What the speed benchmarks share: the shipped run configs, the priors they compare, the box's load.
+
+Priors, as a run would build them (service.daemon.wiring):
+
+- ``constant``: no prior model;
+- ``shipped``: the shipped injector surrogate (float32 network, float64 affine transforms) through
+  ObjectivePrior and the objective's expression;
+- ``foreign``: the same network as another lab would hand it over, a lume-torch TorchModel (float32,
+  botorch AffineInputTransform input and output transformers) dumped with lume-torch's own ``dump`` and
+  loaded with ``models.io.load_model(trust=True)``. It is built with lume-torch's API here because
+  ``models.io.export_lume_torch`` refuses the shipped model (a default outside its range; issue 10).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from service.config import RunConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = {9: ROOT / "deploy" / "configs" / "injector_9d.yaml", 13: ROOT / "deploy" / "configs" / "injector_13d.yaml"}
+RESULTS = ROOT / "benchmarks" / "results" / "speed"
+PRIORS = ("constant", "shipped", "foreign")
+
+
+def config(d: int) -> RunConfig:
+    return RunConfig.from_yaml(CONFIGS[d])
+
+
+def prior_model(kind: str, workdir: Path) -> Any:
+    """The machine model behind a prior of `kind` (see the module docstring); None for the constant prior."""
+    from models.io import load_shipped
+
+    if kind == "constant":
+        return None
+    if kind == "shipped":
+        return load_shipped("injector")
+    if kind == "foreign":
+        return foreign_injector(workdir)
+    raise ValueError(f"prior {kind!r}: one of {PRIORS}")
+
+
+def foreign_injector(workdir: Path) -> Any:
+    """The shipped injector network as a lab's lume-torch model file, loaded as Heron loads one."""
+    from botorch.models.transforms.input import AffineInputTransform
+    from lume_torch.models import TorchModel
+
+    from models.io import load_model, load_shipped
+    from models.nn import build_mlp
+    from models.surrogate import SurrogateModel
+
+    shipped = load_shipped("injector")
+    assert isinstance(shipped, SurrogateModel)
+
+    def variables(channels) -> dict[str, dict[str, Any]]:
+        # lume-torch checks defaults against ranges; one shipped default lies a rounding step outside its range
+        return {
+            c.name: {"variable_class": "TorchScalarVariable", "default_value": min(max(c.default, c.low), c.high),
+                     "value_range": [c.low, c.high], "unit": c.unit}
+            for c in channels
+        }
+
+    net = build_mlp(shipped.spec)
+    net.load_state_dict(shipped.net.state_dict())
+    model = TorchModel(
+        model=net.float(),
+        input_variables=variables(shipped.inputs),
+        output_variables=variables(shipped.outputs),
+        input_transformers=[AffineInputTransform(
+            len(shipped.inputs), coefficient=shipped.input_scale.float(), offset=shipped.input_offset.float())],
+        output_transformers=[AffineInputTransform(
+            len(shipped.outputs), coefficient=shipped.output_scale.float(), offset=shipped.output_offset.float())],
+        precision="single",
+    )
+    path = workdir / "lume_injector" / "model.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.dump(str(path))
+    return load_model(path, trust=True)
+
+
+def truth(cfg: RunConfig) -> Any:
+    """The objective the benchmarks measure: the injector's physics simulator (not the surrogate, so the
+    shipped prior is good but not perfect, r ≈ 0.99, as on a real machine), through the config's expression."""
+    from models.registry import simulator_of
+    from service.daemon import wiring
+
+    return wiring.objective_prior(cfg, simulator_of("sim:injector"))
+
+
+def uniform_points(cfg: RunConfig, n: int, seed: int) -> torch.Tensor:
+    """n points uniform in the free variables' bounds (every variable of these configs is free)."""
+    low, high = torch.tensor(cfg.problem.free_bounds(), dtype=torch.float64)
+    g = torch.Generator().manual_seed(seed)
+    return low + (high - low) * torch.rand(n, len(low), generator=g, dtype=torch.float64)
+
+
+def load() -> float:
+    """The 1-minute load average: on this 2-core box, above 2 means timings include waiting for a core."""
+    return os.getloadavg()[0]
+
+
+def machine() -> dict[str, Any]:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = ""
+    return {
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "commit": commit,
+    }

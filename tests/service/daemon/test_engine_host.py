@@ -1,0 +1,108 @@
+"""The engine in its worker process: the same suggestions as in-process, errors passed back, and a
+suggest() under way stopped within a second of ABORT, whether it cooperates or is stuck in one call."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import torch
+
+from service.cancel import Cancelled
+from service.config import RunConfig
+from service.daemon import wiring
+from service.daemon.engine_host import EngineHost
+from tests.service.machine.toy import Bowl
+
+CONFIG = RunConfig.model_validate({
+    "variables": [
+        {"name": "A:BCTRL", "low": -2.0, "high": 2.0, "max_travel": 1.5},
+        {"name": "B:BCTRL", "low": -2.0, "high": 2.0, "max_travel": 1.5},
+    ],
+    "objective": {"pvs": {"y": "Y"}, "expression": "y", "direction": "minimize"},
+    "prior": {"model": None, "weight": {"kind": "fixed", "w": 1.0}},
+})
+DATA = [({"A:BCTRL": -1.5, "B:BCTRL": -1.0}, 10.3), ({"A:BCTRL": 0.5, "B:BCTRL": 1.5}, 0.6),
+        ({"A:BCTRL": -0.5, "B:BCTRL": 0.2}, 3.0)]
+
+
+class SlowBowl(Bowl):
+    """Bowl that takes `seconds` per evaluation of `at_least` points or more (the acquisition's and
+    the prior search's batches; not the few points of a prediction). Pickled by reference: the
+    worker imports this module."""
+
+    def __init__(self, seconds: float, at_least: int = 1):
+        super().__init__()
+        self.seconds, self.at_least = seconds, at_least
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[:-1].numel() >= self.at_least:
+            time.sleep(self.seconds)
+        return super().forward(x)
+
+
+@pytest.fixture(scope="module")
+def host():
+    host = EngineHost(call_timeout=60.0, cancel_grace=0.5)
+    host.start()
+    yield host
+    host.close()
+
+
+def _abort_after(seconds: float) -> threading.Event:
+    abort = threading.Event()
+    threading.Timer(seconds, abort.set).start()
+    return abort
+
+
+def test_remote_engine_suggests_what_the_in_process_engine_does(host):
+    local, remote = wiring.engine_of(CONFIG, Bowl(), DATA), host.engine_of(CONFIG, Bowl(), DATA)
+    assert remote.suggest() == local.suggest()
+    x = {"A:BCTRL": 0.9, "B:BCTRL": 1.1}
+    local.observe(x, 0.02)
+    remote.observe(x, 0.02)
+    assert remote.suggest() == local.suggest()
+    assert remote.state == local.state.model_copy(update={"fit_s": remote.state.fit_s, "acq_s": remote.state.acq_s})
+    assert remote.prior_prediction(x) == pytest.approx(local.prior_prediction(x))
+    with pytest.raises(ValueError, match="A:BCTRL"):  # the worker's exception, raised here
+        remote.prior_prediction({"A:BCTRL": 9.0, "B:BCTRL": 0.0})
+
+
+def test_abort_stops_a_cooperating_suggest_and_keeps_the_worker(host):
+    engine = host.engine_of(CONFIG, SlowBowl(0.05), DATA)  # 50 ms per prior call: seconds per suggest
+    worker = host._worker
+    t0 = time.monotonic()
+    with pytest.raises(Cancelled):
+        engine.suggest(cancelled=_abort_after(0.5).is_set)
+    assert time.monotonic() - t0 < 0.5 + 0.5
+    assert host._worker is worker and worker.alive  # stopped at the next evaluation: nothing killed
+    engine.observe({"A:BCTRL": 1.0, "B:BCTRL": 1.0}, 0.0)  # and the engine goes on
+
+
+def test_abort_kills_a_worker_stuck_in_one_call_and_a_fresh_one_takes_over(host):
+    engine = host.engine_of(CONFIG, SlowBowl(30.0, at_least=100), DATA)  # one call of 30 s: no check in between
+    stuck = host._worker
+    t0 = time.monotonic()
+    with pytest.raises(Cancelled, match="worker was stopped"):
+        engine.suggest(cancelled=_abort_after(0.3).is_set)
+    assert time.monotonic() - t0 < 0.3 + 0.5 + 0.5  # grace, then the kill
+    assert not stuck.alive
+    with pytest.raises(RuntimeError, match="rebuild the engine"):
+        engine.suggest()
+    rebuilt = host.engine_of(CONFIG, Bowl(), DATA)  # from the stored evaluations, as RESUME does
+    assert set(rebuilt.suggest()) == {"A:BCTRL", "B:BCTRL"}
+    assert host._worker is not stuck
+
+
+def test_runaway_computation_is_stopped_at_the_call_timeout():
+    host = EngineHost(call_timeout=3.0)
+    try:
+        engine = host.engine_of(CONFIG, Bowl(), DATA)
+        engine.set_prior(wiring.objective_prior(CONFIG, SlowBowl(60.0, at_least=100)))  # a prior sent over
+        t0 = time.monotonic()
+        with pytest.raises(RuntimeError, match="longer than 3 s"):
+            engine.suggest()
+        assert time.monotonic() - t0 < 3.0 + 1.0
+    finally:
+        host.close()

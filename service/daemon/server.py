@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import time
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -138,15 +139,16 @@ class RunControl(PVGroup):
     @heartbeat.startup
     async def heartbeat(self, instance, async_lib):
         # No exception may escape a startup task: it would shut the whole server down.
-        ticks = 0
         self._on_ready()
+        next_beat = time.monotonic() + 1.0
         while True:
             try:
                 await self.publish()
-                ticks += 1
-                if ticks % round(1 / PUBLISH_PERIOD) == 0:
+                # By the clock, not by counting publishes: a busy box stretches each period, not the beat.
+                if time.monotonic() >= next_beat:
                     await instance.write(instance.value + 1)
                     self._on_beat()
+                    next_beat = max(next_beat + 1.0, time.monotonic() + 0.5)
             except Exception:
                 log.exception("publishing status failed")
             await async_lib.library.sleep(PUBLISH_PERIOD)

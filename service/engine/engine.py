@@ -50,7 +50,7 @@ class EngineSettings(BaseModel):
     optimizer: OptimizerSettings = OptimizerSettings()
     # torch intra-op threads while suggest() runs (None: the process's setting). The engine's tensors
     # are small, so more threads only add synchronization; on a loaded 2-core box, 2 threads made
-    # suggest() 10-25x slower than 1 (benchmarks/engine_speed.py).
+    # suggest() 10-25x slower than 1 (measured with the former benchmarks/engine_speed.py).
     threads: int | None = Field(1, gt=0)
 
 

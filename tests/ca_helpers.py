@@ -58,7 +58,9 @@ class ServerProcess:
         self.log_path = log_path or Path(tempfile.mkstemp(prefix="heron-server-", suffix=".log")[1])
         self.process: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 60.0) -> ServerProcess:
+    # 120 s: a server answers in seconds on an idle box, but the suite must pass beside two busy processes
+    # on the 2 cores, where torch's import alone (in the IOC, the engine's worker) has taken over 30 s.
+    def start(self, timeout: float = 120.0) -> ServerProcess:
         return self.launch().wait_ready(timeout)
 
     def launch(self) -> ServerProcess:
@@ -67,7 +69,7 @@ class ServerProcess:
             self.process = subprocess.Popen(self.argv, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         return self
 
-    def wait_ready(self, timeout: float = 60.0) -> ServerProcess:
+    def wait_ready(self, timeout: float = 120.0) -> ServerProcess:
         if not wait_for_pv(self.ready_pv, timeout, self.process):
             code = self.process.poll()
             self.stop()

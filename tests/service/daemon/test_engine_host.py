@@ -96,13 +96,13 @@ def test_abort_kills_a_worker_stuck_in_one_call_and_a_fresh_one_takes_over(host)
 
 
 def test_runaway_computation_is_stopped_at_the_call_timeout():
-    host = EngineHost(call_timeout=3.0)
+    host = EngineHost(call_timeout=10.0)  # every call's limit: the build too, on a box that may be busy
     try:
         engine = host.engine_of(CONFIG, Bowl(), DATA)
         engine.set_prior(wiring.objective_prior(CONFIG, SlowBowl(60.0, at_least=100)))  # a prior sent over
         t0 = time.monotonic()
-        with pytest.raises(RuntimeError, match="longer than 3 s"):
+        with pytest.raises(RuntimeError, match="longer than 10 s"):
             engine.suggest()
-        assert time.monotonic() - t0 < 3.0 + 1.0
+        assert time.monotonic() - t0 < 10.0 + 2.0
     finally:
         host.close()

@@ -88,7 +88,10 @@ def run(args: argparse.Namespace) -> int:
     def ready() -> None:
         notify.notify("READY=1")
         log.info("ready", prefix=args.prefix, store=args.store)
-        # Served: now build the simulated machine (torch), so that the first START does not wait for it.
+        # Served: now start the engine's worker and build a simulated machine (torch), so that the
+        # first START does not wait for them; before, they would only slow the PVs' start.
+        if engines is not None:
+            engines.start()
         threading.Thread(target=machine_factory, name="heron-warm-up", daemon=True).start()
 
     group = RunControl(

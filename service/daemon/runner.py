@@ -91,8 +91,6 @@ class Runner:
     # --- called from the event loop ------------------------------------------------------------
 
     def start(self) -> None:
-        if self._engines is not None:
-            self._engines.start()
         self._thread.start()
 
     def status(self) -> RunStatus:

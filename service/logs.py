@@ -21,10 +21,12 @@ import structlog
 QUIET_LIBRARIES = ("lume_torch", "botorch", "gpytorch", "linear_operator", "caproto", "distributed", "matplotlib")
 # journald's PRIORITY of each level (syslog severities)
 PRIORITY = {"critical": 2, "exception": 3, "error": 3, "warning": 4, "warn": 4, "info": 6, "debug": 7}
+_current: dict[str, Any] = {"json": False, "level": "INFO"}
 
 
 def configure_logging(json: bool = False, level: str = "INFO") -> None:
     """Route structlog and stdlib logging to stderr, as JSON for daemons or console text for people."""
+    _current.update(json=json, level=level)
     level_no = logging.getLevelName(level.upper())
     renderer: Any = structlog.processors.JSONRenderer() if json else structlog.dev.ConsoleRenderer(colors=False)
     shared: list[Any] = [
@@ -76,6 +78,11 @@ class _Stderr:
             sys.stderr.flush()
         except (OSError, ValueError):
             pass
+
+
+def current() -> dict[str, Any]:
+    """The arguments of the last configure_logging(), for a worker process to log alike."""
+    return dict(_current)
 
 
 class _NamedStderrLogger(structlog.PrintLogger):

@@ -1,10 +1,10 @@
-"""Work a run waits for without being held by it: the store's writes and the engine's compute.
+"""Work a run waits for without being held by it: the store's writes and the prior's recalibration.
 
-A full or frozen disk, or a suggest() that takes seconds, must never keep an ABORT from acting or a
+A full or frozen disk, or a refit that takes a second, must never keep an ABORT from acting or a
 restore from starting. So the store's writes run on a thread of their own (in order), and so does the
-engine; the run thread waits for either while it watches for ABORT (`Cancelled`). A store write nobody
-waits for (a restore's journal, the status at the end of a run) is queued; if it fails, `on_error`
-says so.
+recalibration; the run thread waits for either while it watches for ABORT (`Cancelled`). A store write
+nobody waits for (a restore's journal, the status at the end of a run) is queued; if it fails,
+`on_error` says so. (The engine's suggest() takes ABORT itself: `service.daemon.engine_host`.)
 """
 
 from __future__ import annotations

@@ -8,8 +8,8 @@ The run reports its progress through `report`, the runner's status setter.
 
 Safety: however a run ends, the machine goes back first (`Guard.restore`, from the snapshot held in
 memory, retried until `restore_timeout`), and only then is the outcome recorded. The store's writes
-and the engine's compute run in the background (`service.daemon.background`), so a stalled store or
-a long suggest() never delays an ABORT.
+run in the background (`service.daemon.background`) and the engine's suggest() takes the ABORT flag,
+so a stalled store or a long suggest() never delays an ABORT.
 """
 
 from __future__ import annotations
@@ -20,17 +20,20 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import structlog
 
-from models.base import MachineModel
 from service.config import ConfigError, RunConfig
 from service.daemon import wiring
 from service.daemon.background import Worker
-from service.engine import Engine
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement
 from service.store import Evaluation, RunStore
+
+if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engine_host), not to serve PVs
+    from models.base import MachineModel
+    from service.daemon.engine_host import EngineFactory, Tuner
 
 log = structlog.get_logger(__name__)
 
@@ -72,7 +75,7 @@ class Run:
         guard: Guard,
         store: RunStore,
         store_writer: Worker,
-        engine: Engine,
+        engine: Tuner,
         prior_model: MachineModel | None,
         snapshot: Mapping[str, float],
         start: Mapping[str, float],
@@ -84,7 +87,7 @@ class Run:
     ):
         self.note = note  # said when the run starts (e.g. which bounds were clipped)
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
-        self.store_writer, self.engine_worker = store_writer, Worker("engine")
+        self.store_writer, self.recalibrator = store_writer, Worker("recalibration")
         self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
         self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
         self.signals, self.report = signals, report
@@ -114,6 +117,7 @@ class Run:
         report: Report,
         resume: str | None = None,
         trusted_models: Sequence[Path] = (),
+        engine_of: EngineFactory = wiring.engine_of,
     ) -> Run:
         """Check and build everything before the first write, then create (or reopen) the run in the store.
 
@@ -131,7 +135,8 @@ class Run:
                 _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
             prior_model = wiring.load_prior_model(cfg, trusted_models)
             done = store.evaluations(resume) if resume else []
-            engine = wiring.engine_of(cfg, prior_model, _observed_inside(cfg, done))
+            # in-process, or EngineHost.engine_of: a worker process of its own
+            engine = engine_of(cfg, prior_model, _observed_inside(cfg, done))
             wait, never = store_writer.wait, _never
             if resume is None:
                 stored = cfg.with_paths_resolved().to_yaml()  # a RESUME from anywhere finds the model files
@@ -181,9 +186,9 @@ class Run:
                 while self.step < cfg.steps:
                     self._between_steps()
                     t0 = time.perf_counter()
-                    # the travel box is centred on the last evaluated point, moved into the (maybe tightened) bounds
-                    anchor = cfg.clamped(self.last_x)
-                    x = self.engine_worker.wait(self.signals.abort.is_set, self.engine.suggest, anchor)
+                    # the travel box is centred on the last evaluated point, moved into the (maybe tightened)
+                    # bounds; ABORT cancels the suggestion under way (Cancelled)
+                    x = self.engine.suggest(cfg.clamped(self.last_x), cancelled=self.signals.abort.is_set)
                     self.step += 1
                     self._evaluate(x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - self.t_end)
             except Stopped:
@@ -195,7 +200,7 @@ class Run:
             log.exception("fault", run_id=self.run_id)
             self._end("fault", err)
         finally:
-            self.engine_worker.close()
+            self.recalibrator.close()
 
     def _between_steps(self) -> None:
         if self.signals.abort.is_set():
@@ -296,7 +301,7 @@ class Run:
         """Online recalibration: refit the prior's calibration on this run's data, swap the prior."""
         assert self.prior_model is not None
         try:
-            prior, report = self.engine_worker.wait(
+            prior, report = self.recalibrator.wait(
                 self.signals.abort.is_set, wiring.recalibrate, self.cfg, self.prior_model, self.evaluations
             )
         except (ValueError, RuntimeError) as err:  # too few points, a failed fit: keep the prior as it was

@@ -32,6 +32,7 @@ from pydantic import ValidationError
 from service.config import ConfigError, RunConfig, describe
 from service.daemon import wiring
 from service.daemon.background import Worker
+from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
@@ -79,8 +80,11 @@ class Runner:
         *,
         dry_run: bool = False,
         trusted_models: Sequence[Path] = (),
+        engines: EngineHost | None = None,
     ):
+        """`engines`: where runs' engines live (a worker process; None: in this process)."""
         self.store = store
+        self._engines = engines
         self.configs = Path(configs)
         self.trusted_models = tuple(trusted_models)  # folders a pickled prior model may be loaded from
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
@@ -181,6 +185,8 @@ class Runner:
         self._jobs.put(None)
         self._thread.join(timeout)
         self._store_writer.close()
+        if self._engines is not None:
+            self._engines.close()
 
     # --- under the lock ------------------------------------------------------------------------
 
@@ -266,8 +272,9 @@ class Runner:
         resume: str | None = None,
     ) -> None:
         try:
+            engine_of = self._engines.engine_of if self._engines is not None else wiring.engine_of
             run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume,
-                            trusted_models=self.trusted_models)
+                            trusted_models=self.trusted_models, engine_of=engine_of)
         except StartRefused as err:
             with self._lock:
                 self._status.state, self._status.run_id = "IDLE", ""

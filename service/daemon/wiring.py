@@ -7,13 +7,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import structlog
-from torch import nn
 
 from service.config import ConfigError, RunConfig, is_model_path
 
 log = structlog.get_logger(__name__)
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # torch and the engine: imported by the functions that use them
+    from torch import nn
+
     from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine

@@ -162,7 +162,9 @@ def test_every_log_line_is_json_and_a_runs_events_name_it(machine, daemon, store
     run_id = start("small", store_path)
     assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
     lines = [line.lstrip("<0123456789>") for line in daemon.log_path.read_text().splitlines() if line.strip()]
-    events = [json.loads(line) for line in lines]  # a line that is not JSON fails here
+    bad = [line for line in lines if not line.startswith("{")]
+    assert not bad, bad[:5]
+    events = [json.loads(line) for line in lines]
     assert all({"event", "level", "logger", "timestamp"} <= set(e) for e in events)
     mine = [e for e in events if e.get("run_id") == run_id]
     kinds = {e["event"] for e in mine}

@@ -69,11 +69,13 @@ def get(name, **kw):
 
 
 def start(config: str) -> str:
-    """START `config` through the PVs; the state it ends in (IDLE: refused)."""
+    """START `config` through the PVs; the state it ends in (IDLE: refused, and CMD_SEQ not counted)."""
     seq = get(P + "CMD_SEQ")
     assert epics.caput(P + "CONFIG", config, wait=True, timeout=5) == 1
-    assert epics.caput(P + "CMD", "START", wait=True, timeout=5) == 1
-    assert get(P + "CMD_SEQ") == seq + 1, get(P + "MSG", as_string=True, count=256)
+    assert epics.caput(P + "CMD", "START", wait=True, timeout=60) == 1  # completes once START is decided
+    if get(P + "CMD_SEQ") == seq:
+        assert get(P + "STATE", as_string=True) == "IDLE"
+        return "IDLE"
     deadline = time.monotonic() + 180
     while (state := get(P + "STATE", as_string=True)) not in ("IDLE", "DONE", "FAULT") and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -112,5 +114,5 @@ def test_start_refuses_a_box_past_the_iocs_drive_limits_then_tunes_then_refuses_
 
     assert start("untrusted") == "IDLE"
     msg = get(P + "MSG", as_string=True, count=256)
-    assert "start refused: prior.model: not trusted" in msg and "--trust-model" in msg and "prior.trust" in msg
+    assert "START refused: prior.model: not trusted" in msg and "--trust-model" in msg and "prior.trust" in msg
     assert get(P + "RUN_ID", as_string=True) == ""  # not the last run's: this START never became a run

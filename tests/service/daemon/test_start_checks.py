@@ -45,9 +45,10 @@ def test_a_box_outside_the_drive_limits_is_refused_naming_the_variable_and_run_i
     done = wait_for(runner, {"DONE", "FAULT"})
     assert done.state == "DONE" and done.run_id, done.msg
     writes = machine.writes
-    assert runner.command("START", "wide") == (True, "starting")  # the config parses: accepted, then checked
+    accepted, why = runner.command("START", "wide")  # answered once the checks are done
+    assert not accepted and why == runner.status().last_refusal
     st = wait_for(runner, {"IDLE"})
-    assert st.msg.startswith("start refused: variables outside their setpoints' drive limits: A:BCTRL [-2.5, 2] "
+    assert st.msg.startswith("START refused: variables outside their setpoints' drive limits: A:BCTRL [-2.5, 2] "
                              "leaves [-2, 2]") and "drive_limits: clip" in st.msg and "nothing was written" in st.msg
     assert st.run_id == ""  # not the previous run's id: no client may attribute this START to it
     assert machine.writes == writes and len(runner.store.runs()) == 1
@@ -70,7 +71,7 @@ def test_a_clipped_box_must_still_hold_the_initial_points(bowl):
     points = [{"A:BCTRL": -2.3, "B:BCTRL": 0.0}]
     (configs / "clip.yaml").write_text(yaml.safe_dump(wide(drive_limits="clip", initial={"kind": "fixed",
                                                                                         "points": points})))
-    assert runner.command("START", "clip")[0]
+    assert not runner.command("START", "clip")[0]
     st = wait_for(runner, {"IDLE"})
     assert "initial.points[0]: A:BCTRL = -2.3 outside its bounds [-2.0, 2.0]" in st.msg, st.msg
 
@@ -137,10 +138,10 @@ def test_the_trust_rules_refuse_a_pickled_prior_saying_which(tmp_path, lab, trus
     folders = [] if trusted is None else [lab.parent if trusted == "lab" else tmp_path / "elsewhere"]
     runner = lab_runner(tmp_path, lab, {"model": str(lab), "trust": trust}, trusted=folders)
     try:
-        assert runner.command("START", "lab")[0]
+        assert not runner.command("START", "lab")[0]
         st = wait_for(runner, {"IDLE", "DONE", "FAULT"})
     finally:
         runner.close()
-    assert st.state == "IDLE" and st.msg.startswith("start refused: prior.model: "), st.msg
+    assert st.state == "IDLE" and st.msg.startswith("START refused: prior.model: "), st.msg
     assert all(w in st.msg for w in words), st.msg
     assert runner.store.runs() == []

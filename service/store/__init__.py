@@ -1,5 +1,14 @@
 """The run store (SQLite, WAL) and the `heron runs` command."""
 
-from service.store.db import Evaluation, RunRecord, RunStore, evaluation_rows, overhead_s, xopt_columns, xopt_rows
+from service.store.db import (
+    Evaluation,
+    Event,
+    RunRecord,
+    RunStore,
+    evaluation_rows,
+    overhead_s,
+    xopt_columns,
+    xopt_rows,
+)
 
-__all__ = ["Evaluation", "RunRecord", "RunStore", "evaluation_rows", "overhead_s", "xopt_columns", "xopt_rows"]
+__all__ = ["Evaluation", "Event", "RunRecord", "RunStore", "evaluation_rows", "overhead_s", "xopt_columns", "xopt_rows"]

@@ -40,7 +40,17 @@ CREATE TABLE IF NOT EXISTS evaluations (
     severity TEXT NOT NULL, flags TEXT NOT NULL, observed INTEGER NOT NULL, prior_prediction REAL,
     prior_w REAL, prior_r REAL, prior_mae REAL, timings TEXT NOT NULL, PRIMARY KEY (run_id, idx)
 );
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT NOT NULL REFERENCES runs(id), t REAL NOT NULL,
+    kind TEXT NOT NULL, message TEXT NOT NULL, n_evaluations INTEGER NOT NULL
+);
 """
+
+# An event's n_evaluations: how many evaluations the run had stored when it happened.
+_EVENT = (
+    "INSERT INTO events (run_id, t, kind, message, n_evaluations)"
+    " VALUES (?1, ?2, ?3, ?4, (SELECT COUNT(*) FROM evaluations WHERE run_id = ?1))"
+)
 
 
 @dataclass
@@ -62,6 +72,16 @@ class Evaluation:
     # seconds: suggest, write, settle, measure, store, observe, total
     timings: dict[str, float] = field(default_factory=dict)
     t: float = field(default_factory=time.time)
+
+
+@dataclass(frozen=True)
+class Event:
+    """A change of a run's status: started, running (resumed), done, stopped, aborted, fault, restored, interrupted."""
+
+    t: float
+    kind: str
+    message: str
+    n_evaluations: int
 
 
 @dataclass(frozen=True)
@@ -98,7 +118,8 @@ class RunStore:
     def close(self) -> None:
         self._db.close()
 
-    def _tx(self, sql: str, rows: Iterable[tuple] | tuple = ()) -> None:
+    def _tx(self, sql: str, rows: Iterable[tuple] | tuple = (), *more: tuple[str, tuple]) -> None:
+        """One transaction: `sql` with `rows` (one tuple, or many), then each (sql, params) of `more`."""
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
@@ -106,6 +127,8 @@ class RunStore:
                     self._db.execute(sql, rows)
                 else:
                     self._db.executemany(sql, rows)
+                for statement, params in more:
+                    self._db.execute(statement, params)
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")
@@ -119,12 +142,15 @@ class RunStore:
         config_yaml: str,
         direction: str = "minimize",
         dry_run: bool = False,
+        message: str = "",
     ) -> str:
         run_id = time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
+        now = time.time()
         self._tx(
-            "INSERT INTO runs (id, config_name, config_yaml, started, status, dry_run, direction)"
-            " VALUES (?,?,?,?,?,?,?)",
-            (run_id, config_name, config_yaml, time.time(), "running", int(dry_run), direction),
+            "INSERT INTO runs (id, config_name, config_yaml, started, status, message, dry_run, direction)"
+            " VALUES (?,?,?,?,?,?,?,?)",
+            (run_id, config_name, config_yaml, now, "running", message, int(dry_run), direction),
+            (_EVENT, (run_id, now, "started", message)),
         )
         return run_id
 
@@ -170,9 +196,12 @@ class RunStore:
         )
 
     def set_status(self, run_id: str, status: str, message: str = "", ended: bool = False) -> None:
+        """The run's status and message now; each change is kept as an event too."""
+        now = time.time()
         self._tx(
             "UPDATE runs SET status = ?, message = ?, ended = COALESCE(?, ended) WHERE id = ?",
-            (status, message, time.time() if ended else None, run_id),
+            (status, message, now if ended else None, run_id),
+            (_EVENT, (run_id, now, status, message)),
         )
 
     def mark_interrupted(self) -> list[str]:
@@ -231,6 +260,14 @@ class RunStore:
             WriteRecord(pv, math.nan if old is None else old, new, reason, bool(dry), t)
             for pv, old, new, reason, dry, t in rows
         ]
+
+    def events(self, run_id: str) -> list[Event]:
+        """The run's status changes, oldest first (none for runs stored before events were kept)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT t, kind, message, n_evaluations FROM events WHERE run_id = ? ORDER BY id", (run_id,)
+            ).fetchall()
+        return [Event(*row) for row in rows]
 
     def evaluations(self, run_id: str) -> list[Evaluation]:
         with self._lock:

@@ -32,11 +32,21 @@ class PriorConfig(_Strict):
 
 
 class InitialConfig(_Strict):
-    kind: Literal["current", "random", "fixed"] = "current"
+    """Where a new run starts. `from_run`: an earlier run's evaluations on the same variables (those inside
+    the current bounds) are the engine's data, written nowhere; the run measures the current point, then steps."""
+
+    kind: Literal["current", "random", "fixed", "from_run"] = "current"
     n: int = Field(1, ge=1, description="random: number of points")
     box: dict[str, tuple[float, float]] | None = Field(None, description="random: per-variable (low, high)")
     points: list[dict[str, float]] = Field(default_factory=list, description="fixed: the points")
+    run: str | None = Field(None, min_length=1, description="from_run: the earlier run's id or unique prefix")
     seed: int = 0
+
+    @model_validator(mode="after")
+    def _run_given(self) -> InitialConfig:
+        if (self.kind == "from_run") != (self.run is not None):
+            raise ValueError("give run (an earlier run's id) exactly when kind is from_run")
+        return self
 
 
 class AbortCondition(_Strict):
@@ -116,7 +126,7 @@ class RunConfig(_Strict):
     def initial_points(self, current: Mapping[str, float]) -> list[dict[str, float]]:
         """The initial points of a new run, `current` being where the machine is."""
         ini = self.initial
-        if ini.kind == "current":
+        if ini.kind in ("current", "from_run"):
             return [dict(current)]
         if ini.kind == "fixed":
             return [dict(p) for p in ini.points]

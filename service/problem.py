@@ -86,6 +86,7 @@ class Objective(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str = Field("objective", min_length=1)
+    unit: str = Field("", description="the objective's unit, e.g. mm (shown as EGU of the OBJ PVs)")
     direction: Literal["minimize", "maximize"] = "minimize"
     pvs: dict[str, str] = Field(default_factory=dict, description="expression name → PV, e.g. sx: OTRS:IN20:571:XRMS")
     expression: str | None = None

@@ -20,6 +20,7 @@ import structlog
 from models.base import MachineModel
 from service.config import RunConfig
 from service.daemon import wiring
+from service.daemon.samples import Sample
 from service.engine import Engine
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement
@@ -72,11 +73,15 @@ class Run:
         dry_run: bool,
         signals: Signals,
         report: Report,
+        seed: wiring.Seed | None = None,
     ):
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
         self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
         self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
         self.signals, self.report = signals, report
+        self.seed = seed  # an earlier run's evaluations, the engine's data before this run's first
+        self.samples: list[Sample] = []  # this session's evaluations, for the PVs' per-evaluation updates
+        self.n_initial = 0
         self.expression = Expression(cfg.objective.expression or "", cfg.objective.pvs)
         abort_pvs = (cfg.objective.pvs.get(a.channel, a.channel) for a in cfg.abort)
         self.channels = list(dict.fromkeys([*cfg.objective.pvs.values(), *abort_pvs]))
@@ -100,25 +105,30 @@ class Run:
         Raises StartRefused with the reason if anything is missing; nothing is then written anywhere.
         """
         try:
+            cfg, seed = wiring.resolve_seed(cfg, store)
             current_sp = guard.snapshot(cfg.setpoints)
             _check_connected(cfg, guard)
             prior_model = wiring.load_prior_model(cfg)
             done = store.evaluations(resume) if resume else []
-            pairs = [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
+            pairs = [] if seed is None else list(seed.pairs)
+            pairs += [(e.x, e.objective) for e in done if e.observed and e.objective is not None]
             engine = wiring.engine_of(cfg, prior_model, pairs)
         except Exception as err:
             log.exception("start refused")
             raise StartRefused(str(err)) from err
         current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
         if resume is None:
-            run_id = store.create_run(cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run)
+            note = "" if seed is None else seed.describe()
+            run_id = store.create_run(cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run, message=note)
             store.save_snapshot(run_id, current_sp)
             snapshot = current_sp
         else:
             run_id, snapshot = resume, store.snapshot(resume)
             guard.allow(snapshot)
             store.set_status(run_id, "running", "resumed")
-        return cls(cfg, run_id, guard, store, engine, prior_model, snapshot, current, done, dry_run, signals, report)
+        return cls(
+            cfg, run_id, guard, store, engine, prior_model, snapshot, current, done, dry_run, signals, report, seed
+        )
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -127,12 +137,22 @@ class Run:
         cfg = self.cfg
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
+        points = [] if resumed else cfg.initial_points(self.start)
+        self.n_initial = sum(e.kind == "initial" for e in self.evaluations) if resumed else len(points)
+        seeded = "" if self.seed is None else f"; {self.seed.describe()}"
         self.report(
             state="STOPPING" if self.signals.stop.is_set() else "RUNNING",
             run_id=self.run_id,
             step=self.step,
             max_steps=cfg.steps,
             var_names=names,
+            var_units=[v.unit for v in cfg.variables],
+            var_low=[v.low for v in cfg.variables],
+            var_high=[v.high for v in cfg.variables],
+            obj_unit=cfg.objective.unit,
+            eval=len(self.evaluations),
+            n_eval=self.n_initial + cfg.steps,
+            samples=(),
             var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
             var_values=[self.start[n] for n in names],
             obj=math.nan,
@@ -143,12 +163,12 @@ class Run:
             prior_mae=math.nan,
             step_time=math.nan,
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
-            f"({cfg.name}{', dry run' if self.dry_run else ''})",
+            f"({cfg.name}{', dry run' if self.dry_run else ''}){seeded}",
         )
-        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run)
+        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run, seeded=seeded)
         try:
             if not resumed:
-                for point in cfg.initial_points(self.start):
+                for point in points:
                     self._between_steps()
                     self._evaluate(point, "initial", move=point != self.start)
             while self.step < cfg.steps:
@@ -253,6 +273,7 @@ class Run:
         e.timings["total"] = time.perf_counter() - t0 + suggest_s + between_s
         self.store.update_timings(self.run_id, e.idx, e.timings)
         self._track(e)
+        self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list()))
         every = cfg.prior.recalibrate_every
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
@@ -266,7 +287,9 @@ class Run:
             prior_r=nan_if_none(st.prior_r),
             prior_mae=nan_if_none(st.prior_mae),
             step_time=suggest_s if kind == "step" else math.nan,
-            msg=f"run {self.run_id}: {kind} {self.step}/{cfg.steps}, objective {m.objective:.6g}, "
+            eval=len(self.evaluations),
+            samples=tuple(self.samples),
+            msg=f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
             f"best {nan_if_none(self.best_y):.6g}",
         )
         log.info(
@@ -281,6 +304,11 @@ class Run:
             timings=e.timings,
         )
         self.t_end = time.perf_counter()
+
+    def _progress(self, kind: str) -> str:
+        if kind == "initial":
+            return f"initial {sum(e.kind == 'initial' for e in self.evaluations)}/{self.n_initial}"
+        return f"step {self.step}/{self.cfg.steps}"
 
     def _track(self, e: Evaluation) -> None:
         self.evaluations.append(e)

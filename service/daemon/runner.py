@@ -27,6 +27,7 @@ from pydantic import ValidationError
 from service.config import ConfigError, RunConfig, describe
 from service.daemon import wiring
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
+from service.daemon.samples import Sample
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
 
@@ -47,9 +48,15 @@ class RunStatus:
     cmd_seq: int = 0
     step: int = 0
     max_steps: int = 0
+    eval: int = 0  # evaluations so far, initial points included
+    n_eval: int = 0  # initial points + steps
     obj: float = math.nan
     obj_best: float = math.nan
+    obj_unit: str = ""
     var_names: list[str] = field(default_factory=list)
+    var_units: list[str] = field(default_factory=list)
+    var_low: list[float] = field(default_factory=list)
+    var_high: list[float] = field(default_factory=list)
     var_values: list[float] = field(default_factory=list)
     var_best: list[float] = field(default_factory=list)
     var_initial: list[float] = field(default_factory=list)
@@ -59,6 +66,7 @@ class RunStatus:
     step_time: float = math.nan
     run_id: str = ""
     dry_run: bool = False
+    samples: tuple[Sample, ...] = ()  # this run's evaluations since it (re)started, oldest first
 
 
 class Runner:
@@ -88,11 +96,11 @@ class Runner:
         with self._lock:
             return dataclasses.replace(self._status)
 
-    def command(self, cmd: str, config: str = "", target_run: str = "") -> tuple[bool, str]:
+    def command(self, cmd: str, config: str = "", target_run: str = "", seed_run: str = "") -> tuple[bool, str]:
         """Accept or refuse an operator command; a refusal's reason goes to MSG."""
         with self._lock:
             state = self._status.state
-            why, job = self._check(cmd, state, config, target_run)
+            why, job = self._check(cmd, state, config, target_run, seed_run)
             if why is not None:
                 self._status.msg = f"{cmd} refused: {why}"
                 log.warning("command refused", cmd=cmd, state=state, reason=why)
@@ -133,7 +141,9 @@ class Runner:
         self._jobs.put(None)
         self._thread.join(timeout)
 
-    def _check(self, cmd: str, state: str, config: str, target_run: str) -> tuple[str | None, Job | None]:
+    def _check(
+        self, cmd: str, state: str, config: str, target_run: str, seed_run: str = ""
+    ) -> tuple[str | None, Job | None]:
         """(reason to refuse, None) or (None, the job to run; None for STOP/ABORT)."""
         if cmd not in COMMANDS or cmd == "NONE":
             return f"unknown command {cmd!r}", None
@@ -148,6 +158,7 @@ class Runner:
         if cmd == "START":
             try:
                 cfg = wiring.load_config(self.configs, config)
+                cfg, _ = wiring.resolve_seed(wiring.with_seed_run(cfg, seed_run), self.store)  # SEED_RUN
             except ConfigError as err:
                 return str(err), None
             return None, lambda: self._with_guard(cfg, dry, lambda guard, journal: self._run(cfg, guard, journal, dry))

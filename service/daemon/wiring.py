@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import yaml
 from torch import nn
 
 from service.config import ConfigError, RunConfig
@@ -14,7 +16,9 @@ if TYPE_CHECKING:
     from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine
-    from service.store import Evaluation
+    from service.store import Evaluation, RunStore
+
+CONFIG_SUFFIXES = (".yaml", ".yml")
 
 
 def load_config(configs: Path, name: str) -> RunConfig:
@@ -25,12 +29,78 @@ def load_config(configs: Path, name: str) -> RunConfig:
     if "/" in name or "\\" in name or name.startswith("."):
         raise ConfigError(f"CONFIG {name!r}: give a config name from the configs folder, not a path")
     path = configs / name
-    if path.suffix not in (".yaml", ".yml"):
-        path = path.with_name(path.name + ".yaml")
+    if path.suffix not in CONFIG_SUFFIXES:
+        path = next((p for p in (configs / (name + s) for s in CONFIG_SUFFIXES) if p.exists()), path)
     if not path.exists():
-        known = sorted(p.stem for p in configs.glob("*.yaml"))
+        known = config_names(configs)
         raise ConfigError(f"no run config {name!r} in the configs folder; known: {', '.join(known) or 'none'}")
     return RunConfig.from_yaml(path)
+
+
+def config_names(configs: Path) -> list[str]:
+    """The names START takes (file stems of the configs folder's YAML files), sorted."""
+    try:
+        return sorted({p.stem for p in configs.iterdir() if p.suffix in CONFIG_SUFFIXES and not p.name.startswith(".")})
+    except OSError:
+        return []
+
+
+@dataclass(frozen=True)
+class Seed:
+    """An earlier run's evaluations as a new run's data (`initial: {kind: from_run}`): nothing is written for them."""
+
+    run_id: str
+    pairs: list[tuple[dict[str, float], float]]
+    dropped: int  # measured, but outside the current bounds
+
+    def describe(self) -> str:
+        text = f"seeded with {len(self.pairs)} evaluations of run {self.run_id}"
+        return text + (f" ({self.dropped} outside the bounds dropped)" if self.dropped else "")
+
+
+def with_seed_run(cfg: RunConfig, run: str) -> RunConfig:
+    """SEED_RUN: `cfg` seeded from `run` instead of its own initial points; unchanged when `run` is empty."""
+    run = run.strip()
+    return _from_run(cfg, run) if run else cfg
+
+
+def _from_run(cfg: RunConfig, run: str) -> RunConfig:
+    seeded = RunConfig.model_validate({**cfg.model_dump(), "initial": {"kind": "from_run", "run": run}})
+    seeded._source = cfg.source
+    return seeded
+
+
+def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | None]:
+    """For `initial: from_run`, the config naming the earlier run by its full id, and that run's observed
+    evaluations inside the current bounds. ConfigError if the run is unknown, tuned other variables,
+    measured another objective, or has nothing inside the bounds."""
+    if cfg.initial.kind != "from_run" or cfg.initial.run is None:
+        return cfg, None
+    try:
+        earlier = store.run(cfg.initial.run)
+    except KeyError as err:
+        raise ConfigError(f"initial.run: {err.args[0]}") from None
+    stored = yaml.safe_load(earlier.config_yaml)
+    names = sorted(v["name"] for v in stored["variables"])
+    if names != sorted(cfg.problem.names):
+        raise ConfigError(f"initial.run: run {earlier.id} tuned other variables ({', '.join(names)})")
+    o = stored["objective"]
+    if (o.get("expression"), o.get("pvs")) != (cfg.objective.expression, cfg.objective.pvs):
+        raise ConfigError(f"initial.run: run {earlier.id} measured another objective ({o.get('expression')})")
+    pairs, dropped = [], 0
+    for e in store.evaluations(earlier.id):
+        if not e.observed or e.objective is None:
+            continue  # a dry run's or a failed measurement: not taken at e.x
+        try:
+            cfg.problem.point(e.x)
+        except ValueError:
+            dropped += 1
+            continue
+        pairs.append((e.x, e.objective))
+    if not pairs:
+        raise ConfigError(f"initial.run: run {earlier.id} has no measured evaluation inside the bounds "
+                          f"({dropped} outside)")
+    return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped)
 
 
 def load_prior_model(cfg: RunConfig) -> MachineModel | None:

@@ -6,6 +6,8 @@ import time
 import pytest
 import yaml
 
+from service.config import RunConfig
+from service.daemon import wiring
 from service.daemon.runner import Runner
 from service.machine import Machine, Reading, Severity, SimMachine, SimSettings
 from service.store import RunStore
@@ -199,3 +201,86 @@ def test_stop_finishes_the_evaluation_under_way_then_applies_the_end_action(rig)
     assert run.status == "stopped" and 1 <= len(evals) < 6
     assert all(e.objective is not None for e in evals)  # the interrupted one was finished, not dropped
     assert machine.read(["B:BCTRL"])["B:BCTRL"].value == -0.2
+
+
+def run_to_done(runner, config, **kw):
+    assert runner.command("START", config, **kw) == (True, "starting")
+    st = wait_for(runner, {"DONE", "FAULT", "IDLE"})  # STARTING from the accepted command on
+    assert st.state == "DONE", st.msg
+    return runner.store.run(), st
+
+
+def test_a_run_seeded_from_an_earlier_one_starts_from_its_data_inside_the_bounds(rig):
+    runner, machine, configs = rig
+    first, _ = run_to_done(runner, "bowl")
+    earlier = runner.store.evaluations(first.id)
+    # The same variables, A narrowed: the earlier points with A < -1.2 fall outside and are dropped.
+    narrow = {**BOWL, "variables": [{**BOWL["variables"][0], "low": -1.2}, BOWL["variables"][1]],
+              "initial": {"kind": "from_run", "run": first.id[:12]}, "steps": 2}
+    (configs / "narrow.yaml").write_text(yaml.safe_dump(narrow))
+    outside = sum(e.x["A:BCTRL"] < -1.2 for e in earlier)
+    assert 0 < outside < len(earlier)
+    second, _ = run_to_done(runner, "narrow")
+    started = runner.store.events(second.id)[0]
+    assert started.kind == "started" and started.message == (
+        f"seeded with {len(earlier) - outside} evaluations of run {first.id} ({outside} outside the bounds dropped)"
+    )
+    stored = yaml.safe_load(second.config_yaml)
+    assert stored["initial"] == {**stored["initial"], "kind": "from_run", "run": first.id}  # the full id
+    evals = runner.store.evaluations(second.id)
+    writes = runner.store.writes(second.id)
+    # No write for the seed data: the current point is measured where the machine stands, then the steps.
+    assert [e.kind for e in evals] == ["initial", "step", "step"]
+    assert evals[0].x == {"A:BCTRL": 0.3, "B:BCTRL": -0.2} and writes[0].reason == "step 1"
+    # The engine's first suggestion is the one made from exactly the kept seed data and the current point.
+    cfg = RunConfig.model_validate(stored)
+    kept = [(e.x, e.objective) for e in earlier if e.x["A:BCTRL"] >= -1.2]
+    engine = wiring.engine_of(cfg, None, kept)
+    engine.observe(evals[0].x, evals[0].objective)
+    assert engine.suggest() == pytest.approx(evals[1].x, abs=1e-12)
+
+
+def test_seed_run_replaces_the_configs_initial_points_and_bad_seeds_are_refused(rig):
+    runner, machine, configs = rig
+    first, _ = run_to_done(runner, "bowl")
+    second, _ = run_to_done(runner, "bowl", seed_run=f" {first.id[:15]} ")  # as typed into SEED_RUN
+    assert yaml.safe_load(second.config_yaml)["initial"]["run"] == first.id
+    assert [e.kind for e in runner.store.evaluations(second.id)] == ["initial"] + ["step"] * 4
+    n_runs, seq = len(runner.store.runs()), runner.status().cmd_seq
+    other = {**BOWL, "variables": [BOWL["variables"][0]], "initial": {"kind": "current"}}
+    (configs / "other.yaml").write_text(yaml.safe_dump(other))
+    ok, msg = runner.command("START", "other", seed_run=first.id)
+    assert not ok and msg == f"START refused: initial.run: run {first.id} tuned other variables (A:BCTRL, B:BCTRL)"
+    ok, msg = runner.command("START", "bowl", seed_run="nope")
+    assert not ok and msg == "START refused: initial.run: no run 'nope'"
+    away = {**BOWL, "variables": [{**v, "low": 1.9} for v in BOWL["variables"]]}
+    (configs / "away.yaml").write_text(yaml.safe_dump({**away, "initial": {"kind": "current"}}))
+    ok, msg = runner.command("START", "away", seed_run=first.id)
+    assert not ok and "has no measured evaluation inside the bounds (6 outside)" in msg
+    assert len(runner.store.runs()) == n_runs and runner.status().cmd_seq == seq
+
+
+def test_resuming_a_seeded_run_rebuilds_the_engine_from_the_seed_and_its_own_data(rig):
+    runner, machine, configs = rig
+    first, _ = run_to_done(runner, "bowl")
+    machine.settings = SimSettings(slew=0.5)
+    assert runner.command("START", "bowl", seed_run=first.id)[0]
+    wait_for(runner, {"RUNNING"})
+    while runner.status().eval < 1:  # the current point is measured; step 1 moves slowly
+        time.sleep(0.01)
+    assert runner.command("ABORT")[0]
+    wait_for(runner, {"IDLE"})
+    machine.settings = SimSettings()
+    second = runner.store.run()
+    own = [(e.x, e.objective) for e in runner.store.evaluations(second.id)]
+    assert runner.command("RESUME")[0]
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    events = runner.store.events(second.id)
+    assert [e.kind for e in events] == ["started", "aborted", "running", "done"]
+    assert events[0].message == f"seeded with 6 evaluations of run {first.id}"
+    # After RESUME the engine holds the seed data, then the run's own: its next suggestion is that engine's.
+    cfg = RunConfig.model_validate(yaml.safe_load(second.config_yaml))
+    seed = [(e.x, e.objective) for e in runner.store.evaluations(first.id)]
+    resumed = runner.store.evaluations(second.id)[len(own)]
+    assert wiring.engine_of(cfg, None, seed + own).suggest() == pytest.approx(resumed.x, abs=1e-12)

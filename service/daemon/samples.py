@@ -1,0 +1,45 @@
+"""One evaluation as the per-evaluation PVs show it: each value stamped with the evaluation's own time.
+
+The run appends one `Sample` per evaluation to the status; the server writes every sample it has not
+written yet, so a strip chart or an archiver gets one point per evaluation even when two evaluations
+fall within one publishing period, or when a value (say the prior weight) did not change.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from service.store import Evaluation
+
+
+@dataclass(frozen=True)
+class Sample:
+    eval: int  # evaluations of the run so far, this one included
+    t: float  # when it was stored (seconds since the epoch)
+    obj: float
+    obj_best: float
+    prior_w: float
+    prior_r: float
+    prior_mae: float
+    var_values: tuple[float, ...]
+    var_best: tuple[float, ...]
+
+    @classmethod
+    def of(cls, e: Evaluation, names: Sequence[str], best: float | None, best_x: Sequence[float]) -> Sample:
+        return cls(
+            eval=e.idx + 1,
+            t=e.t,
+            obj=_nan(e.objective),
+            obj_best=_nan(best),
+            prior_w=_nan(e.prior_w),
+            prior_r=_nan(e.prior_r),
+            prior_mae=_nan(e.prior_mae),
+            var_values=tuple(e.x[n] for n in names),
+            var_best=tuple(best_x),
+        )
+
+
+def _nan(v: float | None) -> float:
+    return math.nan if v is None else float(v)

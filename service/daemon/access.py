@@ -7,7 +7,7 @@
     }
     ASG(DRY_RUN) { RULE(1, WRITE) { UAG(ops) } }
 
-A command PV (CMD, CONFIG, TARGET_RUN, DRY_RUN) follows the ASG of its own name, else ASG(DEFAULT);
+A command PV (CMD, CONFIG, TARGET_RUN, SEED_RUN, DRY_RUN) follows the ASG of its own name, else ASG(DEFAULT);
 with no ASG(DEFAULT), a PV without its own ASG is written by nobody. A RULE grants WRITE when the
 client's user is in one of its UAGs (any user if it names none) and its host in one of its HAGs (any
 host if it names none). Every other PV is read-only, and every client may read every PV: READ and NONE
@@ -26,7 +26,7 @@ from pathlib import Path
 
 from service.ca_server import this_host_names
 
-COMMAND_PVS = ("CMD", "CONFIG", "TARGET_RUN", "DRY_RUN")
+COMMAND_PVS = ("CMD", "CONFIG", "TARGET_RUN", "SEED_RUN", "DRY_RUN")
 ACCESS_LEVELS = ("NONE", "READ", "WRITE")
 
 

@@ -123,10 +123,10 @@ def run_demo(steps: int, keep: bool) -> int:
         epics.caput(PREFIX + "CONFIG", CONFIG, wait=True)
         epics.caput(PREFIX + "CMD", "START", wait=True)
         if epics.caget(PREFIX + "CMD_SEQ", use_monitor=False) != seq + 1:  # a refused put still returns 1
-            print("START refused:", epics.caget(PREFIX + "MSG", as_string=True, count=256, use_monitor=False))
+            print("START refused:", epics.caget(PREFIX + "MSG.VAL$", as_string=True, count=256, use_monitor=False))
             return 1
         state = _follow(epics, tqdm, steps)
-        msg = epics.caget(PREFIX + "MSG", as_string=True, count=256, use_monitor=False)
+        msg = epics.caget(PREFIX + "MSG.VAL$", as_string=True, count=256, use_monitor=False)
         if state != "DONE":
             print(f"the run ended in {state}: {msg}\n  daemon log: {work / 'daemon.log'}")
             return 1

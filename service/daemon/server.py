@@ -1,7 +1,15 @@
 """The run-control PVs, served with caproto (the README's table lists them).
 
 Put handlers only ask the Runner (a quick check under a lock); a 10 Hz task copies the Runner's
-status into the PVs, and a 1 Hz heartbeat feeds the systemd watchdog. Nothing here blocks.
+status into the PVs, and a 1 Hz heartbeat feeds the systemd watchdog and lists the configs. Nothing
+here blocks. Each PV is served as a record of the type it mimics (ai, longin, mbbi, lsi, waveform...),
+so `.DESC`, `.EGU`, `.SEVR`, `.RTYP` and the other fields answer; every field is read-only. The
+per-evaluation PVs (OBJ, OBJ_BEST, PRIOR_*, VAR_VALUES, VAR_BEST, EVAL) get one update per evaluation,
+stamped with the evaluation's time.
+
+MSG is a long-string input (lsi): a plain read (DBR_STRING) gets its first 40 characters as text, and
+`MSG.VAL$` the whole line as a char array (`caproto-get -S`, pyepics `as_string=True`, Phoebus format
+"string"), as for EPICS base's own lsi records.
 
 Who may write a command PV is the group's AccessRules' decision (service.daemon.access), per client
 host and user: a refused client sees the PV without write access, and a write it sends anyway fails.
@@ -19,21 +27,42 @@ import structlog
 from caproto import AccessRights, AlarmSeverity, AlarmStatus, ChannelData, ChannelType, Forbidden
 from caproto.server import PVGroup, pvproperty
 
+from service.daemon import wiring
 from service.daemon.access import AccessRules, loopback_only
 from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
+from service.daemon.samples import Sample
 
 log = structlog.get_logger(__name__)
 
 MAX_VARS = 64
+MAX_CONFIGS = 256
+MSG_LENGTH = 256
 PUBLISH_PERIOD = 0.1
+# Written once per evaluation from the run's samples (the status field of the same name otherwise).
+PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best")
+UNIT_PVS = ("obj", "obj_best", "prior_mae")  # in the objective's unit
 
 
 def _ro_double(name: str, doc: str, **kw) -> pvproperty:
-    return pvproperty(name=name, value=math.nan, read_only=True, doc=doc, precision=6, **kw)
+    return pvproperty(name=name, value=math.nan, read_only=True, doc=doc, precision=6, record="ai", **kw)
+
+
+def _ro_long(name: str, doc: str) -> pvproperty:
+    return pvproperty(name=name, value=0, read_only=True, doc=doc, record="longin")
 
 
 def _ro_wave(name: str, doc: str) -> pvproperty:
-    return pvproperty(name=name, value=[], dtype=float, max_length=MAX_VARS, read_only=True, doc=doc)
+    return pvproperty(name=name, value=[], dtype=float, max_length=MAX_VARS, read_only=True, doc=doc,
+                      precision=6, record="waveform")
+
+
+def _ro_strings(name: str, doc: str, max_length: int = MAX_VARS) -> pvproperty:
+    return pvproperty(name=name, value=[""], dtype=ChannelType.STRING, max_length=max_length, read_only=True,
+                      doc=doc, record="waveform")
+
+
+def _string(name: str, doc: str) -> pvproperty:
+    return pvproperty(name=name, value="", dtype=ChannelType.STRING, doc=doc, record="stringout")
 
 
 class WriteRefused(Forbidden):
@@ -77,33 +106,39 @@ class RunControl(PVGroup):
         dtype: type(f"Guarded{cls.__name__}", (_Guarded, cls), {}) for dtype, cls in PVGroup.type_map.items()
     }
 
-    cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM,
-                     doc="momentary command; check CMD_SEQ to see it was accepted")
-    cmd_seq = pvproperty(name="CMD_SEQ", value=0, read_only=True, doc="increments on every accepted command")
-    config = pvproperty(name="CONFIG", value="", dtype=ChannelType.STRING, doc="run config name to START")
-    target_run = pvproperty(name="TARGET_RUN", value="", dtype=ChannelType.STRING,
-                            doc="run id (or prefix) for RESUME/RESTORE; empty: the latest run")
+    # Each doc is the PV's .DESC: at most 40 characters (caproto serves a longer one as empty).
+    cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM, record="mbbo",
+                     doc="command; CMD_SEQ +1 when accepted")
+    cmd_seq = _ro_long("CMD_SEQ", "accepted commands")
+    config = _string("CONFIG", "run config to START (one of CONFIGS)")
+    target_run = _string("TARGET_RUN", "run for RESUME/RESTORE (empty: latest)")
+    seed_run = _string("SEED_RUN", "run whose data seeds START (empty: none)")
+    configs = _ro_strings("CONFIGS", "run configs START takes", MAX_CONFIGS)
     state = pvproperty(name="STATE", value="IDLE", enum_strings=STATES, dtype=ChannelType.ENUM, read_only=True,
-                       alarm_group="state", doc="FAULT is MAJOR")
-    msg = pvproperty(name="MSG", value="", max_length=256, string_encoding="utf-8", read_only=True,
-                     alarm_group="msg", doc="status line, and the reason for a refused command")
-    step = pvproperty(name="STEP", value=0, read_only=True)
-    max_steps = pvproperty(name="MAX_STEPS", value=0, read_only=True)
-    obj = _ro_double("OBJ", "last objective")
+                       alarm_group="state", record="mbbi", doc="run state (FAULT is a MAJOR alarm)")
+    msg = pvproperty(name="MSG", value="", max_length=MSG_LENGTH, string_encoding="utf-8", read_only=True,
+                     report_as_string=True, alarm_group="msg", record="lsi", doc="status line (all of it: MSG.VAL$)")
+    step = _ro_long("STEP", "optimization steps done")
+    max_steps = _ro_long("MAX_STEPS", "optimization steps of the run")
+    eval = _ro_long("EVAL", "evaluations done (initial points too)")
+    n_eval = _ro_long("N_EVAL", "evaluations of the run (initial + steps)")
+    obj = _ro_double("OBJ", "objective at the last evaluation")
     obj_best = _ro_double("OBJ_BEST", "best objective so far")
-    var_names = pvproperty(name="VAR_NAMES", value=[""], dtype=ChannelType.STRING, max_length=MAX_VARS, read_only=True)
+    var_names = _ro_strings("VAR_NAMES", "names of the variables")
+    var_units = _ro_strings("VAR_UNITS", "units of the variables")
     var_values = _ro_wave("VAR_VALUES", "variables at the last evaluation")
     var_best = _ro_wave("VAR_BEST", "variables at the best evaluation")
     var_initial = _ro_wave("VAR_INITIAL", "variables at the start (the snapshot)")
-    prior_w = _ro_double("PRIOR_W", "prior weight used for the next suggestion")
-    prior_r = _ro_double("PRIOR_R", "Pearson r of prior vs measurements")
-    prior_mae = _ro_double("PRIOR_MAE", "mean |measurement − prior|")
-    step_time = _ro_double("STEP_TIME", "engine compute time of the last suggestion", units="s")
-    run_id = pvproperty(name="RUN_ID", value="", dtype=ChannelType.STRING, read_only=True)
-    heartbeat = pvproperty(name="HEARTBEAT", value=0, read_only=True, doc="+1 per second")
-    dry_run = pvproperty(
-        name="DRY_RUN", value=False, doc="On: compute and log, never write (set while no run is active)"
-    )
+    var_low = _ro_wave("VAR_LOW", "lower bounds of the variables")
+    var_high = _ro_wave("VAR_HIGH", "upper bounds of the variables")
+    prior_w = _ro_double("PRIOR_W", "prior weight of the next suggestion")
+    prior_r = _ro_double("PRIOR_R", "Pearson r, prior vs measurements")
+    prior_mae = _ro_double("PRIOR_MAE", "mean abs(measurement - prior)")
+    step_time = _ro_double("STEP_TIME", "engine time of the last suggestion", units="s")
+    run_id = pvproperty(name="RUN_ID", value="", dtype=ChannelType.STRING, read_only=True, record="stringin",
+                        doc="the run's id in the store")
+    heartbeat = _ro_long("HEARTBEAT", "+1 per second")
+    dry_run = pvproperty(name="DRY_RUN", value=False, record="bo", doc="On: compute, log, never write")
 
     def __init__(
         self,
@@ -120,11 +155,15 @@ class RunControl(PVGroup):
         self._on_ready = on_ready
         self._on_beat = on_beat
         self._shown: dict[str, object] = {}
+        self._last_sample: Sample | None = None
+        for pv in self.pvdb.values():  # a record's fields (.DESC, .EGU, .PROC, ...) are read by anyone, written by none
+            for f in getattr(pv, "fields", {}).values():
+                setattr(f, "check_access", _read_only)  # noqa: B010 - an instance's own access rule
 
     @cmd.putter
     async def cmd(self, instance, value):
         if value != "NONE":
-            self.runner.command(value, self.config.value, self.target_run.value)
+            self.runner.command(value, self.config.value, self.target_run.value, self.seed_run.value)
             await self.publish()
         return "NONE"
 
@@ -139,6 +178,7 @@ class RunControl(PVGroup):
     async def heartbeat(self, instance, async_lib):
         # No exception may escape a startup task: it would shut the whole server down.
         ticks = 0
+        await self.list_configs()
         self._on_ready()
         while True:
             try:
@@ -146,6 +186,7 @@ class RunControl(PVGroup):
                 ticks += 1
                 if ticks % round(1 / PUBLISH_PERIOD) == 0:
                     await instance.write(instance.value + 1)
+                    await self.list_configs()
                     self._on_beat()
             except Exception:
                 log.exception("publishing status failed")
@@ -157,14 +198,34 @@ class RunControl(PVGroup):
             return AccessRights.READ | AccessRights.WRITE
         return AccessRights.READ
 
+    async def list_configs(self) -> None:
+        names = wiring.config_names(self.runner.configs)[:MAX_CONFIGS] or [""]
+        if names != self._shown.get("configs"):
+            await self.configs.write(names, verify_value=False)
+            self._shown["configs"] = names
+
     async def publish(self) -> None:
-        """Copy the runner's status into the PVs that changed."""
+        """Copy the runner's status into the PVs: each new evaluation's sample, then whatever else changed."""
         st: RunStatus = self.runner.status()
+        if self._shown.get("obj_unit") != st.obj_unit:
+            for name in UNIT_PVS:
+                pv = getattr(self, name)
+                await pv.write_metadata(units=st.obj_unit[:7])  # DBR units: 8 bytes with the NUL
+                await pv.field_inst.engineering_units.write(st.obj_unit[:15], verify_value=False)
+            self._shown["obj_unit"] = st.obj_unit
+        for sample in self._unwritten(st.samples):
+            for name in PER_EVALUATION:
+                value = _plain(getattr(sample, name))
+                await getattr(self, name).write(value, timestamp=sample.t, verify_value=False)
+                self._shown[name] = value
+            self._last_sample = sample
         values = {
-            "cmd_seq": st.cmd_seq, "msg": hide_paths(st.msg)[:255], "step": st.step, "max_steps": st.max_steps,
-            "obj": st.obj, "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
-            "var_best": st.var_best, "var_initial": st.var_initial, "prior_w": st.prior_w, "prior_r": st.prior_r,
-            "prior_mae": st.prior_mae, "step_time": st.step_time, "run_id": st.run_id[:39], "dry_run": st.dry_run,
+            "cmd_seq": st.cmd_seq, "msg": hide_paths(st.msg)[:MSG_LENGTH - 1], "step": st.step,
+            "max_steps": st.max_steps, "eval": st.eval, "n_eval": st.n_eval, "obj": st.obj, "obj_best": st.obj_best,
+            "var_names": st.var_names or [""], "var_units": st.var_units or [""], "var_values": st.var_values,
+            "var_best": st.var_best, "var_initial": st.var_initial, "var_low": st.var_low, "var_high": st.var_high,
+            "prior_w": st.prior_w, "prior_r": st.prior_r, "prior_mae": st.prior_mae, "step_time": st.step_time,
+            "run_id": st.run_id[:39], "dry_run": st.dry_run,
         }
         for name, value in values.items():
             if _changed(self._shown.get(name), value):
@@ -175,6 +236,20 @@ class RunControl(PVGroup):
             status = AlarmStatus.STATE if st.state == "FAULT" else AlarmStatus.NO_ALARM
             await self.state.write(st.state, severity=severity, status=status, verify_value=False)
             self._shown["state"] = st.state
+
+
+    def _unwritten(self, samples: tuple[Sample, ...]) -> tuple[Sample, ...]:
+        """The samples after the last one written (all of them for a run just (re)started)."""
+        last = self._last_sample
+        return samples[samples.index(last) + 1:] if last is not None and last in samples else samples
+
+
+def _read_only(hostname: str | None, username: str | None) -> AccessRights:
+    return AccessRights.READ
+
+
+def _plain(value: object) -> object:
+    return list(value) if isinstance(value, tuple) else value
 
 
 # An absolute path: "/" not after a word character, ".", ":" or "/" (so not "a/b", "1/2", "http://h/p").

@@ -79,11 +79,11 @@ def test_the_daemon_tunes_it_through_the_ioc(served):
     seq = get("CMD_SEQ")
     assert epics.caput(PREFIX + "CONFIG", "parabola", wait=True) == 1
     assert epics.caput(PREFIX + "CMD", "START", wait=True) == 1
-    assert get("CMD_SEQ") == seq + 1, get("MSG", as_string=True, count=256)
+    assert get("CMD_SEQ") == seq + 1, get("MSG.VAL$", as_string=True, count=256)
     deadline = time.monotonic() + 120
     while get("STATE", as_string=True) not in ("DONE", "FAULT") and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert get("STATE", as_string=True) == "DONE", get("MSG", as_string=True, count=256)
+    assert get("STATE", as_string=True) == "DONE", get("MSG.VAL$", as_string=True, count=256)
     store = RunStore(served)
     run = store.run()
     evaluations = store.evaluations(run.id)

@@ -28,6 +28,7 @@ SMALL = {
     ],
     "objective": {
         "name": "total_size",
+        "unit": "um",
         "pvs": {"sx": "OTRS:IN20:571:XRMS", "sy": "OTRS:IN20:571:YRMS"},
         "expression": "sqrt(sx**2 + sy**2) + abs(sx - sy)",
         "direction": "minimize",
@@ -112,9 +113,10 @@ def state() -> str:
 
 
 def msg() -> str:
-    # MSG is a CHAR waveform: ask for its full length, or pyepics asks for the length it had when it
-    # first connected and a longer message comes back cut.
-    return get("MSG", as_string=True, count=256) or ""
+    # MSG itself reads as its first 40 characters (DBR_STRING); MSG.VAL$ is the whole line as a char array.
+    # Ask for its full length: pyepics asks again for the length of the last value it got, and a longer
+    # line would come back cut.
+    return get("MSG.VAL$", as_string=True, count=256) or ""
 
 
 def command(cmd: str, config: str | None = None) -> int:

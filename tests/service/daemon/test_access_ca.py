@@ -26,7 +26,7 @@ pytestmark = pytest.mark.timeout(240)
 
 P = "HA:"
 RW = ca.AccessRights.READ | ca.AccessRights.WRITE
-PUTS = {"CONFIG": "small", "CMD": "START", "TARGET_RUN": "x", "DRY_RUN": 1}
+PUTS = {"CONFIG": "small", "CMD": "START", "TARGET_RUN": "x", "SEED_RUN": "x", "DRY_RUN": 1}
 ACF = """
 # Operators start runs from the control room; the safety officer may also set DRY_RUN there.
 UAG(ops) {alice}
@@ -70,6 +70,11 @@ def get(name: str, **kw):
     return epics.caget(P + name, use_monitor=False, timeout=5, **kw)
 
 
+def message() -> str:
+    """MSG in full (see conftest.msg)."""
+    return get("MSG.VAL$", as_string=True, count=256)
+
+
 def listening(port: int) -> dict[str, set[str]]:
     """The local addresses bound to ``port`` in this network namespace, per /proc/net table."""
     found: dict[str, set[str]] = {}
@@ -109,12 +114,12 @@ def test_default_serves_on_loopback_and_lets_only_this_host_write(ioc, ca_ports,
             assert isinstance(here.put(P + "CONFIG", "nope"), ca.WriteNotifyResponse)
             assert isinstance(here.put(P + "CMD", "START"), ca.WriteNotifyResponse)
             # MSG names the config and never the configs folder's path
-            msg = get("MSG", as_string=True, count=256)
+            msg = message()
             assert "no run config 'nope' in the configs folder" in msg and str(folder) not in msg, msg
             here.put(P + "CONFIG", "nomodel")
             here.put(P + "CMD", "START")
             t0 = time.monotonic()
-            while "missing.yaml" not in (msg := get("MSG", as_string=True, count=256)) and time.monotonic() - t0 < 30:
+            while "missing.yaml" not in (msg := message()) and time.monotonic() - t0 < 30:
                 time.sleep(0.1)
             assert "start refused" in msg and "missing.yaml" in msg and "/" not in msg, msg
         # pyepics asserts this host's name: a screen on this host may write
@@ -135,7 +140,7 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
                     assert isinstance(client.put(P + pv, value), ca.ErrorResponse), (host, user, pv)
         time.sleep(0.5)  # a command that got through would show within the 10 Hz publishing period
         assert get("CMD_SEQ") == seq and get("STATE", as_string=True) == "IDLE"
-        assert get("CONFIG") == "" and get("TARGET_RUN") == "" and get("DRY_RUN") == 0
+        assert get("CONFIG") == get("TARGET_RUN") == get("SEED_RUN") == "" and get("DRY_RUN") == 0
         assert len(RunStore(folder / "runs.sqlite").runs()) == n_runs and setpoints() == OPERATOR
         # pyepics (libca, as a screen on this host) sees no write access and refuses the put itself
         with pytest.raises(epics.ca.CASeverityException, match="Write access denied"):
@@ -145,7 +150,7 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
         with NamedClient(ca_ports.daemon_aux, host="opi1", user="alice") as alice:
             assert isinstance(alice.put(P + "CONFIG", "small"), ca.WriteNotifyResponse)
             assert isinstance(alice.put(P + "CMD", "START"), ca.WriteNotifyResponse)
-            assert get("CMD_SEQ") == seq + 1, get("MSG", as_string=True, count=256)
+            assert get("CMD_SEQ") == seq + 1, message()
             t0 = time.monotonic()
             while not get("RUN_ID") and time.monotonic() - t0 < 60:
                 time.sleep(0.05)
@@ -153,7 +158,7 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
         t0 = time.monotonic()
         while get("STATE", as_string=True) != "IDLE" and time.monotonic() - t0 < 60:
             time.sleep(0.05)
-        assert "snapshot restored" in get("MSG", as_string=True, count=256) and setpoints() == OPERATOR
+        assert "snapshot restored" in message() and setpoints() == OPERATOR
         log = events(daemon)
         assert "WriteRefused" not in daemon.log_tail(10**7)  # one JSON line per refusal, no caproto traceback
     refused = {(e["host"], e["user"], e["pv"]) for e in log if e["event"] == "write refused"}

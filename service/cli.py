@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from service import __version__
 
 # sub-command → (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -20,19 +23,26 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "config": ("service.config_cli", "import run configs from Xopt/Badger files, export them as VOCS"),
     "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios"),
 }
+# Optional packages (pyproject's extras) → the extra that installs them.
+OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench"}
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="heron", description="Heron: NN-prior Bayesian optimization for accelerators."
     )
+    parser.add_argument("--version", action="version", version=f"heron {__version__}")
     parser.add_argument("--log-level", default="INFO")
     parser.add_argument("--log-json", action="store_true", help="structured JSON logs (the daemon's default)")
+    # The same flags after the command (`heron serve --log-json`); SUPPRESS keeps the values given before it.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--log-level", default=argparse.SUPPRESS)
+    common.add_argument("--log-json", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     # Only the chosen sub-command's module is imported: the others may pull in heavy dependencies.
     chosen = next((a for a in argv if a in COMMANDS), None)
     for name, (module_name, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text)
+        p = sub.add_parser(name, help=help_text, parents=[common])
         if name == chosen:
             module = importlib.import_module(module_name)
             module.add_arguments(p)
@@ -46,7 +56,21 @@ def main(argv: list[str] | None = None) -> int:
     from service.logs import configure_logging
 
     configure_logging(json=args.log_json, level=args.log_level)
-    return int(args._run(args) or 0)
+    try:
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a closed pipe is then this function's to handle
+        return code
+    except BrokenPipeError:
+        # `heron runs show | head`: the reader has gone. Stop quietly, as `cat` would (128 + SIGPIPE).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except ModuleNotFoundError as err:
+        extra = OPTIONAL.get((err.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"heron {args.command}: needs the optional package {err.name}: pip install 'heron[{extra}]'",
+              file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

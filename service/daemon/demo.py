@@ -118,7 +118,7 @@ def run_demo(steps: int, keep: bool) -> int:
         ioc.wait_for("SIM:INJECTOR:TICK", 90)
         daemon.wait_for(PREFIX + "HEARTBEAT", 90)
         print("  both up; starting the run through Channel Access:")
-        print(f"    caput {PREFIX}CONFIG {CONFIG}; caput {PREFIX}CMD START")
+        print(f"    caproto-put {PREFIX}CONFIG {CONFIG}; caproto-put {PREFIX}CMD START")
         seq = epics.caget(PREFIX + "CMD_SEQ", use_monitor=False)
         epics.caput(PREFIX + "CONFIG", CONFIG, wait=True)
         epics.caput(PREFIX + "CMD", "START", wait=True)
@@ -143,7 +143,7 @@ def run_demo(steps: int, keep: bool) -> int:
               f" at evaluation {best.idx} of {len(evals)}")
         for n, v in zip(names, values):
             print(f"  {n:<22} {v: .5f}")
-        plot = plot_run(run, evals, work / f"{run.id}.png")
+        plot = plot_run(run, evals, work / f"{run.id}.png", events=store.events(run.id))
         print(f"plot: {plot}   (heron runs --store {store_path} plot {run.id})")
         store.close()
         return 0

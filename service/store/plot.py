@@ -1,15 +1,45 @@
-"""A run at a glance: best-seen objective per evaluation, and the prior's prediction vs the measurement."""
+"""A run at a glance: the objective and the best seen per evaluation with the run's events, the prior's
+weight and correlation per evaluation, and the prior's prediction against the measurement.
+
+The best seen, w and r hold from one evaluation to the next, so they are drawn as steps. Events
+(STOP, RESUME, ABORT, FAULT, ...) are vertical lines after the evaluation at which they happened.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from service.store.db import Evaluation, RunRecord
+from service.store.db import Evaluation, Event, RunRecord
+
+# Event kinds (run statuses) as an operator knows them; "started" and "done" are the plot's own ends.
+EVENT_LABELS = {"running": "RESUME", "stopped": "STOP", "aborted": "ABORT", "fault": "FAULT",
+                "restored": "RESTORE", "interrupted": "INTERRUPTED"}
+EVENT_COLORS = {"RESUME": "C2", "STOP": "C1", "ABORT": "C3", "FAULT": "red", "RESTORE": "C7", "INTERRUPTED": "C4"}
 
 
-def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> Path:
+def event_marks(events: Sequence[Event]) -> list[tuple[float, list[str]]]:
+    """(x, labels) where events happened: just after the last evaluation stored before them; the events
+    between the same two evaluations share one mark, and an event repeated there is named once."""
+    marks: list[tuple[float, list[str]]] = []
+    for ev in events:
+        label = EVENT_LABELS.get(ev.kind)
+        if label is None:
+            continue
+        x = ev.n_evaluations - 0.5
+        if marks and marks[-1][0] == x:
+            if marks[-1][1][-1] != label:
+                marks[-1][1].append(label)
+        else:
+            marks.append((x, [label]))
+    return marks
+
+
+def plot_run(
+    run: RunRecord, evaluations: list[Evaluation], out: str | Path, events: Sequence[Event] = ()
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -23,17 +53,46 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
     best = np.maximum.accumulate(y) if run.direction == "maximize" else np.minimum.accumulate(y)
     initial = np.array([e.kind == "initial" for e in obs])
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    ax1.plot(idx, best, "-", color="C0", lw=2, label="best seen")
+    fig = plt.figure(figsize=(12, 7.5))
+    grid = fig.add_gridspec(2, 2, height_ratios=[3, 2], width_ratios=[3, 2])
+    ax1 = fig.add_subplot(grid[0, 0])
+    ax_w = fig.add_subplot(grid[1, 0], sharex=ax1)
+    ax2 = fig.add_subplot(grid[:, 1])
+
+    ax1.step(idx, best, where="post", color="C0", lw=2, label="best seen")
     ax1.plot(idx[~initial], y[~initial], "o", color="C0", alpha=0.5, ms=4, label="measured (step)")
     ax1.plot(idx[initial], y[initial], "s", color="C2", ms=5, label="measured (initial)")
-    ax1.set_xlabel("evaluation")
     ax1.set_ylabel(f"objective ({run.direction})")
-    ax1.set_title(f"{run.config_name}  ·  run {run.id}")
-    ax1.legend(loc="best", fontsize=8)
+    ax1.set_title(f"{run.config_name}  ·  run {run.id}  ·  {run.status}")
     ax1.grid(alpha=0.3)
     if _spans_decades(y):
         ax1.set_yscale("log")
+    for x, labels in event_marks(events):
+        color = EVENT_COLORS[labels[-1]]  # where the run went on from there
+        for ax in (ax1, ax_w):
+            ax.axvline(x, color=color, ls="--", lw=1.2)
+        ax1.annotate(" → ".join(labels), (x, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -6),
+                     textcoords="offset points", color=color, fontsize=8, rotation=90, va="top")
+    ax1.legend(loc="best", fontsize=8)
+
+    every = np.array([e.idx for e in evaluations])
+    drawn = False
+    traces = (("prior_w", "w (prior weight)", "C4"), ("prior_r", "r (Pearson, prior vs measured)", "C2"))
+    for key, name, color in traces:
+        values = np.array([np.nan if getattr(e, key) is None else getattr(e, key) for e in evaluations], dtype=float)
+        if np.isfinite(values).any():
+            ax_w.step(every, values, where="post", color=color, lw=1.8, label=name)
+            drawn = True
+    ax_w.set_ylim(-1.05, 1.05)
+    ax_w.axhline(0, color="k", lw=0.6)
+    ax_w.set_xlabel("evaluation")
+    ax_w.set_ylabel("w, r")
+    ax_w.grid(alpha=0.3)
+    if drawn:
+        ax_w.legend(loc="lower right", fontsize=8)
+    else:
+        ax_w.text(0.5, 0.5, "no prior weight or correlation recorded", ha="center", va="center",
+                  transform=ax_w.transAxes)
 
     pred = [(e.prior_prediction, e.objective, e.idx) for e in obs if e.prior_prediction is not None]
     if pred:

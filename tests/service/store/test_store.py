@@ -1,18 +1,28 @@
+import csv
 import math
 import sqlite3
+import subprocess
+import sys
 
-import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
+import yaml
 
+from service import __version__
 from service.cli import main
 from service.machine import WriteRecord
 from service.store import Evaluation, RunStore
+from service.store.plot import event_marks
+
+CONFIG = {
+    "variables": [{"name": "A", "unit": "kG", "low": -1.0, "high": 1.0}, {"name": "B", "low": -2.0, "high": 0.0}],
+    "objective": {"name": "size", "unit": "mm", "direction": "minimize", "pvs": {"y": "Y"}, "expression": "y"},
+}
 
 
 def fill(path):
     store = RunStore(path)
-    run = store.create_run("toy", "objective:\n  direction: minimize\n", direction="minimize")
+    run = store.create_run("toy", yaml.safe_dump(CONFIG), direction="minimize")
     store.save_snapshot(run, {"A": 0.5, "B": -1.0})
     store.log_writes(run, [WriteRecord("A", 0.5, 0.7, "step 1", False, 1.0)])
     for i, y in enumerate([3.0, 2.0, math.nan, 2.5]):
@@ -27,6 +37,8 @@ def fill(path):
                 observed=math.isfinite(y),
                 prior_prediction=y + 0.1,
                 prior_w=1.0,
+                prior_r=None if i < 2 else 0.5 * i - 1.0,
+                prior_mae=None if i < 2 else 0.1 * i,
                 timings={"total": 0.1},
             ),
         )
@@ -54,9 +66,86 @@ def test_runs_cli_lists_exports_and_plots(tmp_path, capsys):
     assert main(["runs", "--store", db, "show", run[:12]]) == 0
     assert "A = 0.5" in capsys.readouterr().out
     assert main(["runs", "--store", db, "export", "--out", str(tmp_path / "r.csv")]) == 0
-    assert pacsv.read_csv(tmp_path / "r.csv").column("x:A").to_pylist() == pytest.approx([0.0, 0.1, 0.2, 0.3])
+    with open(tmp_path / "r.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["x:A"]) for r in rows] == pytest.approx([0.0, 0.1, 0.2, 0.3])
+    assert [r["objective"] for r in rows] == ["3.0", "2.0", "", "2.5"] and rows[2]["observed"] == "False"
     assert main(["runs", "--store", db, "export", "--format", "parquet", "--out", str(tmp_path / "r.parquet")]) == 0
     assert pq.read_table(tmp_path / "r.parquet").num_rows == 4
     assert main(["runs", "--store", db, "plot", "--out", str(tmp_path / "r.png")]) == 0
     assert (tmp_path / "r.png").stat().st_size > 10_000
     assert main(["runs", "--store", db, "show", "nope"]) == 1
+
+
+def test_flags_are_taken_before_or_after_the_action(tmp_path, capsys):
+    store, run = fill(tmp_path / "runs.sqlite")
+    db = str(tmp_path / "runs.sqlite")
+    assert main(["runs", "list", "--store", db]) == 0
+    assert run in capsys.readouterr().out
+    assert main(["runs", "show", run[:12], "--store", db]) == 0
+    assert f"run {run}" in capsys.readouterr().out
+    assert main(["runs", "export", "--store", db, "--out", str(tmp_path / "r.csv")]) == 0
+    assert main(["runs", "--store", str(tmp_path / "none.sqlite"), "list", "--store", db]) == 0  # the last one given
+    assert run in capsys.readouterr().out
+    assert main(["runs", "list"]) == 1 and "no run store at heron-runs.sqlite" in capsys.readouterr().out
+
+
+def test_show_lists_x_y_units_prior_r_mae_and_w_per_evaluation(tmp_path, capsys):
+    store, run = fill(tmp_path / "runs.sqlite")
+    store.set_status(run, "stopped", "stopped after 3 steps", ended=True)
+    assert main(["runs", "--store", str(tmp_path / "runs.sqlite"), "show"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "variables: x1 A [kG], x2 B" in out
+    assert any(line.startswith("objective: y size [mm] (minimize)") for line in out)
+    head = next(i for i, line in enumerate(out) if line.lstrip().startswith("idx"))
+    assert out[head].split() == ["idx", "kind", "step", "x1", "x2", "y", "prior", "r", "MAE", "w", "time", "flags"]
+    rows = [line.split() for line in out[head + 1:head + 5]]
+    assert rows[0] == ["0", "initial", "-", "0", "0", "3", "3.1", "-", "-", "1.00", "0.10s"]
+    assert rows[1] == ["1", "step", "1", "0.1", "0", "2", "2.1", "-", "-", "1.00", "0.10s"]
+    assert rows[2] == ["2", "step", "2", "0.2", "0", "-", "-", "0.000", "0.2", "1.00", "0.10s", "not", "observed"]
+    assert rows[3] == ["3", "step", "3", "0.3", "0", "2.5", "2.6", "0.500", "0.3", "1.00", "0.10s"]
+    events = out[out.index("events (UTC):") + 1:out.index("snapshot:")]
+    assert [e.split()[2] for e in events] == ["started", "stopped"]
+    assert events[1].endswith("after 4 evaluations  stopped after 3 steps")
+
+
+def test_plot_marks_the_runs_events_and_an_empty_run_is_refused_plainly(tmp_path, capsys):
+    store, run = fill(tmp_path / "runs.sqlite")
+    store.set_status(run, "aborted", "aborted at step 1", ended=True)
+    store.set_status(run, "running", "resumed")
+    store.set_status(run, "fault", "FAULT: IOC gone; restoring the snapshot", ended=True)
+    store.set_status(run, "fault", "FAULT: IOC gone; snapshot restored")
+    assert event_marks(store.events(run)) == [(3.5, ["ABORT", "RESUME", "FAULT"])]
+    db = str(tmp_path / "runs.sqlite")
+    assert main(["runs", "--store", db, "plot", "--out", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+    empty = store.create_run("toy", yaml.safe_dump(CONFIG))
+    capsys.readouterr()
+    assert main(["runs", "--store", db, "plot", empty, "--out", str(tmp_path / "e.png")]) == 1
+    assert capsys.readouterr().out == f"run {empty} has no measured evaluations to plot (0 stored, status running)\n"
+    assert not (tmp_path / "e.png").exists()
+    assert main(["runs", "--store", db, "show", empty]) == 0 and "evaluations (0):" in capsys.readouterr().out
+
+
+def test_a_closed_pipe_ends_the_output_quietly(tmp_path):
+    store = RunStore(tmp_path / "runs.sqlite")
+    run = store.create_run("toy", yaml.safe_dump(CONFIG))
+    for i in range(1500):  # far more than a pipe holds: the writer meets the closed pipe mid-output
+        store.add_evaluation(run, Evaluation(idx=i, step=i, kind="step", x={"A": 0.0, "B": -1.0}, objective=1.0,
+                                             observed=True))
+    done = subprocess.run(
+        ["bash", "-c", f'"{sys.executable}" -m service.cli runs --store "{tmp_path / "runs.sqlite"}" show | head -n 1;'
+         ' echo "rc=${PIPESTATUS[0]}" >&2'], capture_output=True, text=True, timeout=120, check=True)
+    assert done.stdout == f"run {run}  config toy  status running  dry_run False\n"
+    assert done.stderr == "rc=141\n"  # no traceback: the reader left, the writer stopped
+
+
+def test_version_and_a_missing_optional_package(tmp_path, capsys, monkeypatch):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out == f"heron {__version__}\n"
+    fill(tmp_path / "runs.sqlite")
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # as if `heron[export]` were not installed
+    assert main(["runs", "--store", str(tmp_path / "runs.sqlite"), "export", "--format", "parquet"]) == 2
+    assert capsys.readouterr().err == (
+        "heron runs: needs the optional package pyarrow: pip install 'heron[export]'\n")

@@ -18,6 +18,7 @@ variables:
   - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -5.479, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 2.2}
 objective:
   name: total_size
+  unit: um  # the OTR2 beam sizes are in µm
   pvs: {sx: "OTRS:IN20:571:XRMS", sy: "OTRS:IN20:571:YRMS"}
   expression: sqrt(sx**2 + sy**2) + abs(sx - sy)
   direction: minimize

@@ -83,11 +83,11 @@ def _show(store: RunStore, rec: RunRecord, evals: list[Evaluation]) -> int:
     print(f"objective: y {objective}" + (f" [{unit}]" if unit else "") + f" ({rec.direction}); prior: its prediction;"
           " r, MAE: its Pearson r and mean |error| so far; w: its weight")
     print(f"evaluations ({len(evals)}):")
-    head = "".join(f"{f'x{i + 1}':>12}" for i in range(len(variables)))
+    head = "".join(f" {f'x{i + 1}':>11}" for i in range(len(variables)))
     print(f"  {'idx':>3} {'kind':<7} {'step':>4}{head} {'y':>12} {'prior':>12} {'r':>6} {'MAE':>10} {'w':>5}"
           f" {'time':>7}  flags")
     for e in evals:
-        xs = "".join(_num(e.x.get(name), 12) for name, _ in variables)
+        xs = "".join(" " + _num(e.x.get(name), 11) for name, _ in variables)  # a wider number still parts
         step = "-" if e.kind == "initial" else str(e.step)
         flags = "; ".join(e.flags + ([] if e.observed else ["not observed"]))
         print(f"  {e.idx:>3} {e.kind:<7} {step:>4}{xs} {_num(e.objective, 12)} {_num(e.prior_prediction, 12)}"

@@ -44,6 +44,9 @@ def test_defaults_and_derived_names(tmp_path):
     assert (v.setpoint_pv, v.readback_pv, v.rtol, v.max_travel) == ("Q1:BCTRL", "Q1:BACT", 1e-3, None)
     assert (cfg.name, cfg.steps, cfg.end_action, cfg.initial.kind, cfg.acquisition.kind, cfg.prior.weight.kind) == (
         "run", 20, "restore", "current", "ei", "fixed")
+    assert cfg.objective.unit == "" and cfg.initial.run is None
+    seeded = RunConfig.from_yaml(write(tmp_path, {**GOOD, "initial": {"kind": "from_run", "run": "2026"}}))
+    assert seeded.initial_points({"Q1:BCTRL": 0.25}) == [{"Q1:BCTRL": 0.25}]  # the current point, measured in place
 
 
 @pytest.mark.parametrize(
@@ -61,6 +64,8 @@ def test_defaults_and_derived_names(tmp_path):
         ({"prior": {"weight": {"kind": "correlation", "w0": 2}}}, "prior.weight.correlation.w0"),
         ({"initial": {"kind": "fixed", "points": [{"Q1:BCTRL": 5}]}}, "initial.points[0]: Q1:BCTRL = 5"),
         ({"initial": {"kind": "fixed"}}, "initial.points: give at least one point"),
+        ({"initial": {"kind": "from_run"}}, "initial: give run (an earlier run's id) exactly when kind is from_run"),
+        ({"initial": {"kind": "current", "run": "x"}}, "initial: give run (an earlier run's id) exactly when"),
         ({"abort": [{"channel": "SIZE"}]}, "abort.0: give below and/or above"),
         ({"end_action": "explode"}, "end_action"),
     ],

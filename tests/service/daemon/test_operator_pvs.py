@@ -9,6 +9,7 @@ import math
 import subprocess
 import sys
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import caproto as ca
@@ -18,8 +19,9 @@ import yaml
 from ca_helpers import NamedClient
 
 from service.store import RunStore
-from tests.service.daemon.conftest import PREFIX, SMALL, command, get, msg, wait_state
+from tests.service.daemon.conftest import OPERATOR, PREFIX, SMALL, command, get, msg, wait_state
 from tests.service.daemon.test_ca import start
+from tests.service.daemon.test_screen import SCREEN, by_name, run_script
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -148,6 +150,14 @@ def test_a_run_shows_initial_progress_units_bounds_and_one_stamped_update_per_ev
     assert list(get("VAR_HIGH")) == [v["high"] for v in SMALL["variables"]]
     (line,) = caproto_get(PREFIX + "OBJ.EGU")
     assert line.split() == [PREFIX + "OBJ.EGU", "[um]"]
+    # The screen's variables table, its script fed what the daemon serves.
+    table = by_name(ET.parse(SCREEN).getroot(), "variables")
+    served = {n: get(n) for n in ("VAR_NAMES", "VAR_UNITS", "VAR_VALUES", "VAR_BEST", "VAR_INITIAL", "VAR_LOW",
+                                  "VAR_HIGH")}
+    rows = run_script(table, served).rows
+    assert [(r[0], r[1], float(r[5]), float(r[6])) for r in rows] == [
+        (v["name"], "kG", v["low"], v["high"]) for v in SMALL["variables"]]
+    assert [float(r[4]) for r in rows] == pytest.approx(list(OPERATOR.values()), abs=1e-5)  # at start: "%.6g"
 
 
 def _at(stamped: dict[float, object], t: float):

@@ -20,11 +20,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim-ioc": ("ioc_sim.cli", "serve a simulated machine over Channel Access"),
     "serve": ("service.daemon.cli", "run the optimizer daemon"),
     "runs": ("service.store.cli", "list, show, export and plot stored runs"),
-    "config": ("service.config_cli", "import run configs from Xopt/Badger files, export them as VOCS"),
+    "config": ("service.config_cli", "check run configs; import them from Xopt/Badger files, export them as VOCS"),
+    "models": ("models.cli", "list the shipped models, export them (lume-torch), update their channels"),
+    "init": ("service.site_files", "write the example run configs and the Phoebus screen into a folder"),
     "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios"),
 }
 # Optional packages (pyproject's extras) → the extra that installs them.
 OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench"}
+
+
+DAEMONS = ("serve", "sim-ioc")  # long-running servers: their logs are read by machines (journald, a collector)
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -33,11 +38,15 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"heron {__version__}")
     parser.add_argument("--log-level", default="INFO")
-    parser.add_argument("--log-json", action="store_true", help="structured JSON logs (the daemon's default)")
+    logs = parser.add_mutually_exclusive_group()
+    logs.add_argument("--log-json", action="store_true",
+                      help="one JSON object per log line (the default for `heron serve` and `heron sim-ioc`)")
+    logs.add_argument("--log-console", action="store_true", help="log lines as text (the default for the others)")
     # The same flags after the command (`heron serve --log-json`); SUPPRESS keeps the values given before it.
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--log-level", default=argparse.SUPPRESS)
     common.add_argument("--log-json", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    common.add_argument("--log-console", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     # Only the chosen sub-command's module is imported: the others may pull in heavy dependencies.
     chosen = next((a for a in argv if a in COMMANDS), None)
@@ -55,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(argv).parse_args(argv)
     from service.logs import configure_logging
 
-    configure_logging(json=args.log_json, level=args.log_level)
+    json = args.log_json or (args.command in DAEMONS and not args.log_console)
+    configure_logging(json=json, level=args.log_level)
     try:
         code = int(args._run(args) or 0)
         sys.stdout.flush()  # here, not at exit: a closed pipe is then this function's to handle

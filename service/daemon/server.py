@@ -17,6 +17,9 @@ host and user: a refused client sees the PV without write access, and a write it
 
 from __future__ import annotations
 
+import asyncio
+import contextvars
+import functools
 import logging
 import math
 import re
@@ -62,7 +65,8 @@ def _ro_strings(name: str, doc: str, max_length: int = MAX_VARS) -> pvproperty:
 
 
 def _string(name: str, doc: str) -> pvproperty:
-    return pvproperty(name=name, value="", dtype=ChannelType.STRING, doc=doc, record="stringout")
+    return pvproperty(name=name, value="", dtype=ChannelType.STRING, string_encoding="utf-8", doc=doc,
+                      record="stringout")
 
 
 class WriteRefused(Forbidden):
@@ -97,7 +101,12 @@ class _Guarded(ChannelData):
         log.info("pv write", pv=self.pvname, host=hostname, user=username)
         # The put handler runs inside: its log lines (the runner's "command") name the client too.
         with structlog.contextvars.bound_contextvars(host=hostname, user=username):
-            return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
+            try:
+                return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
+            except Exception as err:  # e.g. a CMD value that is no command: refused by caproto before our putter
+                self.group.runner.refuse(self.pvname.removeprefix(self.group.prefix), f"{type(err).__name__}: {err}")
+                await self.group.publish()  # before the client hears of the refusal and reads LAST_REFUSAL
+                raise
 
 
 class RunControl(PVGroup):
@@ -118,6 +127,11 @@ class RunControl(PVGroup):
                        alarm_group="state", record="mbbi", doc="run state (FAULT is a MAJOR alarm)")
     msg = pvproperty(name="MSG", value="", max_length=MSG_LENGTH, string_encoding="utf-8", read_only=True,
                      report_as_string=True, alarm_group="msg", record="lsi", doc="status line (all of it: MSG.VAL$)")
+    last_refusal = pvproperty(name="LAST_REFUSAL", value="", max_length=MSG_LENGTH, string_encoding="utf-8",
+                              read_only=True, report_as_string=True, record="lsi",
+                              doc="last refusal, until the next command")
+    unrestored = pvproperty(name="UNRESTORED", value="", dtype=ChannelType.STRING, read_only=True,
+                            alarm_group="unrestored", record="stringin", doc="run maybe off its snapshot (MINOR)")
     step = _ro_long("STEP", "optimization steps done")
     max_steps = _ro_long("MAX_STEPS", "optimization steps of the run")
     eval = _ro_long("EVAL", "evaluations done (initial points too)")
@@ -163,7 +177,12 @@ class RunControl(PVGroup):
     @cmd.putter
     async def cmd(self, instance, value):
         if value != "NONE":
-            self.runner.command(value, self.config.value, self.target_run.value, self.seed_run.value)
+            # A START waits for its run's checks (the prior loads, the machine answers): in a thread, so
+            # that the server goes on answering; the put completes once the command is decided.
+            # (in this task's context: the runner's "command" log line names the client)
+            command = functools.partial(self.runner.command, value, self.config.value, self.target_run.value,
+                                        seed_run=self.seed_run.value)
+            await asyncio.get_running_loop().run_in_executor(None, contextvars.copy_context().run, command)
             await self.publish()
         return "NONE"
 
@@ -226,6 +245,7 @@ class RunControl(PVGroup):
             "var_best": st.var_best, "var_initial": st.var_initial, "var_low": st.var_low, "var_high": st.var_high,
             "prior_w": st.prior_w, "prior_r": st.prior_r, "prior_mae": st.prior_mae, "step_time": st.step_time,
             "run_id": st.run_id[:39], "dry_run": st.dry_run,
+            "last_refusal": hide_paths(st.last_refusal)[:MSG_LENGTH - 1],
         }
         for name, value in values.items():
             if _changed(self._shown.get(name), value):
@@ -236,6 +256,11 @@ class RunControl(PVGroup):
             status = AlarmStatus.STATE if st.state == "FAULT" else AlarmStatus.NO_ALARM
             await self.state.write(st.state, severity=severity, status=status, verify_value=False)
             self._shown["state"] = st.state
+        if self._shown.get("unrestored") != st.unrestored:
+            severity = AlarmSeverity.MINOR_ALARM if st.unrestored else AlarmSeverity.NO_ALARM
+            status = AlarmStatus.STATE if st.unrestored else AlarmStatus.NO_ALARM
+            await self.unrestored.write(st.unrestored, severity=severity, status=status, verify_value=False)
+            self._shown["unrestored"] = st.unrestored
 
 
     def _unwritten(self, samples: tuple[Sample, ...]) -> tuple[Sample, ...]:

@@ -27,7 +27,8 @@ pytestmark = pytest.mark.timeout(180)
 
 RECORDS = {
     "CMD": "mbbo", "CMD_SEQ": "longin", "CONFIG": "stringout", "TARGET_RUN": "stringout", "SEED_RUN": "stringout",
-    "CONFIGS": "waveform", "STATE": "mbbi", "MSG": "lsi", "STEP": "longin", "MAX_STEPS": "longin", "EVAL": "longin",
+    "CONFIGS": "waveform", "STATE": "mbbi", "MSG": "lsi", "LAST_REFUSAL": "lsi", "UNRESTORED": "stringin",
+    "STEP": "longin", "MAX_STEPS": "longin", "EVAL": "longin",
     "N_EVAL": "longin", "OBJ": "ai", "OBJ_BEST": "ai", "VAR_NAMES": "waveform", "VAR_UNITS": "waveform",
     "VAR_VALUES": "waveform", "VAR_BEST": "waveform", "VAR_INITIAL": "waveform", "VAR_LOW": "waveform",
     "VAR_HIGH": "waveform", "PRIOR_W": "ai", "PRIOR_R": "ai", "PRIOR_MAE": "ai", "STEP_TIME": "ai",
@@ -50,7 +51,9 @@ def test_every_pv_is_a_record_whose_fields_answer_and_none_can_be_written(daemon
     for pv, rtyp in RECORDS.items():
         assert get(pv + ".RTYP") == rtyp, pv
         assert 0 < len(get(pv + ".DESC")) <= 40, pv  # the doc as .DESC (a longer one would be served empty)
-        assert get(pv + ".SEVR", as_string=True) == "NO_ALARM", pv
+        assert get(pv + ".SEVR", as_string=True) in ("NO_ALARM", "MINOR", "MAJOR"), pv  # the PV's own alarm
+    assert get("UNRESTORED.SEVR", as_string=True) == ("MINOR" if get("UNRESTORED") else "NO_ALARM")
+    assert get("STATE.SEVR", as_string=True) == ("MAJOR" if get("STATE", as_string=True) == "FAULT" else "NO_ALARM")
     with NamedClient(ca_ports.daemon, host="localhost", user="op") as here:  # this host may write CMD itself
         assert here.access(PREFIX + "CMD") == ca.AccessRights.READ | ca.AccessRights.WRITE
         for field in ("CMD.DESC", "CMD.PROC", "CONFIG.DESC", "OBJ.EGU", "OBJ.MDEL", "STATE.ZRST"):
@@ -69,9 +72,9 @@ def _runner():
     return Runner(RunStore(folder / "s.sqlite"), folder, lambda: None)
 
 
-def test_msg_reads_as_text_and_its_val_dollar_field_as_the_whole_line(machine):
+def test_msg_reads_as_text_and_its_val_dollar_field_as_the_whole_line(machine, configs):
     assert command("START", "nope") == 0
-    full = "START refused: no run config 'nope' in the configs folder; known: broken, long, small"
+    full = f"START refused: no run config 'nope' in the configs folder; known: {', '.join(names(configs))}"
     assert msg() == full  # pyepics: get("MSG.VAL$", as_string=True, count=256)
     assert get("MSG") == full[:40]  # a DBR_STRING read: the first 40 characters, as text
     (line,) = caproto_get(PREFIX + "MSG")
@@ -80,19 +83,25 @@ def test_msg_reads_as_text_and_its_val_dollar_field_as_the_whole_line(machine):
     assert line.split(None, 1) == [PREFIX + "MSG.VAL$", full]  # -S: as a string, no brackets
 
 
+def names(configs: Path) -> list[str]:
+    """The config names in the package's configs folder, as START takes them."""
+    return sorted(p.stem for p in configs.glob("*.yaml"))
+
+
 def test_configs_lists_the_configs_folder_and_follows_it(daemon, configs):
-    assert list(get("CONFIGS")) == ["broken", "long", "small"]
+    before = names(configs)
+    assert {"broken", "long", "small"} <= set(before) and list(get("CONFIGS")) == before
+    (line,) = caproto_get(PREFIX + "CONFIGS")
+    assert line.split(None, 1) == [PREFIX + "CONFIGS", f"[{' '.join(before)}]"]
     extra = configs / "extra.yaml"
     extra.write_text(yaml.safe_dump(SMALL))
     try:
         t0 = time.monotonic()
         while "extra" not in list(get("CONFIGS")) and time.monotonic() - t0 < 5:
             time.sleep(0.1)
-        assert list(get("CONFIGS")) == ["broken", "extra", "long", "small"]
+        assert list(get("CONFIGS")) == sorted([*before, "extra"])
     finally:
         extra.unlink()
-    (line,) = caproto_get(PREFIX + "CONFIGS")
-    assert line.split(None, 1)[1] in ("[broken extra long small]", "[broken long small]")
 
 
 class Monitor:

@@ -52,7 +52,8 @@ def rig(tmp_path):
 
 def test_start_runs_to_done_improves_stores_everything_and_restores(rig):
     runner, machine, _ = rig
-    assert runner.command("START", "bowl") == (True, "starting")
+    ok, msg = runner.command("START", "bowl")
+    assert ok and msg.startswith("run ") and msg.endswith(": started")
     st = wait_for(runner, {"DONE", "FAULT"})
     assert st.state == "DONE", st.msg
     run = runner.store.run()
@@ -203,11 +204,20 @@ def test_stop_finishes_the_evaluation_under_way_then_applies_the_end_action(rig)
     assert machine.read(["B:BCTRL"])["B:BCTRL"].value == -0.2
 
 
+def recorded(runner, timeout=10.0):
+    """The latest run once the store has its outcome (the state is reported first, the store follows)."""
+    t0 = time.monotonic()
+    while (run := runner.store.run()).status == "running" and time.monotonic() - t0 < timeout:
+        time.sleep(0.01)
+    return run
+
+
 def run_to_done(runner, config, **kw):
-    assert runner.command("START", config, **kw) == (True, "starting")
-    st = wait_for(runner, {"DONE", "FAULT", "IDLE"})  # STARTING from the accepted command on
+    ok, msg = runner.command("START", config, **kw)  # decided once the run has passed its checks
+    assert ok, msg
+    st = wait_for(runner, {"DONE", "FAULT", "IDLE"})
     assert st.state == "DONE", st.msg
-    return runner.store.run(), st
+    return recorded(runner), st
 
 
 def test_a_run_seeded_from_an_earlier_one_starts_from_its_data_inside_the_bounds(rig):
@@ -271,11 +281,12 @@ def test_resuming_a_seeded_run_rebuilds_the_engine_from_the_seed_and_its_own_dat
     assert runner.command("ABORT")[0]
     wait_for(runner, {"IDLE"})
     machine.settings = SimSettings()
-    second = runner.store.run()
+    second = recorded(runner)
     own = [(e.x, e.objective) for e in runner.store.evaluations(second.id)]
     assert runner.command("RESUME")[0]
     st = wait_for(runner, {"DONE", "FAULT"})
     assert st.state == "DONE", st.msg
+    recorded(runner)
     events = runner.store.events(second.id)
     assert [e.kind for e in events] == ["started", "aborted", "running", "done"]
     assert events[0].message == f"seeded with 6 evaluations of run {first.id}"

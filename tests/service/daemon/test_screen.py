@@ -1,4 +1,4 @@
-"""The Phoebus screen deploy/phoebus/heron.bob, checked against Phoebus's own widget model.
+"""The Phoebus screen (service/share/phoebus/heron.bob), checked against Phoebus's own widget model.
 
 Phoebus is a Java application that no package registry this project uses carries, so the screen is
 not rendered here. It is checked instead against the widget schema of Phoebus's display builder as
@@ -18,16 +18,16 @@ from __future__ import annotations
 import builtins
 import re
 import xml.etree.ElementTree as ET
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
+from service import site_files
 from service.daemon.runner import COMMANDS, STATES, Runner
 from service.daemon.server import RunControl
 from service.store import RunStore
 
-SCREEN = Path(__file__).parents[3] / "deploy" / "phoebus" / "heron.bob"
+SCREEN = site_files.PHOEBUS_SCREEN
 
 WIDGET = {"name", "class", "x", "y", "width", "height", "actions", "rules", "scripts"}  # Widget.java
 VISIBLE = WIDGET | {"visible", "tooltip"}  # VisibleWidget.java

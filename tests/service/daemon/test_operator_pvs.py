@@ -88,18 +88,23 @@ def names(configs: Path) -> list[str]:
     return sorted(p.stem for p in configs.glob("*.yaml"))
 
 
+def configs_pv() -> list[str]:
+    # all of it: pyepics asks again for the length of the last value it got, and a longer list comes back cut
+    return list(get("CONFIGS", count=256))
+
+
 def test_configs_lists_the_configs_folder_and_follows_it(daemon, configs):
     before = names(configs)
-    assert {"broken", "long", "small"} <= set(before) and list(get("CONFIGS")) == before
+    assert {"broken", "long", "small"} <= set(before) and configs_pv() == before
     (line,) = caproto_get(PREFIX + "CONFIGS")
     assert line.split(None, 1) == [PREFIX + "CONFIGS", f"[{' '.join(before)}]"]
     extra = configs / "extra.yaml"
     extra.write_text(yaml.safe_dump(SMALL))
     try:
         t0 = time.monotonic()
-        while "extra" not in list(get("CONFIGS")) and time.monotonic() - t0 < 5:
+        while "extra" not in configs_pv() and time.monotonic() - t0 < 5:
             time.sleep(0.1)
-        assert list(get("CONFIGS")) == sorted([*before, "extra"])
+        assert configs_pv() == sorted([*before, "extra"])
     finally:
         extra.unlink()
 

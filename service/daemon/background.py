@@ -42,7 +42,7 @@ class Worker:
 
     def later(
         self, fn: Callable[..., object], *args: Any, on_error: Callable[[BaseException], None] | None = None
-    ) -> None:
+    ) -> concurrent.futures.Future:
         """`fn(*args)` on the worker, not waited for; a failure is logged and given to `on_error`."""
 
         def done(future: concurrent.futures.Future) -> None:
@@ -53,7 +53,9 @@ class Worker:
                 if on_error is not None:
                     on_error(err)
 
-        self._pool.submit(fn, *args).add_done_callback(done)
+        future = self._pool.submit(fn, *args)
+        future.add_done_callback(done)
+        return future
 
     def close(self) -> None:
         """Stop taking work; what is queued still runs (a store write must not be lost)."""

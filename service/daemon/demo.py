@@ -118,15 +118,15 @@ def run_demo(steps: int, keep: bool) -> int:
         ioc.wait_for("SIM:INJECTOR:TICK", 90)
         daemon.wait_for(PREFIX + "HEARTBEAT", 90)
         print("  both up; starting the run through Channel Access:")
-        print(f"    caput {PREFIX}CONFIG {CONFIG}; caput {PREFIX}CMD START")
+        print(f"    caproto-put -S {PREFIX}CONFIG {CONFIG}; caproto-put {PREFIX}CMD START")
         seq = epics.caget(PREFIX + "CMD_SEQ", use_monitor=False)
         epics.caput(PREFIX + "CONFIG", CONFIG, wait=True)
         epics.caput(PREFIX + "CMD", "START", wait=True)
         if epics.caget(PREFIX + "CMD_SEQ", use_monitor=False) != seq + 1:  # a refused put still returns 1
-            print("START refused:", epics.caget(PREFIX + "MSG", as_string=True, count=256, use_monitor=False))
+            print("START refused:", epics.caget(PREFIX + "MSG.VAL$", as_string=True, count=256, use_monitor=False))
             return 1
         state = _follow(epics, tqdm, steps)
-        msg = epics.caget(PREFIX + "MSG", as_string=True, count=256, use_monitor=False)
+        msg = epics.caget(PREFIX + "MSG.VAL$", as_string=True, count=256, use_monitor=False)
         if state != "DONE":
             print(f"the run ended in {state}: {msg}\n  daemon log: {work / 'daemon.log'}")
             return 1
@@ -143,7 +143,7 @@ def run_demo(steps: int, keep: bool) -> int:
               f" at evaluation {best.idx} of {len(evals)}")
         for n, v in zip(names, values):
             print(f"  {n:<22} {v: .5f}")
-        plot = plot_run(run, evals, work / f"{run.id}.png")
+        plot = plot_run(run, evals, work / f"{run.id}.png", events=store.events(run.id))
         print(f"plot: {plot}   (heron runs --store {store_path} plot {run.id})")
         store.close()
         return 0

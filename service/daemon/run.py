@@ -14,6 +14,7 @@ so a stalled store or a long suggest() never delays an ABORT.
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
 import threading
 import time
@@ -27,6 +28,7 @@ import structlog
 from service.config import ConfigError, RunConfig
 from service.daemon import wiring
 from service.daemon.background import Worker
+from service.daemon.samples import Sample
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement
 from service.store import Evaluation, RunStore
@@ -38,6 +40,7 @@ if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engin
 log = structlog.get_logger(__name__)
 
 Report = Callable[..., None]  # report(state=..., msg=..., step=...): the runner's status setter
+RECORD_WAIT_S = 2.0  # how long the final state waits for the store to hold a run's outcome
 
 
 class AbortConditionMet(MachineFault):
@@ -84,6 +87,7 @@ class Run:
         signals: Signals,
         report: Report,
         note: str = "",
+        seed: wiring.Seed | None = None,
     ):
         self.note = note  # said when the run starts (e.g. which bounds were clipped)
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
@@ -91,6 +95,9 @@ class Run:
         self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
         self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
         self.signals, self.report = signals, report
+        self.seed = seed  # an earlier run's evaluations, the engine's data before this run's first
+        self.samples: list[Sample] = []  # this session's evaluations, for the PVs' per-evaluation updates
+        self.n_initial = 0
         self.expression = Expression(cfg.objective.expression or "", cfg.objective.pvs)
         abort_pvs = (cfg.objective.pvs.get(a.channel, a.channel) for a in cfg.abort)
         self.channels = list(dict.fromkeys([*cfg.objective.pvs.values(), *abort_pvs]))
@@ -129,18 +136,21 @@ class Run:
             if not dry_run:
                 _check_write_access(cfg, guard)
             cfg, clipped = _fit_drive_limits(cfg, guard)
+            cfg, seed = wiring.resolve_seed(cfg, store)  # the seed's points inside the bounds as they now are
             current_sp = guard.snapshot(cfg.setpoints)
             current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
             if resume is None:
                 _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
             prior_model = wiring.load_prior_model(cfg, trusted_models)
             done = store.evaluations(resume) if resume else []
+            pairs = [] if seed is None else list(seed.pairs)
             # in-process, or EngineHost.engine_of: a worker process of its own
-            engine = engine_of(cfg, prior_model, _observed_inside(cfg, done))
+            engine = engine_of(cfg, prior_model, pairs + _observed_inside(cfg, done))
             wait, never = store_writer.wait, _never
             if resume is None:
                 stored = cfg.with_paths_resolved().to_yaml()  # a RESUME from anywhere finds the model files
-                run_id = wait(never, store.create_run, cfg.name, stored, cfg.objective.direction, dry_run)
+                seeded = "" if seed is None else seed.describe()
+                run_id = wait(never, store.create_run, cfg.name, stored, cfg.objective.direction, dry_run, seeded)
                 wait(never, store.save_snapshot, run_id, current_sp)
                 snapshot = current_sp
             else:
@@ -154,7 +164,7 @@ class Run:
             raise StartRefused(str(err)) from err
         note = f"; bounds clipped to the drive limits: {', '.join(clipped)}" if clipped else ""
         return cls(cfg, run_id, guard, store, store_writer, engine, prior_model, snapshot, current, done, dry_run,
-                   signals, report, note)
+                   signals, report, note, seed)
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -168,19 +178,25 @@ class Run:
         cfg = self.cfg
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
+        points = [] if resumed else cfg.initial_points(self.start)
+        self.n_initial = sum(e.kind == "initial" for e in self.evaluations) if resumed else len(points)
+        seeded = "" if self.seed is None else f"; {self.seed.describe()}"
         self.report(
             state="STOPPING" if self.signals.stop.is_set() else "RUNNING", run_id=self.run_id, step=self.step,
             max_steps=cfg.steps, var_names=names, var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
             var_values=[self.start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
             var_best=self._best_list(), prior_w=math.nan, prior_r=math.nan, prior_mae=math.nan, step_time=math.nan,
+            var_units=[v.unit for v in cfg.variables], var_low=[v.low for v in cfg.variables],
+            var_high=[v.high for v in cfg.variables], obj_unit=cfg.objective.unit, eval=len(self.evaluations),
+            n_eval=self.n_initial + cfg.steps, samples=(),
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
-            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}"[:255],
+            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}{seeded}"[:255],
         )
-        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run)
+        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run, seeded=seeded)
         try:
             try:
                 if not resumed:
-                    for point in cfg.initial_points(self.start):
+                    for point in points:
                         self._between_steps()
                         self._evaluate(point, "initial", move=point != self.start)
                 while self.step < cfg.steps:
@@ -272,6 +288,7 @@ class Run:
         self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
         self.last_x = dict(x)
+        self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list()))
         every = cfg.prior.recalibrate_every
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
@@ -280,11 +297,18 @@ class Run:
             var_values=[x[v.name] for v in cfg.variables], var_best=self._best_list(),
             prior_w=nan_if_none(st.prior_w), prior_r=nan_if_none(st.prior_r), prior_mae=nan_if_none(st.prior_mae),
             step_time=suggest_s if kind == "step" else math.nan,
-            msg=f"run {self.run_id}: {kind} {self.step}/{cfg.steps}, objective {m.objective:.6g}, "
+            eval=len(self.evaluations),
+            samples=tuple(self.samples),
+            msg=f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
             f"best {nan_if_none(self.best_y):.6g}",
         )
         log.debug("evaluation timings", run_id=self.run_id, idx=e.idx, timings=e.timings)
         self.t_end = time.perf_counter()
+
+    def _progress(self, kind: str) -> str:
+        if kind == "initial":
+            return f"initial {sum(e.kind == 'initial' for e in self.evaluations)}/{self.n_initial}"
+        return f"step {self.step}/{self.cfg.steps}"
 
     def _track(self, e: Evaluation) -> None:
         self.evaluations.append(e)
@@ -336,8 +360,8 @@ class Run:
     def _end(self, how: str, err: Exception | None, end: str | None = None) -> None:
         """Put the machine back (unless the best point was just set), then tell and record how the run ended.
 
-        `how`: done | stopped | aborted | fault. The store is written last and not waited for: the
-        machine never waits for the store.
+        `how`: done | stopped | aborted | fault. The store is written last, after the restore, and waited
+        for at most RECORD_WAIT_S: the machine never waits for the store.
         """
         reason = None if err is None else f"FAULT: {type(err).__name__}: {err}"
         if end is None:
@@ -358,10 +382,14 @@ class Run:
             msg = f"run {self.run_id} {how} after {self.step} steps: best {nan_if_none(self.best_y):.6g}; {end}"
             state, status = "DONE", how
             log.info("run finished", run_id=self.run_id, status=how, best=self.best_y)
-        self.report(state=state, msg=msg[:255])
-        self._record(status, msg, None if self.dry_run else ("failed" if failed else "done"))
+        recorded = self._record(state, status, msg, None if self.dry_run else ("failed" if failed else "done"))
+        # The final state once the store holds the outcome (a client reading the store then finds it), but
+        # never held up for long by a slow store: the machine is already back.
+        concurrent.futures.wait([recorded], timeout=RECORD_WAIT_S)
+        if not (recorded.done() and recorded.exception()):  # a failed record reports itself
+            self.report(state=state, msg=msg[:255])
 
-    def _record(self, status: str, msg: str, restore: str | None) -> None:
+    def _record(self, state: str, status: str, msg: str, restore: str | None) -> concurrent.futures.Future:
         """The outcome into the store, in the background; if the store cannot take it, MSG says so and the
         store's fallback file keeps it for the next start."""
 
@@ -371,14 +399,15 @@ class Run:
                 self.store.set_restore(self.run_id, restore)
 
         def unwritable(err: BaseException) -> None:
-            self.report(msg=f"{msg[:150]}; the store could not record it: {type(err).__name__}: {err}"[:255])
+            why = f"{type(err).__name__}: {err}"
+            self.report(state=state, msg=f"{msg[:150]}; the store could not record it: {why}"[:255])
             try:
                 self.store.keep_for_later(self.run_id, outcome={"status": status, "message": msg, "restore": restore})
             except OSError as again:
                 log.error("outcome kept nowhere but this log", run_id=self.run_id, status=status, message=msg,
                           restore=restore, error=str(again))
 
-        self.store_writer.later(record, on_error=unwritable)
+        return self.store_writer.later(record, on_error=unwritable)
 
     def _restore(self, reason: str) -> str | None:
         """Restore the snapshot, retrying on any error while the machine does not answer, until

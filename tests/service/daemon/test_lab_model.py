@@ -97,12 +97,12 @@ def test_start_refuses_a_box_past_the_iocs_drive_limits_then_tunes_then_refuses_
     _, root = rig
     SimControl("model").reset()
     assert start("wide") == "IDLE"
-    msg = get(P + "MSG", as_string=True, count=256)
+    msg = get(P + "MSG.VAL$", as_string=True, count=256)
     assert "drive limits: LAB:Q1:I [-3.5, 2.5] leaves [-3, 3]" in msg and "nothing was written" in msg, msg
     assert get(P + "RUN_ID", as_string=True) == ""
     assert get(Q1) == -2.0  # nothing was written
 
-    assert start("lab") == "DONE", get(P + "MSG", as_string=True, count=256)
+    assert start("lab") == "DONE", get(P + "MSG.VAL$", as_string=True, count=256)
     store = RunStore(root / "runs.sqlite")
     run = store.run()
     evals = store.evaluations(run.id)
@@ -113,6 +113,6 @@ def test_start_refuses_a_box_past_the_iocs_drive_limits_then_tunes_then_refuses_
     assert run.best_objective < 0.5 * evals[0].objective, [e.objective for e in evals]
 
     assert start("untrusted") == "IDLE"
-    msg = get(P + "MSG", as_string=True, count=256)
+    msg = get(P + "MSG.VAL$", as_string=True, count=256)
     assert "START refused: prior.model: not trusted" in msg and "--trust-model" in msg and "prior.trust" in msg
     assert get(P + "RUN_ID", as_string=True) == ""  # not the last run's: this START never became a run

@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=_non_negative, default=2,
                         help="LocalCluster worker processes, 1 thread each (0: run in this process, no Dask)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; run i of every prior shares one seed")
-    parser.add_argument("--arms", default=None, help="comma-separated subset of the scenario's priors")
+    parser.add_argument("--arms", default=None, help="semicolon-separated subset of the scenario's arms")
     parser.add_argument("--sizes", type=_sizes, default=GP_SIZES, help="gp-scaling: training-set sizes n")
     parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
     parser.add_argument("--replot", action="store_true",
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from benchmarks.campaign.scenarios import get_scenario
 
     scenario = get_scenario(args.scenario)
-    arms = args.arms.split(",") if args.arms else [a.label for a in scenario.arms]
+    arms = [a.strip() for a in args.arms.split(";")] if args.arms else [a.label for a in scenario.arms]
     for label in arms:
         scenario.arm(label)  # unknown labels fail here, before any work is queued
     runs, steps = args.runs or scenario.default_runs, args.steps or scenario.default_steps

@@ -74,7 +74,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
     Everything random in a run (initial points, measurement noise, the engine's own seed) comes from
     the run seed, which does not depend on the arm.
     """
-    from service.engine import Engine
+    from service.engine import Engine, EngineSettings
 
     torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism
     seed = run_seed(scenario.name, run, base_seed)
@@ -87,6 +87,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         weight=dict(arm.weight),
         acquisition=dict(scenario.acquisition),
         seed=seed,
+        settings=EngineSettings(prior_optimum_starts=arm.prior_optimum_starts),
     )
     names = world.variable_names
     history: list[Sample] = []

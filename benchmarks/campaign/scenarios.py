@@ -188,7 +188,8 @@ SCENARIOS: dict[str, Scenario] = {
             "Fig. 'LCLS BO recovery'",
             (_CONST, Arm("worst prior, raw", "worst"),
              Arm("worst prior, linear flattening N=10", "worst", {"kind": "linear", "n_steps": 10}),
-             Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR)),
+             Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR),
+             Arm("worst prior, raw, no prior-optimum starts", "worst", prior_optimum_starts=False)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30, log_y=True,
         ),
         Scenario(

@@ -52,6 +52,11 @@ class EngineSettings(BaseModel):
     # are small, so more threads only add synchronization; on a loaded 2-core box, 2 threads made
     # suggest() 10-25x slower than 1 (measured with the former benchmarks/engine_speed.py).
     threads: int | None = Field(1, gt=0)
+    # Start the acquisition search also from the prior's own optima (projected into the step's box), so
+    # a good prior's optimum is found even where raw samples miss it. With a poor prior this makes the
+    # search greedier towards the prior's (wrong) optima: a departure from the paper, which has no such
+    # starts; benchmarks compare both.
+    prior_optimum_starts: bool = True
 
 
 class EngineState(BaseModel):
@@ -182,7 +187,7 @@ class Engine:
         self, model: SingleTaskGP | None, box: Tensor, w: float, seed: int, cancelled: CancelCheck | None
     ) -> Tensor:
         seeds = torch.empty(0, len(self._free), dtype=torch.float64)
-        if self._prior is not None and w > 0:
+        if self._prior is not None and w > 0 and self.settings.prior_optimum_starts:
             seeds = inside(self._optima_of_prior(cancelled), box)  # projected into this step's max-travel box
         if model is not None:
             gp = closed_form.ClosedFormGP(model) if closed_form.supports(model) else model

@@ -12,7 +12,9 @@ from models.registry import machine
 
 from .conftest import AMIS_MISMATCH
 
-pytestmark = pytest.mark.timeout(30)
+# The timeout covers fixture setup too: the first test also waits for the package's IOCs to start
+# (ServerProcess allows 120 s under load; 15 s measured at load average 12).
+pytestmark = pytest.mark.timeout(150)
 
 AMIS = machine("amis")
 

@@ -15,7 +15,9 @@ from service.machine.sim import input_pvs
 
 INJECTOR = machine("injector")
 
-pytestmark = pytest.mark.timeout(30)
+# The timeout covers fixture setup too: the first test also waits for the package's IOCs to start
+# (ServerProcess allows 120 s under load; 15 s measured at load average 12).
+pytestmark = pytest.mark.timeout(150)
 
 QE01 = "QUAD:IN20:425:BCTRL"
 QE01_BACT = "QUAD:IN20:425:BACT"
@@ -100,11 +102,14 @@ def test_outputs_are_the_model_at_the_readbacks(injector):
     settings = {QE01: -3.0, QE02: 2.5, "ACCL:IN20:300:L0A_PDES": -5.0}
     for name, value in settings.items():
         epics.caput(name, value, wait=True)
-    wait_until(lambda: settled([QE01, QE02]))
+    readback = {p.setpoint: p.readback for p in PVS if p.setpoint in settings}
+    # every readback at its setpoint (the slewed phase included), then a fresh computation of the outputs
+    wait_until(lambda: all(get(readback[n]) == pytest.approx(v, abs=1e-9) for n, v in settings.items()), 30.0)
     injector.wait_updates()
+    # as the IOC computes it, with its float32 NN: a batch of one here may round differently from the IOC's
     want = INJECTOR.served_model().evaluate(settings)
     for c in INJECTOR_OUTPUTS:
-        assert get(c.name) == pytest.approx(float(want[c.name]), rel=1e-9), c.name
+        assert get(c.name) == pytest.approx(float(want[c.name]), rel=1e-6), c.name
     assert get(XRMS) != pytest.approx(float(INJECTOR.served_model().evaluate({})[XRMS]), rel=1e-3)
 
 

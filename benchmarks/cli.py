@@ -113,8 +113,12 @@ def _replot(scenario_name: str, out) -> int:
 
         plot_scaling(document, folder / "scaling.png")
         return 0
+    from benchmarks.campaign.report import resummarise
     from benchmarks.campaign.scenarios import get_scenario
 
-    paths = render_campaign(get_scenario(scenario_name), document, folder)
+    scenario = get_scenario(scenario_name)
+    document["summary"] = resummarise(scenario, document)
+    (folder / "results.json").write_text(json.dumps(document, indent=1, allow_nan=True))
+    paths = render_campaign(scenario, document, folder)
     print(paths["md"].read_text())
     return 0

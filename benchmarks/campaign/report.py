@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -74,6 +75,11 @@ def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accura
                                   for s in table_steps(steps)}
             matched = steps_to_match(np.median(best, axis=0), np.median(constant_best, axis=0), scenario.maximize)
             row["constant_matches_at"] = {str(s): matched[s] for s in table_steps(steps)}
+        against = [other for arm, other in scenario.comparisons if arm == label and other in by_arm]
+        if against:
+            other_best = {other: np.array([r["best"] for r in by_arm[other]]) for other in against}
+            row["vs"] = {other: {str(s): compare(best[:, s], b[:, s], scenario.maximize) for s in table_steps(steps)}
+                         for other, b in other_best.items()}
         rows.append(row)
     return rows
 
@@ -86,6 +92,10 @@ def _fmt(v: float | None, digits: int = 3) -> str:
 
 def _p(v: float | None) -> str:
     return "–" if v is None else (f"{v:.2g}" if v >= 1e-3 else f"{v:.0e}")
+
+
+def _compared(c: Mapping[str, Any]) -> str:
+    return f"{c['better']}/{c['n']} ({c['tied']} tied) / {_p(c['p_wilcoxon'])} / {_p(c['p_mann_whitney'])}"
 
 
 def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str = "") -> str:
@@ -121,11 +131,17 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
         for row in compared:
             cells = [row["arm"]]
             for s in cols:
-                c = row["vs_constant"][str(s)]
-                cells.append(f"{c['better']}/{c['n']} ({c['tied']} tied) / {_p(c['p_wilcoxon'])} / "
-                             f"{_p(c['p_mann_whitney'])}")
+                cells.append(_compared(row["vs_constant"][str(s)]))
             match = [row["constant_matches_at"][str(s)] for s in cols]
             cells.append(", ".join(f"{s}→{'–' if m is None else m}" for s, m in zip(cols, match)))
+            lines.append("| " + " | ".join(cells) + " |")
+    others = [(row["arm"], other, c) for row in rows for other, c in row.get("vs", {}).items()]
+    if others:
+        head = ["arm", "against"] + [f"@ {s}: better / p Wilcoxon / p M–W" for s in cols]
+        lines += ["", "Further paired comparisons, run i against run i, as above.", "",
+                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for arm, other, c in others:
+            cells = [arm, other] + [_compared(c[str(s)]) for s in cols]
             lines.append("| " + " | ".join(cells) + " |")
     if extra:
         lines += ["", extra]
@@ -171,6 +187,14 @@ def write_campaign(
     }
     (out / "results.json").write_text(json.dumps(document, indent=1, allow_nan=True))
     return {"json": out / "results.json", **render_campaign(scenario, document, out)}
+
+
+def resummarise(scenario: Scenario, document: dict[str, Any]) -> list[dict]:
+    """The summary recomputed from a results document's runs (after a scenario gained comparisons, say),
+    keeping the prior accuracy it stored: that was measured on the world, which a replot does not build."""
+    accuracy = {row["arm"]: {k: row[k] for k in ("r", "r_std", "mae", "mae_std") if k in row}
+                for row in document["summary"]}
+    return summarise(scenario, document["runs"], document["config"]["steps"], accuracy)
 
 
 def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> dict[str, Path]:

@@ -191,6 +191,7 @@ SCENARIOS: dict[str, Scenario] = {
              Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR),
              Arm("worst prior, raw, no prior-optimum starts", "worst", prior_optimum_starts=False)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30, log_y=True,
+            comparisons=(("worst prior, raw, no prior-optimum starts", "worst prior, raw"),),
         ),
         Scenario(
             "sim-to-machine", "9-D injector: nominal surrogate prior on a mismatched machine (EI)",

@@ -79,6 +79,8 @@ class Scenario:
     default_runs: int = 10
     default_steps: int = 20
     log_y: bool = False  # a few bad starting points would otherwise squash the curves
+    # paired comparisons beyond "each arm against the constant prior": (arm, the arm it is compared with)
+    comparisons: tuple[tuple[str, str], ...] = ()
 
     def arm(self, label: str) -> Arm:
         for a in self.arms:

@@ -88,3 +88,29 @@ def test_cli_validates_arguments(capsys):
             _parse(*bad)
     err = capsys.readouterr().err
     assert "--runs" in err and "must be at least 1" in err and "--sizes" in err
+
+
+def test_a_scenarios_further_comparisons_pair_runs_and_survive_a_replot(tmp_path):
+    from dataclasses import replace
+
+    from benchmarks.campaign.report import markdown_table, resummarise, summarise
+    from benchmarks.campaign.scenarios import get_scenario
+
+    recovery = get_scenario("recovery")
+    raw, ablation = "worst prior, raw", "worst prior, raw, no prior-optimum starts"
+    assert (ablation, raw) in recovery.comparisons and not recovery.arm(ablation).prior_optimum_starts
+    scenario = replace(recovery, arms=(recovery.arm("constant prior"), recovery.arm(raw), recovery.arm(ablation)))
+    # the ablation ends lower (better, minimizing) than its twin in runs 0-3 and higher in run 4
+    ends = {"constant prior": [5.0] * 5, raw: [3.0, 3.0, 3.0, 3.0, 1.0], ablation: [2.0, 2.0, 2.0, 2.0, 2.5]}
+    runs = [{"arm": arm, "run": i, "best": [9.0, end], "prior_r": [], "suggest_s": [0.1]}
+            for arm, values in ends.items() for i, end in enumerate(values)]
+    rows = summarise(scenario, runs, steps=1, accuracy={})
+    versus = next(row for row in rows if row["arm"] == ablation)["vs"][raw]["1"]
+    assert (versus["better"], versus["n"], versus["tied"]) == (4, 5, 0)
+    table = markdown_table(scenario, rows, steps=1)
+    assert f"| {ablation} | {raw} | 4/5 (0 tied)" in table
+
+    stored = {"summary": [{"arm": raw, "r": 0.1, "r_std": 0.05, "mae": 6.0, "mae_std": 0.5}],
+              "runs": runs, "config": {"steps": 1}}
+    again = resummarise(scenario, stored)
+    assert again[1]["r"] == 0.1 and again[2]["vs"][raw]["1"]["better"] == 4

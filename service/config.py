@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from service.engine.choices import Acquisition, LogEI
 from service.engine.policies import FixedWeight, WeightPolicy
-from service.problem import Objective, Problem, Variable
+from service.problem import Constraint, Objective, Problem, Variable
 
 
 class _Strict(BaseModel):
@@ -30,6 +30,39 @@ class PriorConfig(_Strict):
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
     weight: WeightPolicy = Field(default_factory=FixedWeight)
     recalibrate_every: int | None = Field(None, ge=1, description="refit the calibration every k evaluations")
+
+
+class ConstraintPrior(_Strict):
+    """A constraint model's prior mean: outputs of the run's prior model (prior.model, through its
+    calibration), combined by the constraint's own expression, with a weight policy of its own."""
+
+    output: str | None = Field(None, description="the model output that predicts the constraint's pv")
+    outputs: dict[str, str] | None = Field(None, description="expression name → model output (pvs form)")
+    weight: WeightPolicy = Field(default_factory=FixedWeight)
+
+
+class ConstraintConfig(Constraint):
+    """A run config's constraint: what to measure, its bound, whether it is critical, its prior."""
+
+    prior: ConstraintPrior | None = Field(None, description="None: a constant prior mean")
+
+    @model_validator(mode="after")
+    def _prior_matches(self) -> ConstraintConfig:
+        p = self.prior
+        if p is None:
+            return self
+        if self.pv is not None:
+            if p.output is None or p.outputs is not None:
+                raise ValueError("prior: give output (the model output that predicts the pv), not outputs")
+        elif p.outputs is None or p.output is not None or set(p.outputs) != set(self.pvs):
+            raise ValueError(f"prior.outputs: map each of the expression's names {sorted(self.pvs)} to a model output")
+        return self
+
+    @property
+    def prior_outputs(self) -> dict[str, str]:
+        """Expression name → model output (the single-PV form's name is `value`)."""
+        assert self.prior is not None
+        return dict(self.prior.outputs) if self.prior.outputs is not None else {"value": self.prior.output or ""}
 
 
 class InitialConfig(_Strict):
@@ -67,6 +100,7 @@ class RunConfig(_Strict):
     acquisition: Acquisition = Field(default_factory=LogEI)
     initial: InitialConfig = Field(default_factory=InitialConfig)
     steps: int = Field(20, ge=0, description="optimization steps after the initial points")
+    constraints: list[ConstraintConfig] = Field(default_factory=list)
     abort: list[AbortCondition] = Field(default_factory=list)
     end_action: Literal["restore", "set_best"] = "restore"
     settle: SettleConfig = Field(default_factory=SettleConfig)
@@ -89,7 +123,9 @@ class RunConfig(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> RunConfig:
-        self._problem = Problem(variables=tuple(self.variables), objective=self.objective)
+        self._problem = Problem(
+            variables=tuple(self.variables), objective=self.objective, constraints=tuple(self.constraints)
+        )
         if self.objective.expression is None:
             raise ValueError("objective.expression: give the expression that makes the objective of its pvs")
         if not self.objective.pvs:
@@ -108,6 +144,11 @@ class RunConfig(_Strict):
                     raise ValueError(f"initial.box: {name} low {lo} > high {hi}")
         if self.prior.outputs is not None and set(self.prior.outputs) != set(self.objective.pvs):
             raise ValueError(f"prior.outputs must name the objective's names {sorted(self.objective.pvs)}")
+        for i, c in enumerate(self.constraints):
+            if c.prior is not None and self.prior.model is None:
+                raise ValueError(f"constraints[{i}].prior: needs prior.model, the model whose outputs it reads")
+            if c.name == self.objective.name:
+                raise ValueError(f"constraints[{i}].name: {c.name!r} is the objective's name")
         overlap = set(self.prior.constants) & set(bounds)
         if overlap:
             raise ValueError(f"prior.constants: {sorted(overlap)} are variables")

@@ -112,13 +112,77 @@ class Objective(BaseModel):
         return b is None or self.sign * a > self.sign * b
 
 
+class Constraint(BaseModel):
+    """A measured quantity that must stay below (or above) a limit while the objective is optimized.
+
+    Measured as one PV (`pv`) or as an expression over PVs (`pvs` + `expression`, the objective's safe
+    evaluator), on the shot means of the objective's measurement. `below: X` holds when the value is
+    < X, `above: X` when it is > X (Xopt's LESS_THAN / GREATER_THAN). A `critical` violation ends the
+    run with its end action, as an abort condition does. The engine reads `name` and the bound.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(min_length=1)
+    pv: str | None = Field(None, description="the PV measured (or give pvs and expression)")
+    pvs: dict[str, str] = Field(default_factory=dict, description="expression name → PV")
+    expression: str | None = None
+    below: float | None = Field(None, allow_inf_nan=False, description="holds while the value is < below")
+    above: float | None = Field(None, allow_inf_nan=False, description="holds while the value is > above")
+    critical: bool = Field(False, description="a violation ends the run with its end action")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Constraint:
+        if (self.below is None) == (self.above is None):
+            raise ValueError("give exactly one of below and above")
+        if self.pv is not None and (self.pvs or self.expression is not None):
+            raise ValueError("give pv, or pvs and expression, not both")
+        if self.pv is None:
+            if not self.pvs or self.expression is None:
+                raise ValueError("give pv, or pvs and expression")
+            try:
+                Expression(self.expression, self.pvs)
+            except ExpressionError as err:
+                raise ValueError(f"expression: {err}") from None
+        return self
+
+    @property
+    def limit(self) -> float:
+        return self.below if self.below is not None else self.above  # type: ignore[return-value]
+
+    @property
+    def aliases(self) -> dict[str, str]:
+        """Expression name → PV; the single-PV form is the expression `value`."""
+        return dict(self.pvs) if self.pv is None else {"value": self.pv}
+
+    @property
+    def source(self) -> str:
+        return self.expression if self.pv is None else "value"  # type: ignore[return-value]
+
+    def held(self, value: float | None) -> bool:
+        """Whether `value` satisfies the bound (a missing or non-finite value never does)."""
+        if value is None or not math.isfinite(value):
+            return False
+        return value < self.below if self.below is not None else value > self.limit
+
+    def violation(self, value: float) -> float:
+        """How far `value` lies on the wrong side of the limit (≤ 0: held or on it), in its units."""
+        return value - self.limit if self.below is not None else self.limit - value
+
+    def describe(self, value: float | None) -> str:
+        side = f"below {self.below:g}" if self.below is not None else f"above {self.above:g}"
+        shown = "not measured" if value is None else f"{value:.6g}"
+        return f"{self.name} = {shown} (must stay {side})"
+
+
 class Problem(BaseModel):
-    """Variables and an objective: what the engine optimizes and the guard protects."""
+    """Variables, an objective and constraints: what the engine optimizes and the guard protects."""
 
     model_config = ConfigDict(frozen=True)
 
     variables: tuple[Variable, ...] = Field(min_length=1)
     objective: Objective
+    constraints: tuple[Constraint, ...] = ()
 
     @model_validator(mode="after")
     def _consistent(self) -> Problem:
@@ -126,6 +190,10 @@ class Problem(BaseModel):
             duplicates = sorted({n for n in names if names.count(n) > 1})
             if duplicates:
                 raise ValueError(f"variables: duplicate {what} {duplicates}")
+        names = [c.name for c in self.constraints]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"constraints: duplicate names {duplicates}")
         if not self.free:
             raise ValueError("variables: all are fixed (low == high); at least one must be free to optimize")
         return self

@@ -12,6 +12,9 @@ if TYPE_CHECKING:
     from botorch.models.model import Model
 
 
+Bounds = dict[int, tuple[float | None, float | None]]  # output index → (lower, upper) of a constraint
+
+
 class LogEI(BaseModel):
     """Analytic log expected improvement (q = 1) over the best observation."""
 
@@ -23,6 +26,14 @@ class LogEI(BaseModel):
         from botorch.acquisition import analytic
 
         return analytic.LogExpectedImprovement(model, best_f=best_f)
+
+    def build_constrained(
+        self, model: Model, best_feasible: float | None, y: list[float], bounds: Bounds
+    ) -> AcquisitionFunction:
+        """Constrained log EI over the best feasible observation (see service.engine.constrained)."""
+        from service.engine.constrained import log_cei
+
+        return log_cei(model, best_feasible, bounds)
 
 
 class UCB(BaseModel):
@@ -37,6 +48,17 @@ class UCB(BaseModel):
         from botorch.acquisition import analytic
 
         return analytic.UpperConfidenceBound(model, beta=self.beta)
+
+    def build_constrained(
+        self, model: Model, best_feasible: float | None, y: list[float], bounds: Bounds
+    ) -> AcquisitionFunction:
+        """UCB weighted by the probability of feasibility (see service.engine.constrained)."""
+        import statistics
+
+        from service.engine.constrained import LogFeasibleUCB
+
+        spread = statistics.pstdev(y) if len(y) > 1 else 1.0
+        return LogFeasibleUCB(model, self.beta, min(y), spread, bounds)
 
 
 Acquisition = Annotated[LogEI | UCB, Field(discriminator="kind")]

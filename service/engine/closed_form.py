@@ -126,3 +126,26 @@ def _rbf_square(a: Tensor) -> Tensor:
     """`_rbf(a, a)` with the exact zero distance on the diagonal (as GPyTorch sets it)."""
     d2 = (a.square().sum(-1, keepdim=True) - 2 * a @ a.T + a.square().sum(-1)).clamp_min(0.0)
     return torch.exp(-0.5 * d2.fill_diagonal_(0.0))
+
+
+class Stacked(Model):
+    """Independent single-output models (ClosedFormGP or SingleTaskGP) as one multi-output model,
+    outputs in the given order: the objective and constraint models for the constrained acquisitions.
+
+    Holds its members in a tuple, not as submodules: an acquisition's per-call `.to(X)` has nothing to walk.
+    """
+
+    def __init__(self, models: tuple[Model, ...]):
+        super().__init__()
+        self._members = tuple(models)
+
+    @property
+    def num_outputs(self) -> int:
+        return len(self._members)
+
+    def posterior(self, X: Tensor, output_indices=None, observation_noise=False, posterior_transform=None, **kwargs):
+        """Means and variances `[..., q, m]` of the members' latent posteriors at `X` (physical units)."""
+        if output_indices is not None or observation_noise is not False or posterior_transform is not None:
+            raise NotImplementedError("Stacked: the latent posteriors of all outputs only")
+        parts: list = [m.posterior(X) for m in self._members]  # Gaussian posteriors: mean and variance
+        return NormalPosterior(torch.cat([p.mean for p in parts], -1), torch.cat([p.variance for p in parts], -1))

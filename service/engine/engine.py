@@ -27,6 +27,7 @@ from service.engine.acquisition import (
     maximize,
     prior_optima,
 )
+from service.engine.constraint_model import ConstraintModel, ConstraintState
 from service.engine.gp import (
     FitResult,
     FitSettings,
@@ -41,6 +42,9 @@ from service.engine.prior import PriorFunction
 from service.problem import Problem
 
 _log = structlog.get_logger(__name__)
+
+# (x, y) or (x, y, constraint values): one stored evaluation, as from_evaluations takes it
+Observation = tuple[Mapping[str, float], float] | tuple[Mapping[str, float], float, Mapping[str, float]]
 
 
 class EngineSettings(BaseModel):
@@ -66,12 +70,20 @@ class EngineState(BaseModel):
     fit_message: str
     fit_s: float  # seconds of the latest fit
     acq_s: float  # seconds of the latest acquisition optimization (prior seeding included)
-    best_x: dict[str, float] | None
+    best_x: dict[str, float] | None  # the best feasible observation (every constraint held)
     best_y: float | None
+    n_feasible: int = 0  # observations on which every constraint held (all of them without constraints)
+    constraints: list[ConstraintState] = []  # per constraint: its model's r, MAE, w, fit and violations
 
 
 class Engine:
-    """NN-prior Bayesian optimization over a `Problem`, one point at a time."""
+    """NN-prior Bayesian optimization over a `Problem`, one point at a time.
+
+    With constraints (`problem.constraints`), each has a GP of its own, with its own prior mean
+    (`constraint_priors`: name → module in physical units, as `prior`) and weight policy
+    (`constraint_weights`); the acquisition is weighted by the probability of feasibility
+    (service.engine.constrained) and the best seen counts only feasible observations.
+    """
 
     def __init__(
         self,
@@ -81,8 +93,20 @@ class Engine:
         acquisition: Acquisition | Mapping[str, Any] = LogEI(),
         seed: int = 0,
         settings: EngineSettings = EngineSettings(),
+        constraint_priors: Mapping[str, nn.Module | None] | None = None,
+        constraint_weights: Mapping[str, WeightPolicy | Mapping[str, Any]] | None = None,
     ):
         self.problem = Problem.model_validate(problem)
+        names = [c.name for c in self.problem.constraints]
+        for what, given in (("constraint_priors", constraint_priors), ("constraint_weights", constraint_weights)):
+            unknown = sorted(set(given or {}) - set(names))
+            if unknown:
+                raise ValueError(f"{what}: {unknown} are not constraints of the problem ({names})")
+        policy, weights = TypeAdapter(WeightPolicy), constraint_weights or {}
+        self._constraints = [
+            ConstraintModel(c, self.problem, policy.validate_python(weights.get(c.name, FixedWeight())))
+            for c in self.problem.constraints
+        ]
         self.weight: WeightPolicy = TypeAdapter(WeightPolicy).validate_python(weight)
         self.acquisition: Acquisition = TypeAdapter(Acquisition).validate_python(acquisition)
         self.seed = seed
@@ -95,56 +119,81 @@ class Engine:
         self._m: list[float] = []  # the prior's prediction at each x
         self._prior: PriorFunction | None = None
         self._prior_optima: Tensor | None = None  # the prior's own maxima within the bounds: found once per prior
+        self._prior_optima_key: tuple[str, ...] = ()  # the constraint priors they were made feasible for
+        self._spreads: list[float] | None = None  # the priors' spreads, the units of `_seed_score`
         self._model: SingleTaskGP | None = None  # None when stale: refitted lazily on demand
         self._hyper: Hyperparameters | None = None  # last good fit, the next fit's warm start
         self._fit = FitResult(True, "not fitted yet", 0.0)
         self._acq_s = 0.0
-        self.set_prior(prior)
+        self.set_prior(prior, constraint_priors or {})
 
     @classmethod
     def from_evaluations(
         cls,
         problem: Problem | Mapping[str, Any],
-        evaluations: Sequence[tuple[Mapping[str, float], float]],
+        evaluations: Sequence[Observation],
         hyperparameters: Mapping[str, Tensor] | None = None,
+        constraint_hyperparameters: Mapping[str, Mapping[str, Tensor]] | None = None,
         **kwargs: Any,
     ) -> Engine:
-        """An engine holding `evaluations`, fitted once; with `hyperparameters` (from another engine's
-        `.hyperparameters`) it is not refitted, and so has exactly that engine's posterior."""
+        """An engine holding `evaluations` ((x, y) or (x, y, constraint values)), fitted once; with
+        `hyperparameters` (from another engine's `.hyperparameters`, and `constraint_hyperparameters`
+        from its `.constraint_hyperparameters`) it is not refitted, and so has exactly that engine's posterior."""
         engine = cls(problem, **kwargs)
-        for x, y in evaluations:
-            engine.observe(x, y)
+        for e in evaluations:
+            engine.observe(e[0], e[1], e[2] if len(e) > 2 else None)
         if hyperparameters is not None:
             engine._hyper = {name: t.detach().clone() for name, t in hyperparameters.items()}
+        for c in engine._constraints:
+            if constraint_hyperparameters and c.name in constraint_hyperparameters:
+                c.load(dict(constraint_hyperparameters[c.name]))
         if engine._y:
             with _threads(engine.settings.threads):
                 engine._fitted(refit=hyperparameters is None)
+                engine._constraint_models(refit=hyperparameters is None)
         return engine
 
     # --- tell -------------------------------------------------------------------------------------
 
-    def observe(self, x: Mapping[str, float], y: float) -> None:
+    def observe(self, x: Mapping[str, float], y: float, constraints: Mapping[str, float] | None = None) -> None:
         """Add one evaluation: `x` maps every free variable's name to its value (physical units; fixed
-        variables may be left out), `y` is the measured objective in its own units and direction.
+        variables may be left out), `y` is the measured objective in its own units and direction,
+        `constraints` the measured value of each of the problem's constraints (name → value).
 
-        Raises ValueError, and adds nothing, if y is not finite or x is outside the bounds.
+        Raises ValueError, and adds nothing, if y or a constraint value is not finite, a constraint is
+        missing, or x is outside the bounds.
         """
         point = torch.tensor(self.problem.point(x, what="x"), dtype=torch.float64)
         value = _finite(y, self.problem.objective.name)
+        given = dict(constraints or {})
+        unknown = sorted(set(given) - {c.name for c in self._constraints})
+        missing = [c.name for c in self._constraints if c.name not in given]
+        if unknown or missing:
+            raise ValueError(f"constraints: {f'unknown {unknown}' if unknown else f'missing {missing}'}; "
+                             f"the problem has {[c.name for c in self._constraints]}")
+        values = {c.name: _finite(given[c.name], c.name, "constraint") for c in self._constraints}
         prediction = float(self._predict_prior(point.unsqueeze(0))[0]) if self._prior else math.nan
         self._x.append(point)
         self._y.append(value)
         self._m.append(prediction)
+        for c in self._constraints:
+            c.add(point, values[c.name])
         self._model = None
         _log.debug("observe", n=len(self._y), y=value, prior=prediction if self._prior else None)
 
-    def set_prior(self, module: nn.Module | None) -> None:
-        """Use `module` as the prior mean from now on (None: constant prior), e.g. after a recalibration."""
+    def set_prior(
+        self, module: nn.Module | None, constraint_priors: Mapping[str, nn.Module | None] | None = None
+    ) -> None:
+        """Use `module` as the prior mean from now on (None: constant prior), e.g. after a recalibration;
+        `constraint_priors` (name → module or None) replace those constraints' priors too."""
         self._prior = PriorFunction(module, self.problem) if module is not None else None
-        self._prior_optima = None
+        self._prior_optima, self._spreads = None, None
         if self._x:
             self._m = self._predict_prior(torch.stack(self._x)).tolist() if self._prior else [math.nan] * len(self._x)
         self._model = None
+        for c in self._constraints:
+            if constraint_priors is not None and c.name in constraint_priors:
+                c.set_prior(constraint_priors[c.name], self._x)
 
     # --- ask --------------------------------------------------------------------------------------
 
@@ -169,28 +218,35 @@ class Engine:
             if not self._y:
                 self._fit = FitResult(True, "no data to fit", 0.0)
             model = self._fitted(cancelled=cancelled) if self._y else None
+            constraint_models = self._constraint_models(cancelled=cancelled) if self._y else []
             t0 = time.perf_counter()
             # BoTorch draws restart points from the global RNG: seed it per step, and leave the caller's alone.
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed)
-                x_free = self._maximize(model, box, w, seed, cancelled)
+                x_free = self._maximize(model, constraint_models, box, w, seed, cancelled)
             self._acq_s = time.perf_counter() - t0
         _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
         return self.problem.as_dict(self._fill(x_free).tolist())
 
     def _maximize(
-        self, model: SingleTaskGP | None, box: Tensor, w: float, seed: int, cancelled: CancelCheck | None
+        self, model: SingleTaskGP | None, constraint_models: list[SingleTaskGP], box: Tensor, w: float, seed: int,
+        cancelled: CancelCheck | None,
     ) -> Tensor:
         seeds = torch.empty(0, len(self._free), dtype=torch.float64)
         if self._prior is not None and w > 0:
             seeds = inside(self._optima_of_prior(cancelled), box)  # projected into this step's max-travel box
         if model is not None:
-            gp = closed_form.ClosedFormGP(model) if closed_form.supports(model) else model
-            acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
+            gp = _fast(model)
+            if constraint_models:
+                stacked = closed_form.Stacked((gp, *(_fast(m) for m in constraint_models)))
+                bounds = {i + 1: c.bound() for i, c in enumerate(self._constraints)}
+                acq = self.acquisition.build_constrained(stacked, self._best_feasible(), self._internal_y(), bounds)
+            else:
+                acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
             return maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed, cancelled)
         if self._prior is not None and len(seeds):  # no data: the posterior is the prior, its optimum the best guess
             with torch.no_grad():
-                return seeds[self._prior.maximand(seeds).argmax()]
+                return seeds[self._seed_score(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
         return inside(box[0] + u * (box[1] - box[0]), box)
 
@@ -199,13 +255,49 @@ class Engine:
         (not on the data, the weight or the box), so they are searched once per prior, seeded by the
         engine's seed: an engine rebuilt from the same evaluations finds the same ones."""
         assert self._prior is not None
-        if self._prior_optima is None:
+        key = tuple(c.name for c in self._weighted_constraint_priors())
+        if self._prior_optima is None or key != self._prior_optima_key:
+            self._prior_optima_key, self._spreads = key, None
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(self.seed)
                 self._prior_optima = prior_optima(
-                    self._prior.maximand, self._bounds, self._cube, self.settings.optimizer, self.seed, cancelled
+                    self._seed_score, self._bounds, self._cube, self.settings.optimizer, self.seed, cancelled
                 )
         return self._prior_optima
+
+    def _seed_score(self, x_free: Tensor) -> Tensor:
+        """What the prior's own optima maximize: the objective prior's maximand, less a steep penalty
+        where a constraint prior (of weight > 0) predicts a violation, so that they are the prior's
+        *feasible* optima. Units: the objective's spread over the bounds; the penalty starts a twentieth
+        of a constraint's spread inside its limit, so that the optima keep a margin."""
+        assert self._prior is not None
+        score = self._prior.maximand(x_free)
+        priors = self._weighted_constraint_priors()
+        if not priors:
+            return score
+        if self._spreads is None:
+            self._spreads = self._prior_spreads(priors)
+        spreads = self._spreads
+        score = score / spreads[0]
+        for c, spread in zip(priors, spreads[1:]):
+            assert c.prior is not None
+            value, limit = c.prior.maximand(x_free), c.constraint.limit
+            margin = (value - limit if c.constraint.below is not None else limit - value) / spread + 0.05
+            score = score - 100.0 * torch.relu(margin)
+        return score
+
+    def _weighted_constraint_priors(self) -> list[ConstraintModel]:
+        return [c for c in self._constraints if c.prior is not None and c.prior_weight > 0]
+
+    def _prior_spreads(self, priors: list[ConstraintModel]) -> list[float]:
+        """The objective prior's and each constraint prior's std over fixed Sobol points in the bounds."""
+        assert self._prior is not None
+        u = SobolEngine(len(self._free), scramble=True, seed=self.seed).draw(512, dtype=torch.float64)
+        x = self._cube.from_unit(u)
+        with torch.no_grad():
+            stds = [float(self._prior.maximand(x).std())]
+            stds += [float(c.prior.maximand(x).std()) for c in priors if c.prior is not None]
+        return [s if s > 0 and math.isfinite(s) else 1.0 for s in stds]
 
     # --- inspect ----------------------------------------------------------------------------------
 
@@ -234,13 +326,24 @@ class Engine:
         return {k: v.clone() for k, v in self._hyper.items()} if self._hyper is not None else None
 
     @property
+    def constraint_hyperparameters(self) -> dict[str, Hyperparameters]:
+        """Each constraint model's last successfully fitted hyperparameters."""
+        return {c.name: h for c in self._constraints if (h := c.hyperparameters) is not None}
+
+    @property
     def evaluations(self) -> list[tuple[dict[str, float], float]]:
         return [(self.problem.as_dict(x.tolist()), y) for x, y in zip(self._x, self._y)]
+
+    def feasible(self) -> list[bool]:
+        """Per observation: whether every constraint held."""
+        return [all(c.constraint.held(c.values[i]) for c in self._constraints) for i in range(len(self._y))]
 
     @property
     def state(self) -> EngineState:
         quality = self.quality
-        best = int(np.argmax(self._internal_y())) if self._y else None
+        feasible = self.feasible()
+        internal = [y if ok else -math.inf for y, ok in zip(self._internal_y(), feasible)]
+        best = int(np.argmax(internal)) if any(feasible) else None
         return EngineState(
             step=quality.step,
             n_observations=len(self._y),
@@ -253,6 +356,8 @@ class Engine:
             acq_s=self._acq_s,
             best_x=self.problem.as_dict(self._x[best].tolist()) if best is not None else None,
             best_y=self._y[best] if best is not None else None,
+            n_feasible=sum(feasible),
+            constraints=[c.state() for c in self._constraints],
         )
 
     def prior_prediction(self, x: Mapping[str, float]) -> float | None:
@@ -295,6 +400,17 @@ class Engine:
         self._model = model
         return model
 
+    def _constraint_models(self, refit: bool = True, cancelled: CancelCheck | None = None) -> list[SingleTaskGP]:
+        if not self._constraints:
+            return []
+        x = torch.stack(self._x)[:, self._free]
+        return [c.fitted(x, self._bounds, self.settings.fit, refit, cancelled) for c in self._constraints]
+
+    def _best_feasible(self) -> float | None:
+        """The best feasible observation, to be maximized (sign applied); None while none is feasible."""
+        ys = [y for y, ok in zip(self._internal_y(), self.feasible()) if ok]
+        return max(ys) if ys else None
+
     def _internal_y(self) -> list[float]:
         sign = self.problem.objective.sign
         return [sign * y for y in self._y]
@@ -334,15 +450,19 @@ def _threads(n: int | None) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _finite(y: Any, name: str) -> float:
+def _fast(model: SingleTaskGP) -> Any:
+    return closed_form.ClosedFormGP(model) if closed_form.supports(model) else model
+
+
+def _finite(y: Any, name: str, what: str = "objective") -> float:
     if isinstance(y, bool):
-        raise ValueError(f"objective {name}: {y!r} is not a number")
+        raise ValueError(f"{what} {name}: {y!r} is not a number")
     try:
         value = float(y)
     except (TypeError, ValueError):
-        raise ValueError(f"objective {name}: {y!r} is not a number") from None
+        raise ValueError(f"{what} {name}: {y!r} is not a number") from None
     if not math.isfinite(value):
-        raise ValueError(f"objective {name}: {value} is not finite; nothing was added")
+        raise ValueError(f"{what} {name}: {value} is not finite; nothing was added")
     return value
 
 

@@ -24,11 +24,12 @@ class PriorFunction:
     """A prior module as the engine calls it. Deliberately not an `nn.Module`: the GP must not
     register the prior's weights (the hyperparameter fit would see them) nor switch its mode."""
 
-    def __init__(self, module: nn.Module, problem: Problem):
+    def __init__(self, module: nn.Module, problem: Problem, sign: float | None = None):
+        """`sign`: of the maximand, the objective's by default (a constraint's model is not flipped: +1)."""
         if not isinstance(module, nn.Module):
             raise TypeError(f"prior must be a torch.nn.Module, got {type(module).__name__}")
         self.module = module
-        self.sign = problem.objective.sign
+        self.sign = problem.objective.sign if sign is None else sign
         self._held = torch.tensor(problem.held(), dtype=torch.float64)
         self._free = torch.tensor(problem.free)
         self._all_free = len(problem.free) == len(problem.variables)

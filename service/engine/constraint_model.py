@@ -1,0 +1,131 @@
+"""One constraint's GP: its data, its own prior mean and weight policy, its own fit and warm start.
+
+Built like the objective's GP (`build_gp`, `fit_gp`) on the constraint's values in their own units (not
+sign-flipped), its prior put through the GP's Standardize with the constraint's weight w.
+"""
+
+from __future__ import annotations
+
+import math
+
+import structlog
+import torch
+from botorch.models import SingleTaskGP
+from pydantic import BaseModel, ConfigDict
+from torch import Tensor, nn
+
+from service.cancel import CancelCheck
+from service.engine.gp import (
+    FitResult,
+    FitSettings,
+    Hyperparameters,
+    build_gp,
+    fit_gp,
+    hyperparameters,
+    load_hyperparameters,
+)
+from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
+from service.engine.prior import PriorFunction
+from service.problem import Constraint, Problem
+
+_log = structlog.get_logger(__name__)
+
+
+class ConstraintState(BaseModel):
+    """A constraint model after the latest observe() / suggest()."""
+
+    model_config = ConfigDict(frozen=True)
+
+    name: str
+    below: float | None
+    above: float | None
+    n_violations: int  # observations on which it did not hold
+    last: float | None  # the latest observed value
+    prior_r: float | None
+    prior_mae: float | None
+    prior_w: float
+    fit_ok: bool
+    fit_message: str
+
+
+class ConstraintModel:
+    def __init__(self, constraint: Constraint, problem: Problem, weight: WeightPolicy = FixedWeight()):
+        self.constraint, self.problem, self.weight = constraint, problem, weight
+        self.values: list[float] = []
+        self.predictions: list[float] = []  # the prior's prediction at each observation (NaN without one)
+        self.prior: PriorFunction | None = None
+        self._model: SingleTaskGP | None = None
+        self._hyper: Hyperparameters | None = None
+        self._fit = FitResult(True, "not fitted yet", 0.0)
+
+    @property
+    def name(self) -> str:
+        return self.constraint.name
+
+    def bound(self) -> tuple[float | None, float | None]:
+        """(lower, upper) in BoTorch's form."""
+        return (self.constraint.above, None) if self.constraint.above is not None else (None, self.constraint.below)
+
+    def set_prior(self, module: nn.Module | None, x: list[Tensor]) -> None:
+        self.prior = PriorFunction(module, self.problem, sign=1.0) if module is not None else None
+        self.predictions = self.predict_prior(torch.stack(x)).tolist() if x and self.prior else [math.nan] * len(x)
+        self._model = None
+
+    def add(self, point: Tensor, value: float) -> None:
+        self.values.append(value)
+        self.predictions.append(float(self.predict_prior(point.unsqueeze(0))[0]) if self.prior else math.nan)
+        self._model = None
+
+    def predict_prior(self, x: Tensor) -> Tensor:
+        assert self.prior is not None
+        with torch.no_grad():
+            return self.prior(x)
+
+    @property
+    def quality(self) -> PriorQuality:
+        if self.prior is None:
+            return PriorQuality(step=len(self.values), r=None, mae=None)
+        return PriorQuality.of(self.predictions, self.values)
+
+    @property
+    def prior_weight(self) -> float:
+        return self.weight.weight(self.quality) if self.prior is not None else 0.0
+
+    def fitted(
+        self, x_free: Tensor, bounds: Tensor, settings: FitSettings, refit: bool = True,
+        cancelled: CancelCheck | None = None,
+    ) -> SingleTaskGP:
+        """The GP on the values so far, fitted from its last good hyperparameters (`refit` False: loaded)."""
+        if self._model is not None:
+            return self._model
+        y = torch.tensor(self.values, dtype=torch.float64)
+        model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.prior_weight)
+        if refit or self._hyper is None:
+            self._fit = fit_gp(model, settings, start=self._hyper, cancelled=cancelled)
+            if self._fit.ok:
+                self._hyper = hyperparameters(model)
+            else:
+                _log.warning("constraint fit failed", constraint=self.name, message=self._fit.message)
+        else:
+            load_hyperparameters(model, self._hyper)
+            model.eval()
+            self._fit = FitResult(True, "hyperparameters given, not refitted", 0.0)
+        self._model = model
+        return model
+
+    @property
+    def hyperparameters(self) -> Hyperparameters | None:
+        return {k: v.clone() for k, v in self._hyper.items()} if self._hyper is not None else None
+
+    def load(self, values: Hyperparameters) -> None:
+        self._hyper = {k: v.detach().clone() for k, v in values.items()}
+        self._model = None
+
+    def state(self) -> ConstraintState:
+        q = self.quality
+        return ConstraintState(
+            name=self.name, below=self.constraint.below, above=self.constraint.above,
+            n_violations=sum(not self.constraint.held(v) for v in self.values),
+            last=self.values[-1] if self.values else None, prior_r=q.r, prior_mae=q.mae, prior_w=self.prior_weight,
+            fit_ok=self._fit.ok, fit_message=self._fit.message,
+        )

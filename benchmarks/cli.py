@@ -3,6 +3,7 @@
     heron bench imperfect-priors --runs 10 --steps 30              # LocalCluster, 2 workers
     heron bench recovery --runs 100 --steps 30 --scheduler tcp://head:8786
     heron bench gp-scaling --runs 5                                 # repeats per n; --steps unused
+    heron bench constrained --runs 30 --steps 20                    # constant vs NN-prior constraint models
 
 Results go to benchmarks/results/<scenario>/: results.json, a PNG, table.md.
 """
@@ -12,7 +13,7 @@ from __future__ import annotations
 import argparse
 
 SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "sim-to-machine-experiment",
-                  "amis-transfer")
+                  "amis-transfer", "constrained")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
 
 
@@ -67,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     if args.replot:
         return _replot(args.scenario, out)
+    if args.scenario == "constrained":
+        return _constrained(args, out, started)
     if args.scenario == "gp-scaling":
         from benchmarks.campaign.gp_scaling import run_gp_scaling
         from benchmarks.campaign.report import write_gp_scaling
@@ -101,6 +104,21 @@ def run(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
+def _constrained(args: argparse.Namespace, out, started: float) -> int:
+    """Constant vs NN-prior constraint models on the injector (benchmarks/constrained.py)."""
+    import time
+
+    from benchmarks import constrained
+
+    runs, steps = args.runs or 30, args.steps or 20
+    results = constrained.run_campaign(runs, steps, args.workers, args.scheduler, args.seed)
+    config = {"runs": runs, "steps": steps, "seed": args.seed, "workers": args.workers,
+              "scheduler": args.scheduler or "LocalCluster"}
+    paths = constrained.write(results, config, time.perf_counter() - started, out / "constrained" if out else None)
+    print(paths["md"].read_text())
+    return 1 if any("error" in r for r in results) else 0
+
+
 def _replot(scenario_name: str, out) -> int:
     import json
 
@@ -108,6 +126,11 @@ def _replot(scenario_name: str, out) -> int:
 
     folder = (out or RESULTS) / scenario_name
     document = json.loads((folder / "results.json").read_text())
+    if scenario_name == "constrained":
+        from benchmarks.constrained import render
+
+        print(render(document, folder)["md"].read_text())
+        return 0
     if scenario_name == "gp-scaling":
         from benchmarks.campaign.plotting import plot_scaling
 

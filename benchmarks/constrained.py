@@ -62,7 +62,7 @@ def constraint_module(w: World, model: Any) -> torch.nn.Module:
 
 
 @functools.cache
-def landscape(seed: int = 0) -> dict[str, float]:
+def landscape(seed: int = 0) -> dict[str, Any]:
     """The machine's f and εn,x on uniform random settings; the limit, and what it excludes."""
     w = world()
     lo, hi = w.bounds()
@@ -192,7 +192,7 @@ def summarise(results: list[dict[str, Any]], steps: int) -> dict[str, Any]:
             continue
         v = np.array([r["violations"] for r in mine])
         row: dict[str, Any] = {
-            "runs": len(mine), "curve": band(curves[label]),
+            "runs": len(mine), "curve": band(curves[label].tolist()),
             "violations": {"per_run": v.tolist(), "median": float(np.median(v)), "mean": float(v.mean()),
                            "total": int(v.sum())},
             "no_feasible_point": {str(s): int(sum(r["best_feasible"][s] is None for r in mine)) for s in table_steps},

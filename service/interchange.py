@@ -12,8 +12,10 @@ does not carry, is appended to `notes` for the caller to print.
 
 Constraints come out in the run-config shape `constraints: [{name, pv, below: X}]` or
 `{name, pv, above: X}`: `below: X` means the measured value must stay below X (Xopt's
-`[LESS_THAN, X]`), `above: X` that it must stay above X (`[GREATER_THAN, X]`); Xopt's
-`[BOUNDS, lo, hi]` gives both.
+`[LESS_THAN, X]`), `above: X` that it must stay above X (`[GREATER_THAN, X]`). A run-config
+constraint has exactly one bound, so Xopt's `[BOUNDS, lo, hi]` on output `t` becomes two, `t_above`
+(above lo) and `t_below` (below hi), both measured on t's PV. Badger's critical constraints become
+`critical: true` (a violation ends the run and restores, where Badger paused).
 """
 
 from __future__ import annotations
@@ -463,10 +465,15 @@ class _Builder:
             pvs, expression = {alias: self.output_pv(chosen, "objective")}, om.expression or alias
         return {"name": chosen, "pvs": pvs, "expression": expression, "direction": objectives[chosen]}
 
-    def constraints(self) -> list[dict[str, Any]]:
-        return [
-            {"name": n, "pv": self.output_pv(n, "constraint"), **bound} for n, bound in self.problem.constraints.items()
-        ]
+    def constraints(self, critical: list[str]) -> list[dict[str, Any]]:
+        out = []
+        for n, bound in self.problem.constraints.items():
+            pv, flag = self.output_pv(n, "constraint"), {"critical": True} if n in critical else {}
+            if len(bound) == 1:
+                out.append({"name": n, "pv": pv, **bound, **flag})
+            else:  # BOUNDS: one constraint per side
+                out += [{"name": f"{n}_{side}", "pv": pv, side: bound[side], **flag} for side in ("above", "below")]
+        return out
 
     def constants(self, prior: Mapping[str, Any]) -> dict[str, float]:
         """Constants are model inputs held fixed; they mean something to Heron only with a prior model."""
@@ -532,35 +539,12 @@ def _overlay(cfg: dict[str, Any], overlay: Mapping[str, Any]) -> None:
             cfg[key] = value
 
 
-def _check_constraints(constraints: Any) -> list[dict[str, Any]]:
-    """The run-config `constraints:` shape, checked here until RunConfig takes it."""
-    if not isinstance(constraints, list):
-        raise InterchangeError("constraints: expected a list of {name, pv, below|above}")
-    seen: set[str] = set()
-    for i, c in enumerate(constraints):
-        where = f"constraints[{i}]"
-        if not isinstance(c, Mapping) or set(c) - {"name", "pv", "below", "above"}:
-            raise InterchangeError(f"{where}: expected {{name, pv, below: x}} or {{name, pv, above: x}}, got {c!r}")
-        if not isinstance(c.get("name"), str) or not isinstance(c.get("pv"), str):
-            raise InterchangeError(f"{where}: name and pv must be strings")
-        if "below" not in c and "above" not in c:
-            raise InterchangeError(f"{where}: give below and/or above")
-        for k in ("below", "above"):
-            if k in c:
-                _number(c[k], f"{where}.{k}")
-        if c["name"] in seen:
-            raise InterchangeError(f"{where}: two constraints named {c['name']!r}")
-        seen.add(c["name"])
-    return list(constraints)
-
-
 def validate(config: Mapping[str, Any]) -> RunConfig:
-    """A run-config dict as the daemon would take it; `constraints:` is checked here, the rest by RunConfig."""
+    """A run-config dict as the daemon would take it."""
     if not isinstance(config, Mapping):
         raise InterchangeError(f"expected a run config (a mapping), got {type(config).__name__}")
-    _check_constraints(config.get("constraints", []))
     try:
-        return RunConfig.model_validate({k: v for k, v in config.items() if k != "constraints"})
+        return RunConfig.model_validate(dict(config))
     except ValidationError as err:
         raise InterchangeError(f"the run config is refused: {describe(err)}") from None
 
@@ -574,7 +558,7 @@ def _build(
         cfg["description"] = extras.description
     cfg["variables"] = b.variables(_travel(extras.generator, len(problem.variables)))
     cfg["objective"] = b.objective()
-    constraints = b.constraints()
+    constraints = b.constraints(extras.critical)
     if constraints:
         cfg["constraints"] = constraints
     prior = dict(mapping.config.get("prior") or {})
@@ -588,21 +572,14 @@ def _build(
     if extras.steps is None and "steps" not in mapping.config:
         notes.append("steps: 20 (Heron's default; set config.steps in the map)")
     cfg["steps"] = extras.steps if extras.steps is not None else 20
-    abort = [
-        {
-            "channel": c["pv"],
-            **({"above": c["below"]} if "below" in c else {}),
-            **({"below": c["above"]} if "above" in c else {}),
-        }
-        for c in constraints
-        if c["name"] in extras.critical
-    ]
-    if abort:
-        cfg["abort"] = abort
+    if extras.critical:
         notes.append(
-            f"critical constraints {extras.critical}: also abort conditions (Heron aborts and restores "
-            "where Badger paused)"
+            f"critical constraints {extras.critical}: critical: true (a violation ends the run and restores the "
+            "snapshot, where Badger paused)"
         )
+    bounds = [n for n, b in problem.constraints.items() if len(b) == 2]
+    if bounds:
+        notes.append(f"constraints {bounds}: BOUNDS, written as two constraints each (NAME_above, NAME_below)")
     if problem.observables:
         notes.append(
             f"observables {problem.observables}: dropped (Heron records the objective's PVs and abort channels)"
@@ -611,11 +588,6 @@ def _build(
     if "prior" in cfg and not cfg["prior"]:
         del cfg["prior"]
     validate(cfg)
-    if constraints:
-        notes.append(
-            "constraints: written as `constraints: [{name, pv, below|above}]`; this Heron does not read "
-            "that field yet and refuses the file until it does"
-        )
     return cfg
 
 
@@ -773,12 +745,16 @@ def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) ->
     for v in cfg.variables:
         if not v.low < v.high:
             raise InterchangeError(f"variables.{v.name}: low = high = {v.low:g}; an Xopt variable needs low < high")
-    constraints: dict[str, list[Any]] = {}
-    for c in config.get("constraints", []):
-        if "below" in c and "above" in c:
-            constraints[c["name"]] = ["BOUNDS", c["above"], c["below"]]
-        else:
-            constraints[c["name"]] = ["LESS_THAN", c["below"]] if "below" in c else ["GREATER_THAN", c["above"]]
+    constraints: dict[str, list[Any]] = {
+        c.name: ["LESS_THAN", c.below] if c.below is not None else ["GREATER_THAN", c.above] for c in cfg.constraints
+    }
+    derived = [c.name for c in cfg.constraints if c.pv is None]
+    if derived:
+        notes.append(f"constraints {derived}: expressions over PVs; the VOCS names them only (their PVs and "
+                     "expressions stay in the run config)")
+    critical = [c.name for c in cfg.constraints if c.critical]
+    if critical:
+        notes.append(f"constraints {critical}: critical (Badger's critical_constraint_names)")
     names = {v.name for v in cfg.variables} | {cfg.objective.name} | set(constraints)
     observables = [pv for pv in cfg.objective.pvs.values() if pv not in names]
     vocs = {
@@ -816,7 +792,7 @@ def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
             "max_travel": v.max_travel,
         }
         variables[v.name] = entry
-    rest = {k: v for k, v in dumped.items() if k not in ("name", "variables", "objective", "prior")}
+    rest = {k: v for k, v in dumped.items() if k not in ("name", "variables", "objective", "prior", "constraints")}
     objective = {k: v for k, v in dumped["objective"].items() if k not in ("name", "pvs", "expression", "direction")}
     if objective:
         rest["objective"] = objective
@@ -826,7 +802,7 @@ def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
     return {
         "name": cfg.name,
         "variables": variables,
-        "outputs": {c["name"]: c["pv"] for c in config.get("constraints", [])},
+        "outputs": {c.name: c.pv for c in cfg.constraints if c.pv is not None},
         "objective": {"pvs": dict(cfg.objective.pvs), "expression": cfg.objective.expression},
         "config": rest,
     }

@@ -175,6 +175,10 @@ class Constraint(BaseModel):
         return f"{self.name} = {shown} (must stay {side})"
 
 
+# One stored evaluation as an engine is rebuilt from it: (x, y), or (x, y, constraint values by name)
+Observation = tuple[Mapping[str, float], float] | tuple[Mapping[str, float], float, Mapping[str, float]]
+
+
 class Problem(BaseModel):
     """Variables, an objective and constraints: what the engine optimizes and the guard protects."""
 

@@ -35,6 +35,7 @@ import structlog
 
 from service.cancel import CancelCheck, Cancelled
 from service.config import RunConfig
+from service.problem import Observation
 
 log = structlog.get_logger(__name__)
 
@@ -48,17 +49,17 @@ class Tuner(Protocol):
         self, current: Mapping[str, float] | None = None, cancelled: CancelCheck | None = None
     ) -> dict[str, float]: ...
 
-    def observe(self, x: Mapping[str, float], y: float) -> None: ...
+    def observe(self, x: Mapping[str, float], y: float, constraints: Mapping[str, float] | None = None) -> None: ...
 
     def prior_prediction(self, x: Mapping[str, float]) -> float | None: ...
 
-    def set_prior(self, module: Any) -> None: ...
+    def set_prior(self, module: Any, constraint_priors: Mapping[str, Any] | None = None) -> None: ...
 
     @property
     def state(self) -> Any: ...
 
 
-EngineFactory = Callable[[RunConfig, Any, Sequence[tuple[Mapping[str, float], float]]], Tuner]
+EngineFactory = Callable[[RunConfig, Any, Sequence[Observation]], Tuner]
 
 
 class EngineHost:
@@ -79,9 +80,9 @@ class EngineHost:
                 self._worker = _Worker(self._context)
 
     def engine_of(
-        self, cfg: RunConfig, prior_model: Any, evaluations: Sequence[tuple[Mapping[str, float], float]] = ()
+        self, cfg: RunConfig, prior_model: Any, evaluations: Sequence[Observation] = ()
     ) -> RemoteEngine:
-        """A fresh engine in the worker, or one rebuilt there from stored (x, y) pairs (resume)."""
+        """A fresh engine in the worker, or one rebuilt there from stored evaluations (resume)."""
         self.start()
         assert self._worker is not None
         engine = RemoteEngine(self, self._worker)
@@ -112,14 +113,14 @@ class RemoteEngine:
     ) -> dict[str, float]:
         return self.call("suggest", None if current is None else dict(current), cancelled=cancelled)
 
-    def observe(self, x: Mapping[str, float], y: float) -> None:
-        self.call("observe", dict(x), y)
+    def observe(self, x: Mapping[str, float], y: float, constraints: Mapping[str, float] | None = None) -> None:
+        self.call("observe", dict(x), y, None if constraints is None else dict(constraints))
 
     def prior_prediction(self, x: Mapping[str, float]) -> float | None:
         return self.call("prior_prediction", dict(x))
 
-    def set_prior(self, module: Any) -> None:
-        self.call("set_prior", module)
+    def set_prior(self, module: Any, constraint_priors: Mapping[str, Any] | None = None) -> None:
+        self.call("set_prior", module, None if constraint_priors is None else dict(constraint_priors))
 
     @property
     def state(self) -> Any:

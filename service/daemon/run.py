@@ -34,6 +34,7 @@ from service.store import Evaluation, RunStore
 if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engine_host), not to serve PVs
     from models.base import MachineModel
     from service.daemon.engine_host import EngineFactory, Tuner
+    from service.problem import Observation
 
 log = structlog.get_logger(__name__)
 
@@ -42,6 +43,10 @@ Report = Callable[..., None]  # report(state=..., msg=..., step=...): the runner
 
 class AbortConditionMet(MachineFault):
     """A configured abort condition (e.g. beam lost) fired."""
+
+
+class CriticalConstraintViolated(AbortConditionMet):
+    """A critical constraint did not hold: the run ends as for an abort condition (fault, end action restore)."""
 
 
 class StartRefused(Exception):
@@ -93,12 +98,16 @@ class Run:
         self.signals, self.report = signals, report
         self.expression = Expression(cfg.objective.expression or "", cfg.objective.pvs)
         abort_pvs = (cfg.objective.pvs.get(a.channel, a.channel) for a in cfg.abort)
-        self.channels = list(dict.fromkeys([*cfg.objective.pvs.values(), *abort_pvs]))
+        constraint_pvs = (pv for c in cfg.constraints for pv in c.aliases.values())
+        self.channels = list(dict.fromkeys([*cfg.objective.pvs.values(), *abort_pvs, *constraint_pvs]))
+        self.constraint_expressions = [Expression(c.source, c.aliases) for c in cfg.constraints]
         self.watch = [v.readback_pv for v in cfg.variables] + self.channels
         self.evaluations: list[Evaluation] = []
         self.best_x: dict[str, float] | None = None
         self.best_y: float | None = None
         self.n_observed = 0
+        self.violations = {c.name: 0 for c in cfg.constraints}  # evaluations on which each did not hold
+        self.n_infeasible = 0
         for e in done:
             self._track(e)
         self.step = max((e.step for e in done), default=0)
@@ -173,6 +182,9 @@ class Run:
             max_steps=cfg.steps, var_names=names, var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
             var_values=[self.start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
             var_best=self._best_list(), prior_w=math.nan, prior_r=math.nan, prior_mae=math.nan, step_time=math.nan,
+            con_names=[c.name for c in cfg.constraints], con_limits=[c.limit for c in cfg.constraints],
+            con_values=[math.nan] * len(cfg.constraints), con_prior_w=[math.nan] * len(cfg.constraints),
+            con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
             f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}"[:255],
         )
@@ -240,14 +252,20 @@ class Run:
         )
         t_measured = time.perf_counter()
         self._check_abort_conditions(m)
+        values = self._constraint_values(m)
+        held = {c.name: c.held(values[c.name]) for c in cfg.constraints}
         try:
             prediction = self.engine.prior_prediction(x)
         except ValueError:  # x outside the problem (a start outside the bounds)
             prediction = None
         observed, flags = not self.dry_run, list(m.flags)
+        flags += [f"constraint violated: {c.describe(values[c.name])}" for c in cfg.constraints if not held[c.name]]
         if observed:
             try:
-                self.engine.observe(x, m.objective)
+                if any(v is None for v in values.values()):
+                    raise ValueError(f"constraints not finite: {[n for n, v in values.items() if v is None]}")
+                measured = {n: v for n, v in values.items() if v is not None}
+                self.engine.observe(x, m.objective, measured if cfg.constraints else None)
             except ValueError as err:  # e.g. the machine started outside the bounds
                 observed = False
                 flags.append(f"not observed: {err}")
@@ -260,11 +278,13 @@ class Run:
             prior_prediction=prediction, prior_w=st.prior_w, prior_r=st.prior_r, prior_mae=st.prior_mae,
             timings={"suggest": suggest_s, "write": t_moved - t0 - settle_s, "settle": settle_s,
                      "measure": t_measured - t_moved, "observe": t_observed - t_measured},
+            constraints=values, held=held,
         )
         # logged whole first (the log keeps it if the store cannot), committed before the next write; an ABORT
         # does not wait for a slow store
         log.info("evaluation", run_id=self.run_id, idx=e.idx, step=self.step, kind=kind, x=e.x, objective=m.objective,
-                 observed=observed, prior_w=st.prior_w, prior_r=st.prior_r)
+                 observed=observed, prior_w=st.prior_w, prior_r=st.prior_r, constraints=values or None,
+                 feasible=e.feasible if values else None)
         self.store_writer.wait(self.signals.abort.is_set, self.store.add_evaluation, self.run_id, e)
         e.timings["store"] = time.perf_counter() - t_observed
         e.timings["between"] = between_s
@@ -272,6 +292,7 @@ class Run:
         self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
         self.last_x = dict(x)
+        self._check_critical(values, held)
         every = cfg.prior.recalibrate_every
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
@@ -280,18 +301,24 @@ class Run:
             var_values=[x[v.name] for v in cfg.variables], var_best=self._best_list(),
             prior_w=nan_if_none(st.prior_w), prior_r=nan_if_none(st.prior_r), prior_mae=nan_if_none(st.prior_mae),
             step_time=suggest_s if kind == "step" else math.nan,
+            con_values=[nan_if_none(values[c.name]) for c in cfg.constraints],
+            con_prior_w=[c.prior_w for c in getattr(st, "constraints", [])],
+            con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,
             msg=f"run {self.run_id}: {kind} {self.step}/{cfg.steps}, objective {m.objective:.6g}, "
-            f"best {nan_if_none(self.best_y):.6g}",
+            f"best {nan_if_none(self.best_y):.6g}{self._violated_note(held)}"[:255],
         )
         log.debug("evaluation timings", run_id=self.run_id, idx=e.idx, timings=e.timings)
         self.t_end = time.perf_counter()
 
     def _track(self, e: Evaluation) -> None:
         self.evaluations.append(e)
+        for name, ok in e.held.items():
+            self.violations[name] = self.violations.get(name, 0) + (not ok)
+        self.n_infeasible += not e.feasible
         if e.objective is None or not e.observed:
             return
         self.n_observed += 1
-        if self.cfg.objective.better(e.objective, self.best_y):
+        if e.feasible and self.cfg.objective.better(e.objective, self.best_y):  # best seen: feasible points only
             self.best_x, self.best_y = dict(e.x), e.objective
 
     def _best_list(self) -> list[float]:
@@ -301,17 +328,41 @@ class Run:
         """Online recalibration: refit the prior's calibration on this run's data, swap the prior."""
         assert self.prior_model is not None
         try:
-            prior, report = self.recalibrator.wait(
+            prior, constraint_priors, report = self.recalibrator.wait(
                 self.signals.abort.is_set, wiring.recalibrate, self.cfg, self.prior_model, self.evaluations
             )
         except (ValueError, RuntimeError) as err:  # too few points, a failed fit: keep the prior as it was
             log.warning("recalibration failed; prior unchanged", run_id=self.run_id, error=str(err))
             return
-        self.engine.set_prior(prior)
+        self.engine.set_prior(prior, constraint_priors)
         log.info("prior recalibrated", run_id=self.run_id, n=report.n_samples, loss_before=report.loss_before,
                  loss_after=report.loss_after, seconds=report.seconds)
         self.report(msg=f"run {self.run_id}: prior recalibrated on {report.n_samples} points "
                         f"(loss {report.loss_before:.3g} → {report.loss_after:.3g})")
+
+    def _constraint_values(self, m: Measurement) -> dict[str, float | None]:
+        """Each constraint's value on the measurement's shot means; None where it is not finite."""
+        out: dict[str, float | None] = {}
+        for c, expression in zip(self.cfg.constraints, self.constraint_expressions):
+            try:
+                v = float(expression({a: m.values[pv] for a, pv in c.aliases.items()}))
+            except (ArithmeticError, ValueError):
+                v = math.nan
+            out[c.name] = v if math.isfinite(v) else None
+        return out
+
+    def _check_critical(self, values: Mapping[str, float | None], held: Mapping[str, bool]) -> None:
+        """After the evaluation is stored: a critical constraint that did not hold ends the run (as an abort
+        condition does: the fault path, which restores the snapshot)."""
+        broken = [c for c in self.cfg.constraints if c.critical and not held[c.name]]
+        if broken:
+            raise CriticalConstraintViolated(
+                "critical constraint " + "; ".join(c.describe(values[c.name]) for c in broken)
+            )
+
+    def _violated_note(self, held: Mapping[str, bool]) -> str:
+        broken = [n for n, ok in held.items() if not ok]
+        return f"; violated: {', '.join(broken)}" if broken else ""
 
     def _check_abort_conditions(self, m: Measurement) -> None:
         for a in self.cfg.abort:
@@ -461,6 +512,7 @@ def _fit_drive_limits(cfg: RunConfig, guard: Guard) -> tuple[RunConfig, list[str
 def _check_connected(cfg: RunConfig, guard: Guard) -> None:
     names = [v.readback_pv for v in cfg.variables] + list(cfg.objective.pvs.values())
     names += [a.channel for a in cfg.abort if a.channel not in cfg.objective.pvs]
+    names = list(dict.fromkeys([*names, *(pv for c in cfg.constraints for pv in c.aliases.values())]))
     r = guard.read(names)
     bad = [n for n in names if not r[n].connected]
     if bad:
@@ -486,15 +538,20 @@ def _check_ramps(cfg: RunConfig, guard: Guard, current: Mapping[str, float], poi
         here = target
 
 
-def _observed_inside(cfg: RunConfig, done: list[Evaluation]) -> list[tuple[dict[str, float], float]]:
-    """The stored observations the engine may use: those inside the (maybe tightened) bounds."""
-    out = []
+def _observed_inside(cfg: RunConfig, done: list[Evaluation]) -> list[Observation]:
+    """The stored observations the engine may use: those inside the (maybe tightened) bounds, with every
+    constraint's value (x, y, constraint values)."""
+    out: list[Observation] = []
+    names = [c.name for c in cfg.constraints]
     for e in done:
         if e.observed and e.objective is not None:
             try:
                 cfg.problem.point(e.x)
             except ValueError:
                 continue
-            out.append((e.x, e.objective))
+            values = {n: e.constraints.get(n) for n in names}
+            if any(v is None for v in values.values()):
+                continue
+            out.append((e.x, e.objective, {n: float(v) for n, v in values.items() if v is not None}))
     return out
 

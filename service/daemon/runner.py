@@ -67,6 +67,12 @@ class RunStatus:
     prior_r: float = math.nan
     prior_mae: float = math.nan
     step_time: float = math.nan
+    con_names: list[str] = field(default_factory=list)  # the run's constraints, in config order
+    con_values: list[float] = field(default_factory=list)  # each at the last evaluation (NaN: not finite)
+    con_limits: list[float] = field(default_factory=list)  # each one's limit (below or above: see the config)
+    con_violations: list[float] = field(default_factory=list)  # evaluations on which each did not hold
+    con_prior_w: list[float] = field(default_factory=list)  # each constraint model's prior weight
+    violations: int = 0  # evaluations on which any constraint did not hold
     run_id: str = ""
     dry_run: bool = False
 

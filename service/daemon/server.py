@@ -115,6 +115,14 @@ class RunControl(PVGroup):
     prior_r = _ro_double("PRIOR_R", "Pearson r of prior vs measurements")
     prior_mae = _ro_double("PRIOR_MAE", "mean |measurement − prior|")
     step_time = _ro_double("STEP_TIME", "engine compute time of the last suggestion", units="s")
+    con_names = pvproperty(name="CON_NAMES", value=[""], dtype=ChannelType.STRING, max_length=MAX_VARS, read_only=True,
+                           doc="the run's constraints")
+    con_values = _ro_wave("CON_VALUES", "each constraint's value at the last evaluation")
+    con_limits = _ro_wave("CON_LIMITS", "each constraint's limit")
+    con_violations = _ro_wave("CON_VIOLATIONS", "evaluations on which each constraint did not hold")
+    con_prior_w = _ro_wave("CON_PRIOR_W", "each constraint model's prior weight")
+    violations = pvproperty(name="VIOLATIONS", value=0, read_only=True,
+                            doc="evaluations of the run on which any constraint did not hold")
     run_id = pvproperty(name="RUN_ID", value="", dtype=ChannelType.STRING, read_only=True)
     heartbeat = pvproperty(name="HEARTBEAT", value=0, read_only=True, doc="+1 per second")
     dry_run = pvproperty(
@@ -186,6 +194,8 @@ class RunControl(PVGroup):
             "obj": st.obj, "obj_best": st.obj_best, "var_names": st.var_names or [""], "var_values": st.var_values,
             "var_best": st.var_best, "var_initial": st.var_initial, "prior_w": st.prior_w, "prior_r": st.prior_r,
             "prior_mae": st.prior_mae, "step_time": st.step_time, "run_id": st.run_id[:39], "dry_run": st.dry_run,
+            "con_names": st.con_names or [""], "con_values": st.con_values, "con_limits": st.con_limits,
+            "con_violations": st.con_violations, "con_prior_w": st.con_prior_w, "violations": st.violations,
             "last_refusal": hide_paths(st.last_refusal)[:255],
         }
         for name, value in values.items():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -18,6 +18,7 @@ if TYPE_CHECKING:  # torch and the engine: imported by the functions that use th
     from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine
+    from service.problem import Observation
     from service.store import Evaluation
 
 
@@ -113,6 +114,20 @@ def load_prior_model(cfg: RunConfig, trusted_folders: Sequence[Path] = ()) -> Ma
     return model
 
 
+def constraint_priors(cfg: RunConfig, model: MachineModel | None) -> dict[str, nn.Module]:
+    """The prior mean of each constraint that has one: the model's outputs through the constraint's expression."""
+    from service.engine import ObjectivePrior
+
+    if model is None:
+        return {}
+    return {
+        c.name: ObjectivePrior(model, variable_names=[v.name for v in cfg.variables], constants=cfg.prior.constants,
+                               aliases=c.prior_outputs, expression=c.source)
+        for c in cfg.constraints
+        if c.prior is not None
+    }
+
+
 def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:
     """The prior mean of the run's objective: the model's outputs through the objective's expression."""
     from service.engine import ObjectivePrior
@@ -128,13 +143,17 @@ def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:
 
 
 def engine_of(
-    cfg: RunConfig, prior_model: MachineModel | None, evaluations: Sequence[tuple[Mapping[str, float], float]] = ()
+    cfg: RunConfig, prior_model: MachineModel | None, evaluations: Sequence[Observation] = ()
 ) -> Engine:
-    """A fresh engine, or one rebuilt from stored (x, y) pairs (resume)."""
+    """A fresh engine, or one rebuilt from stored evaluations (resume)."""
     from service.engine import Engine
 
     prior = None if prior_model is None else objective_prior(cfg, prior_model)
-    kwargs: dict[str, Any] = dict(prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed)
+    kwargs: dict[str, Any] = dict(
+        prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed,
+        constraint_priors=constraint_priors(cfg, prior_model),
+        constraint_weights={c.name: c.prior.weight for c in cfg.constraints if c.prior is not None},
+    )
     if evaluations:
         return Engine.from_evaluations(cfg.problem, evaluations, **kwargs)
     return Engine(cfg.problem, **kwargs)
@@ -142,8 +161,9 @@ def engine_of(
 
 def recalibrate(
     cfg: RunConfig, model: MachineModel, evaluations: Sequence[Evaluation]
-) -> tuple[nn.Module, CalibrationReport]:
-    """Refit the prior's calibration from this run's evaluations; return (new objective prior, report).
+) -> tuple[nn.Module, dict[str, nn.Module], CalibrationReport]:
+    """Refit the prior's calibration from this run's evaluations; return (new objective prior, the constraints'
+    new priors from the same calibrated model, report).
 
     Input offsets of the tuned variables are fitted (scales and outputs stay), with an l2 pull towards
     no change, since a run has only a handful of points.
@@ -174,4 +194,4 @@ def recalibrate(
         l2=10.0,
         steps=50,
     )
-    return objective_prior(cfg, calibrated), report
+    return objective_prior(cfg, calibrated), constraint_priors(cfg, calibrated), report

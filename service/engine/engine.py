@@ -39,12 +39,9 @@ from service.engine.gp import (
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
-from service.problem import Problem
+from service.problem import Observation, Problem
 
 _log = structlog.get_logger(__name__)
-
-# (x, y) or (x, y, constraint values): one stored evaluation, as from_evaluations takes it
-Observation = tuple[Mapping[str, float], float] | tuple[Mapping[str, float], float, Mapping[str, float]]
 
 
 class EngineSettings(BaseModel):

@@ -51,8 +51,33 @@ def _export_xopt(rec: RunRecord, evals: list[Evaluation], out: str) -> int:
     print(f"{len(rows)} evaluations → {out}{why}")
     for c in config.get("constraints", []):
         if rows and all(row[c["name"]] is None for row in rows):
-            print(f"constraint {c['name']}: PV {c['pv']} was not recorded in this run; its column is empty")
+            print(f"constraint {c['name']}: not recorded in this run; its column is empty")
     return 0
+
+
+def _constraint_cells(e: Evaluation) -> str:
+    """`  name v ok|VIOLATED` per constraint of one evaluation."""
+    cells = [f"{n} {'-' if v is None else f'{v:.4g}'} {'ok' if e.held.get(n) else 'VIOLATED'}"
+             for n, v in e.constraints.items()]
+    return f"  {', '.join(cells)}" if cells else ""
+
+
+def _print_constraints(rec: RunRecord, evals: list[Evaluation]) -> None:
+    import yaml
+
+    constraints = yaml.safe_load(rec.config_yaml).get("constraints") or []
+    if not constraints:
+        return
+    print("constraints:")
+    for c in constraints:
+        bound = f"below {c['below']:g}" if c.get("below") is not None else f"above {c['above']:g}"
+        measured = [e for e in evals if c["name"] in e.held]
+        violated = sum(not e.held[c["name"]] for e in measured)
+        critical = ", critical" if c.get("critical") else ""
+        print(f"  {c['name']}: must stay {bound}{critical}; violated in {violated} of {len(measured)} evaluations")
+    feasible = sum(e.feasible for e in evals if e.held)
+    print(f"  feasible evaluations: {feasible} of {len(evals)}; best (feasible) objective "
+          f"{'-' if rec.best_objective is None else f'{rec.best_objective:.6g}'}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,8 +116,9 @@ def run(args: argparse.Namespace) -> int:
                 flags = f"  [{'; '.join(e.flags)}]" if e.flags else ""
                 print(
                     f"  {e.idx:>3} {e.kind:<7} step {e.step:>3}  y {y:>12}  w {w}"
-                    f"  {e.timings.get('total', 0):.2f} s{flags}"
+                    f"  {e.timings.get('total', 0):.2f} s{_constraint_cells(e)}{flags}"
                 )
+            _print_constraints(rec, evals)
             print(f"writes: {len(store.writes(rec.id))}")
             overheads = {e.idx: s for e in evals if e.kind == "step" and (s := overhead_s(e)) is not None}
             steps = [e for e in evals if e.idx in overheads]

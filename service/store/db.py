@@ -46,9 +46,14 @@ CREATE TABLE IF NOT EXISTS evaluations (
     run_id TEXT NOT NULL REFERENCES runs(id), idx INTEGER NOT NULL, step INTEGER NOT NULL, kind TEXT NOT NULL,
     t REAL NOT NULL, x TEXT NOT NULL, readbacks TEXT NOT NULL, channel_values TEXT NOT NULL, objective REAL,
     severity TEXT NOT NULL, flags TEXT NOT NULL, observed INTEGER NOT NULL, prior_prediction REAL,
-    prior_w REAL, prior_r REAL, prior_mae REAL, timings TEXT NOT NULL, PRIMARY KEY (run_id, idx)
+    prior_w REAL, prior_r REAL, prior_mae REAL, timings TEXT NOT NULL, constraints TEXT NOT NULL DEFAULT '{}',
+    PRIMARY KEY (run_id, idx)
 );
 """
+_EVALUATION_COLUMNS = (
+    "run_id, idx, step, kind, t, x, readbacks, channel_values, objective, severity, flags, observed, prior_prediction,"
+    " prior_w, prior_r, prior_mae, timings, constraints"
+)
 
 
 @dataclass
@@ -70,6 +75,13 @@ class Evaluation:
     # seconds: suggest, write, settle, measure, store, observe, total
     timings: dict[str, float] = field(default_factory=dict)
     t: float = field(default_factory=time.time)
+    constraints: dict[str, float | None] = field(default_factory=dict)  # name → measured value (None: not finite)
+    held: dict[str, bool] = field(default_factory=dict)  # name → whether its bound held
+
+    @property
+    def feasible(self) -> bool:
+        """Every constraint held (true without constraints)."""
+        return all(self.held.values())
 
 
 @dataclass(frozen=True)
@@ -105,6 +117,9 @@ class RunStore:
             columns = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
             if "restore" not in columns:  # a store written before restore outcomes were kept
                 self._db.execute("ALTER TABLE runs ADD COLUMN restore TEXT")
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(evaluations)")}
+            if "constraints" not in columns:  # a store written before constraints: its runs had none
+                self._db.execute("ALTER TABLE evaluations ADD COLUMN constraints TEXT NOT NULL DEFAULT '{}'")
 
     def close(self) -> None:
         self._db.close()
@@ -163,7 +178,7 @@ class RunStore:
 
     def add_evaluation(self, run_id: str, e: Evaluation) -> None:
         self._tx(
-            "INSERT INTO evaluations VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            f"INSERT INTO evaluations ({_EVALUATION_COLUMNS}) VALUES ({', '.join('?' * 18)})",
             (
                 run_id,
                 e.idx,
@@ -182,6 +197,7 @@ class RunStore:
                 _finite(e.prior_r),
                 _finite(e.prior_mae),
                 json.dumps(e.timings),
+                json.dumps({n: {"value": _finite(v), "held": bool(e.held.get(n))} for n, v in e.constraints.items()}),
             ),
         )
 
@@ -266,13 +282,17 @@ class RunStore:
         ]
 
     def _best(self, run_id: str, direction: str) -> float | None:
-        maximize = direction == "maximize"
+        """The best observed objective among the feasible evaluations (every constraint held)."""
         with self._lock:
-            (best,) = self._db.execute(
-                f"SELECT {'MAX' if maximize else 'MIN'}(objective) FROM evaluations WHERE run_id = ? AND observed = 1",
+            rows = self._db.execute(
+                "SELECT objective, constraints FROM evaluations WHERE run_id = ? AND observed = 1"
+                " AND objective IS NOT NULL",
                 (run_id,),
-            ).fetchone()
-        return best
+            ).fetchall()
+        values = [y for y, c in rows if all(v["held"] for v in json.loads(c).values())]
+        if not values:
+            return None
+        return max(values) if direction == "maximize" else min(values)
 
     def run(self, run_id: str | None = None) -> RunRecord:
         """A run by id, or by unique id prefix; None: the latest."""
@@ -304,7 +324,7 @@ class RunStore:
         with self._lock:
             rows = self._db.execute(
                 "SELECT idx, step, kind, x, objective, observed, readbacks, channel_values, severity, flags,"
-                " prior_prediction, prior_w, prior_r, prior_mae, timings, t"
+                " prior_prediction, prior_w, prior_r, prior_mae, timings, t, constraints"
                 " FROM evaluations WHERE run_id = ? ORDER BY idx",
                 (run_id,),
             ).fetchall()
@@ -326,6 +346,8 @@ class RunStore:
                 prior_mae=r[13],
                 timings=json.loads(r[14]),
                 t=r[15],
+                constraints={n: c["value"] for n, c in json.loads(r[16]).items()},
+                held={n: c["held"] for n, c in json.loads(r[16]).items()},
             )
             for r in rows
         ]
@@ -356,6 +378,10 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
         row.update({f"ch:{k}": v for k, v in e.channel_values.items()})
         row.update({f"sev:{k}": v for k, v in e.severity.items()})
         row.update({f"time:{k}": v for k, v in e.timings.items()})
+        row.update({f"con:{k}": v for k, v in e.constraints.items()})
+        row.update({f"held:{k}": v for k, v in e.held.items()})
+        if e.held:
+            row["feasible"] = e.feasible
         row["flags"] = "; ".join(e.flags)
         rows.append(row)
     return rows
@@ -363,15 +389,15 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
 
 def xopt_columns(config: Mapping[str, Any]) -> list[tuple[str, str, str]]:
     """(column, source, key) for Xopt's data, named as in the VOCS that `heron config export` writes: each
-    variable (source "x"), the objective ("objective"), each constraint and each of the objective's PVs
-    (the VOCS's observables), read from the measured channels ("pv")."""
+    variable (source "x"), the objective ("objective"), each constraint ("constraint": its measured value)
+    and each of the objective's PVs (the VOCS's observables), read from the measured channels ("pv")."""
     variables = [v["name"] for v in config["variables"]]
     objective = config["objective"].get("name", "objective")
-    constraints = [(c["name"], c["pv"]) for c in config.get("constraints", [])]
-    taken = {*variables, objective, *(name for name, _ in constraints)}
+    constraints = [c["name"] for c in config.get("constraints", [])]
+    taken = {*variables, objective, *constraints}
     observables = [pv for pv in dict.fromkeys(config["objective"]["pvs"].values()) if pv not in taken]
     return ([(n, "x", n) for n in variables] + [(objective, "objective", "")]
-            + [(name, "pv", pv) for name, pv in constraints] + [(pv, "pv", pv) for pv in observables])
+            + [(name, "constraint", name) for name in constraints] + [(pv, "pv", pv) for pv in observables])
 
 
 def xopt_rows(evaluations: Iterable[Evaluation], config: Mapping[str, Any]) -> list[dict[str, float | None]]:
@@ -380,7 +406,11 @@ def xopt_rows(evaluations: Iterable[Evaluation], config: Mapping[str, Any]) -> l
     columns = xopt_columns(config)
 
     def value(e: Evaluation, source: str, key: str) -> float | None:
+        if source == "constraint":  # a store from before constraints: the PV of a single-PV constraint
+            return e.constraints.get(key, e.channel_values.get(pvs.get(key, "")))
         return e.x.get(key) if source == "x" else e.objective if source == "objective" else e.channel_values.get(key)
+
+    pvs = {c["name"]: c.get("pv") or "" for c in config.get("constraints", [])}
 
     return [{col: value(e, source, key) for col, source, key in columns}
             for e in evaluations if e.observed and e.objective is not None]

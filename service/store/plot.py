@@ -1,4 +1,5 @@
-"""A run at a glance: best-seen objective per evaluation, and the prior's prediction vs the measurement."""
+"""A run at a glance: best-seen (feasible) objective per evaluation, the prior's prediction vs the measurement,
+and, for a run with constraints, each constraint's value per evaluation beside its limit."""
 
 from __future__ import annotations
 
@@ -14,17 +15,26 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import yaml
 
     obs = [e for e in evaluations if e.observed and e.objective is not None]
     if not obs:
         raise ValueError(f"run {run.id} has no measured evaluations to plot")
     idx = np.array([e.idx for e in obs])
     y = np.array([e.objective for e in obs])
-    best = np.maximum.accumulate(y) if run.direction == "maximize" else np.minimum.accumulate(y)
+    feasible = np.array([e.feasible for e in obs])
+    worst = -np.inf if run.direction == "maximize" else np.inf
+    best = np.where(feasible, y, worst)
+    best = np.maximum.accumulate(best) if run.direction == "maximize" else np.minimum.accumulate(best)
+    best = np.where(np.isfinite(best), best, np.nan)  # no feasible point yet: no line
     initial = np.array([e.kind == "initial" for e in obs])
+    constraints = yaml.safe_load(run.config_yaml).get("constraints") or []
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    ax1.plot(idx, best, "-", color="C0", lw=2, label="best seen")
+    fig, axes = plt.subplots(1, 3 if constraints else 2, figsize=(16.5 if constraints else 11, 4.2))
+    ax1, ax2 = axes[0], axes[1]
+    ax1.plot(idx, best, "-", color="C0", lw=2, label="best seen (feasible)" if constraints else "best seen")
+    if constraints and (~feasible).any():
+        ax1.plot(idx[~feasible], y[~feasible], "x", color="C3", ms=7, label="a constraint violated")
     ax1.plot(idx[~initial], y[~initial], "o", color="C0", alpha=0.5, ms=4, label="measured (step)")
     ax1.plot(idx[initial], y[initial], "s", color="C2", ms=5, label="measured (initial)")
     ax1.set_xlabel("evaluation")
@@ -55,12 +65,34 @@ def plot_run(run: RunRecord, evaluations: list[Evaluation], out: str | Path) -> 
     ax2.set_xlabel("prior prediction")
     ax2.set_ylabel("measured objective")
     ax2.grid(alpha=0.3)
+    if constraints:
+        _plot_constraints(axes[2], obs, constraints)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _plot_constraints(ax, obs: list[Evaluation], constraints: list[dict]) -> None:
+    """Each constraint's value per evaluation, relative to its limit (value / |limit|), violations marked."""
+    for i, c in enumerate(constraints):
+        below = c.get("below") is not None
+        limit = c["below"] if below else c["above"]
+        points = [(e.idx, e.constraints.get(c["name"]), e.held.get(c["name"], False)) for e in obs]
+        points = [(j, v, ok) for j, v, ok in points if v is not None]
+        if not points:
+            continue
+        j, v, ok = (np.array(a) for a in zip(*points))
+        ax.plot(j, v, "-o", color=f"C{i}", ms=4, lw=1, label=f"{c['name']} ({'<' if below else '>'} {limit:g})")
+        ax.plot(j[~ok], v[~ok], "x", color="C3", ms=8)
+        ax.axhline(limit, color=f"C{i}", ls="--", lw=1)
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("constraint value (dashed: limit; x: violated)")
+    ax.set_title("constraints")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
 
 
 def _spans_decades(v: np.ndarray) -> bool:

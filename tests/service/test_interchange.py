@@ -230,10 +230,9 @@ def test_tnk_vocs_with_a_map_gives_the_run_config():
         "x2 → sp x2, rb x2_RBV",
         "steps: 20",
         "initial: one point, the machine's current setting",
-        "does not read that field yet",
     ):
         assert words in text, words
-    validate(cfg)  # everything but constraints by RunConfig, constraints by shape
+    assert validate(cfg).problem.constraints[1].below == 0.5  # RunConfig reads the constraints
 
 
 def test_a_vocs_without_constraints_gives_a_config_that_runconfig_accepts():
@@ -276,11 +275,15 @@ def test_longhand_vocs_reads_as_the_shorthand():
     assert vocs_to_config(y(LONGHAND_VOCS), m) == vocs_to_config(y(TNK_VOCS), m)
 
 
-def test_bounds_constraint_gives_above_and_below():
+def test_bounds_constraint_gives_one_constraint_per_side():
     vocs = {"variables": {"x": [0, 1]}, "objectives": {"f": "MAXIMIZE"}, "constraints": {"t": ["BOUNDS", 0.2, 0.9]}}
-    cfg = vocs_to_config(vocs)
-    assert cfg["constraints"] == [{"name": "t", "pv": "t", "above": 0.2, "below": 0.9}]
-    assert config_to_vocs(cfg)["constraints"] == {"t": ["BOUNDS", 0.2, 0.9]}
+    notes: list[str] = []
+    cfg = vocs_to_config(vocs, notes=notes)
+    assert cfg["constraints"] == [
+        {"name": "t_above", "pv": "t", "above": 0.2}, {"name": "t_below", "pv": "t", "below": 0.9}
+    ]
+    assert "constraints ['t']: BOUNDS, written as two constraints each" in "\n".join(notes)
+    assert config_to_vocs(cfg)["constraints"] == {"t_above": ["GREATER_THAN", 0.2], "t_below": ["LESS_THAN", 0.9]}
 
 
 # --- Badger -----------------------------------------------------------------------------------
@@ -352,8 +355,9 @@ def test_badger_initial_points_and_critical_constraints():
     cfg = badger_to_config(routine)
     assert cfg["initial"]["kind"] == "fixed"
     assert cfg["initial"]["points"][1] == {n: routine["vocs"]["variables"][n][1] for n in names}
-    assert cfg["abort"] == [{"channel": "BPMS:LI21:233:X", "above": 1.5}]  # violated: above the LESS_THAN value
-    validate(cfg)
+    assert cfg["constraints"] == [{"name": "BPMS:LI21:233:X", "pv": "BPMS:LI21:233:X", "below": 1.5, "critical": True}]
+    assert "abort" not in cfg
+    assert validate(cfg).constraints[0].critical
 
 
 def test_interactive_answers_fill_what_the_file_lacks():
@@ -456,7 +460,7 @@ def test_other_refusals():
         InterchangeError, match="variables.AMIS:Q1:CURRENT: low = high = 0; an Xopt variable needs low < high"
     ):
         config_to_vocs(cfg)
-    with pytest.raises(InterchangeError, match=r"constraints\[0\]: give below and/or above"):
+    with pytest.raises(InterchangeError, match=r"constraints\.0: give exactly one of below and above"):
         config_to_vocs({**cfg, "constraints": [{"name": "c", "pv": "C"}]})
 
 

@@ -34,6 +34,7 @@ from service.daemon import wiring
 from service.daemon.background import Worker
 from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
+from service.daemon.samples import Sample
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
 
@@ -57,9 +58,15 @@ class RunStatus:
     cmd_seq: int = 0
     step: int = 0
     max_steps: int = 0
+    eval: int = 0  # evaluations so far, initial points included
+    n_eval: int = 0  # initial points + steps
     obj: float = math.nan
     obj_best: float = math.nan
+    obj_unit: str = ""
     var_names: list[str] = field(default_factory=list)
+    var_units: list[str] = field(default_factory=list)
+    var_low: list[float] = field(default_factory=list)
+    var_high: list[float] = field(default_factory=list)
     var_values: list[float] = field(default_factory=list)
     var_best: list[float] = field(default_factory=list)
     var_initial: list[float] = field(default_factory=list)
@@ -75,6 +82,7 @@ class RunStatus:
     violations: int = 0  # evaluations on which any constraint did not hold
     run_id: str = ""
     dry_run: bool = False
+    samples: tuple[Sample, ...] = ()  # this run's evaluations since it (re)started, oldest first
 
 
 class Runner:
@@ -125,7 +133,7 @@ class Runner:
             return dataclasses.replace(self._status)
 
     def command(
-        self, cmd: str, config: str = "", target_run: str = "", wait: float = DECISION_WAIT_S
+        self, cmd: str, config: str = "", target_run: str = "", wait: float = DECISION_WAIT_S, seed_run: str = ""
     ) -> tuple[bool, str]:
         """Accept or refuse an operator command; a refusal's reason goes to MSG and LAST_REFUSAL.
 
@@ -136,7 +144,7 @@ class Runner:
         with self._lock:
             state = self._status.state
             try:
-                why, job = self._check(cmd, state, config, target_run, decision)
+                why, job = self._check(cmd, state, config, target_run, decision, seed_run)
             except Exception as err:
                 log.exception("command check failed", cmd=cmd)
                 why, job = f"{type(err).__name__}: {err}", None
@@ -206,7 +214,7 @@ class Runner:
         self._status.last_refusal = ""
 
     def _check(
-        self, cmd: str, state: str, config: str, target_run: str, decision: Decision
+        self, cmd: str, state: str, config: str, target_run: str, decision: Decision, seed_run: str = ""
     ) -> tuple[str | None, Callable[[], None] | None]:
         """(reason to refuse, None) or (None, the job to run; None for STOP/ABORT)."""
         if cmd not in COMMANDS or cmd == "NONE":
@@ -222,6 +230,7 @@ class Runner:
         if cmd == "START":
             try:
                 cfg = wiring.load_config(self.configs, config)
+                cfg, _ = wiring.resolve_seed(wiring.with_seed_run(cfg, seed_run), self.store)  # SEED_RUN
             except ConfigError as err:
                 return str(err), None
             return None, lambda: self._with_guard(cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision))

@@ -14,11 +14,13 @@ one EpicsMachine from one thread (the daemon's run thread).
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 import structlog
@@ -52,11 +54,26 @@ def start_repeater() -> str:
 
 @functools.cache
 def _route_libca_messages() -> None:
-    """libca prints its own messages (a circuit reset, a beacon anomaly) to stderr: make them log lines.
+    """libca prints its own messages to stderr: make them log lines.
 
-    Through ctypes only the message's format string arrives (pyepics' caveat), which still says what happened.
+    Two ways out: the context's printf handler (exceptions; through ctypes only the format string arrives,
+    pyepics' caveat, which still says what happened) and libCom's errlog (a circuit reset, a beacon anomaly),
+    whose console echo is turned off once a listener takes its messages.
     """
     ca.replace_printf_handler(lambda *parts: log.warning("ca message", message=" ".join(parts).strip()))
+    libcom = next(Path(ca.find_libca()).parent.glob("libCom*.so*"), None)
+    if libcom is None:  # a system libca, linked to a libCom pyepics does not name: its messages stay on stderr
+        return
+    com = ctypes.CDLL(str(libcom))
+    com.errlogAddListener(_ERRLOG_LISTENER, None)
+    com.eltc(0)
+
+
+def _errlog_message(_private: int | None, message: bytes) -> None:
+    log.warning("ca message", message=message.decode(errors="replace").strip())
+
+
+_ERRLOG_LISTENER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p)(_errlog_message)  # kept: C holds it
 
 
 def _scalar(value: object) -> float:

@@ -73,7 +73,8 @@ def wait_evaluations(store_path: Path, run_id: str, n: int, timeout: float = 60.
 
 def wait_msg(text: str, timeout: float = 60.0, prefix: str = PREFIX) -> str:
     t0 = time.monotonic()
-    while text not in (now := epics.caget(prefix + "MSG", as_string=True, count=256, use_monitor=False, timeout=5)):
+    read = lambda: epics.caget(prefix + "MSG.VAL$", as_string=True, count=256, use_monitor=False, timeout=5)  # noqa: E731
+    while text not in (now := read()):
         assert time.monotonic() - t0 < timeout, f"MSG never said {text!r}: {now!r}"
         time.sleep(0.05)
     return now
@@ -169,7 +170,7 @@ def test_a_runaway_expression_is_refused_at_start_and_the_pvs_keep_answering(mac
     t0 = time.monotonic()
     assert command("START", name) == 0
     assert time.monotonic() - t0 < 5.0
-    assert "START refused" in msg() and "objective" in get("LAST_REFUSAL", as_string=True, count=256)
+    assert "START refused" in msg() and "objective" in get("LAST_REFUSAL.VAL$", as_string=True, count=256)
     time.sleep(1.5)
     assert get("HEARTBEAT") > beat and setpoints() == OPERATOR
 
@@ -243,7 +244,7 @@ def test_a_read_only_setpoint_refuses_the_start_before_any_write(machine, config
                   initial={"kind": "current"})
     n_runs = len(RunStore(store_path).runs())
     assert command("START", name) == 0
-    assert "no write access to CAMR:IN20:186:R_DIST" in get("LAST_REFUSAL", as_string=True, count=256)
+    assert "no write access to CAMR:IN20:186:R_DIST" in get("LAST_REFUSAL.VAL$", as_string=True, count=256)
     assert len(RunStore(store_path).runs()) == n_runs and setpoints() == OPERATOR
 
 
@@ -255,14 +256,14 @@ def test_a_cmd_value_that_is_no_command_is_refused_with_a_reason(machine, value)
     seq = get("CMD_SEQ")
     epics.caput(PREFIX + "CMD", value, wait=True, timeout=5)
     assert get("CMD_SEQ") == seq
-    assert "CMD refused" in get("LAST_REFUSAL", as_string=True, count=256) and "CMD refused" in msg()
+    assert "CMD refused" in get("LAST_REFUSAL.VAL$", as_string=True, count=256) and "CMD refused" in msg()
 
 
 def test_a_refusal_stays_in_last_refusal_while_the_run_goes_on(machine, configs, store_path):
     run_id = start(config(configs, "long", steps=200), store_path)
     assert command("START", "long") == 0
     wait_evaluations(store_path, run_id, 2)
-    assert "START refused: busy" in get("LAST_REFUSAL", as_string=True, count=256)
+    assert "START refused: busy" in get("LAST_REFUSAL.VAL$", as_string=True, count=256)
     assert "busy" not in msg()  # MSG shows the progress again
     assert command("STOP") == 1 and get("LAST_REFUSAL", as_string=True) == ""
     wait_state({"DONE", "FAULT"})
@@ -272,14 +273,14 @@ def test_a_start_refused_while_loading_leaves_cmd_seq_alone_and_names_no_run(mac
     name = config(configs, "noprior", prior={"model": "no_such_model"})
     assert command("START", name) == 0
     # no run id, not the previous run's: a client reading RUN_ID must not attribute the refusal to it
-    assert "no_such_model" in get("LAST_REFUSAL", as_string=True, count=256) and get("RUN_ID") == ""
+    assert "no_such_model" in get("LAST_REFUSAL.VAL$", as_string=True, count=256) and get("RUN_ID") == ""
 
 
 def test_nan_and_infinite_bounds_are_refused_by_field(machine, configs):
     for bad in (float("nan"), float("inf")):
         name = config(configs, "nanbound", variables=with_variable(QE01, low=bad))
         assert command("START", name) == 0
-        assert "variables.2.low" in get("LAST_REFUSAL", as_string=True, count=256)
+        assert "variables.2.low" in get("LAST_REFUSAL.VAL$", as_string=True, count=256)
 
 
 # --- 10. a start from outside the box ramps in, live and dry ---------------------------------------------
@@ -324,5 +325,5 @@ def test_a_daemon_started_with_sigint_ignored_still_stops_on_sigint(ca_ports, tm
 
 def test_config_names_are_utf8_end_to_end(machine):
     assert command("START", "größe") == 0
-    raw = get("MSG", count=256)  # the bytes as served (pyepics itself decodes text as latin-1)
+    raw = get("MSG.VAL$", count=256)  # the bytes as served (pyepics itself decodes text as latin-1)
     assert "no run config 'größe'" in bytes(raw.astype("uint8")).rstrip(b"\0").decode("utf-8")

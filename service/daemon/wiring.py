@@ -111,8 +111,9 @@ def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | Non
         pairs.append((e.x, e.objective, {n: float(v) for n, v in values.items() if v is not None})
                      if values else (e.x, e.objective))
     if not pairs:
+        without = f", {unconstrained} without every constraint's value" if unconstrained else ""
         raise ConfigError(f"initial.run: run {earlier.id} has no measured evaluation inside the bounds "
-                          f"with every constraint's value ({dropped} outside, {unconstrained} without)")
+                          f"({dropped} outside{without})")
     return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped, unconstrained)
 
 

@@ -149,3 +149,94 @@ def test_version_and_a_missing_optional_package(tmp_path, capsys, monkeypatch):
     assert main(["runs", "--store", str(tmp_path / "runs.sqlite"), "export", "--format", "parquet"]) == 2
     assert capsys.readouterr().err == (
         "heron runs: needs the optional package pyarrow: pip install 'heron[export]'\n")
+
+
+# --- constraints ------------------------------------------------------------------------------
+
+CONSTRAINED = {**CONFIG, "constraints": [{"name": "loss", "pv": "L", "below": 0.5, "critical": False},
+                                         {"name": "charge", "pvs": {"q": "Q"}, "expression": "2 * q", "above": 1.0}]}
+# (objective, loss, charge): the best objective (1.0) violates loss; the best feasible one is 2.0
+CONSTRAINED_EVALS = [(3.0, 0.1, 2.0), (1.0, 0.9, 2.0), (2.0, 0.2, 1.5), (1.5, 0.3, None)]
+
+
+def fill_constrained(path):
+    store = RunStore(path)
+    run = store.create_run("toy", yaml.safe_dump(CONSTRAINED), direction="minimize")
+    for i, (y, loss, charge) in enumerate(CONSTRAINED_EVALS):
+        values = {"loss": loss, "charge": charge}
+        held = {"loss": loss < 0.5, "charge": charge is not None and charge > 1.0}
+        store.add_evaluation(run, Evaluation(idx=i, step=i, kind="step", x={"A": 0.1 * i, "B": 0.0}, objective=y,
+                                             observed=True, constraints=values, held=held,
+                                             channel_values={"L": loss, "Q": math.nan if charge is None else charge / 2}))
+    return store, run
+
+
+def test_constraint_values_are_stored_per_evaluation_and_best_counts_only_feasible_points(tmp_path):
+    _, run = fill_constrained(tmp_path / "runs.sqlite")
+    other = RunStore(tmp_path / "runs.sqlite")
+    evals = other.evaluations(run)
+    assert [e.constraints for e in evals] == [{"loss": loss, "charge": charge} for _, loss, charge in CONSTRAINED_EVALS]
+    assert [e.held for e in evals][1] == {"loss": False, "charge": True}
+    assert [e.feasible for e in evals] == [True, False, True, False]
+    assert other.run(run).best_objective == 2.0  # not 1.0 (loss violated) nor 1.5 (charge not measured)
+    assert [r.best_objective for r in other.runs()] == [2.0]
+
+
+def test_show_export_and_plot_include_the_constraints(tmp_path, capsys):
+    _, run = fill_constrained(tmp_path / "runs.sqlite")
+    db = str(tmp_path / "runs.sqlite")
+    assert main(["runs", "--store", db, "show"]) == 0
+    out = capsys.readouterr().out
+    assert "loss 0.9 VIOLATED, charge 2 ok" in out and "loss 0.3 ok, charge - VIOLATED" in out
+    assert "  loss: must stay below 0.5; violated in 1 of 4 evaluations" in out
+    assert "  charge: must stay above 1; violated in 1 of 4 evaluations" in out
+    assert "  feasible evaluations: 2 of 4; best (feasible) objective 2" in out
+    assert main(["runs", "--store", db, "export", "--out", str(tmp_path / "r.csv")]) == 0
+    with open(tmp_path / "r.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["con:loss"] for r in rows] == ["0.1", "0.9", "0.2", "0.3"] and rows[3]["con:charge"] == ""
+    assert [r["feasible"] for r in rows] == ["True", "False", "True", "False"]
+    assert [r["held:loss"] for r in rows] == ["True", "False", "True", "True"]
+    assert main(["runs", "--store", db, "export", "--format", "xopt", "--out", str(tmp_path / "x.csv")]) == 0
+    with open(tmp_path / "x.csv", newline="") as f:
+        xopt = list(csv.DictReader(f))
+    assert [r["loss"] for r in xopt] == ["0.1", "0.9", "0.2", "0.3"] and [r["charge"] for r in xopt][2] == "1.5"
+    capsys.readouterr()
+    assert main(["runs", "--store", db, "plot", "--out", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+
+
+# The evaluations table as stores before constraints wrote it (no constraints column).
+OLD_EVALUATIONS = """
+CREATE TABLE evaluations (
+    run_id TEXT NOT NULL REFERENCES runs(id), idx INTEGER NOT NULL, step INTEGER NOT NULL, kind TEXT NOT NULL,
+    t REAL NOT NULL, x TEXT NOT NULL, readbacks TEXT NOT NULL, channel_values TEXT NOT NULL, objective REAL,
+    severity TEXT NOT NULL, flags TEXT NOT NULL, observed INTEGER NOT NULL, prior_prediction REAL,
+    prior_w REAL, prior_r REAL, prior_mae REAL, timings TEXT NOT NULL, PRIMARY KEY (run_id, idx)
+);
+"""
+
+
+def test_a_store_from_before_constraints_is_migrated_and_its_runs_read_as_unconstrained(tmp_path):
+    path = tmp_path / "old.sqlite"
+    store = RunStore(path)
+    run = store.create_run("toy", yaml.safe_dump(CONFIG), direction="minimize")
+    store.close()
+    db = sqlite3.connect(path)
+    db.execute("DROP TABLE evaluations")
+    db.executescript(OLD_EVALUATIONS)
+    for i, y in enumerate([3.0, 1.0]):
+        db.execute("INSERT INTO evaluations VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                   (run, i, i, "step", 0.0, '{"A": 0.0, "B": 0.0}', "{}", "{}", y, "{}", "[]", 1, None, None, None,
+                    None, "{}"))
+    db.commit()
+    db.close()
+    migrated = RunStore(path)
+    evals = migrated.evaluations(run)
+    assert [(e.objective, e.constraints, e.held, e.feasible) for e in evals] == [(3.0, {}, {}, True), (1.0, {}, {}, True)]
+    assert migrated.run(run).best_objective == 1.0
+    migrated.add_evaluation(run, Evaluation(idx=2, step=2, kind="step", x={"A": 0.1, "B": 0.0}, objective=0.5,
+                                            observed=True, constraints={"loss": 0.9}, held={"loss": False}))
+    assert RunStore(path).evaluations(run)[2].held == {"loss": False} and RunStore(path).run(run).best_objective == 1.0
+    columns = [row[1] for row in sqlite3.connect(path).execute("PRAGMA table_info(evaluations)")]
+    assert columns[-1] == "constraints"

@@ -167,7 +167,7 @@ def fill_constrained(path):
         held = {"loss": loss < 0.5, "charge": charge is not None and charge > 1.0}
         store.add_evaluation(run, Evaluation(idx=i, step=i, kind="step", x={"A": 0.1 * i, "B": 0.0}, objective=y,
                                              observed=True, constraints=values, held=held,
-                                             channel_values={"L": loss, "Q": math.nan if charge is None else charge / 2}))
+                                             channel_values={"L": loss, "Q": 0.5 * (charge or math.nan)}))
     return store, run
 
 
@@ -233,7 +233,8 @@ def test_a_store_from_before_constraints_is_migrated_and_its_runs_read_as_uncons
     db.close()
     migrated = RunStore(path)
     evals = migrated.evaluations(run)
-    assert [(e.objective, e.constraints, e.held, e.feasible) for e in evals] == [(3.0, {}, {}, True), (1.0, {}, {}, True)]
+    assert [(e.objective, e.constraints, e.held, e.feasible) for e in evals] == [(3.0, {}, {}, True),
+                                                                                 (1.0, {}, {}, True)]
     assert migrated.run(run).best_objective == 1.0
     migrated.add_evaluation(run, Evaluation(idx=2, step=2, kind="step", x={"A": 0.1, "B": 0.0}, objective=0.5,
                                             observed=True, constraints={"loss": 0.9}, held={"loss": False}))

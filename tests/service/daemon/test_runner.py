@@ -295,3 +295,42 @@ def test_resuming_a_seeded_run_rebuilds_the_engine_from_the_seed_and_its_own_dat
     seed = [(e.x, e.objective) for e in runner.store.evaluations(first.id)]
     resumed = runner.store.evaluations(second.id)[len(own)]
     assert wiring.engine_of(cfg, None, seed + own).suggest() == pytest.approx(resumed.x, abs=1e-12)
+
+
+# NEG = -y must stay above -5 (y < 5): the first initial point (y 10.25) violates it, the second (4.25) holds
+NEG_ABOVE = {"name": "neg", "pv": "NEG", "above": -5.0}
+
+
+def test_constraints_are_measured_stored_counted_and_best_seen_is_feasible_only(rig):
+    runner, machine, configs = rig
+    (configs / "con.yaml").write_text(yaml.safe_dump({**BOWL, "constraints": [NEG_ABOVE]}))
+    run, st = run_to_done(runner, "con")
+    evals = runner.store.evaluations(run.id)
+    assert [e.constraints["neg"] for e in evals] == pytest.approx([-e.objective for e in evals])
+    assert [e.held["neg"] for e in evals] == [e.objective < 5.0 for e in evals]
+    assert not evals[0].feasible and evals[1].feasible
+    assert "constraint violated: neg = -10.25 (must stay above -5)" in evals[0].flags
+    n_violated = sum(not e.feasible for e in evals)
+    assert st.con_names == ["neg"] and st.con_limits == [-5.0] and st.violations == n_violated
+    assert st.con_violations == [float(n_violated)] and st.con_values == pytest.approx([-evals[-1].objective])
+    feasible = [e.objective for e in evals if e.feasible]
+    assert run.best_objective == st.obj_best == min(feasible)
+    assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3  # a non-critical violation: the run went on
+
+
+def test_a_critical_constraint_violation_ends_the_run_and_restores_the_snapshot(rig):
+    runner, machine, configs = rig
+    (configs / "crit.yaml").write_text(yaml.safe_dump({**BOWL, "constraints": [{**NEG_ABOVE, "critical": True}]}))
+    assert runner.command("START", "crit")[0]
+    st = wait_for(runner, {"FAULT"})
+    time.sleep(0.2)
+    st = runner.status()
+    assert "critical constraint neg = -10.25 (must stay above -5)" in st.msg and "snapshot restored" in st.msg
+    run = runner.store.run()
+    (e,) = runner.store.evaluations(run.id)  # stored, then the run ended: no second point was written
+    assert e.held == {"neg": False} and run.status == "fault" and st.violations == 1
+    assert machine.read(["A:BCTRL", "B:BCTRL"]) == {
+        "A:BCTRL": Reading(0.3, timestamp=pytest.approx(time.time(), abs=5)),
+        "B:BCTRL": Reading(-0.2, timestamp=pytest.approx(time.time(), abs=5)),
+    }
+    assert [w.reason for w in runner.store.writes(run.id)][-1].startswith("fault: restore snapshot")

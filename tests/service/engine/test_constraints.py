@@ -105,3 +105,33 @@ def test_with_a_perfect_constraint_prior_the_first_suggestion_is_feasible():
     constant = sum(first_suggestion_feasible(s, None) for s in seeds)
     assert perfect >= 11, perfect
     assert constant <= 8, constant  # the prior is what makes the difference
+
+
+def feasible_proposals(seed: int, constrained: bool, steps: int = 6) -> int:
+    """Of `steps` BO steps after 3 random points, how many proposals kept a + b below the limit (constant
+    constraint prior); `constrained` False: the same objective with the constraint left out of the problem."""
+    p = problem() if constrained else Problem(variables=problem().variables, objective=Objective(name="f"))
+    engine = Engine(p, seed=seed, settings=FAST)
+    gen = torch.Generator().manual_seed(seed)
+
+    def tell(x: list[float]) -> None:
+        engine.observe({"a": x[0], "b": x[1]}, f(x), {"g": x[0] + x[1]} if constrained else None)
+
+    for x in (torch.rand(3, 2, generator=gen, dtype=torch.float64) * 4 - 2).tolist():
+        tell(x)
+    n = 0
+    for _ in range(steps):
+        s = engine.suggest()
+        n += s["a"] + s["b"] < LIMIT
+        tell([s["a"], s["b"]])
+    return n
+
+
+def test_the_constrained_engine_proposes_feasible_points_far_more_often_than_the_unconstrained_one():
+    # Measured (6 steps each, EI, FAST): constrained 6, 4, 5, 3 feasible proposals on seeds 0-3, the
+    # unconstrained engine 1, 1, 2, 0 (seeds 0-7: 39/48 against 10/48, constrained ahead on every seed).
+    seeds = range(4)
+    constrained = [feasible_proposals(s, True) for s in seeds]
+    unconstrained = [feasible_proposals(s, False) for s in seeds]
+    assert sum(constrained) >= 14 and sum(unconstrained) <= 8, (constrained, unconstrained)
+    assert all(c > u for c, u in zip(constrained, unconstrained)), (constrained, unconstrained)

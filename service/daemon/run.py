@@ -295,6 +295,8 @@ class Run:
             timings={"suggest": suggest_s, "write": t_moved - t0 - settle_s, "settle": settle_s,
                      "measure": t_measured - t_moved, "observe": t_observed - t_measured},
             constraints=values, held=held,
+            constraint_priors={c.name: {"prior_w": c.prior_w, "prior_r": c.prior_r, "prior_mae": c.prior_mae}
+                               for c in getattr(st, "constraints", [])},
         )
         # logged whole first (the log keeps it if the store cannot), committed before the next write; an ABORT
         # does not wait for a slow store
@@ -308,7 +310,8 @@ class Run:
         self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
         self.last_x = dict(x)
-        self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list()))
+        self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list(),
+                                      [self.violations[c.name] for c in cfg.constraints], self.n_infeasible))
         self.report(
             step=self.step, obj=m.objective, obj_best=nan_if_none(self.best_y),
             var_values=[x[v.name] for v in cfg.variables], var_best=self._best_list(),

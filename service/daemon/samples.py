@@ -25,9 +25,15 @@ class Sample:
     prior_mae: float
     var_values: tuple[float, ...]
     var_best: tuple[float, ...]
+    con_values: tuple[float, ...] = ()  # each constraint's value (NaN: not measured), in config order
+    con_violations: tuple[float, ...] = ()  # evaluations so far on which each did not hold
+    violations: int = 0  # evaluations so far on which any did not hold
 
     @classmethod
-    def of(cls, e: Evaluation, names: Sequence[str], best: float | None, best_x: Sequence[float]) -> Sample:
+    def of(
+        cls, e: Evaluation, names: Sequence[str], best: float | None, best_x: Sequence[float],
+        con_violations: Sequence[int] = (), violations: int = 0,
+    ) -> Sample:
         return cls(
             eval=e.idx + 1,
             t=e.t,
@@ -38,6 +44,9 @@ class Sample:
             prior_mae=_nan(e.prior_mae),
             var_values=tuple(e.x[n] for n in names),
             var_best=tuple(best_x),
+            con_values=tuple(_nan(v) for v in e.constraints.values()),
+            con_violations=tuple(float(n) for n in con_violations),
+            violations=violations,
         )
 
 

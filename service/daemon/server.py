@@ -43,7 +43,8 @@ MAX_CONFIGS = 256
 MSG_LENGTH = 256
 PUBLISH_PERIOD = 0.1
 # Written once per evaluation from the run's samples (the status field of the same name otherwise).
-PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best")
+PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best",
+                  "con_values", "con_violations", "violations")
 UNIT_PVS = ("obj", "obj_best", "prior_mae")  # in the objective's unit
 
 
@@ -302,4 +303,6 @@ def hide_paths(text: str) -> str:
 def _changed(old: object, new: object) -> bool:
     if isinstance(new, float) and isinstance(old, float):
         return not (old == new or (math.isnan(old) and math.isnan(new)))
+    if isinstance(new, list) and isinstance(old, list):  # a waveform with NaN (a constraint not measured)
+        return len(old) != len(new) or any(_changed(a, b) for a, b in zip(old, new))
     return old != new

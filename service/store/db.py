@@ -54,6 +54,7 @@ CREATE TABLE IF NOT EXISTS events (
     kind TEXT NOT NULL, message TEXT NOT NULL, n_evaluations INTEGER NOT NULL
 );
 """
+PRIOR_QUALITY = ("prior_w", "prior_r", "prior_mae")  # stored per constraint model beside its value
 _EVALUATION_COLUMNS = (
     "run_id, idx, step, kind, t, x, readbacks, channel_values, objective, severity, flags, observed, prior_prediction,"
     " prior_w, prior_r, prior_mae, timings, constraints"
@@ -87,6 +88,8 @@ class Evaluation:
     t: float = field(default_factory=time.time)
     constraints: dict[str, float | None] = field(default_factory=dict)  # name → measured value (None: not finite)
     held: dict[str, bool] = field(default_factory=dict)  # name → whether its bound held
+    # name → its model's prior quality after this evaluation: {"prior_w", "prior_r", "prior_mae"} (None: undefined)
+    constraint_priors: dict[str, dict[str, float | None]] = field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
@@ -223,7 +226,9 @@ class RunStore:
                 _finite(e.prior_r),
                 _finite(e.prior_mae),
                 json.dumps(e.timings),
-                json.dumps({n: {"value": _finite(v), "held": bool(e.held.get(n))} for n, v in e.constraints.items()}),
+                json.dumps({n: {"value": _finite(v), "held": bool(e.held.get(n)),
+                                **{k: _finite(q) for k, q in e.constraint_priors.get(n, {}).items()}}
+                            for n, v in e.constraints.items()}),
             ),
         )
 
@@ -383,11 +388,20 @@ class RunStore:
                 prior_mae=r[13],
                 timings=json.loads(r[14]),
                 t=r[15],
-                constraints={n: c["value"] for n, c in json.loads(r[16]).items()},
-                held={n: c["held"] for n, c in json.loads(r[16]).items()},
+                **_constraint_fields(json.loads(r[16])),
             )
             for r in rows
         ]
+
+
+def _constraint_fields(stored: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """An evaluation's constraints column → its constraints, held and constraint_priors fields."""
+    return {
+        "constraints": {n: c["value"] for n, c in stored.items()},
+        "held": {n: c["held"] for n, c in stored.items()},
+        "constraint_priors": {n: {k: c[k] for k in PRIOR_QUALITY if k in c} for n, c in stored.items()
+                              if any(k in c for k in PRIOR_QUALITY)},
+    }
 
 
 def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]]:
@@ -417,6 +431,7 @@ def evaluation_rows(evaluations: Iterable[Evaluation]) -> list[dict[str, object]
         row.update({f"time:{k}": v for k, v in e.timings.items()})
         row.update({f"con:{k}": v for k, v in e.constraints.items()})
         row.update({f"held:{k}": v for k, v in e.held.items()})
+        row.update({f"con_{q}:{k}": v.get(q) for k, v in e.constraint_priors.items() for q in PRIOR_QUALITY})
         if e.held:
             row["feasible"] = e.feasible
         row["flags"] = "; ".join(e.flags)

@@ -33,6 +33,8 @@ RECORDS = {
     "VAR_VALUES": "waveform", "VAR_BEST": "waveform", "VAR_INITIAL": "waveform", "VAR_LOW": "waveform",
     "VAR_HIGH": "waveform", "PRIOR_W": "ai", "PRIOR_R": "ai", "PRIOR_MAE": "ai", "STEP_TIME": "ai",
     "RUN_ID": "stringin", "HEARTBEAT": "longin", "DRY_RUN": "bo",
+    "CON_NAMES": "waveform", "CON_VALUES": "waveform", "CON_LIMITS": "waveform", "CON_VIOLATIONS": "waveform",
+    "CON_PRIOR_W": "waveform", "VIOLATIONS": "longin",
 }
 
 

@@ -309,6 +309,8 @@ def test_constraints_are_measured_stored_counted_and_best_seen_is_feasible_only(
     assert [e.constraints["neg"] for e in evals] == pytest.approx([-e.objective for e in evals])
     assert [e.held["neg"] for e in evals] == [e.objective < 5.0 for e in evals]
     assert not evals[0].feasible and evals[1].feasible
+    assert all(set(e.constraint_priors["neg"]) == {"prior_w", "prior_r", "prior_mae"} for e in evals)
+    assert all(e.constraint_priors["neg"]["prior_r"] is None for e in evals)  # a constant prior: no correlation
     assert "constraint violated: neg = -10.25 (must stay above -5)" in evals[0].flags
     n_violated = sum(not e.feasible for e in evals)
     assert st.con_names == ["neg"] and st.con_limits == [-5.0] and st.violations == n_violated

@@ -165,8 +165,9 @@ def fill_constrained(path):
     for i, (y, loss, charge) in enumerate(CONSTRAINED_EVALS):
         values = {"loss": loss, "charge": charge}
         held = {"loss": loss < 0.5, "charge": charge is not None and charge > 1.0}
+        quality = {"loss": {"prior_w": 0.1 * i, "prior_r": None if i < 2 else 0.9, "prior_mae": math.nan}}
         store.add_evaluation(run, Evaluation(idx=i, step=i, kind="step", x={"A": 0.1 * i, "B": 0.0}, objective=y,
-                                             observed=True, constraints=values, held=held,
+                                             observed=True, constraints=values, held=held, constraint_priors=quality,
                                              channel_values={"L": loss, "Q": 0.5 * (charge or math.nan)}))
     return store, run
 
@@ -178,6 +179,7 @@ def test_constraint_values_are_stored_per_evaluation_and_best_counts_only_feasib
     assert [e.constraints for e in evals] == [{"loss": loss, "charge": charge} for _, loss, charge in CONSTRAINED_EVALS]
     assert [e.held for e in evals][1] == {"loss": False, "charge": True}
     assert [e.feasible for e in evals] == [True, False, True, False]
+    assert evals[3].constraint_priors == {"loss": {"prior_w": pytest.approx(0.3), "prior_r": 0.9, "prior_mae": None}}
     assert other.run(run).best_objective == 2.0  # not 1.0 (loss violated) nor 1.5 (charge not measured)
     assert [r.best_objective for r in other.runs()] == [2.0]
 
@@ -197,6 +199,7 @@ def test_show_export_and_plot_include_the_constraints(tmp_path, capsys):
     assert [r["con:loss"] for r in rows] == ["0.1", "0.9", "0.2", "0.3"] and rows[3]["con:charge"] == ""
     assert [r["feasible"] for r in rows] == ["True", "False", "True", "False"]
     assert [r["held:loss"] for r in rows] == ["True", "False", "True", "True"]
+    assert [r["con_prior_r:loss"] for r in rows] == ["", "", "0.9", "0.9"] and "con_prior_w:charge" not in rows[0]
     assert main(["runs", "--store", db, "export", "--format", "xopt", "--out", str(tmp_path / "x.csv")]) == 0
     with open(tmp_path / "x.csv", newline="") as f:
         xopt = list(csv.DictReader(f))

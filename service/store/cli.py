@@ -85,7 +85,7 @@ def _show(store: RunStore, rec: RunRecord, evals: list[Evaluation]) -> int:
     print(f"evaluations ({len(evals)}):")
     head = "".join(f" {f'x{i + 1}':>11}" for i in range(len(variables)))
     print(f"  {'idx':>3} {'kind':<7} {'step':>4}{head} {'y':>12} {'prior':>12} {'r':>6} {'MAE':>10} {'w':>5}"
-          f" {'time':>7}  flags")
+          f" {'time':>7}  {'constraints, flags' if config.get('constraints') else 'flags'}")
     for e in evals:
         xs = "".join(" " + _num(e.x.get(name), 11) for name, _ in variables)  # a wider number still parts
         step = "-" if e.kind == "initial" else str(e.step)

@@ -189,6 +189,7 @@ def test_show_export_and_plot_include_the_constraints(tmp_path, capsys):
     db = str(tmp_path / "runs.sqlite")
     assert main(["runs", "--store", db, "show"]) == 0
     out = capsys.readouterr().out
+    assert next(line for line in out.splitlines() if line.lstrip().startswith("idx")).endswith("constraints, flags")
     assert "loss 0.9 VIOLATED, charge 2 ok" in out and "loss 0.3 ok, charge - VIOLATED" in out
     assert "  loss: must stay below 0.5; violated in 1 of 4 evaluations" in out
     assert "  charge: must stay above 1; violated in 1 of 4 evaluations" in out

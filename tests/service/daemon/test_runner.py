@@ -336,3 +336,25 @@ def test_a_critical_constraint_violation_ends_the_run_and_restores_the_snapshot(
         "B:BCTRL": Reading(-0.2, timestamp=pytest.approx(time.time(), abs=5)),
     }
     assert [w.reason for w in runner.store.writes(run.id)][-1].startswith("fault: restore snapshot")
+
+
+def test_a_resumed_constrained_run_counts_its_earlier_violations_and_rebuilds_the_constraint_model(rig):
+    runner, machine, configs = rig
+    (configs / "con.yaml").write_text(yaml.safe_dump({**BOWL, "constraints": [NEG_ABOVE]}))
+    machine.settings = SimSettings(slew=0.5)
+    assert runner.command("START", "con")[0]
+    while len(runner.store.evaluations(runner.store.run().id)) < 1:  # the violating first initial point
+        time.sleep(0.01)
+    assert runner.command("ABORT")[0]
+    wait_for(runner, {"IDLE"})
+    run = runner.store.run()
+    before = runner.store.evaluations(run.id)
+    assert not before[0].feasible
+    machine.settings = SimSettings()
+    assert runner.command("RESUME")[0]
+    st = wait_for(runner, {"DONE", "FAULT"})
+    assert st.state == "DONE", st.msg
+    evals = runner.store.evaluations(run.id)
+    assert len(evals) > len(before) and st.violations == sum(not e.feasible for e in evals)
+    assert st.obj_best == min(e.objective for e in evals if e.feasible)
+    assert all(e.observed for e in evals[len(before):])  # the rebuilt engine took every constraint value

@@ -39,6 +39,8 @@ def test_constraint_values_limits_and_violations_are_served_and_stored(machine, 
         assert e.constraints["size_x"] == e.channel_values["OTRS:IN20:571:XRMS"]
         assert e.held == {"emit_x": e.constraints["emit_x"] < 0.9, "size_x": True}
     violated = sum(not e.held["emit_x"] for e in evals)
+    # both sides of the limit; measured: 1.51, 0.857, 0.921, 0.799, 0.802, 0.813, 0.888 µm (2 of 7 violated)
+    assert 0 < violated < len(evals), [round(e.constraints["emit_x"], 3) for e in evals]
     assert list(get("CON_NAMES")) == ["emit_x", "size_x"]
     assert list(get("CON_LIMITS")) == [0.9, 1.0]
     assert list(get("CON_VALUES")) == pytest.approx([evals[-1].constraints["emit_x"], evals[-1].constraints["size_x"]])

@@ -43,7 +43,8 @@ MAX_CONFIGS = 256
 MSG_LENGTH = 256
 PUBLISH_PERIOD = 0.1
 # Written once per evaluation from the run's samples (the status field of the same name otherwise).
-PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best")
+PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best",
+                  "con_values", "con_violations", "violations")
 UNIT_PVS = ("obj", "obj_best", "prior_mae")  # in the objective's unit
 
 
@@ -154,6 +155,12 @@ class RunControl(PVGroup):
                         doc="the run's id in the store")
     heartbeat = _ro_long("HEARTBEAT", "+1 per second")
     dry_run = pvproperty(name="DRY_RUN", value=False, record="bo", doc="On: compute, log, never write")
+    con_names = _ro_strings("CON_NAMES", "the run's constraints")
+    con_values = _ro_wave("CON_VALUES", "constraints at the last evaluation")
+    con_limits = _ro_wave("CON_LIMITS", "each constraint's limit")
+    con_violations = _ro_wave("CON_VIOLATIONS", "evaluations violating each constraint")
+    con_prior_w = _ro_wave("CON_PRIOR_W", "each constraint model's prior weight")
+    violations = _ro_long("VIOLATIONS", "evaluations violating any constraint")
 
     def __init__(
         self,
@@ -249,7 +256,9 @@ class RunControl(PVGroup):
             "var_names": st.var_names or [""], "var_units": st.var_units or [""], "var_values": st.var_values,
             "var_best": st.var_best, "var_initial": st.var_initial, "var_low": st.var_low, "var_high": st.var_high,
             "prior_w": st.prior_w, "prior_r": st.prior_r, "prior_mae": st.prior_mae, "step_time": st.step_time,
-            "run_id": st.run_id[:39], "dry_run": st.dry_run,
+            "run_id": st.run_id[:39], "dry_run": st.dry_run, "con_names": st.con_names or [""],
+            "con_values": st.con_values, "con_limits": st.con_limits, "con_violations": st.con_violations,
+            "con_prior_w": st.con_prior_w, "violations": st.violations,
             "last_refusal": hide_paths(st.last_refusal)[:MSG_LENGTH - 1],
         }
         for name, value in values.items():
@@ -294,4 +303,6 @@ def hide_paths(text: str) -> str:
 def _changed(old: object, new: object) -> bool:
     if isinstance(new, float) and isinstance(old, float):
         return not (old == new or (math.isnan(old) and math.isnan(new)))
+    if isinstance(new, list) and isinstance(old, list):  # a waveform with NaN (a constraint not measured)
+        return len(old) != len(new) or any(_changed(a, b) for a, b in zip(old, new))
     return old != new

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +20,7 @@ if TYPE_CHECKING:  # torch and the engine: imported by the functions that use th
     from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine
+    from service.problem import Observation
     from service.store import Evaluation, RunStore
 
 CONFIG_SUFFIXES = (".yaml", ".yml")
@@ -54,12 +55,14 @@ class Seed:
     """An earlier run's evaluations as a new run's data (`initial: {kind: from_run}`): nothing is written for them."""
 
     run_id: str
-    pairs: list[tuple[dict[str, float], float]]
+    pairs: list[Observation]  # (x, y), or (x, y, constraint values) for a run with constraints
     dropped: int  # measured, but outside the current bounds
+    unconstrained: int = 0  # measured without a value of each of this run's constraints
 
     def describe(self) -> str:
         text = f"seeded with {len(self.pairs)} evaluations of run {self.run_id}"
-        return text + (f" ({self.dropped} outside the bounds dropped)" if self.dropped else "")
+        text += f" ({self.dropped} outside the bounds dropped)" if self.dropped else ""
+        return text + (f" ({self.unconstrained} without the constraints' values dropped)" if self.unconstrained else "")
 
 
 def with_seed_run(cfg: RunConfig, run: str) -> RunConfig:
@@ -91,7 +94,8 @@ def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | Non
     o = stored["objective"]
     if (o.get("expression"), o.get("pvs")) != (cfg.objective.expression, cfg.objective.pvs):
         raise ConfigError(f"initial.run: run {earlier.id} measured another objective ({o.get('expression')})")
-    pairs, dropped = [], 0
+    pairs: list[Observation] = []
+    dropped = unconstrained = 0
     for e in store.evaluations(earlier.id):
         if not e.observed or e.objective is None:
             continue  # a dry run's or a failed measurement: not taken at e.x
@@ -100,11 +104,17 @@ def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | Non
         except ValueError:
             dropped += 1
             continue
-        pairs.append((e.x, e.objective))
+        values = {c.name: e.constraints.get(c.name) for c in cfg.constraints}
+        if any(v is None for v in values.values()):
+            unconstrained += 1  # the engine models every constraint at every point
+            continue
+        pairs.append((e.x, e.objective, {n: float(v) for n, v in values.items() if v is not None})
+                     if values else (e.x, e.objective))
     if not pairs:
+        without = f", {unconstrained} without every constraint's value" if unconstrained else ""
         raise ConfigError(f"initial.run: run {earlier.id} has no measured evaluation inside the bounds "
-                          f"({dropped} outside)")
-    return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped)
+                          f"({dropped} outside{without})")
+    return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped, unconstrained)
 
 
 def resumed_config(stored: RunConfig, configs: Path) -> RunConfig:
@@ -183,6 +193,20 @@ def load_prior_model(cfg: RunConfig, trusted_folders: Sequence[Path] = ()) -> Ma
     return model
 
 
+def constraint_priors(cfg: RunConfig, model: MachineModel | None) -> dict[str, nn.Module]:
+    """The prior mean of each constraint that has one: the model's outputs through the constraint's expression."""
+    from service.engine import ObjectivePrior
+
+    if model is None:
+        return {}
+    return {
+        c.name: ObjectivePrior(model, variable_names=[v.name for v in cfg.variables], constants=cfg.prior.constants,
+                               aliases=c.prior_outputs, expression=c.source)
+        for c in cfg.constraints
+        if c.prior is not None
+    }
+
+
 def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:
     """The prior mean of the run's objective: the model's outputs through the objective's expression."""
     from service.engine import ObjectivePrior
@@ -198,13 +222,17 @@ def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:
 
 
 def engine_of(
-    cfg: RunConfig, prior_model: MachineModel | None, evaluations: Sequence[tuple[Mapping[str, float], float]] = ()
+    cfg: RunConfig, prior_model: MachineModel | None, evaluations: Sequence[Observation] = ()
 ) -> Engine:
-    """A fresh engine, or one rebuilt from stored (x, y) pairs (resume)."""
+    """A fresh engine, or one rebuilt from stored evaluations (resume)."""
     from service.engine import Engine
 
     prior = None if prior_model is None else objective_prior(cfg, prior_model)
-    kwargs: dict[str, Any] = dict(prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed)
+    kwargs: dict[str, Any] = dict(
+        prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed,
+        constraint_priors=constraint_priors(cfg, prior_model),
+        constraint_weights={c.name: c.prior.weight for c in cfg.constraints if c.prior is not None},
+    )
     if evaluations:
         return Engine.from_evaluations(cfg.problem, evaluations, **kwargs)
     return Engine(cfg.problem, **kwargs)
@@ -212,8 +240,9 @@ def engine_of(
 
 def recalibrate(
     cfg: RunConfig, model: MachineModel, evaluations: Sequence[Evaluation]
-) -> tuple[nn.Module, CalibrationReport]:
-    """Refit the prior's calibration from this run's evaluations; return (new objective prior, report).
+) -> tuple[nn.Module, dict[str, nn.Module], CalibrationReport]:
+    """Refit the prior's calibration from this run's evaluations; return (new objective prior, the constraints'
+    new priors from the same calibrated model, report).
 
     Input offsets of the tuned variables are fitted (scales and outputs stay), with an l2 pull towards
     no change, since a run has only a handful of points.
@@ -244,4 +273,4 @@ def recalibrate(
         l2=10.0,
         steps=50,
     )
-    return objective_prior(cfg, calibrated), report
+    return objective_prior(cfg, calibrated), constraint_priors(cfg, calibrated), report

@@ -85,14 +85,15 @@ def _show(store: RunStore, rec: RunRecord, evals: list[Evaluation]) -> int:
     print(f"evaluations ({len(evals)}):")
     head = "".join(f" {f'x{i + 1}':>11}" for i in range(len(variables)))
     print(f"  {'idx':>3} {'kind':<7} {'step':>4}{head} {'y':>12} {'prior':>12} {'r':>6} {'MAE':>10} {'w':>5}"
-          f" {'time':>7}  flags")
+          f" {'time':>7}  {'constraints, flags' if config.get('constraints') else 'flags'}")
     for e in evals:
         xs = "".join(" " + _num(e.x.get(name), 11) for name, _ in variables)  # a wider number still parts
         step = "-" if e.kind == "initial" else str(e.step)
         flags = "; ".join(e.flags + ([] if e.observed else ["not observed"]))
         print(f"  {e.idx:>3} {e.kind:<7} {step:>4}{xs} {_num(e.objective, 12)} {_num(e.prior_prediction, 12)}"
               f" {_num(e.prior_r, 6, '.3f')} {_num(e.prior_mae, 10, '.4g')} {_num(e.prior_w, 5, '.2f')}"
-              f" {e.timings.get('total', 0):>6.2f}s  {flags}".rstrip())
+              f" {e.timings.get('total', 0):>6.2f}s {_constraint_cells(e)}  {flags}".rstrip())
+    _print_constraints(rec, evals)
     print(f"writes: {len(store.writes(rec.id))}")
     overheads = {e.idx: s for e in evals if e.kind == "step" and (s := overhead_s(e)) is not None}
     steps = [e for e in evals if e.idx in overheads]
@@ -129,8 +130,33 @@ def _export_xopt(rec: RunRecord, evals: list[Evaluation], out: str) -> int:
     print(f"{len(rows)} evaluations → {out}{why}")
     for c in config.get("constraints", []):
         if rows and all(row[c["name"]] is None for row in rows):
-            print(f"constraint {c['name']}: PV {c['pv']} was not recorded in this run; its column is empty")
+            print(f"constraint {c['name']}: not recorded in this run; its column is empty")
     return 0
+
+
+def _constraint_cells(e: Evaluation) -> str:
+    """`name v ok|VIOLATED` per constraint of one evaluation."""
+    cells = [f"{n} {'-' if v is None else f'{v:.4g}'} {'ok' if e.held.get(n) else 'VIOLATED'}"
+             for n, v in e.constraints.items()]
+    return f" {', '.join(cells)}" if cells else ""
+
+
+def _print_constraints(rec: RunRecord, evals: list[Evaluation]) -> None:
+    import yaml
+
+    constraints = yaml.safe_load(rec.config_yaml).get("constraints") or []
+    if not constraints:
+        return
+    print("constraints:")
+    for c in constraints:
+        bound = f"below {c['below']:g}" if c.get("below") is not None else f"above {c['above']:g}"
+        measured = [e for e in evals if c["name"] in e.held]
+        violated = sum(not e.held[c["name"]] for e in measured)
+        critical = ", critical" if c.get("critical") else ""
+        print(f"  {c['name']}: must stay {bound}{critical}; violated in {violated} of {len(measured)} evaluations")
+    feasible = sum(e.feasible for e in evals if e.held)
+    print(f"  feasible evaluations: {feasible} of {len(evals)}; best (feasible) objective "
+          f"{'-' if rec.best_objective is None else f'{rec.best_objective:.6g}'}")
 
 
 def _export(rec: RunRecord, evals: list[Evaluation], fmt: str, out: str | None) -> int:

@@ -239,6 +239,16 @@ def test_the_variables_table_shows_name_unit_value_best_start_low_and_high(root)
     assert run_script(table, idle).rows == []
 
 
+def test_the_constraints_table_shows_value_limit_violations_and_prior_weight(root):
+    table = by_name(root, "constraints")
+    assert [c.findtext("name") for c in table.iter("column")] == ["Name", "Now", "Limit", "Violations", "Prior weight"]
+    values = {"CON_NAMES": ["emit_x", "loss"], "CON_VALUES": [0.52, float("nan")], "CON_LIMITS": [0.6, 0.1],
+              "CON_VIOLATIONS": [2.0, 0.0], "CON_PRIOR_W": [0.873, float("nan")]}
+    assert run_script(table, values).rows == [["emit_x", "0.52", "0.6", "2", "0.87"], ["loss", "", "0.1", "0", ""]]
+    assert run_script(table, {k: [] for k in values} | {"CON_NAMES": [""]}).rows == []  # no constraints
+    assert by_name(root, "VIOLATIONS").findtext("pv_name") == "$(P)VIOLATIONS"
+
+
 def test_the_state_shows_in_one_colour_per_state_fault_in_red(root):
     state = by_name(root, "STATE")
     (rule,) = state.iter("rule")

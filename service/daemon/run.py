@@ -141,6 +141,7 @@ class Run:
         `trusted_models`: the folders a pickled prior model may be loaded from (`heron serve --trusted-models`).
         """
         try:
+            prior_model = wiring.load_prior_model(cfg, trusted_models)  # first: a bad model reads no PV
             _check_connected(cfg, guard)
             if not dry_run:
                 _check_write_access(cfg, guard)
@@ -150,7 +151,6 @@ class Run:
             current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
             if resume is None:
                 _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
-            prior_model = wiring.load_prior_model(cfg, trusted_models)
             done = store.evaluations(resume) if resume else []
             pairs = [] if seed is None else list(seed.pairs)
             # in-process, or EngineHost.engine_of: a worker process of its own

@@ -108,7 +108,8 @@ def test_default_serves_on_loopback_and_lets_only_this_host_write(ioc, ca_ports,
             assert {pv: far.access(P + pv) for pv in COMMAND_PVS} == dict.fromkeys(COMMAND_PVS, ca.AccessRights.READ)
             assert isinstance(far.put(P + "CONFIG", "small"), ca.ErrorResponse)
         assert get("CONFIG") == ""
-        with NamedClient(ca_ports.daemon_aux, host=socket.gethostname(), user="anyone") as here:
+        # a START's put completes when it is decided (up to DECISION_WAIT_S), so the client waits as long
+        with NamedClient(ca_ports.daemon_aux, host=socket.gethostname(), user="anyone", timeout=40) as here:
             assert {pv: here.access(P + pv) for pv in COMMAND_PVS} == dict.fromkeys(COMMAND_PVS, RW)
             assert here.access(P + "STATE") == ca.AccessRights.READ
             assert isinstance(here.put(P + "CONFIG", "nope"), ca.WriteNotifyResponse)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import math
 import time
 from pathlib import Path
 
@@ -116,9 +117,9 @@ def plot_optics(sim: Fel73Simulator, path: Path) -> None:
 def plot_random(energy: torch.Tensor, design: float, ascended: float, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.hist(energy.clamp_min(1e-12).log10().numpy(), bins=80, color="tab:blue")
-    ax.axvline(torch.tensor(design).log10(), color="k", label=f"design {design:.3f} mJ")
-    ax.axvline(torch.tensor(ascended).log10(), color="tab:red", ls="--", label=f"gradient ascent {ascended:.3f} mJ")
-    ax.axvline(torch.tensor(LASING_THRESHOLD_MJ).log10(), color="grey", ls=":", label="lasing threshold")
+    ax.axvline(math.log10(design), color="k", label=f"design {design:.3f} mJ")
+    ax.axvline(math.log10(ascended), color="tab:red", ls="--", label=f"gradient ascent {ascended:.3f} mJ")
+    ax.axvline(math.log10(LASING_THRESHOLD_MJ), color="grey", ls=":", label="lasing threshold")
     ax.set_xlabel("log10 pulse energy (mJ), clipped at 1e-12")
     ax.set_ylabel("settings")
     ax.set_title(f"{len(energy)} uniform random settings within design ± {RANGE_FRACTION:.0%}")

@@ -43,6 +43,11 @@ SLICE_ENERGY_SPREAD = 1.4e6 / E_UNDULATOR  # relative rms, with the laser heater
 class Fel73Simulator(MachineModel):
     """Batched over ``[..., 73]`` settings, differentiable, float64."""
 
+    beta0: torch.Tensor  # the undulator's matched Twiss and largest β per plane, and the chamber half-widths
+    alpha0: torch.Tensor
+    beta_max: torch.Tensor
+    chamber: torch.Tensor
+
     def __init__(self) -> None:
         elements, sections, quads = build_lattice()
         transport = Transport(elements, sections, quads, entrance_beam())

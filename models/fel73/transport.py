@@ -88,6 +88,15 @@ class Checkpoint:
 class Transport(nn.Module):
     """Carries the entrance beam's covariance to the end of ``elements`` for a batch of quad strengths."""
 
+    # registered in __init__
+    blocks: torch.Tensor
+    sigma0: torch.Tensor
+    rigidity: torch.Tensor
+    lengths: torch.Tensor
+    energy_spread: torch.Tensor
+    quad_apertures: torch.Tensor
+    block_apertures: torch.Tensor
+
     def __init__(self, elements: list[cheetah.Element], sections: list[str], quads: tuple[QuadSpec, ...],
                  beam: cheetah.ParameterBeam):
         super().__init__()
@@ -107,7 +116,8 @@ class Transport(nn.Module):
             energy = float(tracked.energy)
             if element.metadata.get("pv") in quad_names:
                 blocks.append(self._checked(block, block_start, s))
-                checkpoints.append(Checkpoint(s, tuple(block_aperture), energy))  # block exit = quad entrance
+                # block exit = quad entrance
+                checkpoints.append(Checkpoint(s, (block_aperture[0], block_aperture[1]), energy))
                 momentum = math.sqrt(energy**2 - MC2_EV**2)
                 rigidity.append(momentum / C_LIGHT)
                 spread.append(_spread_at(section, s + float(element.length) / 2, starts, ends) / energy)
@@ -122,7 +132,7 @@ class Transport(nn.Module):
             tracked = element.track(tracked)
             s += float(element.length)
         blocks.append(self._checked(block, block_start, s))
-        checkpoints.append(Checkpoint(s, tuple(block_aperture), float(tracked.energy)))
+        checkpoints.append(Checkpoint(s, (block_aperture[0], block_aperture[1]), float(tracked.energy)))
         self.checkpoints = tuple(checkpoints)
         self.quad_energies = tuple(energies)
         self.final_energy = float(tracked.energy)

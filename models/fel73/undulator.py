@@ -56,4 +56,7 @@ def undulator_optics(pieces: int = 34) -> UndulatorOptics:
         mean.append(weighted / total)
         peak.append(max(betas))
         mu.append(math.degrees(math.acos(float(cell[rows, rows].trace()) / 2)))
-    return UndulatorOptics(tuple(beta0), tuple(alpha0), tuple(mean), tuple(peak), tuple(mu))
+    def pair(values: list[float]) -> tuple[float, float]:
+        return values[0], values[1]
+
+    return UndulatorOptics(pair(beta0), pair(alpha0), pair(mean), pair(peak), pair(mu))

@@ -172,8 +172,9 @@ def main() -> None:
           f"(design {sim.outputs[0].default:.4f} mJ)")
     print(f"gradient ascent from the 8 worst random settings: {[round(v, 3) for v in best_random.tolist()]} mJ")
 
-    times = timing(sim, x[:1000])
-    print("time for a batch of 1000 settings, 1 thread:", {k: f"{v * 1e3:.1f} ms" for k, v in times.items()})
+    for batch in (1000, 4):  # a data set's batches; an optimizer's line search
+        times = timing(sim, x[:batch])
+        print(f"time for a batch of {batch} settings, 1 thread:", {k: f"{v * 1e3:.1f} ms" for k, v in times.items()})
 
     plot_optics(sim, args.out / "optics.png")
     plot_random(energy, sim.outputs[0].default, best_design, args.out / "random_settings.png")

@@ -6,6 +6,8 @@ each element (cavities change it). Only the 73 quads change from one setting to 
 thick-lens maps are computed here, batched over settings, and the covariance is carried through
 block, quad, block, … . Cheetah's ``Segment.track`` of a ``ParameterBeam`` gives the same covariance
 (tests/models/test_fel73.py) but builds every element's map for every call (README.md: timings).
+The covariance's three moments per plane transform linearly, so every step is a 3 × 3 matrix and the
+line a running product of them (``Transport._moments``), batched over settings and steps.
 
 x and y do not couple anywhere (no skew elements; the chicanes close their dispersion, checked at
 construction), so the covariance is kept per plane: ``[..., 2 planes, 2, 2]`` over (u, u').
@@ -96,6 +98,7 @@ class Transport(nn.Module):
     energy_spread: torch.Tensor
     quad_apertures: torch.Tensor
     block_apertures: torch.Tensor
+    check_apertures: torch.Tensor
 
     def __init__(self, elements: list[cheetah.Element], sections: list[str], quads: tuple[QuadSpec, ...],
                  beam: cheetah.ParameterBeam):
@@ -144,6 +147,9 @@ class Transport(nn.Module):
         self.register_buffer("energy_spread", torch.tensor(spread, dtype=DTYPE))  # relative, projected
         self.register_buffer("quad_apertures", torch.tensor(quad_aperture, dtype=DTYPE))  # [n_quads, 2]
         self.register_buffer("block_apertures", torch.tensor([c.aperture for c in checkpoints], dtype=DTYPE))
+        check_points, check_apertures = self._checks()
+        self.check_points = check_points
+        self.register_buffer("check_apertures", check_apertures)  # [3 n_quads + 1, 2]
 
     @staticmethod
     def _checked(block: torch.Tensor, start: float, end: float, tolerance: float = 1e-9) -> torch.Tensor:
@@ -160,43 +166,90 @@ class Transport(nn.Module):
 
     def forward(self, bctrl_kg: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """For ``[B, n_quads]`` settings (kG): the exit covariance ``[B, 2, 2, 2]`` and the transmission ``[B]``."""
-        sigma, transmission, _ = self._propagate(bctrl_kg, record=False)
-        return sigma, transmission
+        moments = self._moments(bctrl_kg)  # [B, 2, points, 3]
+        sizes = moments[..., 0].clamp_min(1e-300).sqrt().transpose(-1, -2)  # [B, points, 2]
+        # every aperture against the beam where it is checked (see _checks), as in a Gaussian beam
+        inside = torch.erf(self.check_apertures / (math.sqrt(2) * sizes[..., self.check_points, :])).prod(-1)
+        return _matrix(moments[..., -1, :]), inside.amin(dim=-1)
 
     def along(self, bctrl_kg: torch.Tensor, points: int | None = None) -> torch.Tensor:
         """Covariances ``[B, points, 2, 2, 2]`` at the first ``points`` checkpoints (each quad's entrance,
         then the end of the line; all ``n_quads + 1`` by default)."""
-        return torch.stack(self._propagate(bctrl_kg, record=True, points=points)[2], dim=-4)
+        entrances = self._moments(bctrl_kg)[..., ::2, :]  # [B, 2, n_quads + 1, 3]: before each quad, then the end
+        return _matrix(entrances.transpose(-2, -3))[..., :points, :, :, :]
 
-    def _propagate(self, bctrl_kg: torch.Tensor, record: bool, points: int | None = None
-                   ) -> tuple[torch.Tensor, torch.Tensor, list]:
-        k = self.k1(bctrl_kg)
-        sigma = self.sigma0.expand(*bctrl_kg.shape[:-1], 2, 2, 2)
-        kick = torch.zeros(2, 2, dtype=DTYPE, device=k.device)
-        kick[1, 1] = 1.0  # the chromatic kick adds to <u'^2> only
-        transmissions, recorded = [], []
-        for j in range(k.shape[-1] + 1):
-            m = self.blocks[j]
-            sigma = m @ sigma @ m.mT
-            transmissions.append(_inside(sigma, self.block_apertures[j]))
-            if record:
-                recorded.append(sigma)
-            if j == k.shape[-1] or len(recorded) == points:
-                break
-            transmissions.append(_inside(sigma, self.quad_apertures[j]))
-            planes = torch.stack([quad_plane_map(k[..., j], self.lengths[j]),
-                                  quad_plane_map(-k[..., j], self.lengths[j])], dim=-3)
-            sigma = planes @ sigma @ planes.mT
-            chromatic = (k[..., j] * self.lengths[j] * self.energy_spread[j]) ** 2
-            sigma = sigma + (chromatic[..., None] * sigma[..., 0, 0])[..., None, None] * kick
-            transmissions.append(_inside(sigma, self.quad_apertures[j]))
-        return sigma, torch.stack(transmissions, dim=-1).amin(dim=-1), recorded
+    def _moments(self, bctrl_kg: torch.Tensor) -> torch.Tensor:
+        """(⟨u²⟩, ⟨uu'⟩, ⟨u'²⟩) per plane after every element of block, quad, block, …, block:
+        ``[B, 2, 2 n_quads + 1, 3]``.
+
+        Each block and each quad (with its chromatic kick) acts linearly on these three moments, as a
+        3 × 3 matrix; the matrices of all 2 n_quads + 1 steps are built at once, batched, and applied
+        by :func:`_running_product`.
+        """
+        k = self.k1(bctrl_kg)  # [B, n]
+        n = k.shape[-1]
+        quads = torch.stack([quad_plane_map(k, self.lengths), quad_plane_map(-k, self.lengths)], dim=-3)
+        quad_steps = _moment_map(quads)  # [B, n, 2, 3, 3]
+        # the kick after the quad: <u'^2> += (kL σδ)² <u²>, both planes, i.e. row 2 += c · row 0
+        chromatic = (k * self.lengths * self.energy_spread) ** 2  # [B, n]
+        kick = torch.zeros_like(quad_steps)
+        kick[..., 2, :] = chromatic[..., None, None] * quad_steps[..., 0, :]
+        quad_steps = quad_steps + kick
+        blocks = _moment_map(self.blocks).expand(*k.shape[:-1], -1, -1, -1, -1)  # [B, n + 1, 2, 3, 3]
+        steps = torch.cat([torch.stack([blocks[:, :n], quad_steps], dim=2).flatten(1, 2), blocks[:, n:]], dim=1)
+        sigma0 = torch.stack([self.sigma0[:, 0, 0], self.sigma0[:, 0, 1], self.sigma0[:, 1, 1]], dim=-1)  # [2, 3]
+        return _running_product(steps.transpose(1, 2), sigma0)
+
+    def _checks(self) -> tuple[list[int], torch.Tensor]:
+        """Where the apertures are checked: after each block against its tightest aperture and the next
+        quad's bore, after each quad against its bore; the last block against its own."""
+        points, apertures = [], []
+        for j in range(len(self.lengths)):
+            points += [2 * j, 2 * j, 2 * j + 1]
+            apertures += [self.block_apertures[j], self.quad_apertures[j], self.quad_apertures[j]]
+        points.append(2 * len(self.lengths))
+        apertures.append(self.block_apertures[-1])
+        return points, torch.stack(apertures)
 
 
-def _inside(sigma: torch.Tensor, aperture: torch.Tensor) -> torch.Tensor:
-    """Fraction of a Gaussian beam inside a rectangular aperture of half-widths ``aperture`` (x, y)."""
-    size = sigma[..., :, 0, 0].clamp_min(1e-300).sqrt()  # [..., 2]
-    return torch.erf(aperture / (math.sqrt(2) * size)).prod(dim=-1)
+SCAN_MAX_BATCH = 16  # measured: below this the prefix product is 2-7x faster than the loop; above it slower
+
+
+def _running_product(steps: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+    """``start`` ``[2, 3]`` after each of the steps ``[B, 2, L, 3, 3]`` in turn: ``[B, 2, L, 3]``.
+
+    A few settings at a time (the optimizers' line searches): a parallel prefix product, log₂ L
+    batched matmuls instead of L small ones. Many (training data, raw samples): one matrix-vector
+    product per step, since the prefix product's L log L tiny matmuls then cost more than the loop.
+    Both give the same numbers to rounding.
+    """
+    if steps.shape[0] <= SCAN_MAX_BATCH:
+        shift = 1
+        while shift < steps.shape[-3]:  # Hillis-Steele: step i becomes the product of steps 0..i
+            steps = torch.cat([steps[..., :shift, :, :], steps[..., shift:, :, :] @ steps[..., :-shift, :, :]], dim=-3)
+            shift *= 2
+        return (steps @ start[:, None, :, None]).squeeze(-1)
+    moments = start.expand(*steps.shape[:2], 3)
+    after = []
+    for step in steps.unbind(-3):
+        moments = (step @ moments[..., None]).squeeze(-1)
+        after.append(moments)
+    return torch.stack(after, dim=-2)
+
+
+def _moment_map(m: torch.Tensor) -> torch.Tensor:
+    """The 3 × 3 map of (⟨u²⟩, ⟨uu'⟩, ⟨u'²⟩) under ``[..., 2, 2]`` maps m (σ → m σ mᵀ)."""
+    a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
+    rows = [torch.stack([a * a, 2 * a * b, b * b], dim=-1),
+            torch.stack([a * c, a * d + b * c, b * d], dim=-1),
+            torch.stack([c * c, 2 * c * d, d * d], dim=-1)]
+    return torch.stack(rows, dim=-2)
+
+
+def _matrix(moments: torch.Tensor) -> torch.Tensor:
+    """``[..., 3]`` moments → ``[..., 2, 2]`` covariances."""
+    s11, s12, s22 = moments.unbind(-1)
+    return torch.stack([torch.stack([s11, s12], dim=-1), torch.stack([s12, s22], dim=-1)], dim=-2)
 
 
 def _section_extents(elements: list[cheetah.Element], sections: list[str]) -> tuple[dict, dict]:

@@ -114,7 +114,7 @@ def test_shapes_batching_and_float64(sim):
     assert sim(x[0]).shape == (9,)
     assert sim(x.float()).dtype == torch.float64  # float32 in, float64 out
     rows = torch.stack([sim(row) for row in x])
-    torch.testing.assert_close(rows, y, rtol=1e-12, atol=0)
+    torch.testing.assert_close(rows, y, rtol=1e-9, atol=0)  # batched matmuls round by batch size
     assert sim.evaluate({})[PULSE_ENERGY].item() == pytest.approx(sim.outputs[0].default, rel=1e-12)
 
 

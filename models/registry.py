@@ -45,6 +45,7 @@ class MachineEntry:
     beam_loss_outputs: frozenset[str] = frozenset()  # intensity-like outputs that collapse when the beam is lost
     species: tuple[str, ...] = ()  # what the machine can be switched between; the first is the default
     complete: str | None = None  # "module:callable(model, species) -> model": outputs a surrogate lacks
+    serve_simulator: bool = False  # the IOC serves the simulator, shipped surrogate or not (it is fast and the truth)
 
     def check_species(self, species: str | None) -> str | None:
         """The species to use (the default if None); ValueError for one this machine does not have."""
@@ -68,13 +69,17 @@ class MachineEntry:
     def served_model(
         self, path: str | Path | None = None, trust: bool = False, species: str | None = None
     ) -> MachineModel:
-        """What the simulated IOC serves: the model file at `path`, else the shipped surrogate, else the simulator."""
+        """What the simulated IOC serves: the model file at `path`, else the shipped surrogate (unless
+        `serve_simulator`), else the simulator."""
         from models.io import load_model, load_shipped, shipped_path
 
         species = self.check_species(species)
         name = self.surrogate_name(species)
         if path is not None:
             model, source = load_model(path, trust=trust), str(path)
+        elif self.serve_simulator:
+            log.info("model", machine=self.name, species=species, source="simulator")
+            return self.simulate(species)
         elif name is not None and shipped_path(name).exists():
             model, source = load_shipped(name), f"shipped:{name}"
         else:
@@ -106,6 +111,14 @@ _BUILT_IN = (
         beam_loss_outputs=frozenset({"AMIS:TGT:CURRENT", "transmission"}),
         species=("14N", "16O"),
         complete="models.amis.beam_currents:with_beam_currents",
+    ),
+    MachineEntry(
+        name="fel73",
+        simulator="models.fel73:Fel73Simulator",
+        surrogate="fel73",
+        trainer="models.fel73.training:train",
+        beam_loss_outputs=frozenset({"GDET:FEE1:241:ENRC", "transmission"}),
+        serve_simulator=True,  # ~1 ms a setting: the IOC serves the tracking itself; the NN is a prior
     ),
 )
 

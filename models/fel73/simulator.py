@@ -19,7 +19,7 @@ import math
 import torch
 
 from models.base import MachineModel
-from models.fel73.channels import FEL73_INPUTS, OUTPUT_NAMES, output_channels
+from models.fel73.channels import FEL73_INPUTS, OUTPUT_NAMES, OUTPUT_SPECS, output_channels
 from models.fel73.fel import Undulator, ming_xie, power_at
 from models.fel73.lattice import (
     DTYPE,
@@ -52,7 +52,8 @@ class Fel73Simulator(MachineModel):
         elements, sections, quads = build_lattice()
         transport = Transport(elements, sections, quads, entrance_beam())
         optics = undulator_optics()
-        super().__init__(FEL73_INPUTS, output_channels(dict.fromkeys(OUTPUT_NAMES, 0.0)))
+        # placeholder defaults (each range's low end) until the design is computed, below
+        super().__init__(FEL73_INPUTS, output_channels({spec[0]: spec[2] for spec in OUTPUT_SPECS}))
         self.transport = transport
         self.optics = optics
         self.undulator = Undulator(UNDULATOR_PERIOD, UNDULATOR_K, UNDULATOR_SEGMENTS * UNDULATOR_SEGMENT_LENGTH)

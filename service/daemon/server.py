@@ -27,7 +27,7 @@ from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
 
 log = structlog.get_logger(__name__)
 
-MAX_VARS = 64
+MAX_VARS = 128  # length of the VAR_* waveforms: fel73 tunes 73 quads
 PUBLISH_PERIOD = 0.1
 
 

@@ -3,6 +3,7 @@
     heron bench imperfect-priors --runs 10 --steps 30              # LocalCluster, 2 workers
     heron bench recovery --runs 100 --steps 30 --scheduler tcp://head:8786
     heron bench gp-scaling --runs 5                                 # repeats per n; --steps unused
+    heron bench fel73 --runs 10 --steps 30                          # the 73-D study (issue 15)
 
 Results go to benchmarks/results/<scenario>/: results.json, a PNG, table.md.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer")
+SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer", "fel73")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
 
 

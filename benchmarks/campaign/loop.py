@@ -8,8 +8,9 @@ same noise sequence (common random numbers).
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,12 +69,35 @@ def _calibrated_prior(world: World, base: Any, history: list[Sample]) -> Any:
     return world.objective_prior(calibrated)
 
 
+@contextlib.contextmanager
+def prior_seeding(on: bool) -> Iterator[None]:
+    """With ``on`` False, the engine's acquisition search starts from its raw samples only, not from the
+    prior's own optima (the ablation arm). The engine has no setting for that, so its module's
+    ``prior_optima`` is swapped, for this (single-threaded) worker, while the run lasts."""
+    if on:
+        yield
+        return
+    from service.engine import engine
+
+    original = engine.prior_optima
+    engine.prior_optima = lambda maximand, box, cube, settings, seed: box[:0]  # no starts, d columns
+    try:
+        yield
+    finally:
+        engine.prior_optima = original
+
+
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
     """Initial points, then ``steps`` suggest → measure → observe cycles.
 
     Everything random in a run (initial points, measurement noise, the engine's own seed) comes from
     the run seed, which does not depend on the arm.
     """
+    with prior_seeding(arm.seed_prior_optima):
+        return _run(scenario, world, arm, run, steps, base_seed)
+
+
+def _run(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int) -> dict[str, Any]:
     from service.engine import Engine
 
     torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism

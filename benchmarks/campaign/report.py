@@ -156,7 +156,8 @@ def write_campaign(
             "acquisition": dict(scenario.acquisition),
             "noise": scenario.noise,
             "arms_spec": [
-                {"label": a.label, "prior": a.prior, "weight": dict(a.weight), "recalibrate_every": a.recalibrate_every}
+                {"label": a.label, "prior": a.prior, "weight": dict(a.weight), "recalibrate_every": a.recalibrate_every,
+                 "seed_prior_optima": a.seed_prior_optima}
                 for a in scenario.arms
             ],
         },

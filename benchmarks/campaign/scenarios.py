@@ -1,4 +1,4 @@
-"""The paper's figures as scenarios: injector (simulation study, recovery, 9-D sim-to-machine), AMIS.
+"""The paper's figures as scenarios: injector (simulation study, recovery, 9-D sim-to-machine), AMIS, fel73.
 
 Choices that the paper leaves open are made here and recorded in each world's ``notes`` (and so in
 the results JSON):
@@ -12,6 +12,11 @@ the results JSON):
 - The sim-to-machine "machine" is the nominal surrogate behind a documented mismatch
   (models.mismatch), measured with 2 % relative noise on the beam sizes.
 - AMIS runs start from one fixed point whose 16O transmission is below 5 %, as at ATLAS.
+- fel73 (the 73-D study): the machine is the Cheetah tracking with per-quad calibration errors
+  (models.fel73.mismatch, 3 % rms, seed 73), measured with 5 % relative noise (SASE fluctuations);
+  every prior was made from the nominal lattice (the NN surrogates, the tracking itself), so none is
+  the truth. Runs start from 3 uniform random settings of the run seed, with the whole box open to
+  each step (no max_travel), as in the paper.
 """
 
 from __future__ import annotations
@@ -159,6 +164,50 @@ def _amis() -> World:
     return world
 
 
+FEL73_NOISE = 0.05  # relative rms of each measurement: a SASE pulse energy fluctuates by several %
+FEL73_L2 = 1.0  # recalibration pull: measured on 8 and 23 points, 1.0 and 0.1 gave the same optima (README)
+FEL73_VARIANTS = (1000, 30_000, 100_000)  # the shipped fel73_samples_N (models.fel73.training)
+
+
+@functools.cache
+def _fel73_nominal():
+    from models.fel73 import Fel73Simulator
+
+    return Fel73Simulator().eval()
+
+
+def _fel73_prior(name: str):
+    """``sim``: the nominal tracking itself (the Cheetah prior); else a shipped fel73 surrogate."""
+    return _fel73_nominal() if name == "sim" else _shipped(name)
+
+
+def _fel73() -> World:
+    from models.fel73 import PULSE_ENERGY
+    from models.fel73.mismatch import SEED, SIGMA, calibration_errors
+    from models.mismatch import MismatchedModel
+
+    nominal = _fel73_nominal()
+    mismatch = calibration_errors()
+    machine = MismatchedModel(nominal, mismatch).eval()
+    ranges = {c.name: (c.low, c.high) for c in nominal.inputs}
+    problem, constants, bounds = _problem(nominal, ranges, "maximize")
+    world = World(problem, machine, constants, {"E": PULSE_ENERGY}, "E", _fel73_prior,
+                  initial_points=lambda seed: _uniform(bounds, 3, seed))
+    # what a run can recalibrate from pulse energies alone: a scale per quad (the error's own form),
+    # fitted on log E (it spans ten decades), pulled towards no change since a run has few points
+    world.calibration = {"terms": {"input_offsets": [], "input_scales": list(ranges)},
+                         "fit": {"output_names": [PULSE_ENERGY], "loss": "log", "l2": FEL73_L2, "steps": 50}}
+    design = nominal.defaults()
+    with torch.no_grad():
+        on_machine = float(machine(design)[0])
+    world.notes.update(truth=f"MismatchedModel(Fel73Simulator(), calibration_errors(sigma={SIGMA}, seed={SEED}))",
+                       priors="shipped fel73 surrogates and the nominal Fel73Simulator ('sim')",
+                       design_on_machine_mJ=on_machine, design_on_nominal_mJ=float(nominal.outputs[0].default),
+                       calibration=world.calibration, initial="3 uniform random points per run seed",
+                       noise=FEL73_NOISE, free_variables=len(problem.variables))
+    return world
+
+
 _CONST = Arm("constant prior")
 _CORR = {"kind": "correlation", "w0": 0.2, "initial": 1.0}
 
@@ -194,11 +243,21 @@ SCENARIOS: dict[str, Scenario] = {
              *(Arm(f"14N prior, {e} epoch{'s' if e > 1 else ''}", f"amis_14N_epochs_{e}") for e in (1, 10, 100))),
             {"kind": "ucb", "beta": 2.0}, True, "transmission", 0.02, _amis, 10, 20,
         ),
+        Scenario(
+            "fel73", "fel73: FEL pulse energy, 73 quads, miscalibrated machine, EI: NN and Cheetah priors",
+            "Fig. 'High-dimensional BO' (5a)",
+            (_CONST, Arm("NN prior", "fel73"),
+             *(Arm(f"NN prior, {n} samples", f"fel73_samples_{n}") for n in FEL73_VARIANTS),
+             Arm("NN prior, no prior-optimum starts", "fel73", seed_prior_optima=False),
+             Arm("Cheetah prior (nominal)", "sim"),
+             Arm("Cheetah prior, recalibrated every 5 steps", "sim", recalibrate_every=5)),
+            {"kind": "ei"}, True, "FEL pulse energy (mJ)", FEL73_NOISE, _fel73, 30, 50,
+        ),
     )
 }
 
 BO_SCENARIOS = tuple(SCENARIOS)
-ALL_SCENARIOS = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer")
+ALL_SCENARIOS = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "amis-transfer", "fel73")
 
 
 def get_scenario(name: str) -> Scenario:

@@ -25,6 +25,7 @@ class Arm:
     prior: str | None = None  # name the world resolves; None: the GP's constant prior mean
     weight: Mapping[str, Any] = field(default_factory=lambda: {"kind": "fixed", "w": 1.0})
     recalibrate_every: int | None = None  # refit a CalibratedModel on the run's data every k steps
+    seed_prior_optima: bool = True  # False: the ablation, the acquisition search without the prior's optima
 
     @property
     def constant(self) -> bool:

@@ -10,8 +10,9 @@
 # tuning for d = 73 (its theory grows it with d), where sigma is near its prior value everywhere away
 # from the few points; EI's trade-off comes from the data, and its log form stays finite far from them.
 # Prior weight: fixed 1.0. The correlation-adaptive policy judges the prior by Pearson r on the run's
-# points, which at the first suggestion are three random settings that do not lase (machine and
-# prior both near 0: r is noise), so it would drop the prior before its first step.
+# points, which at the first suggestion are three random settings that mostly do not lase (machine
+# and prior both near 0: r is noise). On the fel73 campaign's 30 starts that r ranged from -1.0 to
+# 1.0 and would have switched the NN prior off (w = 0) before its first step in 11 of them.
 # Physics prior instead: prior.model: sim:fel73 (the Cheetah tracking itself, nominal lattice), with
 # recalibrate_every: 5 to fit its input offsets online on a machine whose quads are miscalibrated.
 # Pulse energy fluctuates from shot to shot (SASE): 3 shots are averaged.

@@ -31,6 +31,9 @@ def test_the_registry_entry_simulates_and_the_ioc_serves_the_tracking_itself():
     assert entry.surrogate_name() == "fel73" and entry.trainer == "models.fel73.training:train"
     assert isinstance(entry.served_model(), Fel73Simulator)  # even though the NN surrogate is shipped
     assert PULSE_ENERGY in entry.beam_loss_outputs
+    from service.daemon.cli import _machine_spec
+
+    assert _machine_spec("sim:fel73") == "sim:fel73"  # heron serve --machine sim:fel73
 
 
 def test_calibration_errors_are_seeded_per_quad_scales_of_a_few_percent(sim, capsys):

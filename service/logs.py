@@ -17,12 +17,16 @@ from typing import Any
 
 import structlog
 
+# libraries whose INFO lines are chatter for an operator (lume-torch announces every model it builds)
+QUIET_LIBRARIES = ("lume_torch", "botorch", "gpytorch", "linear_operator", "caproto", "distributed", "matplotlib")
 # journald's PRIORITY of each level (syslog severities)
 PRIORITY = {"critical": 2, "exception": 3, "error": 3, "warning": 4, "warn": 4, "info": 6, "debug": 7}
+_current: dict[str, Any] = {"json": False, "level": "INFO"}
 
 
 def configure_logging(json: bool = False, level: str = "INFO") -> None:
     """Route structlog and stdlib logging to stderr, as JSON for daemons or console text for people."""
+    _current.update(json=json, level=level)
     level_no = logging.getLevelName(level.upper())
     renderer: Any = structlog.processors.JSONRenderer() if json else structlog.dev.ConsoleRenderer(colors=False)
     shared: list[Any] = [
@@ -49,6 +53,8 @@ def configure_logging(json: bool = False, level: str = "INFO") -> None:
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level_no)
+    for name in QUIET_LIBRARIES:
+        logging.getLogger(name).setLevel(max(level_no, logging.WARNING))
     logging.captureWarnings(True)  # Python warnings (e.g. from the acquisition optimizer) as log lines too
 
 
@@ -72,6 +78,11 @@ class _Stderr:
             sys.stderr.flush()
         except (OSError, ValueError):
             pass
+
+
+def current() -> dict[str, Any]:
+    """The arguments of the last configure_logging(), for a worker process to log alike."""
+    return dict(_current)
 
 
 class _NamedStderrLogger(structlog.PrintLogger):

@@ -17,10 +17,10 @@ from pathlib import Path
 import yaml
 
 from service.ca_server import free_port
+from service.site_files import example_config
 
 PREFIX = "DEMO:"
 CONFIG = "injector_9d"
-REPO = Path(__file__).resolve().parents[2]
 # The "machine" differs from what the prior learned, as the real injector differs from simulation.
 MISMATCH = {
     "input_offset": {"SOLN:IN20:121:BCTRL": 0.0001, "QUAD:IN20:525:BCTRL": 0.05},
@@ -93,7 +93,7 @@ def run_demo(steps: int, keep: bool) -> int:
     work = Path(tempfile.mkdtemp(prefix="heron-demo-"))
     configs = work / "configs"
     configs.mkdir()
-    cfg = yaml.safe_load((REPO / "deploy" / "configs" / f"{CONFIG}.yaml").read_text())
+    cfg = yaml.safe_load(example_config(CONFIG).read_text())  # shipped in the package, as the models are
     prior, prior_text = _prior_model()
     cfg.update(steps=steps, end_action="set_best")
     cfg["prior"]["model"] = prior
@@ -118,15 +118,15 @@ def run_demo(steps: int, keep: bool) -> int:
         ioc.wait_for("SIM:INJECTOR:TICK", 90)
         daemon.wait_for(PREFIX + "HEARTBEAT", 90)
         print("  both up; starting the run through Channel Access:")
-        print(f"    caput {PREFIX}CONFIG {CONFIG}; caput {PREFIX}CMD START")
+        print(f"    caproto-put -S {PREFIX}CONFIG {CONFIG}; caproto-put {PREFIX}CMD START")
         seq = epics.caget(PREFIX + "CMD_SEQ", use_monitor=False)
         epics.caput(PREFIX + "CONFIG", CONFIG, wait=True)
         epics.caput(PREFIX + "CMD", "START", wait=True)
         if epics.caget(PREFIX + "CMD_SEQ", use_monitor=False) != seq + 1:  # a refused put still returns 1
-            print("START refused:", epics.caget(PREFIX + "MSG", as_string=True, count=256, use_monitor=False))
+            print("START refused:", epics.caget(PREFIX + "MSG.VAL$", as_string=True, count=256, use_monitor=False))
             return 1
         state = _follow(epics, tqdm, steps)
-        msg = epics.caget(PREFIX + "MSG", as_string=True, count=256, use_monitor=False)
+        msg = epics.caget(PREFIX + "MSG.VAL$", as_string=True, count=256, use_monitor=False)
         if state != "DONE":
             print(f"the run ended in {state}: {msg}\n  daemon log: {work / 'daemon.log'}")
             return 1
@@ -143,7 +143,7 @@ def run_demo(steps: int, keep: bool) -> int:
               f" at evaluation {best.idx} of {len(evals)}")
         for n, v in zip(names, values):
             print(f"  {n:<22} {v: .5f}")
-        plot = plot_run(run, evals, work / f"{run.id}.png")
+        plot = plot_run(run, evals, work / f"{run.id}.png", events=store.events(run.id))
         print(f"plot: {plot}   (heron runs --store {store_path} plot {run.id})")
         store.close()
         return 0

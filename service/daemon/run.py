@@ -2,38 +2,45 @@
 observe → store, and what happens when it ends, is stopped, aborted or faults.
 
 A `Run` is built whole by `Run.begin`, which does everything that can fail before the first write
-(snapshot, connections, write access, the ramps, the prior, the engine); a failure there refuses the
-start and writes nothing. Every machine write goes through the run's `Guard`. The run reports its
-progress through `report`, the runner's status setter.
+(connections, write access, the setpoints' drive limits, snapshot, the ramps, the prior, the engine); a
+failure there refuses the start and writes nothing. Every machine write goes through the run's `Guard`.
+The run reports its progress through `report`, the runner's status setter.
 
 Safety: however a run ends, the machine goes back first (`Guard.restore`, from the snapshot held in
 memory, retried until `restore_timeout`), and only then is the outcome recorded. The store's writes
-and the engine's compute run in the background (`service.daemon.background`), so a stalled store or
-a long suggest() never delays an ABORT.
+run in the background (`service.daemon.background`) and the engine's suggest() takes the ABORT flag,
+so a stalled store or a long suggest() never delays an ABORT.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import structlog
 
-from models.base import MachineModel
-from service.config import RunConfig
+from service.config import ConfigError, RunConfig
 from service.daemon import wiring
 from service.daemon.background import Worker
-from service.engine import Engine
+from service.daemon.samples import Sample
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement
 from service.store import Evaluation, RunStore
 
+if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engine_host), not to serve PVs
+    from models.base import MachineModel
+    from service.daemon.engine_host import EngineFactory, Tuner
+
 log = structlog.get_logger(__name__)
 
 Report = Callable[..., None]  # report(state=..., msg=..., step=...): the runner's status setter
+RECORD_WAIT_S = 2.0  # how long the final state waits for the store to hold a run's outcome
 
 
 class AbortConditionMet(MachineFault):
@@ -71,7 +78,7 @@ class Run:
         guard: Guard,
         store: RunStore,
         store_writer: Worker,
-        engine: Engine,
+        engine: Tuner,
         prior_model: MachineModel | None,
         snapshot: Mapping[str, float],
         start: Mapping[str, float],
@@ -79,12 +86,18 @@ class Run:
         dry_run: bool,
         signals: Signals,
         report: Report,
+        note: str = "",
+        seed: wiring.Seed | None = None,
     ):
+        self.note = note  # said when the run starts (e.g. which bounds were clipped)
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
-        self.store_writer, self.engine_worker = store_writer, Worker("engine")
+        self.store_writer, self.recalibrator = store_writer, Worker("recalibration")
         self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
         self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
         self.signals, self.report = signals, report
+        self.seed = seed  # an earlier run's evaluations, the engine's data before this run's first
+        self.samples: list[Sample] = []  # this session's evaluations, for the PVs' per-evaluation updates
+        self.n_initial = 0
         self.expression = Expression(cfg.objective.expression or "", cfg.objective.pvs)
         abort_pvs = (cfg.objective.pvs.get(a.channel, a.channel) for a in cfg.abort)
         self.channels = list(dict.fromkeys([*cfg.objective.pvs.values(), *abort_pvs]))
@@ -110,26 +123,34 @@ class Run:
         signals: Signals,
         report: Report,
         resume: str | None = None,
+        trusted_models: Sequence[Path] = (),
+        engine_of: EngineFactory = wiring.engine_of,
     ) -> Run:
         """Check and build everything before the first write, then create (or reopen) the run in the store.
 
         Raises StartRefused with the reason if anything is missing; nothing is then written anywhere.
+        `trusted_models`: the folders a pickled prior model may be loaded from (`heron serve --trusted-models`).
         """
         try:
-            current_sp = guard.snapshot(cfg.setpoints)
             _check_connected(cfg, guard)
             if not dry_run:
                 _check_write_access(cfg, guard)
+            cfg, clipped = _fit_drive_limits(cfg, guard)
+            cfg, seed = wiring.resolve_seed(cfg, store)  # the seed's points inside the bounds as they now are
+            current_sp = guard.snapshot(cfg.setpoints)
             current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
             if resume is None:
                 _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
-            prior_model = wiring.load_prior_model(cfg)
+            prior_model = wiring.load_prior_model(cfg, trusted_models)
             done = store.evaluations(resume) if resume else []
-            engine = wiring.engine_of(cfg, prior_model, _observed_inside(cfg, done))
-            wait = store_writer.wait
-            never = _never
+            pairs = [] if seed is None else list(seed.pairs)
+            # in-process, or EngineHost.engine_of: a worker process of its own
+            engine = engine_of(cfg, prior_model, pairs + _observed_inside(cfg, done))
+            wait, never = store_writer.wait, _never
             if resume is None:
-                run_id = wait(never, store.create_run, cfg.name, cfg.to_yaml(), cfg.objective.direction, dry_run)
+                stored = cfg.with_paths_resolved().to_yaml()  # a RESUME from anywhere finds the model files
+                seeded = "" if seed is None else seed.describe()
+                run_id = wait(never, store.create_run, cfg.name, stored, cfg.objective.direction, dry_run, seeded)
                 wait(never, store.save_snapshot, run_id, current_sp)
                 snapshot = current_sp
             else:
@@ -141,8 +162,9 @@ class Run:
         except Exception as err:
             log.exception("start refused")
             raise StartRefused(str(err)) from err
+        note = f"; bounds clipped to the drive limits: {', '.join(clipped)}" if clipped else ""
         return cls(cfg, run_id, guard, store, store_writer, engine, prior_model, snapshot, current, done, dry_run,
-                   signals, report)
+                   signals, report, note, seed)
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -156,27 +178,33 @@ class Run:
         cfg = self.cfg
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
+        points = [] if resumed else cfg.initial_points(self.start)
+        self.n_initial = sum(e.kind == "initial" for e in self.evaluations) if resumed else len(points)
+        seeded = "" if self.seed is None else f"; {self.seed.describe()}"
         self.report(
             state="STOPPING" if self.signals.stop.is_set() else "RUNNING", run_id=self.run_id, step=self.step,
             max_steps=cfg.steps, var_names=names, var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
             var_values=[self.start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
             var_best=self._best_list(), prior_w=math.nan, prior_r=math.nan, prior_mae=math.nan, step_time=math.nan,
+            var_units=[v.unit for v in cfg.variables], var_low=[v.low for v in cfg.variables],
+            var_high=[v.high for v in cfg.variables], obj_unit=cfg.objective.unit, eval=len(self.evaluations),
+            n_eval=self.n_initial + cfg.steps, samples=(),
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
-            f"({cfg.name}{', dry run' if self.dry_run else ''})",
+            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}{seeded}"[:255],
         )
-        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run)
+        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run, seeded=seeded)
         try:
             try:
                 if not resumed:
-                    for point in cfg.initial_points(self.start):
+                    for point in points:
                         self._between_steps()
                         self._evaluate(point, "initial", move=point != self.start)
                 while self.step < cfg.steps:
                     self._between_steps()
                     t0 = time.perf_counter()
-                    # the travel box is centred on the last evaluated point, moved into the (maybe tightened) bounds
-                    anchor = cfg.clamped(self.last_x)
-                    x = self.engine_worker.wait(self.signals.abort.is_set, self.engine.suggest, anchor)
+                    # the travel box is centred on the last evaluated point, moved into the (maybe tightened)
+                    # bounds; ABORT cancels the suggestion under way (Cancelled)
+                    x = self.engine.suggest(cfg.clamped(self.last_x), cancelled=self.signals.abort.is_set)
                     self.step += 1
                     self._evaluate(x, "step", suggest_s=time.perf_counter() - t0, between_s=t0 - self.t_end)
             except Stopped:
@@ -188,7 +216,7 @@ class Run:
             log.exception("fault", run_id=self.run_id)
             self._end("fault", err)
         finally:
-            self.engine_worker.close()
+            self.recalibrator.close()
 
     def _between_steps(self) -> None:
         if self.signals.abort.is_set():
@@ -260,6 +288,7 @@ class Run:
         self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
         self.last_x = dict(x)
+        self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list()))
         every = cfg.prior.recalibrate_every
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
@@ -268,11 +297,18 @@ class Run:
             var_values=[x[v.name] for v in cfg.variables], var_best=self._best_list(),
             prior_w=nan_if_none(st.prior_w), prior_r=nan_if_none(st.prior_r), prior_mae=nan_if_none(st.prior_mae),
             step_time=suggest_s if kind == "step" else math.nan,
-            msg=f"run {self.run_id}: {kind} {self.step}/{cfg.steps}, objective {m.objective:.6g}, "
+            eval=len(self.evaluations),
+            samples=tuple(self.samples),
+            msg=f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
             f"best {nan_if_none(self.best_y):.6g}",
         )
         log.debug("evaluation timings", run_id=self.run_id, idx=e.idx, timings=e.timings)
         self.t_end = time.perf_counter()
+
+    def _progress(self, kind: str) -> str:
+        if kind == "initial":
+            return f"initial {sum(e.kind == 'initial' for e in self.evaluations)}/{self.n_initial}"
+        return f"step {self.step}/{self.cfg.steps}"
 
     def _track(self, e: Evaluation) -> None:
         self.evaluations.append(e)
@@ -289,7 +325,7 @@ class Run:
         """Online recalibration: refit the prior's calibration on this run's data, swap the prior."""
         assert self.prior_model is not None
         try:
-            prior, report = self.engine_worker.wait(
+            prior, report = self.recalibrator.wait(
                 self.signals.abort.is_set, wiring.recalibrate, self.cfg, self.prior_model, self.evaluations
             )
         except (ValueError, RuntimeError) as err:  # too few points, a failed fit: keep the prior as it was
@@ -324,8 +360,8 @@ class Run:
     def _end(self, how: str, err: Exception | None, end: str | None = None) -> None:
         """Put the machine back (unless the best point was just set), then tell and record how the run ended.
 
-        `how`: done | stopped | aborted | fault. The store is written last and not waited for: the
-        machine never waits for the store.
+        `how`: done | stopped | aborted | fault. The store is written last, after the restore, and waited
+        for at most RECORD_WAIT_S: the machine never waits for the store.
         """
         reason = None if err is None else f"FAULT: {type(err).__name__}: {err}"
         if end is None:
@@ -346,10 +382,14 @@ class Run:
             msg = f"run {self.run_id} {how} after {self.step} steps: best {nan_if_none(self.best_y):.6g}; {end}"
             state, status = "DONE", how
             log.info("run finished", run_id=self.run_id, status=how, best=self.best_y)
-        self.report(state=state, msg=msg[:255])
-        self._record(status, msg, None if self.dry_run else ("failed" if failed else "done"))
+        recorded = self._record(state, status, msg, None if self.dry_run else ("failed" if failed else "done"))
+        # The final state once the store holds the outcome (a client reading the store then finds it), but
+        # never held up for long by a slow store: the machine is already back.
+        concurrent.futures.wait([recorded], timeout=RECORD_WAIT_S)
+        if not (recorded.done() and recorded.exception()):  # a failed record reports itself
+            self.report(state=state, msg=msg[:255])
 
-    def _record(self, status: str, msg: str, restore: str | None) -> None:
+    def _record(self, state: str, status: str, msg: str, restore: str | None) -> concurrent.futures.Future:
         """The outcome into the store, in the background; if the store cannot take it, MSG says so and the
         store's fallback file keeps it for the next start."""
 
@@ -359,14 +399,15 @@ class Run:
                 self.store.set_restore(self.run_id, restore)
 
         def unwritable(err: BaseException) -> None:
-            self.report(msg=f"{msg[:150]}; the store could not record it: {type(err).__name__}: {err}"[:255])
+            why = f"{type(err).__name__}: {err}"
+            self.report(state=state, msg=f"{msg[:150]}; the store could not record it: {why}"[:255])
             try:
                 self.store.keep_for_later(self.run_id, outcome={"status": status, "message": msg, "restore": restore})
             except OSError as again:
                 log.error("outcome kept nowhere but this log", run_id=self.run_id, status=status, message=msg,
                           restore=restore, error=str(again))
 
-        self.store_writer.later(record, on_error=unwritable)
+        return self.store_writer.later(record, on_error=unwritable)
 
     def _restore(self, reason: str) -> str | None:
         """Restore the snapshot, retrying on any error while the machine does not answer, until
@@ -400,7 +441,7 @@ def _restore_stored_run(
     try:
         guard.restore(snapshot, f"RESTORE of run {run_id}", lambda: guard.settle(cfg.variables, s.timeout, s.poll))
     except Exception as err:  # noqa: BLE001
-        report(state="FAULT", msg=f"RESTORE of run {run_id} failed: {type(err).__name__}: {err}"[:255])
+        report(state="FAULT", run_id=run_id, msg=f"RESTORE of run {run_id} failed: {type(err).__name__}: {err}"[:255])
         return
     msg = f"run {run_id}: snapshot restored"
     report(state="IDLE", run_id=run_id, msg=msg)
@@ -415,6 +456,35 @@ def _restore_stored_run(
 
 def _never() -> bool:
     return False
+
+
+def _fit_drive_limits(cfg: RunConfig, guard: Guard) -> tuple[RunConfig, list[str]]:
+    """The run's box inside each setpoint's drive limits (DRVL/DRVH, read from the machine): a box that
+    leaves them is refused, naming the variables, or with `drive_limits: clip` narrowed to them (logged,
+    and the guard narrowed alike), so that the optimizer never proposes a write the IOC would refuse.
+    Returns the config to run and the names of the variables clipped."""
+    limits = guard.drive_limits(cfg.setpoints)
+    fitted, outside = [], []
+    for v in cfg.variables:
+        lim = limits.get(v.setpoint_pv)
+        if lim is None or lim[0] <= v.low <= v.high <= lim[1]:
+            fitted.append(v)
+            continue
+        outside.append(f"{v.name} [{v.low:.9g}, {v.high:.9g}] leaves [{lim[0]:.9g}, {lim[1]:.9g}]")
+        low, high = max(v.low, lim[0]), min(v.high, lim[1])
+        if cfg.drive_limits == "clip" and low > high:
+            raise ConfigError(f"{v.name}: bounds [{v.low:.9g}, {v.high:.9g}] lie outside its drive limits "
+                              f"[{lim[0]:.9g}, {lim[1]:.9g}]; nothing to clip to")
+        fitted.append(v.model_copy(update={"low": low, "high": high}))
+    if not outside:
+        return cfg, []
+    if cfg.drive_limits == "refuse":
+        raise ConfigError(f"variables outside their setpoints' drive limits: {'; '.join(outside)} "
+                          "(narrow the bounds, or set drive_limits: clip)")
+    log.warning("bounds clipped to the drive limits", config=cfg.name, variables=outside)
+    clipped = cfg.with_variables(fitted)
+    guard.narrow(clipped.variables)
+    return clipped, [v.name for v, f in zip(cfg.variables, fitted) if v is not f]
 
 
 def _check_connected(cfg: RunConfig, guard: Guard) -> None:

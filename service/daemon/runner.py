@@ -32,7 +32,9 @@ from pydantic import ValidationError
 from service.config import ConfigError, RunConfig, describe
 from service.daemon import wiring
 from service.daemon.background import Worker
+from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
+from service.daemon.samples import Sample
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
 
@@ -56,9 +58,15 @@ class RunStatus:
     cmd_seq: int = 0
     step: int = 0
     max_steps: int = 0
+    eval: int = 0  # evaluations so far, initial points included
+    n_eval: int = 0  # initial points + steps
     obj: float = math.nan
     obj_best: float = math.nan
+    obj_unit: str = ""
     var_names: list[str] = field(default_factory=list)
+    var_units: list[str] = field(default_factory=list)
+    var_low: list[float] = field(default_factory=list)
+    var_high: list[float] = field(default_factory=list)
     var_values: list[float] = field(default_factory=list)
     var_best: list[float] = field(default_factory=list)
     var_initial: list[float] = field(default_factory=list)
@@ -68,14 +76,25 @@ class RunStatus:
     step_time: float = math.nan
     run_id: str = ""
     dry_run: bool = False
+    samples: tuple[Sample, ...] = ()  # this run's evaluations since it (re)started, oldest first
 
 
 class Runner:
     def __init__(
-        self, store: RunStore, configs: Path, machine_factory: Callable[[], Machine], *, dry_run: bool = False
+        self,
+        store: RunStore,
+        configs: Path,
+        machine_factory: Callable[[], Machine],
+        *,
+        dry_run: bool = False,
+        trusted_models: Sequence[Path] = (),
+        engines: EngineHost | None = None,
     ):
+        """`engines`: where runs' engines live (a worker process; None: in this process)."""
         self.store = store
+        self._engines = engines
         self.configs = Path(configs)
+        self.trusted_models = tuple(trusted_models)  # folders a pickled prior model may be loaded from
         self._new_machine = machine_factory  # called only inside Guard(...): no raw machine is kept
         self._lock = threading.Lock()
         self._status = RunStatus(dry_run=dry_run)
@@ -108,7 +127,7 @@ class Runner:
             return dataclasses.replace(self._status)
 
     def command(
-        self, cmd: str, config: str = "", target_run: str = "", wait: float = DECISION_WAIT_S
+        self, cmd: str, config: str = "", target_run: str = "", wait: float = DECISION_WAIT_S, seed_run: str = ""
     ) -> tuple[bool, str]:
         """Accept or refuse an operator command; a refusal's reason goes to MSG and LAST_REFUSAL.
 
@@ -119,7 +138,7 @@ class Runner:
         with self._lock:
             state = self._status.state
             try:
-                why, job = self._check(cmd, state, config, target_run, decision)
+                why, job = self._check(cmd, state, config, target_run, decision, seed_run)
             except Exception as err:
                 log.exception("command check failed", cmd=cmd)
                 why, job = f"{type(err).__name__}: {err}", None
@@ -140,6 +159,7 @@ class Runner:
                 self._signals.abort.clear()
                 if cmd == "RESTORE":
                     self._accept()
+                self._status.run_id = ""  # until the run (or the restored one) is known: no stale id
                 self._status.state, self._status.msg = {
                     "START": ("STARTING", "starting"),
                     "RESUME": ("STARTING", "resuming"),
@@ -173,6 +193,8 @@ class Runner:
         self._jobs.put(None)
         self._thread.join(timeout)
         self._store_writer.close()
+        if self._engines is not None:
+            self._engines.close()
 
     # --- under the lock ------------------------------------------------------------------------
 
@@ -186,7 +208,7 @@ class Runner:
         self._status.last_refusal = ""
 
     def _check(
-        self, cmd: str, state: str, config: str, target_run: str, decision: Decision
+        self, cmd: str, state: str, config: str, target_run: str, decision: Decision, seed_run: str = ""
     ) -> tuple[str | None, Callable[[], None] | None]:
         """(reason to refuse, None) or (None, the job to run; None for STOP/ABORT)."""
         if cmd not in COMMANDS or cmd == "NONE":
@@ -202,6 +224,7 @@ class Runner:
         if cmd == "START":
             try:
                 cfg = wiring.load_config(self.configs, config)
+                cfg, _ = wiring.resolve_seed(wiring.with_seed_run(cfg, seed_run), self.store)  # SEED_RUN
             except ConfigError as err:
                 return str(err), None
             return None, lambda: self._with_guard(cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision))
@@ -258,10 +281,12 @@ class Runner:
         resume: str | None = None,
     ) -> None:
         try:
-            run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume)
+            engine_of = self._engines.engine_of if self._engines is not None else wiring.engine_of
+            run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume,
+                            trusted_models=self.trusted_models, engine_of=engine_of)
         except StartRefused as err:
             with self._lock:
-                self._status.state = "IDLE"
+                self._status.state, self._status.run_id = "IDLE", ""
                 decision.set_result(self._refuse(cmd, f"{err}; nothing was written", "STARTING"))
             return
         with self._lock:

@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import structlog
-from torch import nn
+import yaml
 
-from service.config import ConfigError, RunConfig
+from service.config import ConfigError, RunConfig, is_model_path
 
 log = structlog.get_logger(__name__)
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # torch and the engine: imported by the functions that use them
+    from torch import nn
+
     from models.base import MachineModel
     from models.calibration import CalibrationReport
     from service.engine import Engine
-    from service.store import Evaluation
+    from service.store import Evaluation, RunStore
+
+CONFIG_SUFFIXES = (".yaml", ".yml")
 
 
 def load_config(configs: Path, name: str) -> RunConfig:
@@ -28,12 +33,78 @@ def load_config(configs: Path, name: str) -> RunConfig:
     if "/" in name or "\\" in name or name.startswith("."):
         raise ConfigError(f"CONFIG {name!r}: give a config name from the configs folder, not a path")
     path = configs / name
-    if path.suffix not in (".yaml", ".yml"):
-        path = path.with_name(path.name + ".yaml")
+    if path.suffix not in CONFIG_SUFFIXES:
+        path = next((p for p in (configs / (name + s) for s in CONFIG_SUFFIXES) if p.exists()), path)
     if not path.exists():
-        known = sorted(p.stem for p in configs.glob("*.yaml"))
+        known = config_names(configs)
         raise ConfigError(f"no run config {name!r} in the configs folder; known: {', '.join(known) or 'none'}")
     return RunConfig.from_yaml(path)
+
+
+def config_names(configs: Path) -> list[str]:
+    """The names START takes (file stems of the configs folder's YAML files), sorted."""
+    try:
+        return sorted({p.stem for p in configs.iterdir() if p.suffix in CONFIG_SUFFIXES and not p.name.startswith(".")})
+    except OSError:
+        return []
+
+
+@dataclass(frozen=True)
+class Seed:
+    """An earlier run's evaluations as a new run's data (`initial: {kind: from_run}`): nothing is written for them."""
+
+    run_id: str
+    pairs: list[tuple[dict[str, float], float]]
+    dropped: int  # measured, but outside the current bounds
+
+    def describe(self) -> str:
+        text = f"seeded with {len(self.pairs)} evaluations of run {self.run_id}"
+        return text + (f" ({self.dropped} outside the bounds dropped)" if self.dropped else "")
+
+
+def with_seed_run(cfg: RunConfig, run: str) -> RunConfig:
+    """SEED_RUN: `cfg` seeded from `run` instead of its own initial points; unchanged when `run` is empty."""
+    run = run.strip()
+    return _from_run(cfg, run) if run else cfg
+
+
+def _from_run(cfg: RunConfig, run: str) -> RunConfig:
+    seeded = RunConfig.model_validate({**cfg.model_dump(), "initial": {"kind": "from_run", "run": run}})
+    seeded._source = cfg.source
+    return seeded
+
+
+def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | None]:
+    """For `initial: from_run`, the config naming the earlier run by its full id, and that run's observed
+    evaluations inside the current bounds. ConfigError if the run is unknown, tuned other variables,
+    measured another objective, or has nothing inside the bounds."""
+    if cfg.initial.kind != "from_run" or cfg.initial.run is None:
+        return cfg, None
+    try:
+        earlier = store.run(cfg.initial.run)
+    except KeyError as err:
+        raise ConfigError(f"initial.run: {err.args[0]}") from None
+    stored = yaml.safe_load(earlier.config_yaml)
+    names = sorted(v["name"] for v in stored["variables"])
+    if names != sorted(cfg.problem.names):
+        raise ConfigError(f"initial.run: run {earlier.id} tuned other variables ({', '.join(names)})")
+    o = stored["objective"]
+    if (o.get("expression"), o.get("pvs")) != (cfg.objective.expression, cfg.objective.pvs):
+        raise ConfigError(f"initial.run: run {earlier.id} measured another objective ({o.get('expression')})")
+    pairs, dropped = [], 0
+    for e in store.evaluations(earlier.id):
+        if not e.observed or e.objective is None:
+            continue  # a dry run's or a failed measurement: not taken at e.x
+        try:
+            cfg.problem.point(e.x)
+        except ValueError:
+            dropped += 1
+            continue
+        pairs.append((e.x, e.objective))
+    if not pairs:
+        raise ConfigError(f"initial.run: run {earlier.id} has no measured evaluation inside the bounds "
+                          f"({dropped} outside)")
+    return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped)
 
 
 def resumed_config(stored: RunConfig, configs: Path) -> RunConfig:
@@ -68,44 +139,48 @@ def resumed_config(stored: RunConfig, configs: Path) -> RunConfig:
     return RunConfig.model_validate(data)
 
 
-def load_prior_model(cfg: RunConfig) -> MachineModel | None:
+def load_prior_model(cfg: RunConfig, trusted_folders: Sequence[Path] = ()) -> MachineModel | None:
     """The machine model named by prior.model (and its calibration), or None for a constant prior.
 
-    prior.model is a shipped model's name, a model YAML path (relative paths from the config's
-    folder), or `sim:NAME[:SPECIES]` for a machine's own simulator (see models.registry).
+    prior.model is a model YAML path (relative paths from the config's folder), `sim:NAME[:SPECIES]`
+    for a machine's own simulator (see models.registry), or a shipped model's name. A lume-torch model
+    of pickled files loads only if prior.trust is true AND every file lies under one of
+    `trusted_folders` (the daemon's --trusted-models): a config alone can never make the daemon
+    unpickle a file. Every failure is a ConfigError naming the field and the rule that refused.
     """
     name = cfg.prior.model
     if name is None:
         return None
-    if name.startswith("sim:"):
-        from models.registry import simulator_of
+    from models.io import UntrustedModelError, is_shipped, load_model, load_shipped, shipped_names
 
-        try:
-            return simulator_of(name)
-        except (KeyError, ValueError) as err:
-            raise ConfigError(f"prior.model: {err.args[0]}") from None
-    from models.io import load_model, load_shipped, shipped_path
+    is_path = is_model_path(name)
+    path = cfg.beside(name)
+    if is_path and not path.is_file():
+        raise ConfigError(f"prior.model: no model file {path}")
+    if not (is_path or name.startswith("sim:") or is_shipped(name)):
+        raise ConfigError(
+            f"prior.model: {name!r} is none of the shipped models ({', '.join(shipped_names())}), "
+            "a model YAML path or sim:NAME[:SPECIES]"
+        )
+    try:
+        if name.startswith("sim:"):
+            from models.registry import simulator_of
 
-    if shipped_path(name).exists():
-        model = load_shipped(name)
-    elif Path(name).suffix in (".yaml", ".yml"):
-        path = _beside_config(cfg, name)
-        if not path.exists():
-            raise ConfigError(f"prior.model: no model file {path}")
-        model = load_model(path, trust=cfg.prior.trust)
-    else:
-        raise ConfigError(f"prior.model: {name!r} is neither a shipped model nor a model YAML path")
+            model = simulator_of(name)
+        elif is_path:
+            model = load_model(path, trust=cfg.prior.trust, trusted_folders=trusted_folders)
+        else:
+            model = load_shipped(name)
+    except (UntrustedModelError, FileNotFoundError, KeyError, ValueError) as err:  # ModelFileError: a ValueError
+        raise ConfigError(f"prior.model: {err.args[0] if err.args else err}") from None
     if cfg.prior.calibration:
         from models.calibration import CalibratedModel
 
-        model = CalibratedModel.load(_beside_config(cfg, cfg.prior.calibration), model)
+        try:
+            model = CalibratedModel.load(cfg.beside(cfg.prior.calibration), model)
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"prior.calibration: {err}") from None
     return model
-
-
-def _beside_config(cfg: RunConfig, name: str) -> Path:
-    """A relative path is relative to the config file's folder (else to the working directory)."""
-    path = Path(name)
-    return path if path.is_absolute() or cfg.source is None else cfg.source.parent / path
 
 
 def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:

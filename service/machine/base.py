@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from service.cancel import Cancelled
 from service.expression import Expression
 from service.problem import Variable
 
@@ -73,10 +74,6 @@ class AlarmFault(MachineFault):
     """A reading at MAJOR severity: the policy is to fault and restore."""
 
 
-class Cancelled(Exception):
-    """An operator command (STOP/ABORT) interrupted a wait."""
-
-
 @dataclass
 class Measurement:
     objective: float
@@ -116,6 +113,11 @@ class Machine(ABC):
     def write_access(self, names: Sequence[str]) -> dict[str, bool]:
         """Whether each channel may be written (as far as the machine says; by default it may)."""
         return dict.fromkeys(names, True)
+
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Per setpoint, the (low, high) a write to it must stay within (an IOC's DRVL/DRVH), None
+        where the machine does not say. This base knows of none."""
+        return dict.fromkeys(names)
 
     def settle(
         self,

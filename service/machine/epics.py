@@ -14,11 +14,13 @@ one EpicsMachine from one thread (the daemon's run thread).
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 import structlog
@@ -52,11 +54,26 @@ def start_repeater() -> str:
 
 @functools.cache
 def _route_libca_messages() -> None:
-    """libca prints its own messages (a circuit reset, a beacon anomaly) to stderr: make them log lines.
+    """libca prints its own messages to stderr: make them log lines.
 
-    Through ctypes only the message's format string arrives (pyepics' caveat), which still says what happened.
+    Two ways out: the context's printf handler (exceptions; through ctypes only the format string arrives,
+    pyepics' caveat, which still says what happened) and libCom's errlog (a circuit reset, a beacon anomaly),
+    whose console echo is turned off once a listener takes its messages.
     """
     ca.replace_printf_handler(lambda *parts: log.warning("ca message", message=" ".join(parts).strip()))
+    libcom = next(Path(ca.find_libca()).parent.glob("libCom*.so*"), None)
+    if libcom is None:  # a system libca, linked to a libCom pyepics does not name: its messages stay on stderr
+        return
+    com = ctypes.CDLL(str(libcom))
+    com.errlogAddListener(_ERRLOG_LISTENER, None)
+    com.eltc(0)
+
+
+def _errlog_message(_private: int | None, message: bytes) -> None:
+    log.warning("ca message", message=message.decode(errors="replace").strip())
+
+
+_ERRLOG_LISTENER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p)(_errlog_message)  # kept: C holds it
 
 
 def _scalar(value: object) -> float:
@@ -154,6 +171,21 @@ class EpicsMachine(Machine):
             rb = back[n]
             if not rb.connected or abs(rb.value - v) > max(self.confirm_atol, self.confirm_rtol * abs(v)):
                 raise WriteRefused(f"{n}: wrote {v:.9g} but it reads back {rb.value:.9g} (refused by the IOC?)")
+
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Each channel's control limits: what the server checks a put against (an ao record's DRVL/DRVH,
+        a caproto PV's control limits). None where the channel does not connect or sets none (both 0)."""
+        self._check_thread()
+        chids = self._connected(names)
+        out: dict[str, tuple[float, float] | None] = {}
+        for n in names:
+            ctrl = ca.get_ctrlvars(chids[n], timeout=self.get_timeout) if n in chids else None
+            low, high = (ctrl or {}).get("lower_ctrl_limit"), (ctrl or {}).get("upper_ctrl_limit")
+            if low is None or high is None or (low, high) == (0, 0) or low > high:
+                out[n] = None
+            else:
+                out[n] = (float(low), float(high))
+        return out
 
     def _put_batched(self, chids: Mapping[str, object], setpoints: Mapping[str, float]) -> None:
         done = dict.fromkeys(setpoints, False)

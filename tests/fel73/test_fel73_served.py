@@ -15,12 +15,13 @@ from ca_helpers import ServerProcess, sim_ioc_argv
 from ioc_sim.cli import add_arguments
 from ioc_sim.cli import run as sim_ioc_run
 from models.fel73 import FEL73_INPUTS, PULSE_ENERGY
+from service.site_files import CONFIGS
 from service.store import RunStore
 
 pytestmark = pytest.mark.timeout(180)
 
 PREFIX = "FEL:"
-CONFIG = "deploy/configs/fel73.yaml"
+CONFIG = CONFIGS / "fel73.yaml"  # shipped as package data, listed by the daemon's CONFIGS
 
 
 def test_list_pvs_names_every_quad_its_readback_and_the_outputs(capsys):
@@ -38,7 +39,7 @@ def test_list_pvs_names_every_quad_its_readback_and_the_outputs(capsys):
 @pytest.fixture(scope="package")
 def served(ca_ports, tmp_path_factory):
     """The fel73 IOC and a daemon with the shipped config cut to 2 steps, as two processes on loopback."""
-    config = yaml.safe_load(open(CONFIG))
+    config = yaml.safe_load(CONFIG.read_text())
     config["steps"] = 2
     configs = tmp_path_factory.mktemp("configs")
     (configs / "fel73.yaml").write_text(yaml.safe_dump(config))

@@ -15,8 +15,9 @@ from models.mismatch import Mismatch, MismatchedModel
 from models.registry import machine, simulator_of
 from service.config import RunConfig
 from service.engine import ObjectivePrior
+from service.site_files import CONFIGS
 
-CONFIG = "deploy/configs/fel73.yaml"
+CONFIG = CONFIGS / "fel73.yaml"  # shipped as package data, listed by the daemon's CONFIGS
 
 
 @pytest.fixture(scope="module")

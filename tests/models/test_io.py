@@ -13,6 +13,8 @@ from models import io
 from models.base import Channel
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
+from tests import lab_model
+from tests.lab_model import make_lab_model
 
 INPUTS = [
     Channel(name="Q1:BCTRL", unit="A", low=-10.0, high=10.0, default=1.0, description="first quad"),
@@ -135,7 +137,7 @@ def _foreign_lume_model(tmp_path):
 
 def test_pickled_lume_model_refused_without_trust(tmp_path, weights_only_loads):
     _, path = _foreign_lume_model(tmp_path)
-    with pytest.raises(io.UntrustedModelError, match=r"arbitrary code.*trust=True"):
+    with pytest.raises(io.UntrustedModelError, match=r"not trusted: .*run any code.*--trust-model.*prior\.trust: true"):
         io.load_model(path)
     assert weights_only_loads == []  # refused before any file was opened
 
@@ -209,3 +211,109 @@ def test_missing_files_and_shipped_names(tmp_path):
         io.load_shipped("not_a_model")
     with pytest.raises(TypeError, match="SurrogateModel"):
         io.save_model(torch.nn.Linear(2, 2), tmp_path)
+
+
+# --- defaults in range, read-only inputs -------------------------------------------------------
+
+
+def test_a_default_outside_its_range_is_refused_on_save_and_on_load_naming_the_variable(tmp_path):
+    model = _surrogate()
+    bad = model.inputs[1].model_copy(update={"default": 7.5})  # model_copy skips validation, as a bug might
+    model.inputs = (model.inputs[0], bad, model.inputs[2])
+    with pytest.raises(ValueError, match=r"input_variables\.Q2:BCTRL: .*default 7\.5 is outside the range \[0\.0, 5"):
+        io.save_model(model, tmp_path / "a")
+    path = io.save_model(_surrogate(), tmp_path / "b")
+    config = yaml.safe_load(path.read_text())
+    config["output_variables"]["YRMS"]["default_value"] = -1.0
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    with pytest.raises(io.ModelFileError, match=r"output_variables\.YRMS: .*default -1\.0 is outside the range"):
+        io.load_model(path)
+
+
+def test_read_only_inputs_round_trip(tmp_path):
+    model = _surrogate()
+    model.inputs = (*model.inputs[:2], model.inputs[2].model_copy(update={"read_only": True}))
+    path = io.save_model(model, tmp_path)
+    assert yaml.safe_load(path.read_text())["input_variables"]["FIXED"]["read_only"] is True
+    assert [c.read_only for c in io.load_model(path).inputs] == [False, False, True]
+
+
+def test_update_variables_rewrites_ranges_and_keeps_the_weights(tmp_path):
+    model = _surrogate()
+    path = io.save_model(model, tmp_path)
+    weights = (tmp_path / "model.pt").read_bytes()
+    wider = INPUTS[0].model_copy(update={"low": -12.0, "description": "first quad, wider"})
+    io.update_variables(path, [wider, *INPUTS[1:], *OUTPUTS])
+    loaded = io.load_model(path)
+    assert loaded.inputs[0].low == -12.0 and loaded.inputs[0].description == "first quad, wider"
+    assert loaded.inputs[1:] == model.inputs[1:] and loaded.outputs == model.outputs
+    assert (tmp_path / "model.pt").read_bytes() == weights
+    torch.testing.assert_close(loaded(_x()), model(_x()), rtol=0, atol=0)
+    with pytest.raises(io.ModelFileError, match=r"input_variables \['FIXED'\] are not channels"):
+        io.update_variables(path, [*INPUTS[:2], *OUTPUTS])
+
+
+# --- Heron → lume-torch -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", io.shipped_names())
+def test_lume_torch_loads_every_shipped_model_export_and_evaluates_as_heron(tmp_path, name):
+    model = io.load_shipped(name)
+    path = io.export_lume_torch(model, tmp_path)
+    assert yaml.safe_load(path.read_text())["model"] == "model.jit"  # TorchScript: no Heron class needed
+    lume = TorchModel(str(path))  # lume-torch's own loader, its own validation of every variable
+    assert lume.input_names == model.input_names and lume.output_names == model.output_names
+    g = torch.Generator().manual_seed(0)
+    low = torch.tensor([c.low for c in model.inputs], dtype=torch.float64)
+    high = torch.tensor([c.high for c in model.inputs], dtype=torch.float64)
+    x = low + (high - low) * torch.rand(256, len(low), generator=g, dtype=torch.float64)
+    out = lume.evaluate({n: x[:, i].to(lume.dtype) for i, n in enumerate(model.input_names)})
+    got = torch.stack([out[n].squeeze(-1).to(torch.float64) for n in model.output_names], dim=-1)
+    torch.testing.assert_close(got, model(x), rtol=1e-6, atol=0)
+
+
+def test_export_refuses_what_is_not_a_heron_surrogate(tmp_path):
+    with pytest.raises(TypeError, match="SurrogateModel"):
+        io.export_lume_torch(torch.nn.Linear(2, 2), tmp_path)
+
+
+# --- other labs' models: float32, read-only inputs, outputs without a range ------------------------
+
+
+def test_a_float32_lab_model_with_read_only_inputs_and_unbounded_outputs_works(tmp_path):
+    lume, path = make_lab_model(tmp_path / "lab")
+    model = io.load_model(path, trust=True)
+    assert model.input_names == [lab_model.Q1, lab_model.Q2, lab_model.GUN]
+    assert [c.read_only for c in model.inputs] == [False, False, True]
+    assert [c.unit for c in model.inputs] == ["A", "A", "MeV"]
+    sigma = model.outputs[0]
+    assert (sigma.name, sigma.low, sigma.high, sigma.unit) == (lab_model.SIGMA, -float("inf"), float("inf"), "mm")
+    at_defaults = lume.evaluate({})  # lume-torch's own prediction at the defaults
+    assert sigma.default == float(at_defaults[lab_model.SIGMA])  # no default in the file: the model's value
+    x = torch.tensor([[1.0, -2.0, 5.0], [0.1, 0.2, 5.0]], dtype=torch.float64)  # Heron's float64 goes in
+    y = model(x)
+    assert y.dtype == torch.float64
+    want = lume.evaluate({lab_model.Q1: x[:, 0].float(), lab_model.Q2: x[:, 1].float()})
+    torch.testing.assert_close(y[:, 0], want[lab_model.SIGMA].squeeze(-1).double(), rtol=0, atol=0)
+
+
+def test_trusted_folders_rule_covers_every_file_unpickled(tmp_path):
+    _, path = make_lab_model(tmp_path / "lab")
+    lab = path.parent
+    assert isinstance(io.load_model(path, trust=True, trusted_folders=[lab]), io.LumeTorchModel)
+    assert isinstance(io.load_model(path, trust=True, trusted_folders=[tmp_path]), io.LumeTorchModel)
+    with pytest.raises(io.UntrustedModelError, match=r"prior\.trust is set, but the daemon was started without"):
+        io.load_model(path, trust=True, trusted_folders=[])
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    with pytest.raises(io.UntrustedModelError, match=r"3 of the files .* outside the trusted .*elsewhere"):
+        io.load_model(path, trust=True, trusted_folders=[elsewhere])
+    # A YAML inside the trusted folder that names a transformer outside it (a symbolic link or ../) is refused.
+    (elsewhere / "model.yaml").write_text(path.read_text().replace("model_config_input_transformers_0.pt",
+                                                                   "../lab/model_config_input_transformers_0.pt"))
+    for f in ("model_config_model.pt", "model_config_output_transformers_0.pt"):
+        (elsewhere / f).symlink_to(lab / f)
+    with pytest.raises(io.UntrustedModelError, match=r"3 of the files.*: model .*/lab/model_config_model\.pt; input"):
+        io.load_model(elsewhere / "model.yaml", trust=True, trusted_folders=[elsewhere])
+    with pytest.raises(io.UntrustedModelError, match="--trust-model"):
+        io.load_model(path, trusted_folders=[lab])  # the folder alone is not trust either

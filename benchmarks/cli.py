@@ -57,6 +57,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="redraw the PNG and table from the scenario's results.json; run nothing")
 
 
+def _arm_labels(text: str, known: list[str]) -> list[str]:
+    """The comma-separated labels of ``text``; a label may hold commas itself ("NN prior, 1000 samples"),
+    so the longest known label that the text starts with is taken first."""
+    labels: list[str] = []
+    while text:
+        fits = [k for k in known if text == k or text.startswith(k + ",")]
+        label = max(fits, key=len) if fits else text.split(",")[0]  # an unknown one: scenario.arm() names it
+        labels.append(label)
+        text = text[len(label) + 1:]
+    return labels
+
+
 def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
@@ -85,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from benchmarks.campaign.scenarios import get_scenario
 
     scenario = get_scenario(args.scenario)
-    arms = args.arms.split(",") if args.arms else [a.label for a in scenario.arms]
+    arms = _arm_labels(args.arms, [a.label for a in scenario.arms]) if args.arms else [a.label for a in scenario.arms]
     for label in arms:
         scenario.arm(label)  # unknown labels fail here, before any work is queued
     runs, steps = args.runs or scenario.default_runs, args.steps or scenario.default_steps

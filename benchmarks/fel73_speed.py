@@ -1,6 +1,6 @@
 """suggest() wall time at d = 73 (fel73) against n: constant, NN and Cheetah priors, and where it goes.
 
-Each timed call is a steady-state step, as in benchmarks/engine_speed.py: the engine holds n − 1
+Each timed call is a steady-state step, as in benchmarks/speed/suggest.py: the engine holds n − 1
 evaluations and has suggested once (its hyperparameters are warm, as in a run), then observes the
 n-th point and suggest() is timed. Its parts: the GP fit (``EngineState.fit_s``), the search for the
 prior's own optima (the engine's ``prior_optima``, timed by wrapping it) and the acquisition search

@@ -10,15 +10,18 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import torch
+from torch import Tensor
 
 from benchmarks.campaign.spec import Arm, Scenario, World, run_seed
 from benchmarks.campaign.stats import best_seen
 from models.base import MachineModel
+from service.cancel import CancelCheck
+from service.engine.acquisition import OptimizerSettings, UnitCube
 from service.expression import Expression
 from service.machine import SimMachine, SimSettings
 
@@ -80,7 +83,12 @@ def prior_seeding(on: bool) -> Iterator[None]:
     from service.engine import engine
 
     original = engine.prior_optima
-    engine.prior_optima = lambda maximand, box, cube, settings, seed: box[:0]  # no starts, d columns
+
+    def no_starts(maximand: Callable[[Tensor], Tensor], box: Tensor, cube: UnitCube, settings: OptimizerSettings,
+                  seed: int, cancelled: CancelCheck | None = None) -> Tensor:
+        return box[:0]  # no starts, d columns
+
+    engine.prior_optima = no_starts
     try:
         yield
     finally:

@@ -30,6 +30,7 @@ def test_the_world_is_the_miscalibrated_tracking_and_every_prior_is_nominal():
     assert FEL73_VARIANTS == Fel73Training().variant_samples  # the arms are the shipped variants
 
 
+@pytest.mark.slow  # 29 s here, most of it the Cheetah prior's steps; tests/fel73 runs the fast arms
 def test_a_two_run_two_step_campaign(tmp_path):
     scenario = get_scenario("fel73")
     results = run_campaign(scenario, runs=2, steps=2, arms=ARMS, workers=0, progress=False)

@@ -1,5 +1,6 @@
-"""The fel73 machine served by its simulated IOC, tuned by the daemon over Channel Access with the
-shipped run config (shortened to 2 steps), and a 2-run × 2-step campaign: the smoke of issue 15."""
+"""The fel73 machine served by its simulated IOC and tuned by the daemon over Channel Access with the
+shipped run config (shortened to 2 steps). The two servers import torch: 110 s on the loaded 2-core box,
+so these are marked slow; test_fel73_smoke.py runs the same config in-process in the default run."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from models.fel73 import FEL73_INPUTS, PULSE_ENERGY
 from service.site_files import CONFIGS
 from service.store import RunStore
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = pytest.mark.timeout(240)
 
 PREFIX = "FEL:"
 CONFIG = CONFIGS / "fel73.yaml"  # shipped as package data, listed by the daemon's CONFIGS
@@ -53,6 +54,7 @@ def served(ca_ports, tmp_path_factory):
         yield store
 
 
+@pytest.mark.slow
 def test_the_ioc_serves_the_tracking_at_the_design(served):
     energy = epics.caget(PULSE_ENERGY, use_monitor=False, timeout=5)
     assert energy == pytest.approx(2.298, rel=0.1)  # the design, with 2 % noise
@@ -60,6 +62,7 @@ def test_the_ioc_serves_the_tracking_at_the_design(served):
     assert epics.caget(quad.name + ".DRVH", use_monitor=False, timeout=5) == pytest.approx(quad.high)
 
 
+@pytest.mark.slow
 def test_the_daemon_runs_the_fel73_config_over_ca(served):
     get = lambda name, **kw: epics.caget(PREFIX + name, use_monitor=False, timeout=5, **kw)  # noqa: E731
     seq = get("CMD_SEQ")

@@ -108,12 +108,14 @@ def time_step(n: int, prior: ObjectivePrior | None, seed: int, settings: EngineS
     engine.observe(problem.as_dict(x[-1].tolist()), float(y[-1]))
     searches: list[float] = []
     with _timed_prior_search(searches):
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         engine.suggest()
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     state = engine.state
     prior_s = sum(searches)
-    return {"suggest_s": wall, "fit_s": state.fit_s, "prior_search_s": prior_s, "acquisition_s": state.acq_s - prior_s}
+    # CPU seconds as well: on the shared box the wall time is mostly waiting for a core under load
+    return {"suggest_s": wall, "suggest_cpu_s": cpu, "fit_s": state.fit_s, "prior_search_s": prior_s,
+            "acquisition_s": state.acq_s - prior_s}
 
 
 def measure(sizes: tuple[int, ...], priors: tuple[str, ...], repeats: int, large_repeats: int,
@@ -146,11 +148,13 @@ def markdown(rows: list[dict], meta: dict) -> str:
         "prior_restarts 2), on the shared 2-core box (load average "
         f"{meta['load_average_1min_at_start']:.1f} at the start, {meta['load_average_1min_at_end']:.1f} at the end).",
         "",
-        "| prior | n | suggest (s) | GP fit (s) | prior's optima (s) | acquisition (s) | max suggest (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| prior | n | suggest (s) | suggest CPU (s) | GP fit (s) | prior's optima (s) | acquisition (s) "
+        "| max suggest (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['prior']} | {r['n']} | {r['median_suggest_s']:.2f} | {r['median_fit_s']:.2f} | "
+        cpu = f"{r['median_suggest_cpu_s']:.2f}" if "median_suggest_cpu_s" in r else "-"  # not in older results
+        lines.append(f"| {r['prior']} | {r['n']} | {r['median_suggest_s']:.2f} | {cpu} | {r['median_fit_s']:.2f} | "
                      f"{r['median_prior_search_s']:.2f} | {r['median_acquisition_s']:.2f} | {r['max_suggest_s']:.2f} |")
     target = next((r for r in rows if r["prior"] == "nn" and r["n"] == TARGET_N), None)
     if target is not None:

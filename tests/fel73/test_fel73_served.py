@@ -1,6 +1,7 @@
-"""The fel73 machine served by its simulated IOC and tuned by the daemon over Channel Access with the
-shipped run config (shortened to 2 steps). The two servers import torch: 110 s on the loaded 2-core box,
-so these are marked slow; test_fel73_smoke.py runs the same config in-process in the default run."""
+"""fel73 over Channel Access with the shipped run config (shortened to 2 steps): served by its simulated
+IOC and tuned by the daemon, two processes that import torch (110 s on the loaded 2-core box: marked slow);
+and, in the default run, one daemon process with the simulated machine and the engine inside it
+(`--machine sim:fel73 --engine inline`: 22 s at load 3-6, 13 s of CPU)."""
 
 from __future__ import annotations
 
@@ -86,3 +87,31 @@ def test_the_daemon_runs_the_fel73_config_over_ca(served):
     design = {c.name: c.default for c in FEL73_INPUTS}
     restored = {c.name: epics.caget(c.name, use_monitor=False, timeout=5) for c in FEL73_INPUTS[:5]}
     assert restored == pytest.approx({k: design[k] for k in restored}, abs=1e-9)  # end action: restore
+
+
+def test_one_process_serves_the_run_control_pvs_and_tunes_sim_fel73_over_ca(ca_ports, tmp_path):
+    """`heron serve --machine sim:fel73 --engine inline`: the run-control PVs over CA, the machine and the
+    engine in the daemon's own process (no IOC, no engine worker), the shipped config for 2 steps."""
+    prefix = "FELSIM:"
+    config = yaml.safe_load(CONFIG.read_text())
+    config["steps"] = 2
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "fel73.yaml").write_text(yaml.safe_dump(config))
+    store = tmp_path / "runs.sqlite"
+    argv = [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", prefix, "--machine", "sim:fel73",
+            "--engine", "inline", "--configs", str(tmp_path / "configs"), "--store", str(store)]
+    get = lambda name, **kw: epics.caget(prefix + name, use_monitor=False, timeout=5, **kw)  # noqa: E731
+    with ServerProcess(argv, ca_ports.server_env(ca_ports.daemon_aux), ready_pv=prefix + "HEARTBEAT"):
+        assert "fel73" in get("CONFIGS", as_string=True)
+        assert epics.caput(prefix + "CONFIG", "fel73", wait=True) == 1
+        assert epics.caput(prefix + "CMD", "START", wait=True, timeout=60) == 1
+        deadline = time.monotonic() + 90
+        while get("STATE", as_string=True) not in ("DONE", "FAULT") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert get("STATE", as_string=True) == "DONE", get("MSG", as_string=True, count=256)
+        assert len(get("VAR_NAMES")) == len(get("VAR_VALUES")) == 73  # the 128-long waveforms hold all quads
+    runs = RunStore(store)
+    evaluations = runs.evaluations(runs.run().id)
+    runs.close()
+    assert [e.kind for e in evaluations] == ["initial"] * 3 + ["step"] * 2
+    assert evaluations[3].objective > 1.5 > max(e.objective for e in evaluations[:3])  # as in the smoke

@@ -114,4 +114,6 @@ def test_one_process_serves_the_run_control_pvs_and_tunes_sim_fel73_over_ca(ca_p
     evaluations = runs.evaluations(runs.run().id)
     runs.close()
     assert [e.kind for e in evaluations] == ["initial"] * 3 + ["step"] * 2
-    assert evaluations[3].objective > 1.5 > max(e.objective for e in evaluations[:3])  # as in the smoke
+    # the NN prior's first step, a quarter range per quad (max_travel) towards its optimum, beats the random
+    # starts (measured: 2.09 mJ after 1.20, 0.0 and 0.0 mJ; the design gives 2.30)
+    assert evaluations[3].objective > 1.5 > max(e.objective for e in evaluations[:3])

@@ -38,7 +38,7 @@ def test_list_pvs_names_every_quad_its_readback_and_the_outputs(capsys):
     assert rows[PULSE_ENERGY] == "RO" and rows["bmag_x_und"] == "RO" and "SIM:FEL73:TICK" in rows
 
 
-@pytest.fixture(scope="package")
+@pytest.fixture(scope="module")
 def served(ca_ports, tmp_path_factory):
     """The fel73 IOC and a daemon with the shipped config cut to 2 steps, as two processes on loopback."""
     config = yaml.safe_load(CONFIG.read_text())

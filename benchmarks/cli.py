@@ -4,6 +4,7 @@
     heron bench recovery --runs 100 --steps 30 --scheduler tcp://head:8786
     heron bench gp-scaling --runs 5                                 # repeats per n; --steps unused
     heron bench fel73 --runs 10 --steps 30                          # the 73-D study (issue 15)
+    heron bench constrained --runs 30 --steps 20                    # constant vs NN-prior constraint models
 
 Results go to benchmarks/results/<scenario>/: results.json, a PNG, table.md.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "sim-to-machine-experiment",
-                  "amis-transfer", "fel73")
+                  "amis-transfer", "constrained", "fel73")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
 
 
@@ -50,23 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=_non_negative, default=2,
                         help="LocalCluster worker processes, 1 thread each (0: run in this process, no Dask)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; run i of every prior shares one seed")
-    parser.add_argument("--arms", default=None, help="comma-separated subset of the scenario's priors")
+    parser.add_argument("--arms", default=None, help="semicolon-separated subset of the scenario's arms")
     parser.add_argument("--sizes", type=_sizes, default=GP_SIZES, help="gp-scaling: training-set sizes n")
     parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
     parser.add_argument("--replot", action="store_true",
                         help="redraw the PNG and table from the scenario's results.json; run nothing")
-
-
-def _arm_labels(text: str, known: list[str]) -> list[str]:
-    """The comma-separated labels of ``text``; a label may hold commas itself ("NN prior, 1000 samples"),
-    so the longest known label that the text starts with is taken first."""
-    labels: list[str] = []
-    while text:
-        fits = [k for k in known if text == k or text.startswith(k + ",")]
-        label = max(fits, key=len) if fits else text.split(",")[0]  # an unknown one: scenario.arm() names it
-        labels.append(label)
-        text = text[len(label) + 1:]
-    return labels
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     if args.replot:
         return _replot(args.scenario, out)
+    if args.scenario == "constrained":
+        return _constrained(args, out, started)
     if args.scenario == "gp-scaling":
         from benchmarks.campaign.gp_scaling import run_gp_scaling
         from benchmarks.campaign.report import write_gp_scaling
@@ -97,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from benchmarks.campaign.scenarios import get_scenario
 
     scenario = get_scenario(args.scenario)
-    arms = _arm_labels(args.arms, [a.label for a in scenario.arms]) if args.arms else [a.label for a in scenario.arms]
+    arms = [a.strip() for a in args.arms.split(";")] if args.arms else [a.label for a in scenario.arms]
     for label in arms:
         scenario.arm(label)  # unknown labels fail here, before any work is queued
     runs, steps = args.runs or scenario.default_runs, args.steps or scenario.default_steps
@@ -114,6 +105,21 @@ def run(args: argparse.Namespace) -> int:
     return 1 if errors else 0
 
 
+def _constrained(args: argparse.Namespace, out, started: float) -> int:
+    """Constant vs NN-prior constraint models on the injector (benchmarks/constrained.py)."""
+    import time
+
+    from benchmarks import constrained
+
+    runs, steps = args.runs or 30, args.steps or 20
+    results = constrained.run_campaign(runs, steps, args.workers, args.scheduler, args.seed)
+    config = {"runs": runs, "steps": steps, "seed": args.seed, "workers": args.workers,
+              "scheduler": args.scheduler or "LocalCluster"}
+    paths = constrained.write(results, config, time.perf_counter() - started, out / "constrained" if out else None)
+    print(paths["md"].read_text())
+    return 1 if any("error" in r for r in results) else 0
+
+
 def _replot(scenario_name: str, out) -> int:
     import json
 
@@ -121,13 +127,22 @@ def _replot(scenario_name: str, out) -> int:
 
     folder = (out or RESULTS) / scenario_name
     document = json.loads((folder / "results.json").read_text())
+    if scenario_name == "constrained":
+        from benchmarks.constrained import render
+
+        print(render(document, folder)["md"].read_text())
+        return 0
     if scenario_name == "gp-scaling":
         from benchmarks.campaign.plotting import plot_scaling
 
         plot_scaling(document, folder / "scaling.png")
         return 0
+    from benchmarks.campaign.report import resummarise
     from benchmarks.campaign.scenarios import get_scenario
 
-    paths = render_campaign(get_scenario(scenario_name), document, folder)
+    scenario = get_scenario(scenario_name)
+    document["summary"] = resummarise(scenario, document)
+    (folder / "results.json").write_text(json.dumps(document, indent=1, allow_nan=True))
+    paths = render_campaign(scenario, document, folder)
     print(paths["md"].read_text())
     return 0

@@ -8,20 +8,16 @@ same noise sequence (common random numbers).
 
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import torch
-from torch import Tensor
 
 from benchmarks.campaign.spec import Arm, Scenario, World, run_seed
 from benchmarks.campaign.stats import best_seen
 from models.base import MachineModel
-from service.cancel import CancelCheck
-from service.engine.acquisition import OptimizerSettings, UnitCube
 from service.expression import Expression
 from service.machine import SimMachine, SimSettings
 
@@ -72,41 +68,13 @@ def _calibrated_prior(world: World, base: Any, history: list[Sample]) -> Any:
     return world.objective_prior(calibrated)
 
 
-@contextlib.contextmanager
-def prior_seeding(on: bool) -> Iterator[None]:
-    """With ``on`` False, the engine's acquisition search starts from its raw samples only, not from the
-    prior's own optima (the ablation arm). The engine has no setting for that, so its module's
-    ``prior_optima`` is swapped, for this (single-threaded) worker, while the run lasts."""
-    if on:
-        yield
-        return
-    from service.engine import engine
-
-    original = engine.prior_optima
-
-    def no_starts(maximand: Callable[[Tensor], Tensor], box: Tensor, cube: UnitCube, settings: OptimizerSettings,
-                  seed: int, cancelled: CancelCheck | None = None) -> Tensor:
-        return box[:0]  # no starts, d columns
-
-    engine.prior_optima = no_starts
-    try:
-        yield
-    finally:
-        engine.prior_optima = original
-
-
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
     """Initial points, then ``steps`` suggest → measure → observe cycles.
 
     Everything random in a run (initial points, measurement noise, the engine's own seed) comes from
     the run seed, which does not depend on the arm.
     """
-    with prior_seeding(arm.seed_prior_optima):
-        return _run(scenario, world, arm, run, steps, base_seed)
-
-
-def _run(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int) -> dict[str, Any]:
-    from service.engine import Engine
+    from service.engine import Engine, EngineSettings
 
     torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism
     seed = run_seed(scenario.name, run, base_seed)
@@ -119,6 +87,7 @@ def _run(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_
         weight=dict(arm.weight),
         acquisition=dict(scenario.acquisition),
         seed=seed,
+        settings=EngineSettings(prior_optimum_starts=arm.prior_optimum_starts),
     )
     names = world.variable_names
     history: list[Sample] = []

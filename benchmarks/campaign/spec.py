@@ -25,7 +25,7 @@ class Arm:
     prior: str | None = None  # name the world resolves; None: the GP's constant prior mean
     weight: Mapping[str, Any] = field(default_factory=lambda: {"kind": "fixed", "w": 1.0})
     recalibrate_every: int | None = None  # refit a CalibratedModel on the run's data every k steps
-    seed_prior_optima: bool = True  # False: the ablation, the acquisition search without the prior's optima
+    prior_optimum_starts: bool = True  # EngineSettings.prior_optimum_starts; False: the paper's plain search
 
     @property
     def constant(self) -> bool:
@@ -79,6 +79,8 @@ class Scenario:
     default_runs: int = 10
     default_steps: int = 20
     log_y: bool = False  # a few bad starting points would otherwise squash the curves
+    # paired comparisons beyond "each arm against the constant prior": (arm, the arm it is compared with)
+    comparisons: tuple[tuple[str, str], ...] = ()
 
     def arm(self, label: str) -> Arm:
         for a in self.arms:

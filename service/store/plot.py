@@ -1,5 +1,6 @@
-"""A run at a glance: the objective and the best seen per evaluation with the run's events, the prior's
-weight and correlation per evaluation, and the prior's prediction against the measurement.
+"""A run at a glance: the objective and the best seen (feasible) per evaluation with the run's events, the
+prior's weight and correlation per evaluation, the prior's prediction against the measurement, and, for a
+run with constraints, each constraint's value per evaluation beside its limit.
 
 The best seen, w and r hold from one evaluation to the next, so they are drawn as steps. Events
 (STOP, RESUME, ABORT, FAULT, ...) are vertical lines after the evaluation at which they happened.
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,22 +46,31 @@ def plot_run(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import yaml
 
     obs = [e for e in evaluations if e.observed and e.objective is not None]
     if not obs:
         raise ValueError(f"run {run.id} has no measured evaluations to plot")
     idx = np.array([e.idx for e in obs])
     y = np.array([e.objective for e in obs])
-    best = np.maximum.accumulate(y) if run.direction == "maximize" else np.minimum.accumulate(y)
+    feasible = np.array([e.feasible for e in obs])
+    worst = -np.inf if run.direction == "maximize" else np.inf
+    best = np.where(feasible, y, worst)
+    best = np.maximum.accumulate(best) if run.direction == "maximize" else np.minimum.accumulate(best)
+    best = np.where(np.isfinite(best), best, np.nan)  # no feasible point yet: no line
     initial = np.array([e.kind == "initial" for e in obs])
+    constraints = yaml.safe_load(run.config_yaml).get("constraints") or []
 
-    fig = plt.figure(figsize=(12, 7.5))
-    grid = fig.add_gridspec(2, 2, height_ratios=[3, 2], width_ratios=[3, 2])
+    rows = 3 if constraints else 2
+    fig = plt.figure(figsize=(12, 10 if constraints else 7.5))
+    grid = fig.add_gridspec(rows, 2, height_ratios=[3, 2, 2][:rows], width_ratios=[3, 2])
     ax1 = fig.add_subplot(grid[0, 0])
     ax_w = fig.add_subplot(grid[1, 0], sharex=ax1)
     ax2 = fig.add_subplot(grid[:, 1])
 
-    ax1.step(idx, best, where="post", color="C0", lw=2, label="best seen")
+    ax1.step(idx, best, where="post", color="C0", lw=2, label="best seen (feasible)" if constraints else "best seen")
+    if constraints and (~feasible).any():
+        ax1.plot(idx[~feasible], y[~feasible], "x", color="C3", ms=7, label="a constraint violated")
     ax1.plot(idx[~initial], y[~initial], "o", color="C0", alpha=0.5, ms=4, label="measured (step)")
     ax1.plot(idx[initial], y[initial], "s", color="C2", ms=5, label="measured (initial)")
     ax1.set_ylabel(f"objective ({run.direction})")
@@ -114,12 +125,37 @@ def plot_run(
     ax2.set_xlabel("prior prediction")
     ax2.set_ylabel("measured objective")
     ax2.grid(alpha=0.3)
+    if constraints:
+        ax_c = fig.add_subplot(grid[2, 0], sharex=ax1)
+        _plot_constraints(ax_c, obs, constraints)
+        for x, labels in event_marks(events):
+            ax_c.axvline(x, color=EVENT_COLORS[labels[-1]], ls="--", lw=1.2)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def _plot_constraints(ax: Any, obs: list[Evaluation], constraints: list[dict[str, Any]]) -> None:
+    """Each constraint's value per evaluation with its limit (dashed), violations marked."""
+    for i, c in enumerate(constraints):
+        below = c.get("below") is not None
+        limit = c["below"] if below else c["above"]
+        points = [(e.idx, e.constraints.get(c["name"]), e.held.get(c["name"], False)) for e in obs]
+        points = [(j, v, ok) for j, v, ok in points if v is not None]
+        if not points:
+            continue
+        j, v, ok = (np.array(a) for a in zip(*points))
+        ax.plot(j, v, "-o", color=f"C{i}", ms=4, lw=1, label=f"{c['name']} ({'<' if below else '>'} {limit:g})")
+        ax.plot(j[~ok], v[~ok], "x", color="C3", ms=8)
+        ax.axhline(limit, color=f"C{i}", ls="--", lw=1)
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("constraint value (dashed: limit; x: violated)")
+    ax.set_title("constraints")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
 
 
 def _spans_decades(v: np.ndarray) -> bool:

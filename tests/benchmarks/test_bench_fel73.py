@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks.campaign.loop import Measure, _calibrated_prior, prior_seeding
+from benchmarks.campaign.loop import Measure, _calibrated_prior
 from benchmarks.campaign.report import write_campaign
 from benchmarks.campaign.runner import _world, run_campaign
 from benchmarks.campaign.scenarios import FEL73_VARIANTS, get_scenario
@@ -44,21 +44,9 @@ def test_a_two_run_two_step_campaign(tmp_path):
     paths = write_campaign(scenario, _world("fel73"), results, config, wall_s=1.0, out=tmp_path)
     doc = json.loads(paths["json"].read_text())
     assert [row["arm"] for row in doc["summary"]] == ARMS and "vs_constant" in doc["summary"][1]
-    ablation = [a for a in doc["config"]["arms_spec"] if not a["seed_prior_optima"]]
+    ablation = [a for a in doc["config"]["arms_spec"] if not a["prior_optimum_starts"]]
     assert [a["label"] for a in ablation] == ["NN prior, no prior-optimum starts"]
     assert paths["png"].read_bytes()[:4] == b"\x89PNG"
-
-
-def test_the_ablation_takes_the_priors_optima_out_of_the_search_and_puts_them_back():
-    from service.engine import engine
-
-    box = torch.tensor([[0.0, 0.0], [1.0, 1.0]], dtype=torch.float64)
-    original = engine.prior_optima
-    with prior_seeding(True):
-        assert engine.prior_optima is original
-    with prior_seeding(False):
-        assert engine.prior_optima(None, box, None, None, 0).shape == (0, 2)
-    assert engine.prior_optima is original
 
 
 def test_recalibration_on_a_runs_points_moves_the_cheetah_priors_optimum_towards_the_machines():

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import math
 import time
 from pathlib import Path
 
@@ -116,9 +117,9 @@ def plot_optics(sim: Fel73Simulator, path: Path) -> None:
 def plot_random(energy: torch.Tensor, design: float, ascended: float, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.hist(energy.clamp_min(1e-12).log10().numpy(), bins=80, color="tab:blue")
-    ax.axvline(torch.tensor(design).log10(), color="k", label=f"design {design:.3f} mJ")
-    ax.axvline(torch.tensor(ascended).log10(), color="tab:red", ls="--", label=f"gradient ascent {ascended:.3f} mJ")
-    ax.axvline(torch.tensor(LASING_THRESHOLD_MJ).log10(), color="grey", ls=":", label="lasing threshold")
+    ax.axvline(math.log10(design), color="k", label=f"design {design:.3f} mJ")
+    ax.axvline(math.log10(ascended), color="tab:red", ls="--", label=f"gradient ascent {ascended:.3f} mJ")
+    ax.axvline(math.log10(LASING_THRESHOLD_MJ), color="grey", ls=":", label="lasing threshold")
     ax.set_xlabel("log10 pulse energy (mJ), clipped at 1e-12")
     ax.set_ylabel("settings")
     ax.set_title(f"{len(energy)} uniform random settings within design ± {RANGE_FRACTION:.0%}")
@@ -171,8 +172,9 @@ def main() -> None:
           f"(design {sim.outputs[0].default:.4f} mJ)")
     print(f"gradient ascent from the 8 worst random settings: {[round(v, 3) for v in best_random.tolist()]} mJ")
 
-    times = timing(sim, x[:1000])
-    print("time for a batch of 1000 settings, 1 thread:", {k: f"{v * 1e3:.1f} ms" for k, v in times.items()})
+    for batch in (1000, 4):  # a data set's batches; an optimizer's line search
+        times = timing(sim, x[:batch])
+        print(f"time for a batch of {batch} settings, 1 thread:", {k: f"{v * 1e3:.1f} ms" for k, v in times.items()})
 
     plot_optics(sim, args.out / "optics.png")
     plot_random(energy, sim.outputs[0].default, best_design, args.out / "random_settings.png")

@@ -43,12 +43,17 @@ SLICE_ENERGY_SPREAD = 1.4e6 / E_UNDULATOR  # relative rms, with the laser heater
 class Fel73Simulator(MachineModel):
     """Batched over ``[..., 73]`` settings, differentiable, float64."""
 
+    beta0: torch.Tensor  # the undulator's matched Twiss and largest β per plane, and the chamber half-widths
+    alpha0: torch.Tensor
+    beta_max: torch.Tensor
+    chamber: torch.Tensor
+
     def __init__(self) -> None:
         elements, sections, quads = build_lattice()
         transport = Transport(elements, sections, quads, entrance_beam())
         optics = undulator_optics()
-        # placeholder defaults at each range's low end, replaced by the design's own outputs below
-        super().__init__(FEL73_INPUTS, output_channels({n: spec[2] for n, spec in zip(OUTPUT_NAMES, OUTPUT_SPECS)}))
+        # placeholder defaults (each range's low end) until the design is computed, below
+        super().__init__(FEL73_INPUTS, output_channels({spec[0]: spec[2] for spec in OUTPUT_SPECS}))
         self.transport = transport
         self.optics = optics
         self.undulator = Undulator(UNDULATOR_PERIOD, UNDULATOR_K, UNDULATOR_SEGMENTS * UNDULATOR_SEGMENT_LENGTH)

@@ -38,7 +38,7 @@ from service.daemon.samples import Sample
 
 log = structlog.get_logger(__name__)
 
-MAX_VARS = 64
+MAX_VARS = 128  # length of the VAR_* waveforms: fel73 tunes 73 quads
 MAX_CONFIGS = 256
 MSG_LENGTH = 256
 PUBLISH_PERIOD = 0.1

@@ -18,7 +18,7 @@ def test_logging_flags_go_before_or_after_the_command():
 
 @pytest.mark.parametrize("machine, error", [
     ("foo", "argument --machine: 'foo': use epics or sim:NAME[:SPECIES]"),
-    ("sim:nope", "argument --machine: unknown machine 'nope'; known: amis, injector"),
+    ("sim:nope", "argument --machine: unknown machine 'nope'; known: amis, fel73, injector"),
     ("sim:amis:99X", "argument --machine: species '99X': amis has species ['14N', '16O']"),
 ])
 def test_serve_refuses_a_machine_the_registry_does_not_know(machine, error, capsys, monkeypatch):

@@ -86,8 +86,8 @@ def machine(ioc, daemon):
     wait_state({"IDLE", "DONE", "FAULT"}, timeout=60)
     sim = SimControl("injector")
     sim.reset()
-    for pv, v in OPERATOR.items():
-        assert epics.caput(pv, v, wait=True, timeout=5) == 1
+    for pv, v in OPERATOR.items():  # 20 s: a loaded box has kept the IOC from answering for over 5 s
+        assert epics.caput(pv, v, wait=True, timeout=20) == 1, pv
     settle_readbacks()
     return sim
 

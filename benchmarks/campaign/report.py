@@ -197,6 +197,13 @@ def resummarise(scenario: Scenario, document: dict[str, Any]) -> list[dict]:
     return summarise(scenario, document["runs"], document["config"]["steps"], accuracy)
 
 
+def _where(config: Mapping[str, Any]) -> str:
+    scheduler = config.get("scheduler", "LocalCluster")
+    if scheduler != "LocalCluster":
+        return f"Dask scheduler {scheduler}"
+    return "in-process" if config["workers"] == 0 else f"{config['workers']} Dask workers (LocalCluster)"
+
+
 def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> dict[str, Path]:
     """The PNG and the markdown table of a campaign's results document (also: `heron bench --replot`)."""
     config, steps = document["config"], document["config"]["steps"]
@@ -213,7 +220,7 @@ def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> 
     )
     machine, wall_s = document["machine"], document["wall_s"]
     extra = (
-        f"{config['runs']} runs × {steps} steps, {config['workers']} Dask workers, wall time "
+        f"{config['runs']} runs × {steps} steps, {_where(config)}, wall time "
         f"{wall_s / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "
         f"(shared). Step 0 is the best of the initial points. Figure: `best_seen.png`."
     )

@@ -1,9 +1,10 @@
 """The seed paper's two measures of a prior's quality, Pearson r and the MAE, and the "± spread" of
 its tables. One implementation for the engine, the training and the benchmarks.
 
-r is undefined (None) with fewer than 3 distinct pairs or when either side is constant: two points
-always lie on a line, so r = ±1 there says nothing about the prior (a run stuck between two settings
-repeats two pairs many times).
+r is undefined (None) with fewer than 3 distinct predictions or a constant truth: two points always
+lie on a line, so r = ±1 there says nothing about the prior. A run stuck between two settings has two
+distinct predictions however many times it measures them (measurement noise makes the measured
+values differ, not the settings).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def _pair(prediction: ArrayLike, truth: ArrayLike) -> tuple[np.ndarray, np.ndarr
 def pearson(prediction: ArrayLike, truth: ArrayLike) -> float | None:
     """Pearson's r of two equally long sequences; None where it is undefined (see the module doc)."""
     p, t = _pair(prediction, truth)
-    if p.size < 3 or np.all(p == p[0]) or np.all(t == t[0]) or len(set(zip(p.tolist(), t.tolist()))) < 3:
+    if len(set(p.tolist())) < 3 or np.all(t == t[0]):
         return None
     dp, dt = p - p.mean(), t - t.mean()
     r = float(np.dot(dp, dt) / np.sqrt(np.dot(dp, dp) * np.dot(dt, dt)))

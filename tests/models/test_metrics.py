@@ -23,6 +23,9 @@ def test_undefined_r_is_none():
     assert pearson(np.ones(4), y) is None and pearson(y, np.ones(4)) is None  # a constant side
     assert pearson([1.0, 2.0], [3.0, 5.0]) is None  # two points always lie on a line
     assert pearson([1.0, 2.0, 1.0, 2.0], [3.0, 5.0, 3.0, 5.0]) is None  # nor do two points seen twice
+    # two settings measured again and again with noise: still two points of the prior, no r
+    assert pearson([1.0, 2.0, 1.0, 2.0, 2.0], [3.0, 5.1, 2.9, 4.8, 5.05]) is None
+    assert pearson([1.0, 2.0, 3.0], [3.0, 5.0, 4.0]) is not None
     assert mae([], []) is None
     with pytest.raises(ValueError, match="3 predictions for 2 observations"):
         pearson([1, 2, 3], [1, 2])

@@ -40,9 +40,9 @@ def test_smoke_campaign_on_a_local_cluster(tmp_path):
 
 
 def test_the_14N_prior_beats_the_constant_prior_at_step_5_on_16O():
-    """The paper's ATLAS result. Measured on the 10-run campaign (benchmarks/results/amis-transfer):
-    best transmission at step 5 was 0.78-0.82 with the 14N prior in every run and 0.00-0.08 with the
-    constant prior; the thresholds below leave a wide margin on both sides."""
+    """The paper's ATLAS result. Measured on the 30-run campaign (benchmarks/results/amis-transfer):
+    best transmission at step 5 was 0.76-0.82 (5-95 %) with the 14N prior and 0.001-0.046 with the
+    constant prior, the prior ahead in 30 of 30 runs; the thresholds below leave a wide margin."""
     scenario = get_scenario("amis-transfer")
     results = run_campaign(scenario, runs=3, steps=5, arms=["constant prior", "14N prior"], workers=0,
                            progress=False)

@@ -13,9 +13,11 @@ Priors, as a run would build them (service.daemon.wiring):
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -118,3 +120,18 @@ def machine() -> dict[str, Any]:
         "torch": torch.__version__,
         "commit": commit,
     }
+
+
+def save(results: dict[str, Any], out: Path) -> None:
+    """The measured results, as JSON: what the figure and table (and a later --replot) are drawn from."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1) + "\n")
+
+
+def report(results: dict[str, Any], out: Path, plot: Callable[[dict, Path], None],
+           table: Callable[[dict], str]) -> None:
+    """The figure and the markdown table beside ``out``, and the table on stdout."""
+    plot(results, out.with_suffix(".png"))
+    text = table(results)
+    out.with_suffix(".md").write_text(text)
+    print(text)

@@ -223,11 +223,8 @@ def main(argv: list[str] | None = None) -> int:
             ioc.terminate()
             ioc.wait(30)
         results = {"meta": {**common.machine(), "steps": args.steps}, "rows": rows}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=1) + "\n")
-    plot(results, args.out.with_suffix(".png"))
-    args.out.with_suffix(".md").write_text(table(results))
-    print(table(results))
+        common.save(results, args.out)
+    common.report(results, args.out, plot, table)
     return 0
 
 

@@ -152,11 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         results = {"meta": {**common.machine(), "repeats": args.repeats, "wall_s": time.time() - started,
                             "note": "2-core box shared with other developers: see each row's load average"},
                    "rows": rows}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=1) + "\n")
-    plot(results, args.out.with_suffix(".png"))
-    args.out.with_suffix(".md").write_text(table(results))
-    print(table(results))
+        common.save(results, args.out)
+    common.report(results, args.out, plot, table)
     return 0
 
 

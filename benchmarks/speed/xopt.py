@@ -196,11 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         meta = {**common.machine(), "xopt": xopt.__version__, "wall_s": time.time() - started}
         results = {"meta": meta, "runs": runs}
         results["summary"] = summary(results)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=1) + "\n")
-    plot(results, args.out.with_suffix(".png"))
-    args.out.with_suffix(".md").write_text(table(results))
-    print(table(results))
+        common.save(results, args.out)
+    common.report(results, args.out, plot, table)
     return 0
 
 

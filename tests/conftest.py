@@ -13,7 +13,6 @@ from dataclasses import astuple, dataclass
 import pytest
 
 from service.ca_server import free_port
-from service.machine.epics import start_repeater
 
 
 @dataclass(frozen=True)
@@ -39,12 +38,6 @@ os.environ.update(
         "EPICS_CA_MAX_ARRAY_BYTES": "1000000",
     }
 )
-
-# A CA repeater for this process, as the daemon starts one (pyepics ships no caRepeater): through it
-# libca hears the servers' beacons, so a channel whose server an earlier folder's fixture stopped finds
-# the next folder's server as soon as it starts, not after its search back-off (seen: a package's first
-# test missing the injector IOC for over 20 s after tests/ioc_sim had served the same names).
-start_repeater()
 
 
 @pytest.fixture(scope="session")

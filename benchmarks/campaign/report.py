@@ -99,7 +99,8 @@ def _compared(c: Mapping[str, Any]) -> str:
 
 
 def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str = "") -> str:
-    """Two tables: best seen per step (median and 5–95 % band), and each NN prior against the constant one."""
+    """Best seen per step (median and 5–95 % band), each NN prior against the constant one, and the
+    scenario's further paired comparisons if it has any."""
     cols = table_steps(steps)
     head = ["prior", "runs", "r (random pts)", "MAE (random pts)", "r in run (median, last step)"]
     head += [f"best @ {s}: median [5–95 %]" for s in cols]

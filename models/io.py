@@ -140,7 +140,16 @@ def save_model(
         transformer_class=_TRANSFORMER_CLASS,
         metadata=dict(metadata or {}),
     )
-    config = {
+    config = {**_torch_model_yaml(variables, files, dtype), "heron": heron.model_dump(mode="json")}
+    path = directory / YAML_NAME
+    path.write_text(yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
+    log.info("model_saved", path=str(path), inputs=len(model.inputs), outputs=len(model.outputs))
+    return path
+
+
+def _torch_model_yaml(variables: tuple[Any, Any], files: dict[str, str], dtype: torch.dtype) -> dict[str, Any]:
+    """A lume-torch TorchModel's YAML: its variables, and the files of its network and transformers."""
+    return {
         "model_class": "TorchModel",
         "input_variables": variables[0],
         "output_variables": variables[1],
@@ -151,12 +160,7 @@ def save_model(
         "device": "cpu",
         "fixed_model": True,
         "precision": _PRECISION[dtype],
-        "heron": heron.model_dump(mode="json"),
     }
-    path = directory / YAML_NAME
-    path.write_text(yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
-    log.info("model_saved", path=str(path), inputs=len(model.inputs), outputs=len(model.outputs))
-    return path
 
 
 def _frozen_net(model: SurrogateModel) -> torch.nn.Module:
@@ -198,18 +202,7 @@ def export_lume_torch(model: SurrogateModel, directory: str | Path) -> Path:
         torch.jit.save(torch.jit.script(_frozen_net(model)), str(directory / files["model"]))
     torch.save(_affine(model.input_offset, model.input_scale).eval(), directory / files["input"])
     torch.save(_affine(model.output_offset, model.output_scale).eval(), directory / files["output"])
-    config = {
-        "model_class": "TorchModel",
-        "input_variables": variables[0],
-        "output_variables": variables[1],
-        "model": files["model"],
-        "input_transformers": [files["input"]],
-        "output_transformers": [files["output"]],
-        "output_format": "tensor",
-        "device": "cpu",
-        "fixed_model": True,
-        "precision": _PRECISION[next(model.net.parameters()).dtype],
-    }
+    config = _torch_model_yaml(variables, files, next(model.net.parameters()).dtype)
     path = directory / YAML_NAME
     path.write_text(yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
     log.info("model_exported", path=str(path), format="lume-torch")

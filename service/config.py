@@ -22,6 +22,9 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+CalibrationTerm = Literal["input_offsets", "input_scales", "output_offsets", "output_scales"]
+
+
 class PriorConfig(_Strict):
     model: str | None = Field(None, description="shipped model name or model YAML path; None: constant prior")
     trust: bool = Field(False, description="allow a pickled lume-torch model (runs code from the file)")
@@ -30,6 +33,11 @@ class PriorConfig(_Strict):
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
     weight: WeightPolicy = Field(default_factory=FixedWeight)
     recalibrate_every: int | None = Field(None, ge=1, description="refit the calibration every k evaluations")
+    recalibrate_terms: tuple[CalibrationTerm, ...] = Field(
+        ("input_offsets",), min_length=1,
+        description="what the refit fits: input_offsets/input_scales of the tuned variables, "
+                    "output_offsets/output_scales of the objective's model outputs")
+    recalibrate_l2: float = Field(10.0, ge=0.0, description="the refit's pull towards no change (a run has few points)")
 
 
 class ConstraintPrior(_Strict):

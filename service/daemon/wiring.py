@@ -244,8 +244,9 @@ def recalibrate(
     """Refit the prior's calibration from this run's evaluations; return (new objective prior, the constraints'
     new priors from the same calibrated model, report).
 
-    Input offsets of the tuned variables are fitted (scales and outputs stay), with an l2 pull towards
-    no change, since a run has only a handful of points.
+    The config's `prior.recalibrate_terms` are fitted (by default the tuned variables' input offsets;
+    input terms apply to the tuned variables, output terms to the objective's model outputs), with its
+    `prior.recalibrate_l2` pull towards no change, since a run has only a handful of points.
     """
     import torch
 
@@ -262,15 +263,18 @@ def recalibrate(
     y = torch.tensor(
         [[e.channel_values[cfg.objective.pvs[a]] for a in cfg.objective.pvs] for e in used], dtype=torch.float64
     )
+    outputs = [aliases[a] for a in cfg.objective.pvs]
+    tuned = [v.name for v in cfg.variables if v.name in base.input_names]
+    terms = cfg.prior.recalibrate_terms
     calibrated, report = refit(
         base,
         x,
         y,
-        [aliases[a] for a in cfg.objective.pvs],
-        input_offsets=[v.name for v in cfg.variables if v.name in base.input_names],
-        input_scales=[],
+        outputs,
+        **{term: (tuned if term.startswith("input") else outputs) if term in terms else []
+           for term in ("input_offsets", "input_scales", "output_offsets", "output_scales")},
         loss="log" if bool((y > 0).all()) else "mse",
-        l2=10.0,
+        l2=cfg.prior.recalibrate_l2,
         steps=50,
     )
     return objective_prior(cfg, calibrated), constraint_priors(cfg, calibrated), report

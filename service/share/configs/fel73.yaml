@@ -14,8 +14,9 @@
 # and prior both near 0: r is noise). On the fel73 campaign's 30 starts that r ranged from -1.0 to
 # 1.0 and would have switched the NN prior off (w = 0) before its first step in 11 of them.
 # Physics prior instead: prior.model: sim:fel73 (the Cheetah tracking itself, nominal lattice), with
-# recalibrate_every: 5 to refit it online. The daemon's refit fits input offsets; quad calibration
-# errors are scales, which `heron bench fel73`'s recalibrated arm fits (per-quad scales, log loss).
+# recalibrate_every: 5, recalibrate_terms: [input_scales], recalibrate_l2: 1.0 to refit it online:
+# quad calibration errors are scales, so a scale per quad is fitted (log loss, as `heron bench
+# fel73`'s recalibrated arm does).
 # Pulse energy fluctuates from shot to shot (SASE): 3 shots are averaged.
 name: fel73
 description: FEL pulse energy, 73 quads, NN prior (shipped fel73), EI, 3 random initial points

@@ -24,15 +24,15 @@ from typing import Any
 import torch
 
 from service.config import RunConfig
+from service.site_files import example_config
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIGS = {9: ROOT / "deploy" / "configs" / "injector_9d.yaml", 13: ROOT / "deploy" / "configs" / "injector_13d.yaml"}
 RESULTS = ROOT / "benchmarks" / "results" / "speed"
 PRIORS = ("constant", "shipped", "foreign")
 
 
 def config(d: int) -> RunConfig:
-    return RunConfig.from_yaml(CONFIGS[d])
+    return RunConfig.from_yaml(example_config(f"injector_{d}d"))
 
 
 def prior_model(kind: str, workdir: Path) -> Any:

@@ -2,7 +2,7 @@
 4 reader clients, with the engine in its own process (the default) and inline.
 
 The simulated injector IOC (``heron sim-ioc --machine injector --slew 5``) and ``heron serve`` run as
-subprocesses on free loopback ports; a run of deploy/configs/injector_9d.yaml (the shipped prior, its
+subprocesses on free loopback ports; a run of service/share/configs/injector_9d.yaml (the shipped prior, its
 weight policy and max-travel box; --steps steps) is started over Channel Access. With load on, 4
 reader processes get 20 of the daemon's PVs in a loop, as fast as the daemon answers, for the whole
 run. Per step the run store has the engine's suggest() time and the rest of the step; the
@@ -87,7 +87,7 @@ def one_run(
     env = {**os.environ, **_ca_env([ioc_port, daemon_port])}
     configs = workdir / f"configs-{mode}-{readers}"
     configs.mkdir()
-    text = common.CONFIGS[9].read_text().replace("steps: 20", f"steps: {steps}")
+    text = common.example_config("injector_9d").read_text().replace("steps: 20", f"steps: {steps}")
     (configs / "bench.yaml").write_text(text)
     store = workdir / f"runs-{mode}-{readers}.sqlite"
     daemon = subprocess.Popen(

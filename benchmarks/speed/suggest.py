@@ -1,6 +1,6 @@
 """suggest() time vs the number of observations n, with the shipped run configs' own settings.
 
-For d = 9 (deploy/configs/injector_9d.yaml: correlation-adaptive weight) and d = 13 (injector_13d:
+For d = 9 (service/share/configs/injector_9d.yaml: correlation-adaptive weight) and d = 13 (injector_13d:
 linear flattening over 10 steps, so from n = 10 on the prior's weight is 0 and it is not used; the row
 ``13 / correlation`` keeps the 13-D problem's prior on with the 9-D config's weight policy, to show
 what the prior costs there), each prior of benchmarks.speed.common, and n in --sizes.

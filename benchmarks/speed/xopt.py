@@ -1,6 +1,6 @@
 """Heron and Xopt side by side on the 9-D injector problem, one step of each in turn.
 
-The problem is deploy/configs/injector_9d.yaml (9 variables, its bounds and max-travel box, the
+The problem is service/share/configs/injector_9d.yaml (9 variables, its bounds and max-travel box, the
 objective sqrt(sx² + sy²) + |sx − sy| of the OTR2 sizes in µm, minimized). The machine is the shipped
 injector surrogate, noise-free, so with the ``perfect`` prior both tools' prior mean is the objective
 itself; with ``constant`` neither has a prior. Per seed (0-4) both start from the same three random

@@ -29,10 +29,13 @@ __all__ = ["UCB", "Acquisition", "LogEI", "OptimizerSettings", "UnitCube", "insi
 class OptimizerSettings(BaseModel):
     """Budgets of the acquisition and prior optimizers (what suggest() costs).
 
-    L-BFGS-B keeps scipy's default tolerance: the injector's objective has a kink (|sx - sy|) at its
-    optimum, where line searches take 5-10 evaluations per iteration, so ftol = 1e-6 halved the
-    acquisition's evaluations, but made the median best-seen of 5-seed injector_9d runs worse with
-    the perfect, an imperfect and the constant prior alike.
+    `ftol` is L-BFGS-B's relative tolerance on the acquisition value; the default is scipy's own. The
+    injector's objective has a kink (|sx - sy|) at its optimum, where line searches take about 3
+    evaluations per iteration and the slowest of the batched local searches sets the time. ftol = 1e-6
+    cut the evaluations per step from 215 to 129 with the shipped prior (suggest 0.59 -> 0.40 s, best-seen
+    not significantly different in 15 paired runs), but made constant-prior runs worse: median best at
+    step 20 171 -> 216 um, better in 10 of 40 paired runs, Wilcoxon p = 0.003, for 0.22 -> 0.19 s
+    (python -m benchmarks.speed.tolerance). Quality first: scipy's default stays.
     """
 
     model_config = ConfigDict(frozen=True)
@@ -40,6 +43,7 @@ class OptimizerSettings(BaseModel):
     raw_samples: int = Field(128, gt=0)
     num_restarts: int = Field(4, gt=0)
     maxiter: int = Field(100, gt=0)
+    ftol: float = Field(2.2204460492503131e-09, gt=0)
     # The prior's own optima are searched once per prior, over the whole bounds, so the search can be
     # wide: on the injector prior (9-D) 512 samples and 4 restarts found a best local minimum of
     # 145 um, 4096 and 16 one of 113 um, for 0.5 s of CPU once. The best `prior_seeds` of them,
@@ -132,7 +136,7 @@ def maximize(
         q=1,
         num_restarts=len(starts),
         batch_initial_conditions=starts,
-        options={"maxiter": settings.maxiter},
+        options={"maxiter": settings.maxiter, "factr": settings.ftol / torch.finfo(torch.float64).eps},
         # A line search that ends abnormally (usual on a float32 network's surface) still returns its
         # best point, and the best start wins anyway: no retry, no warning to the operator.
         retry_on_optimization_warning=False,

@@ -4,10 +4,11 @@ The acquisition optimizer evaluates the posterior one to two hundred times per s
 a few points. Through GPyTorch each evaluation costs 2-3 ms at n ≤ a few hundred, almost all of it
 framework overhead (lazy tensors, prediction strategies, module traversal); the arithmetic is a
 kernel row, a triangular solve and the prior mean. `ClosedFormGP` does the arithmetic directly,
-reading the hyperparameters from the GP's own modules and calling the GP's own input transform and
-mean (so the NN prior is used exactly as inside the GP), and agrees with `SingleTaskGP.posterior`
-to rounding (tests/service/engine/test_closed_form.py). The hyperparameter fit stays GPyTorch's: a
-closed-form marginal likelihood was only 1.5x faster at n = 50 and slower at n = 300.
+reading the hyperparameters, the input normalization and the mean from the GP's own modules (the NN
+prior is called at the physical points, which skips a normalize round trip), and agrees with
+`SingleTaskGP.posterior` to rounding (tests/service/engine/test_closed_form.py). The hyperparameter
+fit stays GPyTorch's: a closed-form marginal likelihood was only 1.5x faster at n = 50 and slower at
+n = 300.
 
 It covers the GP that `service.engine.gp.build_gp` makes: RBF kernel, homoskedastic Gaussian
 noise, Normalize and Standardize, no batch dimensions; `supports(gp)` says whether a model is one.
@@ -27,6 +28,8 @@ from gpytorch.likelihoods import GaussianLikelihood
 from gpytorch.likelihoods.noise_models import HomoskedasticNoise
 from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
+
+from service.engine.prior import PriorMean
 
 
 def supports(gp: Model) -> bool:
@@ -84,7 +87,10 @@ class ClosedFormGP(Model):
             raise TypeError("ClosedFormGP needs an eval-mode GP of build_gp's kind (see closed_form.supports)")
         normalize, standardize = gp.input_transform, gp.outcome_transform
         assert isinstance(normalize, Normalize) and isinstance(standardize, Standardize)  # supports() said so
-        self._normalize, self._mean_module = normalize, gp.mean_module
+        # Normalize's affine map read once: its module call checks shapes and moves itself per call.
+        self._offset, self._coefficient = normalize.offset.detach(), normalize.coefficient.detach()
+        mean = gp.mean_module
+        self._mean = mean.at_physical if isinstance(mean, PriorMean) else lambda X: mean(normalize.transform(X))
         with torch.no_grad():
             x = gp.train_inputs[0]  # normalized: BoTorch transforms them when the model goes to eval
             self._lengthscale = gp.covar_module.lengthscale.reshape(-1)
@@ -106,9 +112,9 @@ class ClosedFormGP(Model):
         """The latent f's posterior at `X` `[..., q, d]` (physical units): mean and variance `[..., q, 1]`."""
         if output_indices not in (None, [0]) or observation_noise is not False or posterior_transform is not None:
             raise NotImplementedError("ClosedFormGP: the latent posterior of the single output only")
-        z = self._normalize.transform(X)
+        z = (X - self._offset) / self._coefficient
         k = _rbf(z / self._lengthscale - self._center, self._x)  # [..., q, n]
-        mean = self._mean_module(z) + k @ self._alpha
+        mean = self._mean(X) + k @ self._alpha
         v = torch.linalg.solve_triangular(self._chol, k.transpose(-1, -2), upper=False)  # [..., n, q]
         variance = (1.0 - v.square().sum(-2)).clamp_min(self._min_variance)
         mean = mean * self._y_std + self._y_mean

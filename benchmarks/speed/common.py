@@ -95,6 +95,24 @@ def truth(cfg: RunConfig) -> Any:
     return wiring.objective_prior(cfg, simulator_of("sim:injector"))
 
 
+def measure(cfg: RunConfig, truth: Any) -> Callable[[dict[str, float]], float]:
+    """The objective at a setting {name: value}, noise-free, from `truth` (a prior-contract module)."""
+    names = [v.name for v in cfg.variables]
+
+    def f(x: dict[str, float]) -> float:
+        with torch.no_grad():
+            return float(truth(torch.tensor([[x[n] for n in names]], dtype=torch.float64))[0])
+
+    return f
+
+
+def seeded(cfg: RunConfig, seed: int) -> tuple[RunConfig, list[dict[str, float]]]:
+    """The config with run seed `seed` (its initial block's too) and the initial points it gives from
+    the middle of the bounds: what every tool of a side-by-side benchmark starts from."""
+    cfg = cfg.model_copy(update={"seed": seed, "initial": cfg.initial.model_copy(update={"seed": seed})})
+    return cfg, cfg.initial_points({v.name: (v.low + v.high) / 2 for v in cfg.variables})
+
+
 def uniform_points(cfg: RunConfig, n: int, seed: int) -> torch.Tensor:
     """n points uniform in the free variables' bounds (every variable of these configs is free)."""
     low, high = torch.tensor(cfg.problem.free_bounds(), dtype=torch.float64)

@@ -36,16 +36,9 @@ def run(cfg: Any, prior: str, seed: int, steps: int, ftol: float) -> dict[str, A
     from service.daemon import wiring
     from service.engine import EngineSettings, OptimizerSettings, acquisition
 
-    truth = common.truth(cfg)
+    f = common.measure(cfg, common.truth(cfg))
     model = common.prior_model(prior, Path("."))
-    cfg = cfg.model_copy(update={"seed": seed, "initial": cfg.initial.model_copy(update={"seed": seed})})
-    initial = cfg.initial_points({v.name: (v.low + v.high) / 2 for v in cfg.variables})
-    names = [v.name for v in cfg.variables]
-
-    def f(x: dict[str, float]) -> float:
-        with torch.no_grad():
-            return float(truth(torch.tensor([[x[n] for n in names]], dtype=torch.float64))[0])
-
+    cfg, initial = common.seeded(cfg, seed)
     tolerances = {"scipy": SCIPY_FTOL, "loose": ftol}
     engines = {}
     for label, ftol in tolerances.items():

@@ -62,16 +62,9 @@ def run(cfg: Any, kind: str, seed: int, steps: int) -> dict[str, Any]:
     from service.daemon import wiring
 
     model = load_shipped("injector")
-    truth = wiring.objective_prior(cfg, model)
+    f = common.measure(cfg, wiring.objective_prior(cfg, model))
     names = [v.name for v in cfg.variables]
-
-    def f(x: dict[str, float]) -> float:
-        with torch.no_grad():
-            return float(truth(torch.tensor([[x[n] for n in names]], dtype=torch.float64))[0])
-
-    cfg = cfg.model_copy(update={"seed": seed, "initial": cfg.initial.model_copy(update={"seed": seed})})
-    start = {v.name: (v.low + v.high) / 2 for v in cfg.variables}
-    initial = cfg.initial_points(start)
+    cfg, initial = common.seeded(cfg, seed)
     heron = wiring.engine_of(cfg, model if kind == "perfect" else None)
     xopt = _xopt_generator(cfg, wiring.objective_prior(cfg, model) if kind == "perfect" else None)
     ys: dict[str, list[float]] = {"heron": [], "xopt": []}

@@ -39,11 +39,10 @@ def run(cfg: Any, prior: str, seed: int, steps: int, ftol: float) -> dict[str, A
     f = common.measure(cfg, common.truth(cfg))
     model = common.prior_model(prior, Path("."))
     cfg, initial = common.seeded(cfg, seed)
-    tolerances = {"scipy": SCIPY_FTOL, "loose": ftol}
     engines = {}
-    for label, ftol in tolerances.items():
+    for label, tolerance in (("scipy", SCIPY_FTOL), ("loose", ftol)):
         engine = wiring.engine_of(cfg, model)
-        engine.settings = EngineSettings(optimizer=OptimizerSettings(ftol=ftol))
+        engine.settings = EngineSettings(optimizer=OptimizerSettings(ftol=tolerance))
         engines[label] = engine
     ys: dict[str, list[float]] = {label: [] for label in engines}
     for x in initial:

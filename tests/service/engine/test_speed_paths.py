@@ -111,7 +111,8 @@ def test_a_looser_acquisition_tolerance_stops_the_local_searches_sooner(monkeypa
         calls = []
         monkeypatch.setattr(_OnUnitCube, "forward", lambda self, X: calls.append(X) or original(self, X))
         engine = _engine(None)
-        engine.settings = FAST.model_copy(update={"optimizer": FAST.optimizer.model_copy(update={"ftol": ftol})})
+        optimizer = FAST.optimizer.model_copy(update={"ftol": ftol})
+        engine.settings = FAST.model_copy(update={"optimizer": optimizer})
         engine.suggest()
         evaluations[ftol] = len(calls)
     assert evaluations[1e-2] < evaluations[default]

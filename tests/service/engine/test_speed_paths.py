@@ -105,14 +105,14 @@ def test_a_looser_acquisition_tolerance_stops_the_local_searches_sooner(monkeypa
     """OptimizerSettings.ftol reaches L-BFGS-B: the same step with ftol 1e-2 evaluates the acquisition
     less often than with scipy's default (measured on this toy: 6 against 12 evaluations)."""
     default = OptimizerSettings().ftol
-    evaluations = {}
+    calls: list[float] = []
     original = _OnUnitCube.forward
+    # each evaluation is labelled with the tolerance of the step under way
+    monkeypatch.setattr(_OnUnitCube, "forward", lambda self, X: calls.append(ftol) or original(self, X))
     for ftol in (default, 1e-2):
-        calls = []
-        monkeypatch.setattr(_OnUnitCube, "forward", lambda self, X: calls.append(X) or original(self, X))
         engine = _engine(None)
         optimizer = FAST.optimizer.model_copy(update={"ftol": ftol})
         engine.settings = FAST.model_copy(update={"optimizer": optimizer})
         engine.suggest()
-        evaluations[ftol] = len(calls)
+    evaluations = {ftol: calls.count(ftol) for ftol in (default, 1e-2)}
     assert evaluations[1e-2] < evaluations[default]

@@ -123,7 +123,7 @@ def _constrained(args: argparse.Namespace, out, started: float) -> int:
 def _replot(scenario_name: str, out) -> int:
     import json
 
-    from benchmarks.campaign.report import RESULTS, render_campaign
+    from benchmarks.campaign.report import RESULTS, render_campaign, save_campaign
 
     folder = (out or RESULTS) / scenario_name
     document = json.loads((folder / "results.json").read_text())
@@ -142,7 +142,7 @@ def _replot(scenario_name: str, out) -> int:
 
     scenario = get_scenario(scenario_name)
     document["summary"] = resummarise(scenario, document)
-    (folder / "results.json").write_text(json.dumps(document, indent=1, allow_nan=True))
+    save_campaign(document, folder / "results.json")
     paths = render_campaign(scenario, document, folder)
     print(paths["md"].read_text())
     return 0

@@ -186,8 +186,17 @@ def write_campaign(
         "errors": [r for r in runs if "error" in r],
         "runs": [r for r in runs if "error" not in r],
     }
-    (out / "results.json").write_text(json.dumps(document, indent=1, allow_nan=True))
+    save_campaign(document, out / "results.json")
     return {"json": out / "results.json", **render_campaign(scenario, document, out)}
+
+
+def save_campaign(document: dict[str, Any], path: Path) -> None:
+    """A campaign document as JSON, the runs' setpoints to 7 significant digits (a micro-unit on a 10-unit
+    setting, far below any tolerance) and without indentation: fel73's 30 runs of 53 points in 73-D
+    were 8.3 MB as written before, 4.1 MB so."""
+    runs = [{**r, "x": [[float(f"{v:.7g}") for v in point] for point in r["x"]]} if "x" in r else r
+            for r in document["runs"]]
+    path.write_text(json.dumps({**document, "runs": runs}, allow_nan=True))
 
 
 def resummarise(scenario: Scenario, document: dict[str, Any]) -> list[dict]:

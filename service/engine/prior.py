@@ -95,13 +95,14 @@ class PriorMean(ConstantMean):
     def at_physical(self, x: Tensor) -> Tensor:
         """`forward` at physical inputs `[..., d]` (not normalized ones), without the memo: the closed-form
         posterior's path, which has the physical points at hand and so skips a normalize round trip."""
-        _, standardize = self._transforms
-        standardized = (self._prior(x) - standardize.means[..., 0]) / standardize.stdvs[..., 0]
-        return self.weight * standardized + (1 - self.weight) * self.constant
+        return self.weight * self._standardized(self._prior(x)) + (1 - self.weight) * self.constant
 
     def standardized_prior(self, x: Tensor) -> Tensor:
+        return self._standardized(self._prior_at(x))
+
+    def _standardized(self, prior_values: Tensor) -> Tensor:
         _, standardize = self._transforms
-        return (self._prior_at(x) - standardize.means[..., 0]) / standardize.stdvs[..., 0]
+        return (prior_values - standardize.means[..., 0]) / standardize.stdvs[..., 0]
 
     def remember(self, train_x: Tensor) -> None:
         """Evaluate the prior once at the (normalized) training inputs.

@@ -1,6 +1,6 @@
 """One constraint's GP: its data, its own prior mean and weight policy, its own fit and warm start.
 
-Built like the objective's GP (`build_gp`, `fit_gp`) on the constraint's values in their own units (not
+Built like the objective's GP (`build_gp`, `fit_or_load`) on the constraint's values in their own units (not
 sign-flipped), its prior put through the GP's Standardize with the constraint's weight w.
 """
 
@@ -20,9 +20,7 @@ from service.engine.gp import (
     FitSettings,
     Hyperparameters,
     build_gp,
-    fit_gp,
-    hyperparameters,
-    load_hyperparameters,
+    fit_or_load,
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
@@ -100,16 +98,9 @@ class ConstraintModel:
             return self._model
         y = torch.tensor(self.values, dtype=torch.float64)
         model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.prior_weight)
-        if refit or self._hyper is None:
-            self._fit = fit_gp(model, settings, start=self._hyper, cancelled=cancelled)
-            if self._fit.ok:
-                self._hyper = hyperparameters(model)
-            else:
-                _log.warning("constraint fit failed", constraint=self.name, message=self._fit.message)
-        else:
-            load_hyperparameters(model, self._hyper)
-            model.eval()
-            self._fit = FitResult(True, "hyperparameters given, not refitted", 0.0)
+        self._fit, self._hyper = fit_or_load(model, settings, self._hyper, refit, cancelled)
+        if not self._fit.ok:
+            _log.warning("constraint fit failed", constraint=self.name, message=self._fit.message)
         self._model = model
         return model
 

@@ -33,9 +33,7 @@ from service.engine.gp import (
     FitSettings,
     Hyperparameters,
     build_gp,
-    fit_gp,
-    hyperparameters,
-    load_hyperparameters,
+    fit_or_load,
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
@@ -388,17 +386,9 @@ class Engine:
         y = torch.tensor(self._internal_y(), dtype=torch.float64)
         prior = self._prior.maximand if self._prior else None
         model = build_gp(x, y, self._bounds, prior, self.prior_weight)
-        if refit:
-            self._fit = fit_gp(model, self.settings.fit, start=self._hyper, cancelled=cancelled)
-            if self._fit.ok:
-                self._hyper = hyperparameters(model)
-            else:
-                _log.warning("fit failed", n=len(self._y), message=self._fit.message)
-        else:
-            assert self._hyper is not None  # from_evaluations gives them when it does not refit
-            load_hyperparameters(model, self._hyper)
-            model.eval()
-            self._fit = FitResult(True, "hyperparameters given, not refitted", 0.0)
+        self._fit, self._hyper = fit_or_load(model, self.settings.fit, self._hyper, refit, cancelled)
+        if not self._fit.ok:
+            _log.warning("fit failed", n=len(self._y), message=self._fit.message)
         self._model = model
         return model
 

@@ -140,6 +140,27 @@ def machine() -> dict[str, Any]:
     }
 
 
+def subplots(*args: Any, **kwargs: Any) -> Any:
+    """matplotlib's `subplots` on the file-only Agg backend (benchmarks run on headless boxes)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(*args, **kwargs)
+
+
+def save_figure(fig: Any, path: Path, title: str | None = None) -> None:
+    """`fig` as a PNG at `path`, under `title` if given, and closed."""
+    import matplotlib.pyplot as plt
+
+    if title is not None:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def save(results: dict[str, Any], out: Path) -> None:
     """The measured results, as JSON: what the figure and table (and a later --replot) are drawn from."""
     out.parent.mkdir(parents=True, exist_ok=True)

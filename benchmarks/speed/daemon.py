@@ -175,12 +175,7 @@ def table(results: dict) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = common.subplots(figsize=(7, 4))
     for i, r in enumerate(results["rows"]):
         label = f"{r['engine']}, {r['readers']} readers"
         ax.plot(range(1, len(r["suggest_s"]) + 1), r["suggest_s"], marker="o", label=label, color=f"C{i}")
@@ -188,9 +183,7 @@ def plot(results: dict, path: Path) -> None:
            title="injector_9d in `heron serve`, with and without 4 CA reader clients")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -105,14 +105,9 @@ def table(results: dict) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = results["rows"]
     dims = sorted({r["d"] for r in rows})
-    fig, axes = plt.subplots(1, len(dims), figsize=(5.5 * len(dims), 4.2), sharey=True, squeeze=False)
+    fig, axes = common.subplots(1, len(dims), figsize=(5.5 * len(dims), 4.2), sharey=True, squeeze=False)
     for ax, d in zip(axes[0], dims):
         for prior, weight in dict.fromkeys((r["prior"], r["weight"]) for r in rows if r["d"] == d):
             mine = sorted((r for r in rows if (r["d"], r["prior"], r["weight"]) == (d, prior, weight)),
@@ -124,10 +119,8 @@ def plot(results: dict, path: Path) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     axes[0][0].set_ylabel("suggest() median wall time, s")
-    fig.suptitle("suggest() with the shipped configs' settings (2-core box, shared; load in the table)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, path,
+                       "suggest() with the shipped configs' settings (2-core box, shared; load in the table)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -122,14 +122,9 @@ def table(results: dict) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from benchmarks.campaign.stats import band
 
-    fig, axes = plt.subplots(1, len(results["summary"]), figsize=(5.5 * len(results["summary"]), 4.2), squeeze=False)
+    fig, axes = common.subplots(1, len(results["summary"]), figsize=(5.5 * len(results["summary"]), 4.2), squeeze=False)
     for ax, prior in zip(axes[0], results["summary"]):
         runs = [r for r in results["runs"] if r["prior"] == prior]
         for label, name in (("scipy", "scipy's ftol 2.2e-9"), ("loose", f"ftol {results['meta']['ftol']:g}")):
@@ -140,10 +135,8 @@ def plot(results: dict, path: Path) -> None:
         ax.set(xlabel="BO step", ylabel="best seen f, µm", yscale="log", title=f"{prior} prior, {len(runs)} runs")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Acquisition tolerance: median and 5–95 % band (9-D injector config, physics simulator)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, path,
+                       "Acquisition tolerance: median and 5–95 % band (9-D injector config, physics simulator)")
 
 
 def main(argv: list[str] | None = None) -> int:

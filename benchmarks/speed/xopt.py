@@ -135,14 +135,9 @@ def table(results: dict) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     s = results["summary"]
     kinds = [k for k in PRIORS if k in s]
-    fig, axes = plt.subplots(2, len(kinds), figsize=(5.5 * len(kinds), 7), squeeze=False)
+    fig, axes = common.subplots(2, len(kinds), figsize=(5.5 * len(kinds), 7), squeeze=False)
     for j, kind in enumerate(kinds):
         runs = [r for r in results["runs"] if r["prior"] == kind]
         ax = axes[0][j]
@@ -160,10 +155,7 @@ def plot(results: dict, path: Path) -> None:
         ax.set(yscale="log", xlabel="step", ylabel="step time (median over seeds), s",
                title=f"{kind} prior: Xopt / Heron = {s[kind]['ratio_xopt_over_heron']:.1f}")
         ax.legend(fontsize=8)
-    fig.suptitle("Heron vs Xopt 3.2.2, injector_9d, steps alternated (2-core shared box)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, path, "Heron vs Xopt 3.2.2, injector_9d, steps alternated (2-core shared box)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -117,6 +117,7 @@ def run_one(arm: ConstrainedArm, run: int, steps: int, base_seed: int = 0) -> di
             t0 = time.perf_counter()
             x = engine.suggest()
             suggest_s.append(time.perf_counter() - t0)
+            engine.fit_ahead()  # what the daemon's engine worker does while the machine measures
         sample = measure(x)
         c = float(sample.outputs[column]) * 1e6
         engine.observe(x, sample.objective, {"emit_x": c})

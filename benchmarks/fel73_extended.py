@@ -61,6 +61,7 @@ def extended_run(run: int, minutes: float, min_steps: int, max_steps: int, path:
         t0 = time.perf_counter()
         setpoints = engine.suggest()
         doc["suggest_s"].append(time.perf_counter() - t0)
+        engine.fit_ahead()  # what the daemon's engine worker does while the machine measures
         doc["y"].append(measure(setpoints).objective)
         engine.observe(setpoints, doc["y"][-1])
         state = engine.state

@@ -1,10 +1,12 @@
 """suggest() wall time at d = 73 (fel73) against n: constant, NN and Cheetah priors, and where it goes.
 
-Each timed call is a steady-state step, as in benchmarks/speed/suggest.py: the engine holds n − 1
-evaluations and has suggested once (its hyperparameters are warm, as in a run), then observes the
-n-th point and suggest() is timed. Its parts: the GP fit (``EngineState.fit_s``), the search for the
-prior's own optima (the engine's ``prior_optima``, timed by wrapping it) and the acquisition search
-(``acq_s`` less the prior's search). The engine is used as it is (default ``EngineSettings``).
+Each timed call is a steady-state step, as in benchmarks/speed/suggest.py: the engine holds n − 2
+evaluations and has suggested once, observes the (n − 1)-th and fits on n − 1 (warm), then observes
+the n-th point and suggest() is timed. Its parts: the search for the prior's own optima (the engine's
+``prior_optima``, timed by wrapping it) and the acquisition search (``acq_s`` less the prior's
+search). The GP fit (``EngineState.fit_s``) is that fit on n − 1, outside the timed call, as the
+daemon's engine worker fits while the machine measures (EngineSettings.lagged_fit).
+The engine is used as it is (default ``EngineSettings``).
 
 The n points are drawn as BO sees them in a run: half uniform in the box, half between the design
 and a uniform point (``models.fel73.training.settings_mixture``); their objective is the nominal
@@ -101,11 +103,13 @@ def time_step(n: int, prior: ObjectivePrior | None, seed: int, settings: EngineS
     x = settings_mixture(n, seed)
     with torch.no_grad():
         y = _simulator()(x)[:, 0]
-    evaluations = [(problem.as_dict(xi.tolist()), float(yi)) for xi, yi in zip(x[:-1], y[:-1])]
-    engine = Engine.from_evaluations(problem, evaluations, prior=prior, acquisition={"kind": "ei"}, seed=seed,
+    evaluations = [(problem.as_dict(xi.tolist()), float(yi)) for xi, yi in zip(x, y)]
+    engine = Engine.from_evaluations(problem, evaluations[:-2], prior=prior, acquisition={"kind": "ei"}, seed=seed,
                                      settings=settings)
-    engine.suggest()  # the previous step: warms the hyperparameters
-    engine.observe(problem.as_dict(x[-1].tolist()), float(y[-1]))
+    engine.suggest()  # the previous step
+    engine.observe(*evaluations[-2])
+    engine.fit_ahead()  # while the machine measures: a warm fit on n − 1
+    engine.observe(*evaluations[-1])
     searches: list[float] = []
     with _timed_prior_search(searches):
         t0, cpu0 = time.perf_counter(), time.process_time()

@@ -107,6 +107,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         t0 = time.perf_counter()
         setpoints = engine.suggest()
         trace["suggest_s"].append(time.perf_counter() - t0)
+        engine.fit_ahead()  # what the daemon's engine worker does while the machine measures
         history.append(measure(setpoints))
         engine.observe(setpoints, history[-1].objective)
         state = engine.state

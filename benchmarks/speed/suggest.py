@@ -5,11 +5,13 @@ linear flattening over 10 steps, so from n = 10 on the prior's weight is 0 and i
 ``13 / correlation`` keeps the 13-D problem's prior on with the 9-D config's weight policy, to show
 what the prior costs there), each prior of benchmarks.speed.common, and n in --sizes.
 
-Each timed call is a steady-state step of a run: the engine holds n − 1 evaluations (uniform in the
-bounds, measured on the physics simulator), has suggested once (warm hyperparameters, the prior's
-optima already searched: that first call is reported as ``first_s``), observes the n-th point, and
-suggest() is timed, fit and acquisition included, with the config's max-travel box around the last
-point. Median over --repeats seeds; wall and CPU seconds; the load average before and after each row.
+Each timed call is a steady-state step of a run: the engine holds n − 2 evaluations (uniform in the
+bounds, measured on the physics simulator) and has suggested once (the prior's optima are searched
+there: that call is reported as ``first_s``); it observes the (n − 1)-th point and fits on n − 1
+(Engine.fit_ahead, warm: what the daemon's engine worker does while the machine measures, see
+EngineSettings.lagged_fit; reported as ``fit_s``), observes the n-th, and suggest() is timed, with
+the config's max-travel box around the last point: the acquisition, without a fit. Median over
+--repeats seeds; wall and CPU seconds; the load average before and after each row.
 
     python -m benchmarks.speed.suggest [--repeats 5] [--sizes 5 20 50 100 300]
     python -m benchmarks.speed.suggest --replot     # figure and table from the saved JSON
@@ -41,10 +43,12 @@ def step(cfg: Any, model: Any, truth: Any, n: int, seed: int) -> dict[str, float
     with torch.no_grad():
         y = truth(x)
     evaluations = [(cfg.problem.as_dict(xi.tolist()), float(yi)) for xi, yi in zip(x, y)]
-    engine = wiring.engine_of(cfg, model, evaluations[:-1])
+    engine = wiring.engine_of(cfg, model, evaluations[:-2])
     t0 = time.perf_counter()
-    engine.suggest()  # the previous step: warm hyperparameters; with a prior, its optima are searched here
+    engine.suggest()  # the previous step: with a prior, its optima are searched here
     first = time.perf_counter() - t0
+    engine.observe(*evaluations[-2])
+    engine.fit_ahead()  # while the machine measures: a warm fit on n − 1
     engine.observe(*evaluations[-1])
     t0, c0 = time.perf_counter(), time.process_time()
     engine.suggest()

@@ -18,6 +18,10 @@ one long torch call) is killed instead, and a fresh one is spawned in the backgr
 exceeds `call_timeout` (then RuntimeError: the run faults). Either way the call returns within
 `cancel_grace` of the request. An engine whose worker was killed cannot be used again (RuntimeError);
 `engine_of(cfg, model, evaluations)` rebuilds one from the stored evaluations, as RESUME does.
+
+While the machine measures a suggested point the worker would be idle, so it fits the next step's
+hyperparameters then (`Engine.fit_ahead`) and the fit leaves the step; it gives up at the daemon's
+next message, and that suggest() fits as before.
 """
 
 from __future__ import annotations
@@ -262,3 +266,10 @@ def _answer_calls(conn: multiprocessing.connection.Connection, cancel: Any) -> N
             raise
         except Exception as err:  # noqa: BLE001 - e.g. an exception that cannot be pickled: say what it was
             conn.send((False, RuntimeError(f"engine {method}: {reply[1]!r} (not transferable: {err})")))
+        if method == "suggest" and reply[0]:
+            # The machine now moves to the point and measures it: fit the next step's hyperparameters
+            # meanwhile, and give up as soon as the daemon asks anything (that suggest() then fits itself).
+            try:
+                engine.fit_ahead(cancelled=conn.poll)
+            except Exception:  # the next suggest() fits again and reports what fails
+                log.exception("fit ahead failed")

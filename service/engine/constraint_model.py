@@ -1,6 +1,6 @@
 """One constraint's GP: its data, its own prior mean and weight policy, its own fit and warm start.
 
-Built like the objective's GP (`build_gp`, `fit_or_load`) on the constraint's values in their own units (not
+Built like the objective's GP (`build_gp`, `fit_warm`) on the constraint's values in their own units (not
 sign-flipped), its prior put through the GP's Standardize with the constraint's weight w.
 """
 
@@ -20,7 +20,8 @@ from service.engine.gp import (
     FitSettings,
     Hyperparameters,
     build_gp,
-    fit_or_load,
+    fit_warm,
+    with_hyperparameters,
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
@@ -67,11 +68,15 @@ class ConstraintModel:
     def set_prior(self, module: nn.Module | None, x: list[Tensor]) -> None:
         self.prior = PriorFunction(module, self.problem, sign=1.0) if module is not None else None
         self.predictions = self.predict_prior(torch.stack(x)).tolist() if x and self.prior else [math.nan] * len(x)
-        self._model = None
+        self.invalidate()
 
     def add(self, point: Tensor, value: float) -> None:
         self.values.append(value)
         self.predictions.append(float(self.predict_prior(point.unsqueeze(0))[0]) if self.prior else math.nan)
+        self.invalidate()
+
+    def invalidate(self) -> None:
+        """Drop the fitted GP: the next `fitted` builds and fits (or loads) a new one."""
         self._model = None
 
     def predict_prior(self, x: Tensor) -> Tensor:
@@ -81,28 +86,43 @@ class ConstraintModel:
 
     @property
     def quality(self) -> PriorQuality:
+        return self.quality_of_first(len(self.values))
+
+    def quality_of_first(self, k: int) -> PriorQuality:
         if self.prior is None:
-            return PriorQuality(step=len(self.values), r=None, mae=None)
-        return PriorQuality.of(self.predictions, self.values)
+            return PriorQuality(step=k, r=None, mae=None)
+        return PriorQuality.of(self.predictions[:k], self.values[:k])
 
     @property
     def prior_weight(self) -> float:
-        return self.weight.weight(self.quality) if self.prior is not None else 0.0
+        return self.weight_of_first(len(self.values))
 
-    def fitted(
-        self, x_free: Tensor, bounds: Tensor, settings: FitSettings, refit: bool = True,
-        cancelled: CancelCheck | None = None,
-    ) -> SingleTaskGP:
-        """The GP on the values so far, fitted from its last good hyperparameters (`refit` False: loaded)."""
-        if self._model is not None:
-            return self._model
-        y = torch.tensor(self.values, dtype=torch.float64)
-        model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.prior_weight)
-        self._fit, self._hyper = fit_or_load(model, settings, self._hyper, refit, cancelled)
-        if not self._fit.ok:
-            _log.warning("constraint fit failed", constraint=self.name, message=self._fit.message)
-        self._model = model
-        return model
+    def weight_of_first(self, k: int) -> float:
+        return self.weight.weight(self.quality_of_first(k)) if self.prior is not None else 0.0
+
+    def fit(
+        self, x_free: Tensor, bounds: Tensor, settings: FitSettings, cancelled: CancelCheck | None = None
+    ) -> tuple[FitResult, Hyperparameters | None]:
+        """Hyperparameters fitted on the first `len(x_free)` values, warm-started from the last good
+        ones; what to `adopt` (nothing changes here)."""
+        k = len(x_free)
+        y = torch.tensor(self.values[:k], dtype=torch.float64)
+        model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.weight_of_first(k))
+        return fit_warm(model, settings, self._hyper, cancelled)
+
+    def adopt(self, fit: FitResult, hyperparameters: Hyperparameters | None) -> None:
+        if not fit.ok:
+            _log.warning("constraint fit failed", constraint=self.name, message=fit.message)
+        self._fit, self._hyper = fit, hyperparameters
+        self.invalidate()
+
+    def fitted(self, x_free: Tensor, bounds: Tensor) -> SingleTaskGP:
+        """The GP on every value, with the adopted hyperparameters (the initial ones if none were)."""
+        if self._model is None:
+            y = torch.tensor(self.values, dtype=torch.float64)
+            model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.prior_weight)
+            self._model = with_hyperparameters(model, self._hyper)
+        return self._model
 
     @property
     def hyperparameters(self) -> Hyperparameters | None:
@@ -110,7 +130,7 @@ class ConstraintModel:
 
     def load(self, values: Hyperparameters) -> None:
         self._hyper = {k: v.detach().clone() for k, v in values.items()}
-        self._model = None
+        self.invalidate()
 
     def state(self) -> ConstraintState:
         q = self.quality

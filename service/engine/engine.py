@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 from torch import Tensor, nn
 from torch.quasirandom import SobolEngine
 
-from service.cancel import CancelCheck
+from service.cancel import CancelCheck, Cancelled
 from service.engine import closed_form
 from service.engine.acquisition import (
     Acquisition,
@@ -33,7 +33,8 @@ from service.engine.gp import (
     FitSettings,
     Hyperparameters,
     build_gp,
-    fit_or_load,
+    fit_warm,
+    with_hyperparameters,
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
@@ -56,6 +57,11 @@ class EngineSettings(BaseModel):
     # search greedier towards the prior's (wrong) optima: a departure from the paper, which has no such
     # starts; benchmarks compare both.
     prior_optimum_starts: bool = True
+    # Hyperparameters one evaluation behind: with n evaluations the GP conditions on all n, with
+    # hyperparameters fitted on the first n − 1 (from the second fit on). A host then fits them while the
+    # machine measures the n-th point (fit_ahead), and the fit leaves the step; fitted ahead or not, the
+    # suggestion depends on the data alone. Measured: python -m benchmarks.speed.fit_ahead.
+    lagged_fit: bool = True
 
 
 class EngineState(BaseModel):
@@ -68,7 +74,8 @@ class EngineState(BaseModel):
     prior_w: float  # weight of the prior in the next suggestion; 0 without a prior
     fit_ok: bool  # False if the latest hyperparameter fit failed (fit_message says what was kept)
     fit_message: str
-    fit_s: float  # seconds of the latest fit
+    fit_s: float  # seconds of the latest fit (fit_ahead()'s too, which ran outside suggest())
+    fitted_on: int = 0  # evaluations the hyperparameters were fitted on (see EngineSettings.lagged_fit)
     acq_s: float  # seconds of the latest acquisition optimization (prior seeding included)
     best_x: dict[str, float] | None  # the best feasible observation (every constraint held)
     best_y: float | None
@@ -121,9 +128,10 @@ class Engine:
         self._prior_optima: Tensor | None = None  # the prior's own maxima within the bounds: found once per prior
         self._prior_optima_key: tuple[str, ...] = ()  # the constraint priors they were made feasible for
         self._spreads: list[float] | None = None  # the priors' spreads, the units of `_seed_score`
-        self._model: SingleTaskGP | None = None  # None when stale: refitted lazily on demand
+        self._model: SingleTaskGP | None = None  # the GP on every evaluation; None when stale: rebuilt on demand
         self._hyper: Hyperparameters | None = None  # last good fit, the next fit's warm start
         self._fit = FitResult(True, "not fitted yet", 0.0)
+        self._fitted_on = 0  # evaluations the hyperparameters were fitted on (0: never; see _fit_target)
         self._acq_s = 0.0
         self.set_prior(prior, constraint_priors or {})
 
@@ -144,13 +152,14 @@ class Engine:
             engine.observe(e[0], e[1], e[2] if len(e) > 2 else None)
         if hyperparameters is not None:
             engine._hyper = {name: t.detach().clone() for name, t in hyperparameters.items()}
+            engine._fitted_on = len(engine._y)
         for c in engine._constraints:
             if constraint_hyperparameters and c.name in constraint_hyperparameters:
                 c.load(dict(constraint_hyperparameters[c.name]))
         if engine._y:
             with _threads(engine.settings.threads):
-                engine._fitted(refit=hyperparameters is None)
-                engine._constraint_models(refit=hyperparameters is None)
+                engine._fitted()
+                engine._constraint_models()
         return engine
 
     # --- tell -------------------------------------------------------------------------------------
@@ -188,6 +197,7 @@ class Engine:
         `constraint_priors` (name → module or None) replace those constraints' priors too."""
         self._prior = PriorFunction(module, self.problem) if module is not None else None
         self._prior_optima, self._spreads = None, None
+        self._fitted_on = 0  # a new mean: the next fit is on every evaluation
         if self._x:
             self._m = self._predict_prior(torch.stack(self._x)).tolist() if self._prior else [math.nan] * len(self._x)
         self._model = None
@@ -205,7 +215,8 @@ class Engine:
 
         The box is centred on `current` (where the machine is, {name: value}, may lie outside the
         bounds by up to one max_travel) if given, else on the last evaluated point; with neither it
-        is the bounds. Fits the GP if the data changed since the last fit.
+        is the bounds. Fits the hyperparameters if they are behind the data (see
+        EngineSettings.lagged_fit), unless fit_ahead() did so since the last observe().
 
         `cancelled` (e.g. an ABORT event's is_set) is asked at every step of the fit and every
         evaluation of the acquisition: once it is true, suggest() raises service.cancel.Cancelled
@@ -227,6 +238,20 @@ class Engine:
             self._acq_s = time.perf_counter() - t0
         _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
         return self.problem.as_dict(self._fill(x_free).tolist())
+
+    def fit_ahead(self, cancelled: CancelCheck | None = None) -> bool:
+        """Fit the hyperparameters on every evaluation so far, for the next suggest(): what a host does
+        while the machine measures the point just suggested, so that the fit leaves the step (with
+        EngineSettings.lagged_fit, that suggest() then has them; else it refits with the new point).
+        Returns False, nothing changed, if `cancelled` said so first."""
+        if not self._y or self._fitted_on >= len(self._y):
+            return bool(self._y)
+        try:
+            with _threads(self.settings.threads):
+                self._fit_first(len(self._y), cancelled)
+        except Cancelled:
+            return False
+        return True
 
     def _maximize(
         self, model: SingleTaskGP | None, constraint_models: list[SingleTaskGP], box: Tensor, w: float, seed: int,
@@ -353,6 +378,7 @@ class Engine:
             fit_ok=self._fit.ok,
             fit_message=self._fit.message,
             fit_s=self._fit.seconds,
+            fitted_on=self._fitted_on,
             acq_s=self._acq_s,
             best_x=self.problem.as_dict(self._x[best].tolist()) if best is not None else None,
             best_y=self._y[best] if best is not None else None,
@@ -379,24 +405,50 @@ class Engine:
 
     # --- internals --------------------------------------------------------------------------------
 
-    def _fitted(self, refit: bool = True, cancelled: CancelCheck | None = None) -> SingleTaskGP:
-        if self._model is not None:
-            return self._model
-        x = torch.stack(self._x)[:, self._free]
-        y = torch.tensor(self._internal_y(), dtype=torch.float64)
-        prior = self._prior.maximand if self._prior else None
-        model = build_gp(x, y, self._bounds, prior, self.prior_weight)
-        self._fit, self._hyper = fit_or_load(model, self.settings.fit, self._hyper, refit, cancelled)
-        if not self._fit.ok:
-            _log.warning("fit failed", n=len(self._y), message=self._fit.message)
-        self._model = model
-        return model
+    def _fitted(self, cancelled: CancelCheck | None = None) -> SingleTaskGP:
+        """The GP on every evaluation, its hyperparameters fitted first if they are behind (`_fit_target`)."""
+        if self._model is None:
+            self._catch_up(cancelled)
+            prior = self._prior.maximand if self._prior else None
+            self._model = with_hyperparameters(build_gp(*self._data(len(self._y)), self._bounds, prior,
+                                                        self.prior_weight), self._hyper)
+        return self._model
 
-    def _constraint_models(self, refit: bool = True, cancelled: CancelCheck | None = None) -> list[SingleTaskGP]:
+    def _constraint_models(self, cancelled: CancelCheck | None = None) -> list[SingleTaskGP]:
         if not self._constraints:
             return []
-        x = torch.stack(self._x)[:, self._free]
-        return [c.fitted(x, self._bounds, self.settings.fit, refit, cancelled) for c in self._constraints]
+        self._catch_up(cancelled)
+        x, _ = self._data(len(self._y))
+        return [c.fitted(x, self._bounds) for c in self._constraints]
+
+    def _fit_target(self) -> int:
+        """How many evaluations the hyperparameters should be fitted on: all, or with a lagged fit all
+        but the latest, once there was a first fit."""
+        n = len(self._y)
+        return max(self._fitted_on, n - 1) if self.settings.lagged_fit and self._fitted_on > 0 else n
+
+    def _catch_up(self, cancelled: CancelCheck | None) -> None:
+        if self._fitted_on < self._fit_target():
+            self._fit_first(self._fit_target(), cancelled)
+
+    def _fit_first(self, k: int, cancelled: CancelCheck | None) -> None:
+        """Fit the objective's and every constraint's hyperparameters on the first k evaluations, all
+        or none: a cancelled fit adopts nothing, so the next one starts from the same place."""
+        x, y = self._data(k)
+        prior = self._prior.maximand if self._prior else None
+        weight = self.weight.weight(PriorQuality.of(self._m[:k], self._y[:k])) if self._prior else 0.0
+        fit, hyper = fit_warm(build_gp(x, y, self._bounds, prior, weight), self.settings.fit, self._hyper, cancelled)
+        constraint_fits = [c.fit(x, self._bounds, self.settings.fit, cancelled) for c in self._constraints]
+        self._fit, self._hyper, self._fitted_on, self._model = fit, hyper, k, None
+        if not fit.ok:
+            _log.warning("fit failed", n=k, message=fit.message)
+        for c, (c_fit, c_hyper) in zip(self._constraints, constraint_fits):
+            c.adopt(c_fit, c_hyper)
+
+    def _data(self, k: int) -> tuple[Tensor, Tensor]:
+        """The first k evaluations: free variables `k x d_free` and the objective to maximize `k`."""
+        x = torch.stack(self._x[:k])[:, self._free]
+        return x, torch.tensor(self._internal_y()[:k], dtype=torch.float64)
 
     def _best_feasible(self) -> float | None:
         """The best feasible observation, to be maximized (sign applied); None while none is feasible."""

@@ -122,22 +122,24 @@ def fit_gp(
     return FitResult(True, f"{result.status.name.lower()} after {result.step} iterations", time.perf_counter() - t0)
 
 
-def fit_or_load(
+def fit_warm(
     model: SingleTaskGP,
     settings: FitSettings,
     last_good: Hyperparameters | None,
-    refit: bool = True,
     cancelled: CancelCheck | None = None,
 ) -> tuple[FitResult, Hyperparameters | None]:
-    """Fit `model` warm-started from `last_good`, or (`refit` False, with `last_good` given) load them
-    unfitted; returns the fit's result and the hyperparameters to keep: the new ones if the fit
-    succeeded, else `last_good` (the model then holds them, as `fit_gp` leaves it)."""
-    if refit or last_good is None:
-        result = fit_gp(model, settings, start=last_good, cancelled=cancelled)
-        return result, hyperparameters(model) if result.ok else last_good
-    load_hyperparameters(model, last_good)
+    """Fit `model` warm-started from `last_good`; returns the fit's result and the hyperparameters to
+    keep: the new ones if the fit succeeded, else `last_good`."""
+    result = fit_gp(model, settings, start=last_good, cancelled=cancelled)
+    return result, hyperparameters(model) if result.ok else last_good
+
+
+def with_hyperparameters(model: SingleTaskGP, values: Hyperparameters | None) -> SingleTaskGP:
+    """`model` holding `values` (its initial hyperparameters if None), in eval mode."""
+    if values is not None:
+        load_hyperparameters(model, values)
     model.eval()
-    return FitResult(True, "hyperparameters given, not refitted", 0.0), last_good
+    return model
 
 
 def _problem(status: OptimizationStatus, fval: float, model: SingleTaskGP, caught: list) -> str | None:

@@ -50,6 +50,9 @@ def host():
     host.close()
 
 
+MEASURING_S = 3.0  # a fit on these 3-4 points: 0.08-0.10 s on the 2-core box at load 3
+
+
 def _abort_after(seconds: float) -> threading.Event:
     abort = threading.Event()
     threading.Timer(seconds, abort.set).start()
@@ -63,10 +66,25 @@ def test_remote_engine_suggests_what_the_in_process_engine_does(host):
     local.observe(x, 0.02)
     remote.observe(x, 0.02)
     assert remote.suggest() == local.suggest()
-    assert remote.state == local.state.model_copy(update={"fit_s": remote.state.fit_s, "acq_s": remote.state.acq_s})
+    # fitted_on too: the worker may have fitted ahead before the state call came (see the next test)
+    timings = {k: getattr(remote.state, k) for k in ("fit_s", "acq_s", "fitted_on")}
+    assert remote.state == local.state.model_copy(update=timings)
     assert remote.prior_prediction(x) == pytest.approx(local.prior_prediction(x))
     with pytest.raises(ValueError, match="A:BCTRL"):  # the worker's exception, raised here
         remote.prior_prediction({"A:BCTRL": 9.0, "B:BCTRL": 0.0})
+
+
+def test_the_worker_fits_ahead_while_the_machine_measures_and_suggests_the_same(host):
+    local, remote = wiring.engine_of(CONFIG, Bowl(), DATA), host.engine_of(CONFIG, Bowl(), DATA)
+    for step, x_next in enumerate(({"A:BCTRL": 0.9, "B:BCTRL": 1.1}, {"A:BCTRL": 0.2, "B:BCTRL": 0.4})):
+        assert remote.suggest() == local.suggest()
+        n = len(DATA) + step
+        time.sleep(MEASURING_S)  # the machine at work: the worker fits on all n meanwhile
+        assert remote.state.fitted_on == n
+        assert local.state.fitted_on == (n if step == 0 else n - 1)  # in-process, lagged: fitted on n - 1
+        local.observe(x_next, 0.1 * step)
+        remote.observe(x_next, 0.1 * step)
+    assert remote.suggest() == local.suggest()  # which fitted inline what the worker fitted ahead
 
 
 def test_abort_stops_a_cooperating_suggest_and_keeps_the_worker(host):

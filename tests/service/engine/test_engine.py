@@ -113,10 +113,70 @@ def test_warm_start_begins_where_the_last_fit_ended(problem3, monkeypatch):
         return real_fit(mll, **kwargs)
 
     monkeypatch.setattr(gp_module, "fit_gpytorch_mll_scipy", recording)
-    _observed(engine, 1, seed=3)
+    _observed(engine, 2, seed=3)  # two: the lagged fit is on all evaluations but the latest
     engine.suggest()
     for name, value in previous.items():
         torch.testing.assert_close(starts[0][name], value, rtol=0, atol=0)
+
+
+def _counting_fits(monkeypatch) -> list[int]:
+    """Each hyperparameter fit from now on appends its number of training points."""
+    fits: list[int] = []
+    real_fit = gp_module.fit_gpytorch_mll_scipy
+
+    def counted(mll, **kwargs):
+        fits.append(len(mll.model.train_targets))
+        return real_fit(mll, **kwargs)
+
+    monkeypatch.setattr(gp_module, "fit_gpytorch_mll_scipy", counted)
+    return fits
+
+
+def test_fitting_ahead_moves_the_fit_out_of_suggest_and_changes_no_suggestion(problem3, monkeypatch):
+    truth = Quadratic(CENTRE)
+    inline, ahead = (_observed(Engine(problem3, prior=truth, settings=FAST), 5) for _ in range(2))
+    fits = _counting_fits(monkeypatch)
+    # the first fit is on all five, each later one on all evaluations but the latest (at n = 6 that is five again)
+    inline_fits = [[5], [], [6], [7]]
+    for step in range(4):
+        del fits[:]
+        x = inline.suggest()
+        assert fits == inline_fits[step]
+        del fits[:]
+        assert ahead.suggest() == x
+        assert fits == ([5] if step == 0 else [])  # fitted ahead: nothing left to fit
+        del fits[:]
+        assert ahead.fit_ahead() and fits == ([] if step == 0 else [5 + step])
+        assert ahead.state.fitted_on == 5 + step
+        y = float(truth(torch.tensor(list(x.values()), dtype=torch.float64)))
+        inline.observe(x, y)
+        ahead.observe(x, y)
+    assert inline.hyperparameters.keys() == ahead.hyperparameters.keys()
+
+
+def test_without_the_lagged_fit_every_suggest_fits_on_every_evaluation(problem3, monkeypatch):
+    engine = _observed(Engine(problem3, settings=FAST.model_copy(update={"lagged_fit": False})), 5)
+    fits = _counting_fits(monkeypatch)
+    engine.suggest()
+    engine.fit_ahead()  # already fitted on all five: nothing to do
+    _observed(engine, 1, seed=3)
+    engine.suggest()
+    assert fits == [5, 6]
+
+
+def test_a_cancelled_fit_ahead_adopts_nothing(problem3):
+    engine, twin = (_observed(Engine(problem3, settings=FAST), 5) for _ in range(2))
+    for e in (engine, twin):
+        e.suggest()
+        _observed(e, 1, seed=4)
+        e.suggest()
+    before = engine.hyperparameters
+    assert not engine.fit_ahead(cancelled=lambda: True)
+    assert engine.state.fitted_on == 5 and all(torch.equal(v, engine.hyperparameters[k]) for k, v in before.items())
+    for e in (engine, twin):
+        _observed(e, 1, seed=5)
+    assert engine.suggest() == twin.suggest()  # the fit it gave up is made inline, from the same start
+    assert engine.state.fitted_on == twin.state.fitted_on == 6
 
 
 def test_failed_fit_falls_back_to_the_last_good_hyperparameters(problem3, monkeypatch):
@@ -132,7 +192,7 @@ def test_failed_fit_falls_back_to_the_last_good_hyperparameters(problem3, monkey
         raise RuntimeError("cholesky failed")
 
     monkeypatch.setattr(gp_module, "fit_gpytorch_mll_scipy", failing)
-    _observed(engine, 1, seed=5)
+    _observed(engine, 2, seed=5)
     with capture_logs() as logs:
         x = engine.suggest()
     state = engine.state

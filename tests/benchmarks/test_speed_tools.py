@@ -1,0 +1,17 @@
+"""The paired speed studies run end to end and write what they measured."""
+
+import json
+
+from benchmarks.speed import fit_ahead
+
+
+def test_the_fit_ahead_study_writes_its_json_table_and_figure(tmp_path):
+    out = tmp_path / "fit_ahead.json"
+    assert fit_ahead.main(["--seeds", "2", "--steps", "2", "--priors", "constant", "--out", str(out)]) == 0
+    results = json.loads(out.read_text())
+    assert [(r["prior"], r["seed"]) for r in results["runs"]] == [("constant", 0), ("constant", 1)]
+    for r in results["runs"]:
+        assert len(r["step_s"]["inline"]) == len(r["step_s"]["ahead"]) == 2
+        assert r["best"]["ahead"][0] == r["best"]["inline"][0]  # the same initial points
+    assert "inline → ahead" in out.with_suffix(".md").read_text()
+    assert out.with_suffix(".png").stat().st_size > 10_000

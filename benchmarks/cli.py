@@ -94,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
     runs, steps = args.runs or scenario.default_runs, args.steps or scenario.default_steps
     results = run_campaign(scenario, runs, steps, arms, args.scheduler, args.workers, args.seed)
     wall_s = time.perf_counter() - started
-    config = {"runs": runs, "steps": steps, "arms": arms, "seed": args.seed, "workers": args.workers,
-              "scheduler": args.scheduler or "LocalCluster"}
+    finished = len({r["run"] for r in results})
+    config = {"runs": finished, "steps": steps, "arms": arms, "seed": args.seed, "workers": args.workers,
+              "scheduler": args.scheduler or "LocalCluster", **({"runs_asked": runs} if finished < runs else {})}
     paths = write_campaign(scenario, _world(scenario.name), results, config, wall_s, out)
     errors = [r for r in results if "error" in r]
     for r in errors[:3]:

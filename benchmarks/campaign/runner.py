@@ -16,6 +16,7 @@ import warnings
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+import structlog
 from tqdm import tqdm
 
 from benchmarks.campaign.spec import Scenario, World
@@ -80,23 +81,45 @@ def run_campaign(
     base_seed: int = 0,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """All (arm, run) pairs; ``workers=0`` runs them here, one after the other, without Dask."""
+    """All (arm, run) pairs, sorted by arm and run; ``workers=0`` runs them here, one after the
+    other, without Dask. Interrupted (Ctrl-C, SIGINT), it returns the runs every arm finished."""
     labels = list(arms) if arms else [a.label for a in scenario.arms]
-    grid = [(label, run) for run in range(runs) for label in labels]  # runs interleaved across arms
-    bar = tqdm(total=len(grid), desc=scenario.name, unit="run", disable=not progress)
     results: list[dict[str, Any]] = []
-    if workers == 0 and not scheduler:
-        for label, run in grid:
-            results.append(run_task(scenario.name, label, run, steps, base_seed))
-            bar.update()
-    else:
+    try:
+        for result in finished_runs(scenario, runs, steps, labels, scheduler, workers, base_seed, progress):
+            results.append(result)
+    except KeyboardInterrupt:
+        done = [{r["run"] for r in results if r["arm"] == label} for label in labels]
+        complete = set.intersection(*done)
+        results = [r for r in results if r["run"] in complete]
+        structlog.get_logger(__name__).warning("campaign interrupted", kept_runs=len(complete),
+                                               note="the runs that every arm finished")
+    return sorted(results, key=lambda r: (labels.index(r["arm"]), r["run"]))
+
+
+def finished_runs(
+    scenario: Scenario,
+    runs: int,
+    steps: int,
+    labels: Sequence[str],
+    scheduler: str | None,
+    workers: int,
+    base_seed: int,
+    progress: bool,
+) -> Iterator[dict[str, Any]]:
+    """Each (arm, run)'s result as it finishes, runs interleaved across arms."""
+    grid = [(label, run) for run in range(runs) for label in labels]
+    with tqdm(total=len(grid), desc=scenario.name, unit="run", disable=not progress) as bar:
+        if workers == 0 and not scheduler:
+            for label, run in grid:
+                yield run_task(scenario.name, label, run, steps, base_seed)
+                bar.update()
+            return
         from distributed import as_completed
 
         with dask_client(scheduler, workers) as client:
             futures = [client.submit(run_task, scenario.name, label, run, steps, base_seed, pure=False)
                        for label, run in grid]
             for future in as_completed(futures):
-                results.append(future.result())
+                yield future.result()
                 bar.update()
-    bar.close()
-    return sorted(results, key=lambda r: (labels.index(r["arm"]), r["run"]))

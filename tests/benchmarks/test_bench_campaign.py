@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from structlog.testing import capture_logs
 
 from benchmarks.campaign.report import write_campaign
 from benchmarks.campaign.runner import _world, run_campaign
@@ -37,6 +38,26 @@ def test_smoke_campaign_on_a_local_cluster(tmp_path):
     table = paths["md"].read_text()
     assert all(f"| {a} |" in table for a in arms) and "best @ 4: median [5–95 %]" in table
     assert "p Wilcoxon" in table and "| 14N prior | 2/2" in table
+
+
+def test_an_interrupted_campaign_keeps_the_runs_every_arm_finished(monkeypatch):
+    from benchmarks.campaign import runner
+
+    real_task, calls = runner.run_task, []
+
+    def interrupted_at_the_fourth(*args):
+        calls.append(args[1:3])
+        if len(calls) == 4:  # (arm, run) 0/0, 1/0, 0/1, then Ctrl-C during the second arm's run 1
+            raise KeyboardInterrupt
+        return real_task(*args)
+
+    monkeypatch.setattr(runner, "run_task", interrupted_at_the_fourth)
+    arms = ["constant prior", "14N prior"]
+    runner._quiet_worker()  # its logging set-up first, or it would replace capture_logs' own
+    with capture_logs() as logs:
+        results = run_campaign(get_scenario("amis-transfer"), runs=3, steps=1, arms=arms, workers=0, progress=False)
+    assert [(r["arm"], r["run"]) for r in results] == [(a, 0) for a in arms]
+    assert [e["kept_runs"] for e in logs if e["event"] == "campaign interrupted"] == [1]
 
 
 def test_the_14N_prior_beats_the_constant_prior_at_step_5_on_16O():

@@ -83,9 +83,12 @@ def run(args: argparse.Namespace) -> int:
         print(paths["md"].read_text())
         return 0
 
+    from benchmarks.campaign.provenance import git_commit
     from benchmarks.campaign.report import write_campaign
     from benchmarks.campaign.runner import _world, run_campaign
     from benchmarks.campaign.scenarios import get_scenario
+
+    commit = git_commit()  # now: the code the workers run, not whatever is checked out when they finish
 
     scenario = get_scenario(args.scenario)
     arms = [a.strip() for a in args.arms.split(";")] if args.arms else [a.label for a in scenario.arms]
@@ -97,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     finished = len({r["run"] for r in results})
     config = {"runs": finished, "steps": steps, "arms": arms, "seed": args.seed, "workers": args.workers,
               "scheduler": args.scheduler or "LocalCluster", **({"runs_asked": runs} if finished < runs else {})}
-    paths = write_campaign(scenario, _world(scenario.name), results, config, wall_s, out)
+    paths = write_campaign(scenario, _world(scenario.name), results, config, wall_s, out, commit)
     errors = [r for r in results if "error" in r]
     for r in errors[:3]:
         log.error("run failed", arm=r["arm"], run=r["run"], traceback=r["error"])

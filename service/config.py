@@ -32,6 +32,9 @@ class PriorConfig(_Strict):
     outputs: dict[str, str] | None = Field(None, description="expression name → model output (default: objective.pvs)")
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
     weight: WeightPolicy = Field(default_factory=FixedWeight)
+    optimum_starts: bool = Field(
+        True, description="start the acquisition search also from the prior's own optima (off: raw samples "
+                          "only; better for a poor prior in many dimensions, see fel73.yaml)")
     recalibrate_every: int | None = Field(None, ge=1, description="refit the calibration every k evaluations")
     recalibrate_terms: tuple[CalibrationTerm, ...] = Field(
         ("input_offsets",), min_length=1,

@@ -34,9 +34,13 @@ def machine_info() -> dict[str, Any]:
 
 
 def git_commit() -> str | None:
+    """HEAD's commit, with "-dirty" if tracked files differ from it; None outside a git checkout.
+    Take it when the work starts: that is the code the work runs."""
+    here = Path(__file__).parent
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).parent)
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=here)
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], capture_output=True, timeout=5, cwd=here)
     except OSError:
         return None
-    return out.stdout.strip() or None
+    commit = head.stdout.strip()
+    return (commit + ("-dirty" if dirty.returncode == 1 else "")) or None

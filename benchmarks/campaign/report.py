@@ -156,7 +156,10 @@ def write_campaign(
     config: dict[str, Any],
     wall_s: float,
     out: Path | None = None,
+    commit: str | None = None,
 ) -> dict[str, Path]:
+    """results.json, the figure and the table; `commit`: the code's (provenance.git_commit() when the
+    campaign started), default: now."""
     out = (out or RESULTS) / scenario.name
     out.mkdir(parents=True, exist_ok=True)
     steps = config["steps"]
@@ -181,7 +184,7 @@ def write_campaign(
         "notes": world.notes,
         "versions": versions(),
         "machine": machine_info(),
-        "git_commit": git_commit(),
+        "git_commit": commit or git_commit(),
         "summary": rows,
         "errors": [r for r in runs if "error" in r],
         "runs": [r for r in runs if "error" not in r],

@@ -170,10 +170,10 @@ def main(
     if args.replot:
         results = json.loads(args.out.read_text())
     else:
-        cfg, started = common.config(9), time.time()
+        cfg, started, machine = common.config(9), time.time(), common.machine()
         runs = [run(cfg, prior, seed, args.steps, arms) for prior in args.priors for seed in range(args.seeds)]
         meta = {k: v for k, v in vars(args).items() if k not in ("out", "replot", "priors", "seeds", "steps")}
-        results = {"meta": {**common.machine(), **meta, "wall_s": time.time() - started}, "runs": runs}
+        results = {"meta": {**machine, **meta, "wall_s": time.time() - started}, "runs": runs}
         results["summary"] = summary(results, labels)
         common.save(results, args.out)
     legends = {arm.label: arm.legend for arm in arms}

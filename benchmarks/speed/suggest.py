@@ -144,9 +144,9 @@ def main(argv: list[str] | None = None) -> int:
         results = json.loads(args.out.read_text())
     else:
         with tempfile.TemporaryDirectory() as workdir:
-            started = time.time()
+            started, machine = time.time(), common.machine()
             rows = measure(args.dims, args.priors, args.sizes, args.repeats, Path(workdir))
-        results = {"meta": {**common.machine(), "repeats": args.repeats, "wall_s": time.time() - started,
+        results = {"meta": {**machine, "repeats": args.repeats, "wall_s": time.time() - started,
                             "note": "2-core box shared with other developers: see each row's load average"},
                    "rows": rows}
         common.save(results, args.out)

@@ -178,9 +178,9 @@ def main(argv: list[str] | None = None) -> int:
         import xopt
 
         cfg = common.config(9)
-        started = time.time()
+        started, machine = time.time(), common.machine()
         runs = [run(cfg, kind, seed, args.steps) for kind in args.priors for seed in args.seeds]
-        meta = {**common.machine(), "xopt": xopt.__version__, "wall_s": time.time() - started}
+        meta = {**machine, "xopt": xopt.__version__, "wall_s": time.time() - started}
         results = {"meta": meta, "runs": runs}
         results["summary"] = summary(results)
         common.save(results, args.out)

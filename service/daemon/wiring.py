@@ -225,11 +225,12 @@ def engine_of(
     cfg: RunConfig, prior_model: MachineModel | None, evaluations: Sequence[Observation] = ()
 ) -> Engine:
     """A fresh engine, or one rebuilt from stored evaluations (resume)."""
-    from service.engine import Engine
+    from service.engine import Engine, EngineSettings
 
     prior = None if prior_model is None else objective_prior(cfg, prior_model)
     kwargs: dict[str, Any] = dict(
         prior=prior, weight=cfg.prior.weight, acquisition=cfg.acquisition, seed=cfg.seed,
+        settings=EngineSettings(prior_optimum_starts=cfg.prior.optimum_starts),
         constraint_priors=constraint_priors(cfg, prior_model),
         constraint_weights={c.name: c.prior.weight for c in cfg.constraints if c.prior is not None},
     )

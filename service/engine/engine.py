@@ -152,10 +152,11 @@ class Engine:
             engine.observe(e[0], e[1], e[2] if len(e) > 2 else None)
         if hyperparameters is not None:
             engine._hyper = {name: t.detach().clone() for name, t in hyperparameters.items()}
-            engine._fitted_on = len(engine._y)
         for c in engine._constraints:
             if constraint_hyperparameters and c.name in constraint_hyperparameters:
                 c.load(dict(constraint_hyperparameters[c.name]))
+        if hyperparameters is not None and all(c.hyperparameters is not None for c in engine._constraints):
+            engine._fitted_on = len(engine._y)  # every GP has its hyperparameters: nothing to fit
         if engine._y:
             with _threads(engine.settings.threads):
                 engine._fitted()

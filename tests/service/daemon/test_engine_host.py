@@ -124,3 +124,13 @@ def test_runaway_computation_is_stopped_at_the_call_timeout():
         assert time.monotonic() - t0 < 10.0 + 2.0
     finally:
         host.close()
+
+
+def test_the_run_config_can_turn_the_prior_optimum_starts_off():
+    raw = CONFIG.model_dump()
+    raw["prior"]["optimum_starts"] = False
+    on, off = wiring.engine_of(CONFIG, Bowl()), wiring.engine_of(RunConfig.model_validate(raw), Bowl())
+    # without data the suggestion is the prior's own optimum (1, 1) with the starts, a Sobol point without
+    assert on.suggest() == pytest.approx({"A:BCTRL": 1.0, "B:BCTRL": 1.0}, abs=1e-3)
+    x = off.suggest()
+    assert abs(x["A:BCTRL"] - 1.0) + abs(x["B:BCTRL"] - 1.0) > 0.05

@@ -4,8 +4,8 @@ Each timed call is a steady-state step, as in benchmarks/speed/suggest.py: the e
 evaluations and has suggested once, observes the (n − 1)-th and fits on n − 1 (warm), then observes
 the n-th point and suggest() is timed. Its parts: the search for the prior's own optima (the engine's
 ``prior_optima``, timed by wrapping it) and the acquisition search (``acq_s`` less the prior's
-search). The GP fit (``EngineState.fit_s``) is that fit on n − 1, outside the timed call, as the
-daemon's engine worker fits while the machine measures (EngineSettings.lagged_fit).
+search). The GP fit (``EngineState.fit_s``): the latest, inside the timed call below 100
+evaluations, outside it (the fit on n − 1, ahead) from 100 on (EngineSettings.lagged_fit_from).
 The engine is used as it is (default ``EngineSettings``).
 
 The n points are drawn as BO sees them in a run: half uniform in the box, half between the design

@@ -2,8 +2,8 @@
 
 L-BFGS-B's ftol at scipy's default (2.2e-9, the engine's; see OptimizerSettings for why) against
 --ftol (default 1e-6), in the paired runs of benchmarks.speed.paired (9-D injector config, physics
-simulator, shipped and constant priors). Measured before EngineSettings.lagged_fit: its JSON is kept
-as measured, so the arms here fit inline at every step, as the engine then did.
+simulator, shipped and constant priors). Measured before the lagged fit (EngineSettings.lagged_fit_from): its JSON is
+kept as measured, so the arms here fit inline at every step, as the engine then did.
 
     python -m benchmarks.speed.tolerance [--seeds 15] [--steps 20]
     python -m benchmarks.speed.tolerance --replot
@@ -27,7 +27,7 @@ def _arms(args: argparse.Namespace) -> tuple[paired.Arm, paired.Arm]:
     from service.engine import EngineSettings, OptimizerSettings
 
     def settings(ftol: float) -> EngineSettings:
-        return EngineSettings(optimizer=OptimizerSettings(ftol=ftol), lagged_fit=False)
+        return EngineSettings(optimizer=OptimizerSettings(ftol=ftol), lagged_fit_from=None)
 
     return (paired.Arm("scipy", "scipy's ftol 2.2e-9", settings(SCIPY_FTOL)),
             paired.Arm("loose", f"ftol {args.ftol:g}", settings(args.ftol)))

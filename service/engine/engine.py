@@ -57,11 +57,14 @@ class EngineSettings(BaseModel):
     # search greedier towards the prior's (wrong) optima: a departure from the paper, which has no such
     # starts; benchmarks compare both.
     prior_optimum_starts: bool = True
-    # Hyperparameters one evaluation behind: with n evaluations the GP conditions on all n, with
-    # hyperparameters fitted on the first n − 1 (from the second fit on). A host then fits them while the
-    # machine measures the n-th point (fit_ahead), and the fit leaves the step; fitted ahead or not, the
-    # suggestion depends on the data alone. Measured: python -m benchmarks.speed.fit_ahead.
-    lagged_fit: bool = True
+    # From this many evaluations on (None: never), hyperparameters one evaluation behind: with n
+    # evaluations the GP conditions on all n, with hyperparameters fitted on the first n − 1, so a host
+    # fits them while the machine measures the n-th point (fit_ahead) and the fit leaves the step;
+    # fitted ahead or not, the suggestion depends on the data alone. Not from the start: lagged at every
+    # n, constant-prior runs trended worse (9-D injector, 40 paired runs, step 20: 171 -> 210 um, p = 0.063;
+    # python -m benchmarks.speed.fit_ahead). From 100 on, one point moves the hyperparameters least and
+    # the fit costs most (d = 73: 0.1 s at n = 400, 1.7 s at n = 900).
+    lagged_fit_from: int | None = Field(100, ge=1)
 
 
 class EngineState(BaseModel):
@@ -75,7 +78,7 @@ class EngineState(BaseModel):
     fit_ok: bool  # False if the latest hyperparameter fit failed (fit_message says what was kept)
     fit_message: str
     fit_s: float  # seconds of the latest fit (fit_ahead()'s too, which ran outside suggest())
-    fitted_on: int = 0  # evaluations the hyperparameters were fitted on (see EngineSettings.lagged_fit)
+    fitted_on: int = 0  # evaluations the hyperparameters were fitted on (see EngineSettings.lagged_fit_from)
     acq_s: float  # seconds of the latest acquisition optimization (prior seeding included)
     best_x: dict[str, float] | None  # the best feasible observation (every constraint held)
     best_y: float | None
@@ -217,7 +220,7 @@ class Engine:
         The box is centred on `current` (where the machine is, {name: value}, may lie outside the
         bounds by up to one max_travel) if given, else on the last evaluated point; with neither it
         is the bounds. Fits the hyperparameters if they are behind the data (see
-        EngineSettings.lagged_fit), unless fit_ahead() did so since the last observe().
+        EngineSettings.lagged_fit_from), unless fit_ahead() did so since the last observe().
 
         `cancelled` (e.g. an ABORT event's is_set) is asked at every step of the fit and every
         evaluation of the acquisition: once it is true, suggest() raises service.cancel.Cancelled
@@ -243,7 +246,7 @@ class Engine:
     def fit_ahead(self, cancelled: CancelCheck | None = None) -> bool:
         """Fit the hyperparameters on every evaluation so far, for the next suggest(): what a host does
         while the machine measures the point just suggested, so that the fit leaves the step (with
-        EngineSettings.lagged_fit, that suggest() then has them; else it refits with the new point).
+        EngineSettings.lagged_fit_from, that suggest() then has them; else it refits with the new point).
         Returns False, nothing changed, if `cancelled` said so first."""
         if not self._y or self._fitted_on >= len(self._y):
             return bool(self._y)
@@ -425,8 +428,8 @@ class Engine:
     def _fit_target(self) -> int:
         """How many evaluations the hyperparameters should be fitted on: all, or with a lagged fit all
         but the latest, once there was a first fit."""
-        n = len(self._y)
-        return max(self._fitted_on, n - 1) if self.settings.lagged_fit and self._fitted_on > 0 else n
+        n, lag_from = len(self._y), self.settings.lagged_fit_from
+        return max(self._fitted_on, n - 1) if lag_from is not None and n >= lag_from and self._fitted_on > 0 else n
 
     def _catch_up(self, cancelled: CancelCheck | None) -> None:
         if self._fitted_on < self._fit_target():

@@ -36,8 +36,7 @@ def test_the_extended_run_is_the_campaigns_run_continued_and_saved_with_its_figu
 def test_a_timed_step_at_d_73_splits_into_its_parts_and_the_table_shows_cpu_seconds():
     step = fel73_speed.time_step(5, None, 0, EngineSettings())
     assert set(step) == {"suggest_s", "suggest_cpu_s", "fit_s", "prior_search_s", "acquisition_s"}
-    # the fit is on n - 1, before the timed call (as the daemon's worker fits while the machine measures)
-    assert step["prior_search_s"] == 0.0 and step["fit_s"] > 0 and 0 < step["acquisition_s"] <= step["suggest_s"]
+    assert step["prior_search_s"] == 0.0 and 0 < step["fit_s"] + step["acquisition_s"] <= step["suggest_s"]
     row = {"prior": "constant", "n": 5, **{f"median_{k}": v for k, v in step.items()}, "max_suggest_s": 1.0}
     old = {k: v for k, v in row.items() if k != "median_suggest_cpu_s"}  # results from before the CPU column
     meta = {"repeats": 1, "large_repeats": 1, "load_average_1min_at_start": 1.0, "load_average_1min_at_end": 1.0}

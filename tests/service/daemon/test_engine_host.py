@@ -50,7 +50,7 @@ def host():
     host.close()
 
 
-MEASURING_S = 3.0  # a fit on these 3-4 points: 0.08-0.10 s on the 2-core box at load 3
+MEASURING_S = 3.0  # a warm fit on these 100 points: 0.02 s on the 2-core box at load 4 (a cold one 0.2 s)
 
 
 def _abort_after(seconds: float) -> threading.Event:
@@ -75,15 +75,17 @@ def test_remote_engine_suggests_what_the_in_process_engine_does(host):
 
 
 def test_the_worker_fits_ahead_while_the_machine_measures_and_suggests_the_same(host):
-    local, remote = wiring.engine_of(CONFIG, Bowl(), DATA), host.engine_of(CONFIG, Bowl(), DATA)
-    for step, x_next in enumerate(({"A:BCTRL": 0.9, "B:BCTRL": 1.1}, {"A:BCTRL": 0.2, "B:BCTRL": 0.4})):
+    grid = torch.linspace(-1.9, 1.9, 10).tolist()
+    many = [({"A:BCTRL": a, "B:BCTRL": b}, (a - 1) ** 2 + (b - 1) ** 2) for a in grid for b in grid][:99]
+    local, remote = wiring.engine_of(CONFIG, Bowl(), many), host.engine_of(CONFIG, Bowl(), many)
+    # at n = 99 the fit is on all 99, inline; from 100 on (EngineSettings.lagged_fit_from) it lags
+    for n, x_next in ((99, {"A:BCTRL": 0.9, "B:BCTRL": 1.1}), (100, {"A:BCTRL": 1.05, "B:BCTRL": 0.95})):
         assert remote.suggest() == local.suggest()
-        n = len(DATA) + step
         time.sleep(MEASURING_S)  # the machine at work: the worker fits on all n meanwhile
         assert remote.state.fitted_on == n
-        assert local.state.fitted_on == (n if step == 0 else n - 1)  # in-process, lagged: fitted on n - 1
-        local.observe(x_next, 0.1 * step)
-        remote.observe(x_next, 0.1 * step)
+        assert local.state.fitted_on == (n if n < 100 else n - 1)  # in-process, lagged: not yet
+        for engine in (local, remote):
+            engine.observe(x_next, 0.01)
     assert remote.suggest() == local.suggest()  # which fitted inline what the worker fitted ahead
 
 

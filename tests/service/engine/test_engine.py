@@ -113,7 +113,7 @@ def test_warm_start_begins_where_the_last_fit_ended(problem3, monkeypatch):
         return real_fit(mll, **kwargs)
 
     monkeypatch.setattr(gp_module, "fit_gpytorch_mll_scipy", recording)
-    _observed(engine, 2, seed=3)  # two: the lagged fit is on all evaluations but the latest
+    _observed(engine, 1, seed=3)
     engine.suggest()
     for name, value in previous.items():
         torch.testing.assert_close(starts[0][name], value, rtol=0, atol=0)
@@ -132,9 +132,12 @@ def _counting_fits(monkeypatch) -> list[int]:
     return fits
 
 
+LAGGED = FAST.model_copy(update={"lagged_fit_from": 1})  # the default lags from 100 evaluations on
+
+
 def test_fitting_ahead_moves_the_fit_out_of_suggest_and_changes_no_suggestion(problem3, monkeypatch):
     truth = Quadratic(CENTRE)
-    inline, ahead = (_observed(Engine(problem3, prior=truth, settings=FAST), 5) for _ in range(2))
+    inline, ahead = (_observed(Engine(problem3, prior=truth, settings=LAGGED), 5) for _ in range(2))
     fits = _counting_fits(monkeypatch)
     # the first fit is on all five, each later one on all evaluations but the latest (at n = 6 that is five again)
     inline_fits = [[5], [], [6], [7]]
@@ -155,7 +158,7 @@ def test_fitting_ahead_moves_the_fit_out_of_suggest_and_changes_no_suggestion(pr
 
 
 def test_without_the_lagged_fit_every_suggest_fits_on_every_evaluation(problem3, monkeypatch):
-    engine = _observed(Engine(problem3, settings=FAST.model_copy(update={"lagged_fit": False})), 5)
+    engine = _observed(Engine(problem3, settings=FAST.model_copy(update={"lagged_fit_from": None})), 5)
     fits = _counting_fits(monkeypatch)
     engine.suggest()
     engine.fit_ahead()  # already fitted on all five: nothing to do
@@ -164,8 +167,17 @@ def test_without_the_lagged_fit_every_suggest_fits_on_every_evaluation(problem3,
     assert fits == [5, 6]
 
 
+def test_the_fit_lags_from_lagged_fit_from_evaluations_on(problem3, monkeypatch):
+    engine = _observed(Engine(problem3, settings=FAST.model_copy(update={"lagged_fit_from": 7})), 5)
+    fits = _counting_fits(monkeypatch)
+    for seed in range(4):  # suggest at n = 5, 6, 7, 8
+        engine.suggest()
+        _observed(engine, 1, seed=10 + seed)
+    assert fits == [5, 6, 7]  # at n = 7 the fit on 6 is there already; at n = 8 it is on 7
+
+
 def test_a_cancelled_fit_ahead_adopts_nothing(problem3):
-    engine, twin = (_observed(Engine(problem3, settings=FAST), 5) for _ in range(2))
+    engine, twin = (_observed(Engine(problem3, settings=LAGGED), 5) for _ in range(2))
     for e in (engine, twin):
         e.suggest()
         _observed(e, 1, seed=4)
@@ -192,7 +204,7 @@ def test_failed_fit_falls_back_to_the_last_good_hyperparameters(problem3, monkey
         raise RuntimeError("cholesky failed")
 
     monkeypatch.setattr(gp_module, "fit_gpytorch_mll_scipy", failing)
-    _observed(engine, 2, seed=5)
+    _observed(engine, 1, seed=5)
     with capture_logs() as logs:
         x = engine.suggest()
     state = engine.state

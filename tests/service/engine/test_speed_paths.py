@@ -86,7 +86,6 @@ def test_cancel_during_the_fit_keeps_the_hyperparameters():
     engine.suggest()
     before = engine.hyperparameters
     engine.observe({"x0": 0.5, "x1": 0.5, "x2": 0.5}, 3.0)
-    engine.observe({"x0": -0.5, "x1": 0.5, "x2": 0.0}, 2.0)  # two: the lagged fit leaves out the latest
     with pytest.raises(Cancelled, match="fitting"):
         engine.suggest(cancelled=lambda: True)
     assert all(torch.equal(v, engine.hyperparameters[k]) for k, v in before.items())

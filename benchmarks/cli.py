@@ -125,12 +125,11 @@ def _constrained(args: argparse.Namespace, out, started: float) -> int:
 
 
 def _replot(scenario_name: str, out) -> int:
-    import json
 
-    from benchmarks.campaign.report import RESULTS, render_campaign, save_campaign
+    from benchmarks.campaign.report import RESULTS, load_campaign, render_campaign, save_campaign
 
     folder = (out or RESULTS) / scenario_name
-    document = json.loads((folder / "results.json").read_text())
+    document = load_campaign(folder)
     if scenario_name == "constrained":
         from benchmarks.constrained import render
 
@@ -146,7 +145,7 @@ def _replot(scenario_name: str, out) -> int:
 
     scenario = get_scenario(scenario_name)
     document["summary"] = resummarise(scenario, document)
-    save_campaign(document, folder / "results.json")
+    save_campaign(document, folder)
     paths = render_campaign(scenario, document, folder)
     print(paths["md"].read_text())
     return 0

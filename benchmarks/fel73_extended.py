@@ -88,11 +88,12 @@ def _save(doc: dict[str, Any], path: Path) -> None:
 
 
 def campaign_references(folder: Path) -> dict[str, dict[str, float]]:
-    """Each prior's median best after 1 and 5 steps, from the campaign's results.json (empty if absent)."""
-    path = folder / "results.json"
-    if not path.exists():
+    """Each prior's median best after 1 and 5 steps, from the campaign's results (empty if absent)."""
+    from benchmarks.campaign.report import load_campaign
+
+    if not any((folder / name).exists() for name in ("results.json", "results.json.gz")):
         return {}
-    summary = json.loads(path.read_text())["summary"]
+    summary = load_campaign(folder)["summary"]
     return {row["arm"]: {s: row["median_best"][s] for s in ("1", "5") if s in row["median_best"]} for row in summary}
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 from collections.abc import Mapping
@@ -189,17 +190,36 @@ def write_campaign(
         "errors": [r for r in runs if "error" in r],
         "runs": [r for r in runs if "error" not in r],
     }
-    save_campaign(document, out / "results.json")
-    return {"json": out / "results.json", **render_campaign(scenario, document, out)}
+    return {"json": save_campaign(document, out), **render_campaign(scenario, document, out)}
 
 
-def save_campaign(document: dict[str, Any], path: Path) -> None:
-    """A campaign document as JSON, the runs' setpoints to 7 significant digits (a micro-unit on a 10-unit
-    setting, far below any tolerance) and without indentation: fel73's 30 runs of 53 points in 73-D
-    were 8.3 MB as written before, 4.1 MB so."""
+GZIP_ABOVE = 4_000_000  # characters: a larger campaign document is written gzipped, results.json.gz
+
+
+def save_campaign(document: dict[str, Any], folder: Path) -> Path:
+    """A campaign document as JSON in `folder`, the runs' setpoints to 7 significant digits (a micro-unit
+    on a 10-unit setting, far below any tolerance) and without indentation: fel73's 30 runs of 53 points
+    in 73-D were 8.3 MB as written before, 4.1 MB so. Above GZIP_ABOVE (fel73's five-arm side campaign:
+    6.8 MB) it is results.json.gz instead. Returns the file written."""
     runs = [{**r, "x": [[float(f"{v:.7g}") for v in point] for point in r["x"]]} if "x" in r else r
             for r in document["runs"]]
-    path.write_text(json.dumps({**document, "runs": runs}, allow_nan=True))
+    text = json.dumps({**document, "runs": runs}, allow_nan=True)
+    plain, packed = folder / "results.json", folder / "results.json.gz"
+    if len(text) > GZIP_ABOVE:
+        packed.write_bytes(gzip.compress(text.encode(), mtime=0))
+        plain.unlink(missing_ok=True)
+        return packed
+    plain.write_text(text)
+    packed.unlink(missing_ok=True)
+    return plain
+
+
+def load_campaign(folder: Path) -> dict[str, Any]:
+    """The campaign document `save_campaign` wrote in `folder` (results.json or results.json.gz)."""
+    packed = folder / "results.json.gz"
+    if packed.exists():
+        return json.loads(gzip.decompress(packed.read_bytes()))
+    return json.loads((folder / "results.json").read_text())
 
 
 def resummarise(scenario: Scenario, document: dict[str, Any]) -> list[dict]:

@@ -76,7 +76,7 @@ class ConstraintModel:
         self.invalidate()
 
     def invalidate(self) -> None:
-        """Drop the fitted GP: the next `fitted` builds and fits (or loads) a new one."""
+        """Drop the GP: the next `fitted` builds a new one with the adopted hyperparameters."""
         self._model = None
 
     def predict_prior(self, x: Tensor) -> Tensor:

@@ -131,3 +131,15 @@ def test_a_campaign_runs_on_a_separately_started_scheduler_and_workers(tmp_path)
             p.terminate()
         for p in procs:
             p.wait(30)
+
+
+def test_a_large_campaign_document_is_written_gzipped_and_read_back(tmp_path, monkeypatch):
+    from benchmarks.campaign import report
+
+    document = {"summary": [], "runs": [{"arm": "a", "run": 0, "x": [[1.234567891, -2.0]], "best": [0.5]}]}
+    monkeypatch.setattr(report, "GZIP_ABOVE", 10)
+    assert report.save_campaign(document, tmp_path).name == "results.json.gz"
+    assert report.load_campaign(tmp_path)["runs"][0]["x"] == [[1.234568, -2.0]]  # 7 significant digits
+    monkeypatch.setattr(report, "GZIP_ABOVE", 10_000)
+    assert report.save_campaign(document, tmp_path).name == "results.json"
+    assert not (tmp_path / "results.json.gz").exists() and report.load_campaign(tmp_path)["runs"][0]["best"] == [0.5]

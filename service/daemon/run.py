@@ -310,8 +310,10 @@ class Run:
         self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
         self.last_x = dict(x)
+        msg = (f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
+               f"best {nan_if_none(self.best_y):.6g}{self._violated_note(held)}")[:255]
         self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list(),
-                                      [self.violations[c.name] for c in cfg.constraints], self.n_infeasible))
+                                      [self.violations[c.name] for c in cfg.constraints], self.n_infeasible, msg))
         self.report(
             step=self.step, obj=m.objective, obj_best=nan_if_none(self.best_y),
             var_values=[x[v.name] for v in cfg.variables], var_best=self._best_list(),
@@ -319,8 +321,7 @@ class Run:
             step_time=suggest_s if kind == "step" else math.nan,
             eval=len(self.evaluations),
             samples=tuple(self.samples),
-            msg=f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
-            f"best {nan_if_none(self.best_y):.6g}{self._violated_note(held)}"[:255],
+            msg=msg,
             con_values=[nan_if_none(values[c.name]) for c in cfg.constraints],
             con_prior_w=[c.prior_w for c in getattr(st, "constraints", [])],
             con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,

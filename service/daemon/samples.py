@@ -28,11 +28,12 @@ class Sample:
     con_values: tuple[float, ...] = ()  # each constraint's value (NaN: not measured), in config order
     con_violations: tuple[float, ...] = ()  # evaluations so far on which each did not hold
     violations: int = 0  # evaluations so far on which any did not hold
+    msg: str = ""  # the run's message after it (MSG): each evaluation's reaches the PV, however fast the next
 
     @classmethod
     def of(
         cls, e: Evaluation, names: Sequence[str], best: float | None, best_x: Sequence[float],
-        con_violations: Sequence[int] = (), violations: int = 0,
+        con_violations: Sequence[int] = (), violations: int = 0, msg: str = "",
     ) -> Sample:
         return cls(
             eval=e.idx + 1,
@@ -47,6 +48,7 @@ class Sample:
             con_values=tuple(_nan(v) for v in e.constraints.values()),
             con_violations=tuple(float(n) for n in con_violations),
             violations=violations,
+            msg=msg,
         )
 
 

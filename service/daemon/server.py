@@ -249,6 +249,10 @@ class RunControl(PVGroup):
                 value = _plain(getattr(sample, name))
                 await getattr(self, name).write(value, timestamp=sample.t, verify_value=False)
                 self._shown[name] = value
+            msg = hide_paths(sample.msg)[:MSG_LENGTH - 1]
+            if msg and _changed(self._shown.get("msg"), msg):
+                await self.msg.write(msg, timestamp=sample.t, verify_value=False)
+                self._shown["msg"] = msg
             self._last_sample = sample
         values = {
             "cmd_seq": st.cmd_seq, "msg": hide_paths(st.msg)[:MSG_LENGTH - 1], "step": st.step,

@@ -102,19 +102,19 @@ class ConstraintModel:
 
     def fit(
         self, x_free: Tensor, bounds: Tensor, settings: FitSettings, cancelled: CancelCheck | None = None
-    ) -> tuple[FitResult, Hyperparameters | None]:
+    ) -> tuple[FitResult, Hyperparameters | None, SingleTaskGP]:
         """Hyperparameters fitted on the first `len(x_free)` values, warm-started from the last good
-        ones; what to `adopt` (nothing changes here)."""
+        ones, and the GP that holds them; what to `adopt` (nothing changes here)."""
         k = len(x_free)
         y = torch.tensor(self.values[:k], dtype=torch.float64)
         model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.weight_of_first(k))
-        return fit_warm(model, settings, self._hyper, cancelled)
+        return (*fit_warm(model, settings, self._hyper, cancelled), model)
 
-    def adopt(self, fit: FitResult, hyperparameters: Hyperparameters | None) -> None:
+    def adopt(self, fit: FitResult, hyperparameters: Hyperparameters | None, model: SingleTaskGP | None) -> None:
+        """Take a fit's result; `model`: its GP if it was on every value (else the next `fitted` builds one)."""
         if not fit.ok:
             _log.warning("constraint fit failed", constraint=self.name, message=fit.message)
-        self._fit, self._hyper = fit, hyperparameters
-        self.invalidate()
+        self._fit, self._hyper, self._model = fit, hyperparameters, model
 
     def fitted(self, x_free: Tensor, bounds: Tensor) -> SingleTaskGP:
         """The GP on every value, with the adopted hyperparameters (the initial ones if none were)."""

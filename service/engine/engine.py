@@ -342,7 +342,10 @@ class Engine:
 
     @property
     def prior_weight(self) -> float:
-        return self.weight.weight(self.quality) if self._prior is not None else 0.0
+        return self._weight_of_first(len(self._y))
+
+    def _weight_of_first(self, k: int) -> float:
+        return self.weight.weight(PriorQuality.of(self._m[:k], self._y[:k])) if self._prior is not None else 0.0
 
     @property
     def model(self) -> SingleTaskGP | None:
@@ -440,14 +443,15 @@ class Engine:
         or none: a cancelled fit adopts nothing, so the next one starts from the same place."""
         x, y = self._data(k)
         prior = self._prior.maximand if self._prior else None
-        weight = self.weight.weight(PriorQuality.of(self._m[:k], self._y[:k])) if self._prior else 0.0
-        fit, hyper = fit_warm(build_gp(x, y, self._bounds, prior, weight), self.settings.fit, self._hyper, cancelled)
+        model = build_gp(x, y, self._bounds, prior, self._weight_of_first(k))
+        fit, hyper = fit_warm(model, self.settings.fit, self._hyper, cancelled)
         constraint_fits = [c.fit(x, self._bounds, self.settings.fit, cancelled) for c in self._constraints]
-        self._fit, self._hyper, self._fitted_on, self._model = fit, hyper, k, None
+        on_all = k == len(self._y)  # then the fitted GPs are the GPs on every evaluation: kept, not rebuilt
+        self._fit, self._hyper, self._fitted_on, self._model = fit, hyper, k, model if on_all else None
         if not fit.ok:
             _log.warning("fit failed", n=k, message=fit.message)
-        for c, (c_fit, c_hyper) in zip(self._constraints, constraint_fits):
-            c.adopt(c_fit, c_hyper)
+        for c, (c_fit, c_hyper, c_model) in zip(self._constraints, constraint_fits):
+            c.adopt(c_fit, c_hyper, c_model if on_all else None)
 
     def _data(self, k: int) -> tuple[Tensor, Tensor]:
         """The first k evaluations: free variables `k x d_free` and the objective to maximize `k`."""

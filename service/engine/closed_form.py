@@ -7,8 +7,7 @@ kernel row, a triangular solve and the prior mean. `ClosedFormGP` does the arith
 reading the hyperparameters, the input normalization and the mean from the GP's own modules (the NN
 prior is called at the physical points, which skips a normalize round trip), and agrees with
 `SingleTaskGP.posterior` to rounding (tests/service/engine/test_closed_form.py). The hyperparameter
-fit stays GPyTorch's: a closed-form marginal likelihood was only 1.5x faster at n = 50 and slower at
-n = 300.
+fit's objective has its own closed form: service.engine.likelihood.
 
 It covers the GP that `service.engine.gp.build_gp` makes: RBF kernel, homoskedastic Gaussian
 noise, Normalize and Standardize, no batch dimensions; `supports(gp)` says whether a model is one.
@@ -98,7 +97,7 @@ class ClosedFormGP(Model):
             self._center = scaled.mean(0)  # distances between centred points, as GPyTorch computes them
             self._x = scaled - self._center
             noise = gp.likelihood.noise.reshape(())
-            self._chol = psd_safe_cholesky(_rbf_square(self._x) + noise * torch.eye(len(x), dtype=x.dtype))
+            self._chol = psd_safe_cholesky(rbf_gram(self._x) + noise * torch.eye(len(x), dtype=x.dtype))
             residual = (gp.train_targets - gp.mean_module(x)).unsqueeze(-1)
             self._alpha = torch.cholesky_solve(residual, self._chol).squeeze(-1)
         self._y_mean, self._y_std = standardize.means[..., 0], standardize.stdvs[..., 0]
@@ -129,7 +128,7 @@ def _rbf(a: Tensor, b: Tensor) -> Tensor:
     return torch.exp(-0.5 * d2)
 
 
-def _rbf_square(a: Tensor) -> Tensor:
+def rbf_gram(a: Tensor) -> Tensor:
     """`_rbf(a, a)` with the exact zero distance on the diagonal (as GPyTorch sets it)."""
     d2 = (a.square().sum(-1, keepdim=True) - 2 * a @ a.T + a.square().sum(-1)).clamp_min(0.0)
     return torch.exp(-0.5 * d2.fill_diagonal_(0.0))

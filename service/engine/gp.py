@@ -14,11 +14,13 @@ from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
 from botorch.optim.core import OptimizationStatus
 from botorch.optim.fit import fit_gpytorch_mll_scipy
+from botorch.optim.utils import get_parameters_and_bounds
 from gpytorch.mlls import ExactMarginalLogLikelihood
 from pydantic import BaseModel, ConfigDict, Field
 from torch import Tensor
 
 from service.cancel import CancelCheck, Cancelled, check
+from service.engine import likelihood
 from service.engine.prior import PriorMean
 
 Hyperparameters = dict[str, Tensor]
@@ -88,7 +90,8 @@ def fit_gp(
 ) -> FitResult:
     """Maximize the marginal likelihood from `start` (warm start) or the model's initial values.
 
-    One L-BFGS-B run, no random restarts: from a warm start they cost time and rarely help. If the fit
+    The objective is service.engine.likelihood's closed form where it covers the model, else
+    GPyTorch's. One L-BFGS-B run, no random restarts: from a warm start they cost time and rarely help. If the fit
     fails, the model keeps the hyperparameters it started from and the result says so. `cancelled` is
     asked after every iteration: Cancelled is raised, the model's hyperparameters put back as they were.
     """
@@ -101,8 +104,11 @@ def fit_gp(
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", OptimizationWarning)
+            parameters, _ = get_parameters_and_bounds(mll, requires_grad=True)
             result = fit_gpytorch_mll_scipy(
                 mll,
+                parameters=parameters,
+                closure=likelihood.MarginalLikelihood(mll, parameters) if likelihood.supports(mll) else None,
                 options={"maxiter": settings.maxiter, "ftol": settings.ftol},
                 callback=lambda parameters, result: check(cancelled, "fitting the GP"),
             )

@@ -23,9 +23,9 @@ class LogEI(BaseModel):
     kind: Literal["ei"] = "ei"
 
     def build(self, model: Model, best_f: float) -> AcquisitionFunction:
-        from botorch.acquisition import analytic
+        from service.engine.log_ei import AnalyticLogEI
 
-        return analytic.LogExpectedImprovement(model, best_f=best_f)
+        return AnalyticLogEI(model, best_f=best_f)
 
     def build_constrained(
         self, model: Model, best_feasible: float | None, y: list[float], bounds: Bounds

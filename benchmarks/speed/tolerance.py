@@ -27,7 +27,8 @@ def _arms(args: argparse.Namespace) -> tuple[paired.Arm, paired.Arm]:
     from service.engine import EngineSettings, OptimizerSettings
 
     def settings(ftol: float) -> EngineSettings:
-        return EngineSettings(optimizer=OptimizerSettings(ftol=ftol), lagged_fit_from=None)
+        # both tolerances: with the shipped (float32) prior the engine would otherwise use float32_prior_ftol
+        return EngineSettings(optimizer=OptimizerSettings(ftol=ftol, float32_prior_ftol=ftol), lagged_fit_from=None)
 
     return (paired.Arm("scipy", "scipy's ftol 2.2e-9", settings(SCIPY_FTOL)),
             paired.Arm("loose", f"ftol {args.ftol:g}", settings(args.ftol)))

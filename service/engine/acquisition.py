@@ -31,11 +31,13 @@ class OptimizerSettings(BaseModel):
 
     `ftol` is L-BFGS-B's relative tolerance on the acquisition value; the default is scipy's own. The
     injector's objective has a kink (|sx - sy|) at its optimum, where line searches take about 3
-    evaluations per iteration and the slowest of the batched local searches sets the time. ftol = 1e-6
-    cut the evaluations per step from 215 to 129 with the shipped prior (suggest 0.59 -> 0.40 s, best-seen
-    not significantly different in 15 paired runs), but made constant-prior runs worse: median best at
-    step 20 171 -> 216 um, better in 10 of 40 paired runs, Wilcoxon p = 0.003, for 0.22 -> 0.19 s
-    (python -m benchmarks.speed.tolerance). Quality first: scipy's default stays.
+    evaluations per iteration and the slowest of the batched local searches sets the time. Loosened to
+    1e-6, constant-prior runs got worse: median best at step 20 171 -> 216 um, better in 10 of 40 paired
+    runs, Wilcoxon p = 0.003 (python -m benchmarks.speed.tolerance). So scipy's default stays, except
+    while a float32 network carries weight in the mean (`float32_prior_ftol`): the acquisition is then
+    resolved only to float32's precision, and iterations below it chase rounding. There 1e-6 cut the
+    evaluations per step from 215 to 129 with the shipped prior, best-seen not significantly different
+    in paired runs (the numbers: README, Engine speed).
     """
 
     model_config = ConfigDict(frozen=True)
@@ -44,6 +46,7 @@ class OptimizerSettings(BaseModel):
     num_restarts: int = Field(4, gt=0)
     maxiter: int = Field(100, gt=0)
     ftol: float = Field(2.2204460492503131e-09, gt=0)
+    float32_prior_ftol: float = Field(1e-6, gt=0)
     # The prior's own optima are searched once per prior, over the whole bounds, so the search can be
     # wide: on the injector prior (9-D) 512 samples and 4 restarts found a best local minimum of
     # 145 um, 4096 and 16 one of 113 um, for 0.5 s of CPU once. The best `prior_seeds` of them,
@@ -116,8 +119,10 @@ def maximize(
     settings: OptimizerSettings,
     seed: int,
     cancelled: CancelCheck | None = None,
+    ftol: float | None = None,
 ) -> Tensor:
-    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw samples."""
+    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw
+    samples, to L-BFGS-B's relative tolerance `ftol` (settings.ftol if None)."""
     on_cube = _OnUnitCube(acq, cube, cancelled)
     unit_box = cube.to_unit(box)
     starts = gen_batch_initial_conditions(
@@ -136,7 +141,7 @@ def maximize(
         q=1,
         num_restarts=len(starts),
         batch_initial_conditions=starts,
-        options={"maxiter": settings.maxiter, "factr": settings.ftol / torch.finfo(torch.float64).eps},
+        options={"maxiter": settings.maxiter, "factr": (settings.ftol if ftol is None else ftol) / torch.finfo(torch.float64).eps},
         # A line search that ends abnormally (usual on a float32 network's surface) still returns its
         # best point, and the best start wins anyway: no retry, no warning to the operator.
         retry_on_optimization_warning=False,

@@ -34,6 +34,9 @@ class PriorFunction:
         self._free = torch.tensor(problem.free)
         self._all_free = len(problem.free) == len(problem.variables)
         self._dtype = _input_dtype(module)
+        # The prior's values are no finer than its least precise tensor (a float32 network: relative 1e-7).
+        self.resolution = max((torch.finfo(t.dtype).eps for t in [*module.parameters(), *module.buffers()]
+                               if t.is_floating_point()), default=torch.finfo(torch.float64).eps)
         # The acquisition optimizer calls the prior hundreds of times per step: look its parts up once.
         self._submodules = list(module.modules())
         self._parameters = dict(module.named_parameters())

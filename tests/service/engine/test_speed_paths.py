@@ -116,3 +116,25 @@ def test_a_looser_acquisition_tolerance_stops_the_local_searches_sooner(monkeypa
         engine.suggest()
     evaluations = {ftol: calls.count(ftol) for ftol in (default, 1e-2)}
     assert evaluations[1e-2] < evaluations[default]
+
+
+@pytest.mark.parametrize(
+    ("dtype", "weight", "tolerance"),
+    [(torch.float32, 1.0, "float32_prior_ftol"), (torch.float64, 1.0, "ftol"), (torch.float32, 0.0, "ftol")],
+)
+def test_a_float32_prior_in_the_mean_sets_the_acquisition_tolerance(monkeypatch, dtype, weight, tolerance):
+    """While a float32 network carries weight, L-BFGS-B stops at its precision, not at scipy's default."""
+    import service.engine.engine as engine_module
+
+    seen: list[float | None] = []
+    maximize = engine_module.maximize
+
+    def recording(*args, **kwargs):
+        seen.append(args[-1])
+        return maximize(*args, **kwargs)
+
+    monkeypatch.setattr(engine_module, "maximize", recording)
+    engine = _engine(Quadratic(CENTRE).to(dtype), weight={"kind": "fixed", "w": weight})
+    engine.suggest()
+    assert seen == [getattr(FAST.optimizer, tolerance)]
+    assert FAST.optimizer.float32_prior_ftol > FAST.optimizer.ftol

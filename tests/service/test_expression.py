@@ -48,14 +48,14 @@ def test_missing_value_is_named():
 # --- safety: a config is refused at parse time, fast, or evaluates in bounded time -----------------------------
 
 NAMES = ["sx", "sy"]
-FAST = 0.5  # seconds; a refusal or an evaluation takes well under a millisecond on an idle box
+FAST = 0.5  # CPU seconds (a loaded box makes wall time wait); a refusal or an evaluation takes well under a millisecond
 
 
 def _refusal(source: str) -> tuple[str, float]:
-    start = time.perf_counter()
+    start = time.process_time()
     with pytest.raises(ExpressionError) as err:
         Expression(source, NAMES)
-    return str(err.value), time.perf_counter() - start
+    return str(err.value), time.process_time() - start
 
 
 @pytest.mark.parametrize(
@@ -112,10 +112,10 @@ def test_limits_are_inclusive():
 
 
 def test_integer_values_are_evaluated_as_floats_in_bounded_time():
-    start = time.perf_counter()
+    start = time.process_time()
     with pytest.raises(OverflowError):  # 10 ** 10 ** 10 in floats; as ints it would run for minutes
         Expression("sx ** sy ** sy", NAMES)({"sx": 10, "sy": 10})
-    assert time.perf_counter() - start < FAST
+    assert time.process_time() - start < FAST
     assert Expression("sx / sy", NAMES)({"sx": 1, "sy": 2}) == 0.5
 
 
@@ -150,13 +150,13 @@ def test_gradients_flow_through_every_function_and_folded_constants():
 def test_largest_allowed_expressions_evaluate_fast():
     source = " + ".join(["exp(sx) ** 99"] * 80)  # 480 parts, nesting 82 deep
     e = Expression(source, NAMES)
-    start = time.perf_counter()
+    start = time.process_time()
     assert e({"sx": 1.0, "sy": 0.0}) == pytest.approx(80 * math.exp(99))
     with pytest.raises(OverflowError):
         e({"sx": 10.0, "sy": 0.0})
     big = torch.full((100_000,), 10.0, dtype=torch.float64)
     assert torch.isinf(e({"sx": big, "sy": big})).all()
-    assert time.perf_counter() - start < FAST
+    assert time.process_time() - start < FAST
 
 
 NUMBERS = ["0", "1", "2", "10", "0.5", "99", "1e308", "1e-308", "123456789012345678901"]
@@ -198,11 +198,11 @@ VALUES = st.floats() | st.integers(-(10**6), 10**6)
 @settings(max_examples=200, deadline=None, derandomize=True)  # ~50 accepted trees of ~100 parts
 @given(source=expressions(), sx=VALUES, sy=VALUES)
 def test_random_expressions_are_refused_or_evaluate_in_bounded_time(source, sx, sy):
-    start = time.perf_counter()
+    start = time.process_time()
     try:
         e = Expression(source, NAMES)
     except ExpressionError:
-        assert time.perf_counter() - start < FAST
+        assert time.process_time() - start < FAST
         return
     try:
         y = e({"sx": sx, "sy": sy})
@@ -211,7 +211,7 @@ def test_random_expressions_are_refused_or_evaluate_in_bounded_time(source, sx, 
         y = None
     # tensor arithmetic never raises: log 0 is -inf, 0/0 is nan
     t = e({name: torch.tensor([float(v)], dtype=torch.float64) for name, v in (("sx", sx), ("sy", sy))})
-    assert time.perf_counter() - start < FAST
+    assert time.process_time() - start < FAST
     if not isinstance(t, torch.Tensor):  # an expression of constants only
         assert isinstance(t, float) and t == y
     elif y is not None and math.isfinite(y) and torch.isfinite(t).all():
@@ -221,9 +221,9 @@ def test_random_expressions_are_refused_or_evaluate_in_bounded_time(source, sx, 
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(source=st.text() | st.text(alphabet="sxy()+-*/.,0123456789e ", max_size=MAX_LENGTH + 200))
 def test_arbitrary_text_raises_nothing_but_expression_error(source):
-    start = time.perf_counter()
+    start = time.process_time()
     try:
         Expression(source, NAMES)
     except ExpressionError:
         pass
-    assert time.perf_counter() - start < FAST
+    assert time.process_time() - start < FAST

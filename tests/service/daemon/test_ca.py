@@ -46,7 +46,7 @@ def wait_evaluations(store_path, run_id, n, timeout=60.0):
             time.sleep(0.05)
     finally:
         store.close()
-    raise AssertionError(f"fewer than {n} evaluations after {timeout} s")
+    raise AssertionError(f"fewer than {n} evaluations after {timeout} s (state {state()}: {msg()})")
 
 
 def test_start_runs_to_done_with_improvement_and_data_in_the_store(machine, store_path):

@@ -130,7 +130,8 @@ def table(results: dict, labels: tuple[str, str]) -> str:
 
 
 def plot(results: dict, path: Path, legends: dict[str, str], title: str) -> None:
-    fig, axes = common.subplots(1, len(results["summary"]), figsize=(5.5 * len(results["summary"]), 4.2), squeeze=False)
+    panels = len(results["summary"])  # one panel is widened to fit the title
+    fig, axes = common.subplots(1, panels, figsize=(max(5.5 * panels, 8.5), 4.2), squeeze=False)
     for ax, prior in zip(axes[0], results["summary"]):
         runs = [r for r in results["runs"] if r["prior"] == prior]
         for label, legend in legends.items():

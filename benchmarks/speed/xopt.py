@@ -18,7 +18,7 @@ Each tool runs as its users would set it up:
 Xopt is not a dependency of Heron: run this in an environment that has it (the ``bench-xopt`` extra,
 or a venv under /tmp whose site-packages also see Heron's; see benchmarks/README.md).
 
-    python -m benchmarks.speed.xopt [--seeds 0 1 2 3 4] [--steps 20]
+    python -m benchmarks.speed.xopt [--seeds 0 1 2 3 4] [--steps 20]   # Heron against Xopt, run i against run i
     python -m benchmarks.speed.xopt --replot
 """
 
@@ -34,6 +34,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from benchmarks.campaign.stats import compare
 from benchmarks.speed import common
 
 OUT = common.RESULTS / "xopt.json"
@@ -112,6 +113,9 @@ def summary(results: dict) -> dict[str, Any]:
             "ratio_xopt_over_heron": med["xopt"] / med["heron"],
             "median_best": best,
             "heron_no_worse_every_step": all(h <= x for h, x in zip(best["heron"], best["xopt"])),
+            # seed i of Heron against seed i of Xopt: the same initial points
+            "at": {k: compare([r["best"]["heron"][k] for r in runs], [r["best"]["xopt"][k] for r in runs],
+                              maximize=False) for k in (5, 10, 20) if k < steps},
             "load": [min(v for r in runs for v in r["load"]), max(v for r in runs for v in r["load"])],
         }
     return out
@@ -119,19 +123,23 @@ def summary(results: dict) -> dict[str, Any]:
 
 def table(results: dict) -> str:
     s = results["summary"]
-    lines = ["| prior | Heron step (median) | Xopt step (median) | Xopt / Heron | median best after 5 / 10 / 20 steps, "
-             "Heron | same, Xopt | Heron ≤ Xopt every step | load |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| prior | runs | Heron step (median) | Xopt step (median) | Xopt / Heron | median best after 5 / 10 / 20 "
+             "steps, Heron | same, Xopt | Heron ≤ Xopt every step (median) | Heron against Xopt, paired Wilcoxon p "
+             "(runs Heron better) at 5 / 10 / 20 | load |", "|---|---|---|---|---|---|---|---|---|---|"]
     for kind in PRIORS:
         if kind not in s:
             continue
         r = s[kind]
         b = r["median_best"]
         pick = [k for k in (5, 10, 20) if k < len(b["heron"])]
+        tests = " / ".join("tied" if a["p_wilcoxon"] is None else f"{a['p_wilcoxon']:.2g} ({a['better']})"
+                           for a in r.get("at", {}).values()) or "–"
+        runs = sum(1 for run in results["runs"] if run["prior"] == kind)
         lines.append(
-            f"| {kind} | {r['median_step_s']['heron']:.2f} s | {r['median_step_s']['xopt']:.2f} s | "
+            f"| {kind} | {runs} | {r['median_step_s']['heron']:.2f} s | {r['median_step_s']['xopt']:.2f} s | "
             f"{r['ratio_xopt_over_heron']:.1f} | " + " / ".join(f"{b['heron'][k]:.0f}" for k in pick) + " µm | "
             + " / ".join(f"{b['xopt'][k]:.0f}" for k in pick) + " µm | "
-            + f"{'yes' if r['heron_no_worse_every_step'] else 'no'} | {r['load'][0]:.1f}–{r['load'][1]:.1f} |"
+            + f"{'yes' if r['heron_no_worse_every_step'] else 'no'} | {tests} | {r['load'][0]:.1f}–{r['load'][1]:.1f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -174,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     if args.replot:
         results = json.loads(args.out.read_text())
+        results["summary"] = summary(results)  # derived from the runs: older files get today's statistics
     else:
         import xopt
 

@@ -125,6 +125,7 @@ def maximize(
     samples, to L-BFGS-B's relative tolerance `ftol` (settings.ftol if None)."""
     on_cube = _OnUnitCube(acq, cube, cancelled)
     unit_box = cube.to_unit(box)
+    factr = (settings.ftol if ftol is None else ftol) / torch.finfo(torch.float64).eps  # scipy's unit
     starts = gen_batch_initial_conditions(
         on_cube,
         bounds=unit_box,
@@ -141,7 +142,7 @@ def maximize(
         q=1,
         num_restarts=len(starts),
         batch_initial_conditions=starts,
-        options={"maxiter": settings.maxiter, "factr": (settings.ftol if ftol is None else ftol) / torch.finfo(torch.float64).eps},
+        options={"maxiter": settings.maxiter, "factr": factr},
         # A line search that ends abnormally (usual on a float32 network's surface) still returns its
         # best point, and the best start wins anyway: no retry, no warning to the operator.
         retry_on_optimization_warning=False,

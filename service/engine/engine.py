@@ -63,7 +63,7 @@ class EngineSettings(BaseModel):
     # fitted ahead or not, the suggestion depends on the data alone. Not from the start: lagged at every
     # n, constant-prior runs trended worse (9-D injector, 40 paired runs, step 20: 171 -> 210 um, p = 0.063;
     # python -m benchmarks.speed.fit_ahead). From 100 on, one point moves the hyperparameters least and
-    # the fit costs most (d = 73: 0.1 s at n = 400, 1.7 s at n = 900).
+    # the fit costs most (d = 73: 0.1 s at n = 400, 0.8 s at n = 900).
     lagged_fit_from: int | None = Field(100, ge=1)
 
 

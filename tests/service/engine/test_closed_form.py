@@ -33,6 +33,23 @@ def test_posterior_matches_gpytorch(n, prior):
     torch.testing.assert_close(got.variance, expected.variance, rtol=1e-7, atol=1e-12)
 
 
+@pytest.mark.parametrize("prior", [False, True])
+@pytest.mark.parametrize("n", [1, 6, 60])
+def test_gradients_of_mean_and_variance_match_gpytorch(n, prior):
+    gp = _gp(n, prior, seed=1)
+    x = -2.0 + 5.0 * torch.rand(9, 2, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    x[0, 0] = gp.train_inputs[0][0] * 5.0 - 2.0  # at a training point
+    for moment in ("mean", "variance"):
+        grads = []
+        for model in (gp, ClosedFormGP(gp)):
+            xi = x.clone().requires_grad_(True)
+            (g,) = torch.autograd.grad(getattr(model.posterior(xi), moment).sum(), xi)
+            grads.append(g)
+        if (n, moment) != (1, "mean"):  # one standardized observation leaves nothing for the mean to follow
+            assert grads[0].abs().max() > 0
+        torch.testing.assert_close(grads[1], grads[0], rtol=1e-6, atol=1e-9)
+
+
 @pytest.mark.parametrize("kind", ["ei", "ucb"])
 def test_acquisition_values_and_gradients_match(kind):
     gp = _gp(20, prior=True)

@@ -1,6 +1,7 @@
 """The engine's speed-ups keep its behaviour: the prior's optima are searched once per prior and
 projected into each step's box, and a suggest() under way can be cancelled, leaving the engine intact."""
 
+import inspect
 import threading
 import time
 
@@ -130,7 +131,7 @@ def test_a_float32_prior_in_the_mean_sets_the_acquisition_tolerance(monkeypatch,
     maximize = engine_module.maximize
 
     def recording(*args, **kwargs):
-        seen.append(args[-1])
+        seen.append(inspect.signature(maximize).bind(*args, **kwargs).arguments.get("ftol"))
         return maximize(*args, **kwargs)
 
     monkeypatch.setattr(engine_module, "maximize", recording)

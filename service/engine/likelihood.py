@@ -1,7 +1,7 @@
 """The hyperparameter fit's objective in closed form: the negative marginal log likelihood and its gradient.
 
 GPyTorch's ExactMarginalLogLikelihood with autograd costs about 2 ms per evaluation at n = 50
-(1 ms of it the backward pass through the Cholesky factor) and a warm fit takes 15-50 iterations:
+(about 0.6 ms of it the backward pass) and a warm fit takes 5-70 iterations:
 most of a constant-prior step. For the GP that `service.engine.gp.build_gp` makes, the gradient has a
 closed form, from one Cholesky factor and its inverse,
 

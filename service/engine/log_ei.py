@@ -1,8 +1,8 @@
 """Log expected improvement whose gradient is one autograd node.
 
 BoTorch's LogExpectedImprovement computes log EI = log σ + log h(u), h(u) = φ(u) + u Φ(u),
-u = (μ − f*) / σ, through two numerically careful branches that autograd differentiates op by op:
-about a tenth of an acquisition evaluation's time with the NN prior. Its derivatives have a closed form,
+u = (μ − f*) / σ, through two numerically careful branches that autograd differentiates op by op: 6-12 %
+of an acquisition evaluation's time with the NN prior. Its derivatives have a closed form,
 h′(u) = Φ(u), so
 
     ∂ log EI / ∂μ = Φ(u) / (σ h(u)),   ∂ log EI / ∂σ = φ(u) / (σ h(u)),

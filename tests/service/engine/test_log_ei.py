@@ -13,7 +13,7 @@ def test_values_and_gradients_agree_with_botorch():
     y = torch.sin(6 * x).sum(-1, keepdim=True)
     gp = SingleTaskGP(x, y)
     gp.eval()
-    # best_f from below the data to far above it: u from about +10 down to about −200
+    # best_f from below the data to far above it: u from +39 down to −210
     for best_f in (-3.0, 0.5, 1.9, 20.0):
         X = torch.rand(64, 1, 2, generator=g, dtype=torch.float64) * 1.4 - 0.2
         ours_x, theirs_x = X.clone().requires_grad_(True), X.clone().requires_grad_(True)

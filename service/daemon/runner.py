@@ -43,6 +43,7 @@ log = structlog.get_logger(__name__)
 STATES = ("IDLE", "STARTING", "RUNNING", "STOPPING", "RESTORING", "DONE", "FAULT")
 COMMANDS = ("NONE", "START", "STOP", "ABORT", "RESUME", "RESTORE")
 DECISION_WAIT_S = 30.0  # how long `command` waits for a START to be accepted or refused
+ENDING_WAIT_S = 10.0  # how long a START, RESUME or RESTORE waits for an ending run to let go of the machine
 
 Decision = concurrent.futures.Future  # resolves to (accepted, message)
 
@@ -106,6 +107,8 @@ class Runner:
         self._status = RunStatus(dry_run=dry_run)
         self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
         self._busy = False
+        self._idle = threading.Event()  # set while no job is queued or under way (`_busy` is False)
+        self._idle.set()
         self._signals = Signals(stop=threading.Event(), abort=threading.Event(), closing=threading.Event())
         self._store_writer = Worker("store")
         self._thread = threading.Thread(target=self._work, name="heron-run", daemon=True)
@@ -141,6 +144,8 @@ class Runner:
         that up to `wait` seconds, and says "undecided" if it takes longer (CMD_SEQ then tells).
         """
         decision: Decision = concurrent.futures.Future()
+        if cmd in ("START", "RESUME", "RESTORE"):
+            self._wait_for_an_ending_run()
         with self._lock:
             state = self._status.state
             try:
@@ -161,6 +166,7 @@ class Runner:
                 self._status.msg = "aborting: restoring the snapshot"
             else:
                 self._busy = True
+                self._idle.clear()
                 self._signals.stop.clear()
                 self._signals.abort.clear()
                 if cmd == "RESTORE":
@@ -178,6 +184,14 @@ class Runner:
             return decision.result(timeout=wait)
         except concurrent.futures.TimeoutError:
             return True, f"{cmd} undecided after {wait:g} s: watch CMD_SEQ and MSG"
+
+    def _wait_for_an_ending_run(self) -> None:
+        """A run shows its end state (IDLE, DONE, FAULT) before it has let go of the machine: a command
+        that comes in between waits for that, rather than be refused as busy in a state that says idle."""
+        with self._lock:
+            ending = self._busy and self._status.state in ("IDLE", "DONE", "FAULT")
+        if ending:
+            self._idle.wait(ENDING_WAIT_S)
 
     def refuse(self, cmd: str, why: str) -> None:
         """A command the PV server itself refused (e.g. a CMD value that is no command)."""
@@ -270,6 +284,7 @@ class Runner:
             finally:
                 with self._lock:
                     self._busy = False
+                    self._idle.set()
 
     def _with_guard(self, cfg: RunConfig, dry_run: bool, body: Callable[[Guard, _Journal], None]) -> None:
         """Run `body` with a Guard around a fresh machine: the only machine object a run ever holds."""

@@ -115,6 +115,27 @@ def test_major_alarm_faults_and_restores(rig):
     assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3
 
 
+def test_a_command_just_after_a_run_ends_waits_for_it_to_let_go_of_the_machine(rig, monkeypatch):
+    """A run shows IDLE before its machine is closed: a RESUME in between is accepted, not refused as busy."""
+    runner, machine, _ = rig
+    close = machine.close
+
+    def slow_close():
+        time.sleep(0.5)
+        close()
+
+    monkeypatch.setattr(machine, "close", slow_close)
+    machine.settings = SimSettings(slew=0.5)  # slow enough to abort while settling
+    assert runner.command("START", "bowl")[0]
+    wait_for(runner, {"RUNNING"})
+    assert runner.command("ABORT")[0]
+    wait_for(runner, {"IDLE"})
+    machine.settings = SimSettings()
+    ok, msg = runner.command("RESUME")
+    assert ok, msg
+    assert wait_for(runner, {"DONE", "FAULT"}).state == "DONE"
+
+
 def test_abort_restores_and_resume_continues_the_stored_run(rig):
     runner, machine, _ = rig
     machine.settings = SimSettings(slew=0.5)  # 2 kG/s: slow enough to abort while settling

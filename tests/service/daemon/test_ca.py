@@ -88,15 +88,16 @@ def test_malformed_config_is_refused_with_a_clear_msg_and_nothing_written(machin
 
 def test_invalid_and_nan_readings_are_retried_never_fed_to_the_gp(machine, store_path):
     run_id = start("small", store_path)
-    # Each fault stays on from before a step's write until 1 s after it, so that step's measurement
-    # meets it (well inside the 5 s retry budget); the next evaluation is awaited before the next fault.
+    # Each fault stays on until 1 s after the next write, so that the step's measurement meets it; if
+    # the daemon was already measuring (no write comes: the measurement waits out the fault), for 2 s +
+    # 1 s. Either way well inside the 5 s retry budget. The next evaluation is awaited before the next fault.
     store = RunStore(store_path)
     for fault in ("invalid", "nan"):
         run = wait_evaluations(store_path, run_id, 3)
         n, n_writes = run.n_evaluations, len(store.writes(run.id))
         machine.fault(fault)
         t0 = time.monotonic()
-        while len(store.writes(run.id)) == n_writes and time.monotonic() - t0 < 30:
+        while len(store.writes(run.id)) == n_writes and time.monotonic() - t0 < 2.0:
             time.sleep(0.02)
         time.sleep(1.0)
         machine.fault(fault, on=False)

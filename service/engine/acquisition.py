@@ -119,13 +119,11 @@ def maximize(
     settings: OptimizerSettings,
     seed: int,
     cancelled: CancelCheck | None = None,
-    ftol: float | None = None,
 ) -> Tensor:
-    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw
-    samples, to L-BFGS-B's relative tolerance `ftol` (settings.ftol if None)."""
+    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw samples."""
     on_cube = _OnUnitCube(acq, cube, cancelled)
     unit_box = cube.to_unit(box)
-    factr = (settings.ftol if ftol is None else ftol) / torch.finfo(torch.float64).eps  # scipy's unit
+    factr = settings.ftol / torch.finfo(torch.float64).eps  # scipy's unit
     starts = gen_batch_initial_conditions(
         on_cube,
         bounds=unit_box,

@@ -272,19 +272,19 @@ class Engine:
                 acq = self.acquisition.build_constrained(stacked, self._best_feasible(), self._internal_y(), bounds)
             else:
                 acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
-            return maximize(acq, box, self._cube, seeds, self.settings.optimizer, seed, cancelled, self._ftol(w))
+            return maximize(acq, box, self._cube, seeds, self._optimizer(w), seed, cancelled)
         if self._prior is not None and len(seeds):  # no data: the posterior is the prior, its optimum the best guess
             with torch.no_grad():
                 return seeds[self._seed_score(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
         return inside(box[0] + u * (box[1] - box[0]), box)
 
-    def _ftol(self, w: float) -> float:
-        """The acquisition's tolerance: no finer than the prior's arithmetic while it carries weight."""
+    def _optimizer(self, w: float) -> OptimizerSettings:
+        """The acquisition's budget: its tolerance no finer than the prior's arithmetic while it carries weight."""
         optimizer = self.settings.optimizer
         if self._prior is not None and w > 0 and self._prior.resolution >= torch.finfo(torch.float32).eps:
-            return max(optimizer.ftol, optimizer.float32_prior_ftol)
-        return optimizer.ftol
+            return optimizer.model_copy(update={"ftol": max(optimizer.ftol, optimizer.float32_prior_ftol)})
+        return optimizer
 
     def _optima_of_prior(self, cancelled: CancelCheck | None = None) -> Tensor:
         """The prior's local maxima within the bounds. They depend on the prior and the bounds alone

@@ -33,10 +33,11 @@ class PriorFunction:
         self._held = torch.tensor(problem.held(), dtype=torch.float64)
         self._free = torch.tensor(problem.free)
         self._all_free = len(problem.free) == len(problem.variables)
-        self._dtype = _input_dtype(module)
+        dtypes = {t.dtype for t in [*module.parameters(), *module.buffers()] if t.is_floating_point()}
+        # float64 unless the module holds only lower-precision tensors (a float32 network): then its dtype
+        self._dtype = next(iter(dtypes)) if len(dtypes) == 1 else torch.float64
         # The prior's values are no finer than its least precise tensor (a float32 network: relative 1e-7).
-        self.resolution = max((torch.finfo(t.dtype).eps for t in [*module.parameters(), *module.buffers()]
-                               if t.is_floating_point()), default=torch.finfo(torch.float64).eps)
+        self.resolution = max(torch.finfo(d).eps for d in dtypes or {torch.float64})
         # The acquisition optimizer calls the prior hundreds of times per step: look its parts up once.
         self._submodules = list(module.modules())
         self._parameters = dict(module.named_parameters())
@@ -130,12 +131,6 @@ class PriorMean(ConstantMean):
     def _evaluate(self, x: Tensor) -> Tensor:
         normalize, _ = self._transforms
         return self._prior(normalize.untransform(x))
-
-
-def _input_dtype(module: nn.Module) -> torch.dtype:
-    """float64 unless the module holds only lower-precision tensors (a float32 network): then its dtype."""
-    dtypes = {t.dtype for t in [*module.parameters(), *module.buffers()] if t.is_floating_point()}
-    return dtypes.pop() if len(dtypes) == 1 else torch.float64
 
 
 @contextmanager

@@ -131,7 +131,7 @@ def test_a_float32_prior_in_the_mean_sets_the_acquisition_tolerance(monkeypatch,
     maximize = engine_module.maximize
 
     def recording(*args, **kwargs):
-        seen.append(inspect.signature(maximize).bind(*args, **kwargs).arguments.get("ftol"))
+        seen.append(inspect.signature(maximize).bind(*args, **kwargs).arguments["settings"].ftol)
         return maximize(*args, **kwargs)
 
     monkeypatch.setattr(engine_module, "maximize", recording)

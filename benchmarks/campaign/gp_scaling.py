@@ -40,11 +40,12 @@ def _prediction_times(make: Callable[[], Any], x_test: torch.Tensor, repeats: in
 
 
 def run_gp_scaling(sizes: Sequence[int], repeats: int, seed: int = 0, progress: bool = True) -> dict[str, Any]:
-    from benchmarks.campaign.scenarios import _shipped, _uniform, lcls_objective, simulation_ranges
+    from benchmarks.campaign.scenarios import _shipped, _uniform, lcls_objective
+    from models.injector.channels import SIMULATION_STUDY_RANGES
     from service.engine import ObjectivePrior, build_gp
 
     torch.set_num_threads(1)
-    ranges = simulation_ranges()
+    ranges = SIMULATION_STUDY_RANGES
     expression, aliases = lcls_objective()
     f = ObjectivePrior(_shipped("injector"), list(ranges), {}, aliases, expression).eval()
     maximand = lambda x: -f(x)  # noqa: E731 - the engine's GP maximizes

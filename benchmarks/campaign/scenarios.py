@@ -30,8 +30,6 @@ from benchmarks.campaign.spec import Arm, Scenario, World
 from models.metrics import pearson
 
 EPOCHS = (0, 1, 2, 10)  # 0: the initial weights, the anti-correlated prior (models/injector/training.py)
-# the paper's laser and charge inputs, held at the model's defaults in the simulation studies
-LASER_AND_CHARGE = ("CAMR:IN20:186:R_DIST", "Pulse_length", "FBCK:BCI0:1:CHRG_S")
 
 
 def lcls_objective() -> tuple[str, dict[str, str]]:
@@ -70,20 +68,11 @@ def _injector_prior(name: str):
     return _shipped("injector") if name == "ideal" else _shipped(name)
 
 
-def simulation_ranges() -> dict[str, tuple[float, float]]:
-    """The paper's simulation study: magnets and RF from its range table, laser and charge held fixed.
-
-    The paper's text fixes the laser spot size, pulse length and charge; its table also pins both
-    cavity amplitudes (58 and 70 MV), so 11 of the 13 magnet and RF settings are free.
-    """
-    from models.injector.channels import THIRTEEN_D_RANGES
-
-    return {n: r for n, r in THIRTEEN_D_RANGES.items() if n not in LASER_AND_CHARGE}
-
-
 def _simulation_study() -> World:
+    from models.injector.channels import SIMULATION_STUDY_RANGES
+
     truth = _shipped("injector")
-    problem, constants, bounds = _problem(truth, simulation_ranges(), "minimize")
+    problem, constants, bounds = _problem(truth, SIMULATION_STUDY_RANGES, "minimize")
     expression, aliases = lcls_objective()
     world = World(problem, truth, constants, aliases, expression, _injector_prior,
                   initial_points=lambda seed: _uniform(bounds, 3, seed))

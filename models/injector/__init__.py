@@ -6,6 +6,7 @@ from models.injector.channels import (
     LCLS_OBJECTIVE,
     LCLS_OBJECTIVE_ALIASES,
     NINE_D_RANGES,
+    SIMULATION_STUDY_RANGES,
     THIRTEEN_D_RANGES,
 )
 from models.injector.simulator import Gun, InjectorSimulator, Lattice
@@ -16,6 +17,7 @@ __all__ = [
     "LCLS_OBJECTIVE",
     "LCLS_OBJECTIVE_ALIASES",
     "NINE_D_RANGES",
+    "SIMULATION_STUDY_RANGES",
     "THIRTEEN_D_RANGES",
     "Gun",
     "InjectorSimulator",

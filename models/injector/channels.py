@@ -3,6 +3,8 @@ and the paper's two tuning problems (its 13-variable simulation study and 9-vari
 
 from __future__ import annotations
 
+import torch
+
 from models.base import Channel
 
 SOLENOID = "SOLN:IN20:121:BCTRL"
@@ -66,6 +68,13 @@ LCLS_OBJECTIVE = "sqrt(sx**2 + sy**2) + abs(sx - sy)"
 LCLS_OBJECTIVE_ALIASES = {"sx": XRMS, "sy": YRMS}
 OBJECTIVE_UM_TO_MM = 1e-3  # f of the sizes in µm, times this, is f in mm (f is homogeneous of degree 1)
 
+
+def objective_mm(y: torch.Tensor) -> torch.Tensor:
+    """The paper's f = √(σx² + σy²) + |σx − σy| in mm, from outputs whose first two are XRMS, YRMS in µm."""
+    sx, sy = y[..., 0] * 1e-3, y[..., 1] * 1e-3
+    return torch.sqrt(sx**2 + sy**2) + (sx - sy).abs()
+
+
 # Table "LCLS Simulation Parameter Ranges" of the paper: the 13 free variables (charge and the two
 # amplitudes are fixed there). The paper rounds the solenoid and QE04 limits a little outside the
 # machine's own (0.377 < 0.3774, -7.560 < -7.5598 and -7.558); those edges would be refused by the IOC, so the
@@ -89,6 +98,13 @@ _PAPER_THIRTEEN_D: dict[str, tuple[float, float]] = {
 _LIMITS = {c.name: (c.low, c.high) for c in INJECTOR_INPUTS}
 THIRTEEN_D_RANGES: dict[str, tuple[float, float]] = {
     name: (max(lo, _LIMITS[name][0]), min(hi, _LIMITS[name][1])) for name, (lo, hi) in _PAPER_THIRTEEN_D.items()
+}
+
+# The paper's simulation study (its Figs. "imperfect models" and "recovery"): the text fixes the laser
+# spot size, pulse length and charge, and the range table pins both cavity amplitudes, so 11 of the 13
+# are free; the fixed inputs stay at the model's defaults.
+SIMULATION_STUDY_RANGES: dict[str, tuple[float, float]] = {
+    name: r for name, r in THIRTEEN_D_RANGES.items() if name not in ("CAMR:IN20:186:R_DIST", "Pulse_length")
 }
 
 # Table "LCLS Experimental Parameter Ranges": the 9-variable online problem (laser, charge and RF fixed).

@@ -15,8 +15,7 @@ from typing import Any
 import torch
 
 from models.base import MachineModel
-from models.injector.channels import INJECTOR_INPUTS, NINE_D_RANGES, THIRTEEN_D_RANGES
-from models.injector.training import objective_mm
+from models.injector.channels import INJECTOR_INPUTS, NINE_D_RANGES, THIRTEEN_D_RANGES, objective_mm
 from models.training.data import simulate
 
 _LASER = ("CAMR:IN20:186:R_DIST", "Pulse_length")

@@ -11,11 +11,14 @@ architecture, where an epoch is one pass over the first ``variant_samples`` trai
 batches of ``variant_batch_size`` at a constant learning rate: 20 Adam steps per epoch, chosen so that
 1, 2 and 10 epochs span the paper's range of prior quality (poor, fair, good).
 Each is restarted from several seeds; the table gives mean ± standard deviation over the restarts.
-The shipped restart of each variant is the one whose held-out r is closest to the paper's r for that
-number of epochs (−0.13, 0.35, 0.69): the studies need priors of those qualities, an anti-correlated
-one among them, and picking by target r (not, say, the median restart) is what gives them. One
-pass of 20 Adam steps already lifts r to about 0.27 here, so the anti-correlated prior is a 0-epoch
-variant (the initial weights, r = 0.02 ± 0.12 over 30 seeds), shipped as ``injector_epochs_0``.
+The shipped restart of each variant is the one whose r is closest to the paper's r for that number of
+epochs (−0.13, 0.35, 0.69), measured where the paper's studies use the priors: on the simulation
+study's 11-variable box (``SIMULATION_STUDY_RANGES``), against the full model, which is the studies'
+truth. The studies need priors of those qualities, an anti-correlated one among them, and picking by
+target r (not, say, the median restart) is what gives them. The held-out r on the 16-input box,
+against the simulator, is reported beside it; the two differ by up to 0.2 for one network. One pass
+of 20 Adam steps already lifts r to 0.24 ± 0.08 on the study box, so the anti-correlated prior is a
+0-epoch variant (the initial weights), shipped as ``injector_epochs_0``.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tqdm.auto import tqdm
 
-from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS
+from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS, SIMULATION_STUDY_RANGES, objective_mm
+from models.injector.landscape import box_inputs
 from models.injector.simulator import InjectorSimulator
 from models.io import save_model
 from models.metrics import mae, pearson, spread
@@ -71,6 +75,8 @@ class InjectorTraining(BaseModel):
     variant_batch_size: int = Field(64, gt=0)
     variant_lr: float = Field(5e-4, gt=0)
     variant_warmup_steps: int = Field(0, ge=0)
+    # uniform settings of the simulation study's box on which a variant's r selects the shipped restart
+    variant_selection_samples: int = Field(10_000, gt=1)
 
     @model_validator(mode="after")
     def _one_target_per_variant(self) -> InjectorTraining:
@@ -82,13 +88,7 @@ class InjectorTraining(BaseModel):
     def quick(cls, seed: int = 0) -> InjectorTraining:
         """A tiny run that exercises every step in seconds (tests, smoke checks); its models are poor."""
         return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(0, 2), variant_target_r=(-0.13, 0.35),
-                   variant_restarts=3, variant_samples=128, variant_batch_size=64)
-
-
-def objective_mm(y: torch.Tensor) -> torch.Tensor:
-    """The paper's f = √(σx² + σy²) + |σx − σy| in mm, from outputs whose first two are XRMS, YRMS in µm."""
-    sx, sy = y[..., 0] * 1e-3, y[..., 1] * 1e-3
-    return torch.sqrt(sx**2 + sy**2) + (sx - sy).abs()
+                   variant_restarts=3, variant_samples=128, variant_batch_size=64, variant_selection_samples=128)
 
 
 def new_surrogate(y_train: torch.Tensor, seed: int) -> SurrogateModel:
@@ -116,11 +116,18 @@ def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[s
 
 
 class VariantRow(BaseModel):
+    """One variant's restarts: held-out r and MAE against the simulator (``r``, ``mae``) and on the
+    simulation study's box against the full model (``study_r``, ``study_mae``), which selects."""
+
     epochs: int
     r_mean: float
     r_std: float
     mae_mean: float
     mae_std: float
+    study_r_mean: float
+    study_r_std: float
+    study_mae_mean: float
+    study_mae_std: float
     restarts: list[dict[str, float]]
     shipped_restart: int
 
@@ -137,6 +144,8 @@ class InjectorReport(BaseModel):
             "# Injector surrogates: accuracy against the simulator",
             "",
             f"Held-out: {self.config.n_test} uniform samples of the 16-input box (seed {self.config.seed + 1}).",
+            f"Study box: {self.config.variant_selection_samples} uniform samples of the simulation study's 11 "
+            f"variables (seed {self.config.seed + 2}), against the full model.",
             "f = √(σx² + σy²) + |σx − σy| in mm.",
             "",
             "## Full model",
@@ -147,14 +156,18 @@ class InjectorReport(BaseModel):
             "",
             f"## Variants ({self.config.variant_restarts} restarts each)",
             "",
-            "| epochs | r ± spread | MAE ± spread (mm) | target r (paper) | shipped restart (r, MAE) |",
-            "|---|---|---|---|---|",
+            "| epochs | held-out r ± spread | held-out MAE ± spread (mm) | study-box r ± spread "
+            "| study-box MAE ± spread (mm) | target r (paper) | shipped restart: study-box r, MAE; held-out r, MAE |",
+            "|---|---|---|---|---|---|---|",
         ]
         for row, target in zip(self.variants, self.config.variant_target_r):
             shipped = row.restarts[row.shipped_restart]
             lines.append(
                 f"| {row.epochs} | {row.r_mean:.2f} ± {row.r_std:.2f} | {row.mae_mean:.2f} ± {row.mae_std:.2f} "
-                f"| {target:.2f} | {row.shipped_restart} ({shipped['r']:.2f}, {shipped['mae']:.2f}) |"
+                f"| {row.study_r_mean:.2f} ± {row.study_r_std:.2f} "
+                f"| {row.study_mae_mean:.2f} ± {row.study_mae_std:.2f} "
+                f"| {target:.2f} | {row.shipped_restart}: {shipped['study_r']:.2f}, {shipped['study_mae']:.2f}; "
+                f"{shipped['r']:.2f}, {shipped['mae']:.2f} |"
             )
         lines += ["", "Runtime (s): " + ", ".join(f"{k} {v:.0f}" for k, v in self.runtime_s.items()), ""]
         return "\n".join(lines)
@@ -185,12 +198,15 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     clock["train full"] = time.perf_counter()
     paths = {"injector": save_model(full, out / "injector", metadata=_metadata(config, fit_config, full_accuracy))}
     log.info("injector trained", r=full_accuracy["f"]["r"], mae_mm=full_accuracy["f"]["mae"])
+    x_study = box_inputs(SIMULATION_STUDY_RANGES, config.variant_selection_samples, seed=config.seed + 2)
+    with torch.no_grad():
+        study = (x_study, objective_mm(full.eval()(x_study)))
 
     rows = []
     shipped_models = {"injector": full}
     bar = tqdm(total=len(config.variant_epochs) * config.variant_restarts, desc="variants", disable=not progress)
     for epochs, target in zip(config.variant_epochs, config.variant_target_r):
-        row, model, variant_fit = _train_variant(config, epochs, target, x, y, x_test, y_test, bar)
+        row, model, variant_fit = _train_variant(config, epochs, target, x, y, x_test, y_test, study, bar)
         rows.append(row)
         name = f"injector_epochs_{epochs}"
         shipped_models[name] = model
@@ -244,10 +260,12 @@ def _train_variant(
     y: torch.Tensor,
     x_test: torch.Tensor,
     y_test: torch.Tensor,
+    study: tuple[torch.Tensor, torch.Tensor],
     bar: tqdm,
 ) -> tuple[VariantRow, SurrogateModel, FitConfig]:
-    """All restarts of one variant; returns its table row and the restart whose r is closest to `target`."""
-    runs, scores = [], []  # scores: {"r", "mae"} of f per restart
+    """All restarts of one variant; returns its table row and the restart whose r on the study box
+    (`study`: settings and the full model's f there) is closest to `target`."""
+    runs, scores = [], []  # scores: VariantRow.restarts
     for restart in range(config.variant_restarts):
         seed = config.seed * 10_000 + 100 * epochs + restart
         model = new_surrogate(y, seed=seed)
@@ -262,20 +280,25 @@ def _train_variant(
         fit(model, x[: config.variant_samples], y[: config.variant_samples], variant_fit, progress=False)
         runs.append((model, variant_fit))
         f = accuracy(model, x_test, y_test)["f"]
-        r, err = f["r"], f["mae"]
-        if r is None or err is None:
+        with torch.no_grad():
+            f_study = objective_mm(model(study[0]))  # in eval mode: accuracy() set it
+        r, err, study_r, study_err = f["r"], f["mae"], pearson(f_study, study[1]), mae(f_study, study[1])
+        if r is None or err is None or study_r is None or study_err is None:
             raise FloatingPointError(f"the {epochs}-epoch variant (restart {restart}) predicts a constant f")
-        scores.append({"r": r, "mae": err})
+        scores.append({"r": r, "mae": err, "study_r": study_r, "study_mae": study_err})
         bar.update()
-    r_mean, r_std = spread([s["r"] for s in scores])
-    mae_mean, mae_std = spread([s["mae"] for s in scores])
-    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["r"] - target))
+    stats = {key: spread([s[key] for s in scores]) for key in ("r", "mae", "study_r", "study_mae")}
+    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["study_r"] - target))
     row = VariantRow(
         epochs=epochs,
-        r_mean=r_mean,
-        r_std=r_std,
-        mae_mean=mae_mean,
-        mae_std=mae_std,
+        r_mean=stats["r"][0],
+        r_std=stats["r"][1],
+        mae_mean=stats["mae"][0],
+        mae_std=stats["mae"][1],
+        study_r_mean=stats["study_r"][0],
+        study_r_std=stats["study_r"][1],
+        study_mae_mean=stats["study_mae"][0],
+        study_mae_std=stats["study_mae"][1],
         restarts=scores,
         shipped_restart=shipped,
     )

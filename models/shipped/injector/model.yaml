@@ -162,6 +162,7 @@ heron:
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
+      variant_selection_samples: 10000
     fit: {epochs: 30, batch_size: 256, lr: 0.002, lr_final: 1.0e-05, warmup_steps: 0,
       seed: 0}
     accuracy_held_out:

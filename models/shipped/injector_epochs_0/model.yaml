@@ -162,7 +162,9 @@ heron:
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
+      variant_selection_samples: 10000
     fit: {epochs: 0, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 2}
+      seed: 10}
     accuracy_held_out:
-      f: {r: -0.1263401050678202, mae: 7.763029883074473}
+      f: {r: -0.06535669856950722, mae: 7.966096992715142, study_r: -0.12560206871738017,
+        study_mae: 6.709295835748888}

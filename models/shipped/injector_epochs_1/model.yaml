@@ -162,7 +162,9 @@ heron:
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
+      variant_selection_samples: 10000
     fit: {epochs: 1, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
       seed: 109}
     accuracy_held_out:
-      f: {r: 0.055859181648421324, mae: 7.776082682011981}
+      f: {r: 0.055859181648421324, mae: 7.776082682011981, study_r: 0.07175588395995935,
+        study_mae: 6.525929784959434}

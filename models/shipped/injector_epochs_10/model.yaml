@@ -162,7 +162,9 @@ heron:
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
+      variant_selection_samples: 10000
     fit: {epochs: 10, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 1007}
+      seed: 1002}
     accuracy_held_out:
-      f: {r: 0.6018612008947746, mae: 6.291790992178017}
+      f: {r: 0.5991214771953812, mae: 6.400950121658521, study_r: 0.5875402137122278,
+        study_mae: 5.662272923796397}

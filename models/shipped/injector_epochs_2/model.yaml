@@ -162,7 +162,9 @@ heron:
       variant_batch_size: 64
       variant_lr: 0.0005
       variant_warmup_steps: 0
+      variant_selection_samples: 10000
     fit: {epochs: 2, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
       seed: 206}
     accuracy_held_out:
-      f: {r: 0.35036950762364805, mae: 7.670531607923864}
+      f: {r: 0.35036950762364805, mae: 7.670531607923864, study_r: 0.3580563422427931,
+        study_mae: 6.51537313382914}

@@ -16,7 +16,7 @@ epochs (−0.13, 0.35, 0.69), measured where the paper's studies use the priors:
 study's 11-variable box (``SIMULATION_STUDY_RANGES``), against the full model, which is the studies'
 truth. The studies need priors of those qualities, an anti-correlated one among them, and picking by
 target r (not, say, the median restart) is what gives them. The held-out r on the 16-input box,
-against the simulator, is reported beside it; the two differ by up to 0.2 for one network. One pass
+against the simulator, is reported beside it; the two differ by up to 0.12 for one network. One pass
 of 20 Adam steps already lifts r to 0.24 ± 0.08 on the study box, so the anti-correlated prior is a
 0-epoch variant (the initial weights), shipped as ``injector_epochs_0``.
 """

@@ -15,15 +15,20 @@ from typing import Any
 import torch
 
 from models.base import MachineModel
-from models.injector.channels import INJECTOR_INPUTS, NINE_D_RANGES, THIRTEEN_D_RANGES, objective_mm
+from models.injector.channels import (
+    INJECTOR_INPUTS,
+    NINE_D_RANGES,
+    SIMULATION_STUDY_RANGES,
+    THIRTEEN_D_RANGES,
+    objective_mm,
+)
 from models.training.data import simulate
 
-_LASER = ("CAMR:IN20:186:R_DIST", "Pulse_length")
 _CHANNEL_RANGES = {c.name: (c.low, c.high) for c in INJECTOR_INPUTS}
 
 BOXES: dict[int, dict[str, tuple[float, float]]] = {
     9: dict(NINE_D_RANGES),
-    11: {name: _CHANNEL_RANGES[name] for name in THIRTEEN_D_RANGES if name not in _LASER},
+    11: {name: _CHANNEL_RANGES[name] for name in SIMULATION_STUDY_RANGES},  # its variables, their full ranges
     13: dict(THIRTEEN_D_RANGES),
 }
 

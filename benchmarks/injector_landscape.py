@@ -25,7 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 from models.injector import InjectorSimulator
-from models.injector.channels import INJECTOR_INPUTS, SOLENOID
+from models.injector.channels import INJECTOR_INPUTS, SOLENOID, objective_mm
 from models.injector.impact_check import (
     IMPACT_T_ENVELOPE,
     IMPACT_T_SIGMA_Z_UM,
@@ -38,10 +38,9 @@ from models.injector.landscape import (
     REFERENCE_DEFAULT_SIZES_UM,
     best_of_box,
     box_inputs,
-    objective_mm,
-    simulate,
 )
 from models.injector.simulator import Gun, Lattice
+from models.training.data import simulate
 
 RESULTS = Path(__file__).parent / "results" / "injector-landscape"
 BOX_LABELS = {9: "9 (experiment ranges)", 11: "11 (full ranges, laser at defaults)", 13: "13 (paper's ranges)"}

@@ -24,8 +24,6 @@ from service.engine.choices import UCB, Acquisition, LogEI
 __all__ = ["UCB", "Acquisition", "LogEI", "OptimizerSettings", "UnitCube", "inside", "maximize", "prior_optima"]
 
 
-
-
 class OptimizerSettings(BaseModel):
     """Budgets of the acquisition and prior optimizers (what suggest() costs).
 

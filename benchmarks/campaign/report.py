@@ -60,13 +60,16 @@ def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accura
     rows = []
     for label, mine in by_arm.items():
         best = np.array([r["best"] for r in mine])
-        final_r = [r["prior_r"][-1] for r in mine if r["prior_r"] and r["prior_r"][-1] is not None]
+        final_r = _last(mine, "prior_r")
+        final_mae = _last(mine, "prior_mae")
         lo, hi = np.percentile(best, BAND, axis=0)
         row: dict[str, Any] = {
             "arm": label,
             "runs": len(mine),
             **accuracy.get(label, {}),
+            # the paper's measure in its experiment: the prior against the run's own measurements
             "in_run_r": float(np.median(final_r)) if final_r else None,
+            "in_run_mae": float(np.median(final_mae)) if final_mae else None,
             "median_best": {str(s): float(np.median(best[:, s])) for s in table_steps(steps)},
             "band_best": {str(s): [float(lo[s]), float(hi[s])] for s in table_steps(steps)},
             "suggest_s_median": float(np.median([t for r in mine for t in r["suggest_s"]])) if steps else None,
@@ -83,6 +86,11 @@ def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accura
                          for other, b in other_best.items()}
         rows.append(row)
     return rows
+
+
+def _last(runs: list[dict[str, Any]], key: str) -> list[float]:
+    """Each run's last value of the trace `key` (the engine's state after the last step), where defined."""
+    return [r[key][-1] for r in runs if r.get(key) and r[key][-1] is not None]
 
 
 def _fmt(v: float | None, digits: int = 3) -> str:
@@ -103,7 +111,7 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
     """Best seen per step (median and 5–95 % band), each NN prior against the constant one, and the
     scenario's further paired comparisons if it has any."""
     cols = table_steps(steps)
-    head = ["prior", "runs", "r (random pts)", "MAE (random pts)", "r in run (median, last step)"]
+    head = ["prior", "runs", "r (random pts)", "MAE (random pts)", "r / MAE in run (median, last step)"]
     head += [f"best @ {s}: median [5–95 %]" for s in cols]
     lines = [
         f"# {scenario.title}",
@@ -117,7 +125,8 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
     for row in rows:
         r = f"{_fmt(row['r'], 2)} ± {_fmt(row['r_std'], 2)}" if "r" in row else "–"
         m = f"{_fmt(row['mae'])} ± {_fmt(row['mae_std'], 2)}" if "mae" in row else "–"
-        cells = [row["arm"], str(row["runs"]), r, m, _fmt(row["in_run_r"], 2)]
+        in_run = "–" if row["in_run_r"] is None else f"{_fmt(row['in_run_r'], 2)} / {_fmt(row.get('in_run_mae'))}"
+        cells = [row["arm"], str(row["runs"]), r, m, in_run]
         for s in cols:
             lo, hi = row["band_best"][str(s)]
             cells.append(f"{_fmt(row['median_best'][str(s)], 3)} [{_fmt(lo, 2)}–{_fmt(hi, 2)}]")

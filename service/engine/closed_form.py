@@ -88,8 +88,10 @@ class ClosedFormGP(Model):
         assert isinstance(normalize, Normalize) and isinstance(standardize, Standardize)  # supports() said so
         # Normalize's affine map read once: its module call checks shapes and moves itself per call.
         self._offset, self._coefficient = normalize.offset.detach(), normalize.coefficient.detach()
-        self._mean_module = gp.mean_module
-        self._prior_mean = self._mean_module if isinstance(self._mean_module, PriorMean) else None
+        # the mean as bound methods: a module attribute would be a submodule for `.to(X)` to walk
+        mean = gp.mean_module
+        self._mean_at_physical = mean.at_physical if isinstance(mean, PriorMean) else None
+        self._mean_at_normalized = mean.__call__
         with torch.no_grad():
             x = gp.train_inputs[0]  # normalized: BoTorch transforms them when the model goes to eval
             self._lengthscale = gp.covar_module.lengthscale.reshape(-1)
@@ -113,7 +115,7 @@ class ClosedFormGP(Model):
             raise NotImplementedError("ClosedFormGP: the latent posterior of the single output only")
         z = (X - self._offset) / self._coefficient
         k = _rbf(z / self._lengthscale - self._center, self._x)  # [..., q, n]
-        prior = self._prior_mean.at_physical(X) if self._prior_mean is not None else self._mean_module(z)
+        prior = self._mean_at_physical(X) if self._mean_at_physical is not None else self._mean_at_normalized(z)
         mean = prior + k @ self._alpha
         v = torch.linalg.solve_triangular(self._chol, k.transpose(-1, -2), upper=False)  # [..., n, q]
         variance = (1.0 - v.square().sum(-2)).clamp_min(self._min_variance)

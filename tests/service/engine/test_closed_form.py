@@ -66,6 +66,12 @@ def test_acquisition_values_and_gradients_match(kind):
     torch.testing.assert_close(grad_got, grad_expected, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("prior", [False, True])
+def test_it_holds_no_modules_for_an_acquisitions_per_call_move_to_walk(prior):
+    model = ClosedFormGP(_gp(5, prior))
+    assert list(model.children()) == [] and list(model.parameters()) == []
+
+
 def test_only_the_gps_it_covers():
     gp = _gp(5, prior=False)
     assert supports(gp)

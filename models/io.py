@@ -34,7 +34,6 @@ refuses a file where it does not) and names the variable that breaks it.
 
 from __future__ import annotations
 
-import copy
 import math
 import re
 import warnings
@@ -48,7 +47,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from models.base import Channel, MachineModel
-from models.nn import MLPSpec
+from models.nn import MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
 
 if TYPE_CHECKING:  # BoTorch only to write transformers: loading a model must not need it
@@ -165,10 +164,9 @@ def _torch_model_yaml(variables: tuple[Any, Any], files: dict[str, str], dtype: 
 
 
 def _frozen_net(model: SurrogateModel) -> torch.nn.Module:
-    """A frozen copy of the network as a plain nn.Sequential (TorchScript, and no Heron class to import);
-    the dropout layers, identities in eval mode, are left out."""
-    layers = [copy.deepcopy(layer) for layer in model.net if not isinstance(layer, torch.nn.Dropout)]
-    return torch.nn.Sequential(*layers).eval().requires_grad_(False)
+    net = build_mlp(model.spec).to(next(model.net.parameters()).dtype)
+    net.load_state_dict(model.net.state_dict())
+    return net.eval().requires_grad_(False)
 
 
 def to_lume_torch(model: SurrogateModel):

@@ -35,20 +35,7 @@ class MLPSpec(BaseModel):
     output_activation: Literal["sigmoid", "exp"] | None = None
 
 
-class MLP(nn.Sequential):
-    """An MLPSpec's network: nn.Sequential's layers and state dict, with the dropout layers skipped in
-    eval mode, where they are identities. An engine step evaluates the prior, forward and backward,
-    about 130 times, and on the injector's network (6 dropouts among 26 layers) those identity calls
-    cost a third of the time: 0.71 -> 0.45 ms per forward and backward (benchmarks/results/speed)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self:
-            if self.training or not isinstance(layer, nn.Dropout):
-                x = layer(x)
-        return x
-
-
-def build_mlp(spec: MLPSpec) -> MLP:
+def build_mlp(spec: MLPSpec) -> nn.Sequential:
     layers: list[nn.Module] = []
     width = spec.n_inputs
     for i, h in enumerate(spec.hidden, start=1):
@@ -59,4 +46,4 @@ def build_mlp(spec: MLPSpec) -> MLP:
     layers.append(nn.Linear(width, spec.n_outputs))
     if spec.output_activation:
         layers.append(_ACTIVATIONS[spec.output_activation]())
-    return MLP(*layers)
+    return nn.Sequential(*layers)

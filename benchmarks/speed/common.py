@@ -67,7 +67,7 @@ def foreign_injector(workdir: Path) -> Any:
             for c in channels
         }
 
-    net = torch.nn.Sequential(*build_mlp(shipped.spec))  # a lab's plain Sequential, dropout layers and all
+    net = build_mlp(shipped.spec)
     net.load_state_dict(shipped.net.state_dict())
     model = TorchModel(
         model=net.float(),

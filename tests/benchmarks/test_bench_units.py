@@ -114,3 +114,23 @@ def test_a_scenarios_further_comparisons_pair_runs_and_survive_a_replot(tmp_path
               "runs": runs, "config": {"steps": 1}}
     again = resummarise(scenario, stored)
     assert again[1]["r"] == 0.1 and again[2]["vs"][raw]["1"]["better"] == 4
+
+
+def test_the_in_run_accuracy_is_the_median_of_each_runs_last_r_and_mae():
+    from dataclasses import replace
+
+    from benchmarks.campaign.report import markdown_table, summarise
+    from benchmarks.campaign.scenarios import get_scenario
+
+    recovery = get_scenario("recovery")
+    raw = "worst prior, raw"
+    scenario = replace(recovery, arms=(recovery.arm("constant prior"), recovery.arm(raw)))
+    last = [(0.1, 2.0), (0.3, 1.0), (None, None), (0.5, 4.0)]  # (r, MAE) after the last step; None: undefined
+    runs = [{"arm": raw, "run": i, "best": [9.0, 3.0], "prior_r": [0.9, r], "prior_mae": [0.1, m], "suggest_s": [0.1]}
+            for i, (r, m) in enumerate(last)]
+    runs += [{"arm": "constant prior", "run": i, "best": [9.0, 5.0], "prior_r": [], "suggest_s": [0.1]}
+             for i in range(len(last))]
+    rows = {row["arm"]: row for row in summarise(scenario, runs, steps=1, accuracy={})}
+    assert (rows[raw]["in_run_r"], rows[raw]["in_run_mae"]) == (0.3, 2.0)
+    assert rows["constant prior"]["in_run_r"] is None
+    assert f"| {raw} | 4 | – | – | 0.3 / 2 |" in markdown_table(scenario, list(rows.values()), steps=1)

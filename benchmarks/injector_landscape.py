@@ -8,7 +8,8 @@ in 0.05–5 mm, the best f of the 9-variable box by gradient descent, and the ti
     python -m benchmarks.injector_landscape [--samples 20000] [--seed 0] [--starts 64] [--ablation-samples 2000]
 
 It also runs the simulator with one physics choice undone at a time (on fewer samples, no best-f
-search), and the cathode-to-L0A envelope against the public IMPACT-T run (models.injector.impact_check).
+search), widens the 9-variable box into the 11 one group of inputs at a time, and compares the
+cathode-to-L0A envelope with the public IMPACT-T run (models.injector.impact_check).
 Writes benchmarks/results/injector-landscape/{results.json, table.md, landscape.png}.
 """
 
@@ -38,6 +39,7 @@ from models.injector.landscape import (
     REFERENCE_DEFAULT_SIZES_UM,
     best_of_box,
     box_inputs,
+    landscape,
 )
 from models.injector.simulator import Gun, Lattice
 from models.training.data import simulate
@@ -57,6 +59,15 @@ ABLATIONS: dict[str, dict] = {
 }
 INPUT_LOW = {c.name: c.low for c in INJECTOR_INPUTS}
 INPUT_HIGH = {c.name: c.high for c in INJECTOR_INPUTS}
+_FULL = {name: (INPUT_LOW[name], INPUT_HIGH[name]) for name in BOXES[9]}
+# From the 9-variable box to the 11, one group of inputs widened at a time: where the tail comes from
+WIDENING: dict[str, dict[str, tuple[float, float]]] = {
+    "9 (experiment ranges)": BOXES[9],
+    "the 8 magnets besides SOL1 at their full ranges": {**_FULL, SOLENOID: BOXES[9][SOLENOID]},
+    "and SOL1 at its full range": _FULL,
+    "and both cavity phases: the 11-box": BOXES[11],
+    "the 11-box with SOL1 at the 9-box's 0.479–0.481": {**BOXES[11], SOLENOID: BOXES[9][SOLENOID]},
+}
 
 
 def measure(sim: InjectorSimulator, samples: int, seed: int, starts: int, progress: bool = True) -> dict:
@@ -70,9 +81,10 @@ def measure(sim: InjectorSimulator, samples: int, seed: int, starts: int, progre
     x = sim.defaults().repeat(len(scan), 1)
     x[:, sim.input_names.index(SOLENOID)] = scan
     with torch.no_grad():
-        emit = sim(x)[:, 3]
+        ys = sim(x)
+    emit = ys[:, 3]
     i = int(emit.argmin())
-    solenoid = {"scan_kgm": scan.tolist(), "emit_x_um": (emit * 1e6).tolist(),
+    solenoid = {"scan_kgm": scan.tolist(), "emit_x_um": (emit * 1e6).tolist(), "f_mm": objective_mm(ys).tolist(),
                 "minimum_kgm": float(scan[i]), "minimum_emit_um": float(emit[i]) * 1e6}
     boxes, samples_f = {}, {}
     for box in tqdm(BOXES, desc="boxes", unit="box", disable=not progress):
@@ -163,6 +175,30 @@ def markdown(results: dict) -> str:
                      f"{s['minimum_emit_um']:.2f} µm at {s['minimum_kgm']:.3f} | " + " | ".join(cells) + " |")
     reference = " | ".join(f"{REFERENCE[b]['median']:.2f} / {REFERENCE[b]['95%']:.1f}" for b in BOXES)
     lines += [f"| reference | {ref_x:.0f} / {ref_y:.0f} | 0.5–0.6 | near 0.478 | {reference} |", ""]
+    lines += [
+        f"## From the 9-variable box to the 11, one group widened at a time ({results['ablation_samples']} samples "
+        "per box)",
+        "",
+        "| box | median | 95% | max | both sizes in 0.05–5 mm |",
+        "|---|---|---|---|---|",
+    ]
+    for label, t in results["widening"].items():
+        lines.append(f"| {label} | {t['median']:.2f} | {t['95%']:.1f} | {t['max']:.1f} | {t['in_range']:.2f} |")
+    for box in (9, 11):
+        r = REFERENCE[box]
+        lines.append(f"| reference, {BOX_LABELS[box]} | {r['median']:.2f} | {r['95%']:.1f} | {r['max']:.1f} | |")
+    s = results["solenoid_scan"]
+    every = range(0, len(s["scan_kgm"]), 4)
+    lines += [
+        "",
+        "SOL1 alone, the other inputs at their defaults:",
+        "",
+        "| SOL1 (kG·m) | " + " | ".join(f"{s['scan_kgm'][i]:.3f}" for i in every) + " |",
+        "|---|" + "---|" * len(every),
+        "| f (mm) | " + " | ".join(f"{s['f_mm'][i]:.2f}" for i in every) + " |",
+        "| εn x (µm) | " + " | ".join(f"{s['emit_x_um'][i]:.2f}" for i in every) + " |",
+        "",
+    ]
     imp = results["impact"]
     lines += [
         "## Cathode to L0A against the public IMPACT-T run (lume-impact templates/lcls_injector)",
@@ -220,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         results["ablations"][label] = measure(InjectorSimulator(**kwargs), args.ablation_samples, args.seed, 0, False)
     for row in results["ablations"].values():
         del row["_f"]
+    results["widening"] = {label: landscape(InjectorSimulator(), box, args.ablation_samples, args.seed)
+                           for label, box in WIDENING.items()}
     impact = {"this simulator": envelope(InjectorSimulator()),
               "SOL1 flat 30 %": envelope(InjectorSimulator(lattice=Lattice(solenoid_flat=0.3)))}
     results["impact"] = json.loads(json.dumps(impact))  # z keys as strings, as in results.json

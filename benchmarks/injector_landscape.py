@@ -7,7 +7,7 @@ in 0.05–5 mm, the best f of the 9-variable box by gradient descent, and the ti
 
     python -m benchmarks.injector_landscape [--samples 20000] [--seed 0] [--starts 64] [--ablation-samples 2000]
 
-It also runs the simulator with one physics choice undone at a time (on fewer samples, no best-f
+It also runs the simulator with one physics choice changed at a time (on fewer samples, no best-f
 search), widens the 9-variable box into the 11 one group of inputs at a time, and compares the
 cathode-to-L0A envelope with the public IMPACT-T run (models.injector.impact_check).
 Writes benchmarks/results/injector-landscape/{results.json, table.md, landscape.png}.
@@ -46,7 +46,7 @@ from models.training.data import simulate
 
 RESULTS = Path(__file__).parent / "results" / "injector-landscape"
 BOX_LABELS = {9: "9 (experiment ranges)", 11: "11 (full ranges, laser at defaults)", 13: "13 (paper's ranges)"}
-# one physics choice undone at a time: label → simulator arguments
+# one physics choice changed at a time (undone, but for the last): label → simulator arguments
 ABLATIONS: dict[str, dict] = {
     "R_DIST as the rms spot (no 1.5 σ cut)": {"gun": Gun(laser_cutoff_sigmas=30.0)},
     "flat-top pulse (no Tukey taper)": {"gun": Gun(tukey_ratio=0.0)},
@@ -56,6 +56,9 @@ ABLATIONS: dict[str, dict] = {
     "SOL1 as the IMPACT-T envelope asks (flat 30 %)": {"lattice": Lattice(solenoid_flat=0.3)},
     "no apertures": {"apertures": False},
     "no space charge": {"space_charge": False},
+    # a choice added, not undone: not in the shipped model (the surrogate would need retraining)
+    "with a beam pipe of the quads' 16 mm bore along the drifts and at OTR2": {
+        "lattice": Lattice(beam_pipe_radius=0.016)},
 }
 INPUT_LOW = {c.name: c.low for c in INJECTOR_INPUTS}
 INPUT_HIGH = {c.name: c.high for c in INJECTOR_INPUTS}
@@ -162,7 +165,7 @@ def markdown(results: dict) -> str:
         f"({results['batch_2000_wall_s']:.2f} s wall). Wall time {results['wall_s']:.0f} s on {results['machine']} "
         f"(shared with other jobs; load average {results['load_average']:.1f})."),
         "",
-        f"## One physics choice undone at a time ({results['ablation_samples']} samples per box)",
+        f"## One physics choice changed at a time ({results['ablation_samples']} samples per box)",
         "",
         ("| model | σx / σy at defaults (µm) | εn x (µm) | emittance minimum | 9: median / p95 | 11: median / p95 "
         "| 13: median / p95 |"),

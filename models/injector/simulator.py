@@ -99,6 +99,9 @@ class Lattice:
     quad_bore: float = 0.016
     iris_radius: float = 0.0116
     otr2: float = 14.236304
+    # a vacuum pipe that cuts the beam along the drifts (after each space-charge step) and at OTR2; None:
+    # none, as the shipped surrogate was trained (a choice tried in benchmarks/results/injector-landscape)
+    beam_pipe_radius: float | None = None
 
 
 @dataclass(frozen=True)
@@ -382,6 +385,8 @@ class _Tracker:
         for i in range(steps):
             self._drift(ds, inv_bg)
             self._sc_kick(ds if i + 1 < steps else ds / 2)
+            if self.lat.beam_pipe_radius is not None:  # after every step: 5 cm at the gun, ~1 m at 135 MeV
+                self._clip(self.lat.beam_pipe_radius)
         self.z = end
 
     def _cavity(self, span: tuple[float, float], amplitude_mv: torch.Tensor, phase_deg: torch.Tensor) -> None:

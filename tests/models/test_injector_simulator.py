@@ -18,7 +18,7 @@ from models.injector import (
 )
 from models.injector.channels import SOLENOID, XRMS, YRMS
 from models.injector.impact_check import IMPACT_T_ENVELOPE, envelope
-from models.injector.landscape import REFERENCE, best_of_box, landscape
+from models.injector.landscape import REFERENCE, best_of_box, box_inputs, landscape
 from models.injector.simulator import (
     FWHM_TO_TUKEY,
     Gun,
@@ -157,6 +157,20 @@ def test_apertures_cut_a_beam_blown_up_by_the_quads():
     with torch.no_grad():
         cut, free = SIM(x)[0], InjectorSimulator(apertures=False)(x)[0]
     assert cut[0] < 0.9 * free[0] and cut[3] < free[3]
+
+
+def test_a_beam_pipe_bounds_the_screens_sizes_and_leaves_the_defaults_beam_alone():
+    # a square cut at ±a leaves at most a²/3 of variance: a = 16 mm · √π/2 bounds the rms at 8.2 mm
+    piped = InjectorSimulator(lattice=Lattice(beam_pipe_radius=0.016))
+    x = box_inputs(13, 400, seed=3)
+    with torch.no_grad():
+        free, cut = SIM(x), piped(x)
+        at_defaults = piped(SIM.defaults()[None]), SIM(SIM.defaults()[None])
+    bound = 16e3 * math.sqrt(math.pi) / 2 / math.sqrt(3)  # µm
+    assert free[:, :2].max() > 2 * bound  # the samples include beams far wider than the pipe
+    assert cut[:, :2].max() < math.hypot(bound, SIM.screen_resolution_um)
+    # the beam at the defaults stays within a few mm everywhere: the pipe cuts nothing of note (measured 4e-11)
+    torch.testing.assert_close(*at_defaults, rtol=1e-9, atol=0.0)
 
 
 def test_cathode_to_l0a_follows_the_public_impact_t_run_with_its_solenoid():

@@ -29,7 +29,8 @@ Physics included
 * Thick quadrupoles QA01–QE04 (0.108 m, −0.92593 T/m per kG) at the public IMPACT-T deck's field
   centres, each slice at its own momentum (chromatic); drifts to OTR2 at 14.236 m.
 * Apertures: the 16 mm quad bores and the 11.6 mm irises at the linacs' ends cut each slice (as the
-  equal-area square) and lose its charge; what passes is taken as Gaussian again.
+  equal-area square) and lose its charge; what passes is taken as Gaussian again. A vacuum pipe along
+  the drifts (``Lattice.beam_pipe_radius``) is optional and off, as the shipped surrogate was trained.
 * XRMS/YRMS add a 30 µm screen resolution in quadrature.
 
 Calibration, and the public IMPACT-T run

@@ -1,6 +1,8 @@
+import gc
 import math
 import re
 import time
+from collections.abc import Iterator
 
 import pytest
 import torch
@@ -49,6 +51,19 @@ def test_missing_value_is_named():
 
 NAMES = ["sx", "sy"]
 FAST = 0.5  # CPU seconds (a loaded box makes wall time wait); a refusal or an evaluation takes well under a millisecond
+
+
+@pytest.fixture(autouse=True)
+def without_collections() -> Iterator[None]:
+    """No garbage collection while these tests time themselves. Late in a CI run one timed evaluation
+    took 0.66 s of CPU once and well under FAST when Hypothesis replayed it: a pause of the process (a
+    collection of the suite's heap is the likely one), not the expression's time. Reference counting
+    still frees everything without cycles."""
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 def _refusal(source: str) -> tuple[str, float]:

@@ -62,7 +62,7 @@ ABLATIONS: dict[str, dict] = {
 }
 INPUT_LOW = {c.name: c.low for c in INJECTOR_INPUTS}
 INPUT_HIGH = {c.name: c.high for c in INJECTOR_INPUTS}
-_FULL = {name: (INPUT_LOW[name], INPUT_HIGH[name]) for name in BOXES[9]}
+_FULL = {name: BOXES[11][name] for name in BOXES[9]}  # the nine at their full ranges, as the 11-box has them
 # From the 9-variable box to the 11, one group of inputs widened at a time: where the tail comes from
 WIDENING: dict[str, dict[str, tuple[float, float]]] = {
     "9 (experiment ranges)": BOXES[9],

@@ -10,7 +10,7 @@ the results JSON):
   as the paper's 73-D study does; the sim-to-machine runs start from 3 points fixed for all runs,
   as the LCLS experiment did.
 - The sim-to-machine "machine" is the nominal surrogate behind a documented mismatch
-  (models.mismatch), measured with 2 % relative noise on the beam sizes.
+  (models/injector/mismatches, one file per regime), measured with 2 % relative noise on the beam sizes.
 - AMIS runs start from one fixed point whose 16O transmission is below 5 %, as at ATLAS.
 - fel73 (the 73-D study): the machine is the Cheetah tracking with per-quad calibration errors
   (models.fel73.mismatch, 3 % rms, seed 73), measured with 5 % relative noise (SASE fluctuations);
@@ -102,25 +102,24 @@ def _recovery() -> World:
 
 
 def lcls_mismatch(regime: str = "mild"):
-    """The documented sim-to-machine mismatches (benchmarks/results/README.md).
+    """The documented sim-to-machine mismatches (models/injector/mismatches, benchmarks/results/README.md).
 
     mild: offsets, scales and screen scales that keep the nominal prior well correlated (r ≈ 0.9 on
-    random points). experiment: every magnet offset (the machine's optimum moves), chosen so that on the
-    best fifth of random points, where a run spends its time, the prior's r ≈ 0.4 and its MAE ≈ 0.3 mm:
-    the paper's experiment had r = 0.29 ± 0.06 and MAE 0.25 mm in its runs.
+    random points). experiment: every tuned magnet offset (the machine's optimum moves); with that
+    regime's fixed initial points (`FIXED_START_SEEDS`) the prior's r and MAE in the runs come near the
+    paper's experiment, r = 0.29 ± 0.06 and MAE 0.25 ± 0.01 mm.
     """
+    from models.injector import MISMATCHES
     from models.mismatch import Mismatch
 
-    if regime == "experiment":
-        return Mismatch(input_offset={"SOLN:IN20:121:BCTRL": 0.004, "QUAD:IN20:361:BCTRL": 0.6,
-                                      "QUAD:IN20:371:BCTRL": -0.6, "QUAD:IN20:425:BCTRL": 0.6,
-                                      "QUAD:IN20:441:BCTRL": -0.8, "QUAD:IN20:511:BCTRL": 1.0,
-                                      "QUAD:IN20:525:BCTRL": -1.0})
-    return Mismatch(
-        input_offset={"SOLN:IN20:121:BCTRL": 0.004, "QUAD:IN20:361:BCTRL": 0.25},
-        input_scale={"QUAD:IN20:425:BCTRL": 1.08, "QUAD:IN20:511:BCTRL": 0.93},
-        output_scale={"OTRS:IN20:571:XRMS": 1.15, "OTRS:IN20:571:YRMS": 0.9},
-    )
+    if regime not in FIXED_START_SEEDS:
+        raise ValueError(f"regime {regime!r}: one of {sorted(FIXED_START_SEEDS)}")
+    return Mismatch.from_yaml(MISMATCHES / f"lcls_{regime}.yaml")
+
+
+# The seed of each regime's 3 initial points, fixed for every run. The experiment's offsets (0.75 of an
+# earlier draw's) and its seed were chosen together on probe runs outside the campaign's (results README).
+FIXED_START_SEEDS = {"mild": 2024, "experiment": 268}
 
 
 def _sim_to_machine(regime: str = "mild") -> World:
@@ -132,16 +131,18 @@ def _sim_to_machine(regime: str = "mild") -> World:
     machine = MismatchedModel(nominal, mismatch).eval()
     problem, constants, bounds = _problem(nominal, NINE_D_RANGES, "minimize")
     expression, aliases = lcls_objective()
-    fixed = _uniform(bounds, 3, seed=2024)  # the same three points for every run
+    start_seed = FIXED_START_SEEDS[regime]
+    fixed = _uniform(bounds, 3, seed=start_seed)  # the same three points for every run
     world = World(problem, machine, constants, aliases, expression, _shipped, initial_points=lambda seed: fixed)
     # what an operator would recalibrate from beam sizes alone: an offset per tuned magnet and the
     # screens' scales, pulled towards identity because a run has few points
     world.calibration = {"terms": {"input_offsets": list(NINE_D_RANGES), "input_scales": [],
                                    "output_scales": list(aliases.values())},
                          "fit": {"output_names": list(aliases.values()), "loss": "log", "l2": 1e-2}}
-    world.notes.update(truth="MismatchedModel(shipped 'injector', lcls_mismatch())", calibration=world.calibration,
+    world.notes.update(truth=f"MismatchedModel(shipped 'injector', lcls_mismatch({regime!r}))",
+                       calibration=world.calibration,
                        mismatch=mismatch.model_dump(), prior="shipped 'injector' (nominal)",
-                       initial="3 fixed uniform random points (seed 2024), the same for every run")
+                       initial=f"3 fixed uniform random points (seed {start_seed}), the same for every run")
     return world
 
 

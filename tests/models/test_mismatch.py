@@ -70,3 +70,14 @@ def test_loads_from_yaml(tmp_path):
 def test_advance_refuses_negative_time():
     with pytest.raises(ValueError, match="dt"):
         MismatchedModel(Linear(), Mismatch()).advance(-1.0)
+
+
+def test_the_shipped_lcls_mismatches_load_and_name_injector_channels():
+    from models.injector import INJECTOR_INPUTS, INJECTOR_OUTPUTS, MISMATCHES
+
+    files = sorted(MISMATCHES.glob("*.yaml"))
+    assert [f.stem for f in files] == ["lcls_experiment", "lcls_mild"]
+    for f in files:
+        mismatch = Mismatch.from_yaml(f)
+        mismatch.check_names([c.name for c in INJECTOR_INPUTS], [c.name for c in INJECTOR_OUTPUTS])
+        assert mismatch.input_offset, f"{f.name} offsets no input"

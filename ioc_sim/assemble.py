@@ -72,7 +72,7 @@ def ioc_from_args(args: argparse.Namespace) -> SimIoc:
         model=args.model,
         trust_model=args.trust_model,
         species=args.species,
-        mismatch=Mismatch.from_yaml(args.mismatch) if args.mismatch else None,
+        mismatch=Mismatch.load(args.mismatch) if args.mismatch else None,
         settings=settings,
         prefix=args.prefix,
         scan_rate=args.scan_rate,

@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="serve the inputs the machine only measures (LCLS laser) as setpoints, e.g. for the 13-D problem",
     )
-    parser.add_argument("--mismatch", metavar="FILE", help="YAML of input/output offsets, scales and drift rates")
+    parser.add_argument("--mismatch", metavar="FILE|NAME",
+                        help="YAML of input/output offsets, scales and drift rates, or a shipped one's name")
     parser.add_argument("--noise", type=float, default=0.01, help="relative rms noise of each output (default 0.01)")
     parser.add_argument("--readback-noise", type=float, default=1e-4, help="rms readback noise, fraction of range")
     parser.add_argument("--slew", type=float, default=0.5, help="readback slew rate, ranges per second (default 0.5)")

@@ -60,6 +60,17 @@ class Mismatch(BaseModel):
             raise ValueError(f"{path}: expected a mapping of mismatch fields, got {type(data).__name__}")
         return cls.model_validate(data)
 
+    @classmethod
+    def load(cls, source: str | Path) -> Mismatch:
+        """From a YAML file, or by the name of one the machine packages ship (`shipped_mismatches`):
+        a wheel's users have no checkout to give a path into."""
+        if Path(source).is_file():
+            return cls.from_yaml(source)
+        shipped = shipped_mismatches()
+        if str(source) in shipped:
+            return cls.from_yaml(shipped[str(source)])
+        raise ValueError(f"mismatch {str(source)!r}: no such file, nor a shipped mismatch ({', '.join(shipped)})")
+
     def check_names(self, input_names: Sequence[str], output_names: Sequence[str]) -> None:
         """Raise ValueError naming the field and the keys that the model does not have."""
         for field, known in [
@@ -73,6 +84,11 @@ class Mismatch(BaseModel):
             unknown = sorted(set(getattr(self, field)) - set(known))
             if unknown:
                 raise ValueError(f"mismatch.{field}: unknown channels {unknown}; the model has {list(known)}")
+
+
+def shipped_mismatches() -> dict[str, Path]:
+    """The mismatches shipped with the machine packages (``models/<machine>/mismatches/<name>.yaml``), by name."""
+    return {p.stem: p for p in sorted(Path(__file__).parent.glob("*/mismatches/*.yaml"))}
 
 
 def _vector(values: Mapping[str, float], names: Sequence[str], fill: float) -> torch.Tensor:

@@ -109,12 +109,11 @@ def lcls_mismatch(regime: str = "mild"):
     regime's fixed initial points (`FIXED_START_SEEDS`) the prior's r and MAE in the runs come near the
     paper's experiment, r = 0.29 ± 0.06 and MAE 0.25 ± 0.01 mm.
     """
-    from models.injector import MISMATCHES
-    from models.mismatch import Mismatch
+    from models.mismatch import Mismatch, shipped_mismatches
 
     if regime not in FIXED_START_SEEDS:
         raise ValueError(f"regime {regime!r}: one of {sorted(FIXED_START_SEEDS)}")
-    return Mismatch.from_yaml(MISMATCHES / f"lcls_{regime}.yaml")
+    return Mismatch.from_yaml(shipped_mismatches()[f"lcls_{regime}"])
 
 
 # The seed of each regime's 3 initial points, fixed for every run. The experiment's offsets (0.75 of an

@@ -56,6 +56,14 @@ def test_species_picks_the_model_served_at_start():
     assert ioc.machine.model.model is ioc.species_models["16O"]
 
 
+def test_a_shipped_mismatch_is_served_by_name_and_an_unknown_name_is_refused(capsys):
+    assert main(["sim-ioc", "--machine", "injector", "--mismatch", "lcls_experiment", "--list-pvs"]) == 0
+    assert main(["sim-ioc", "--machine", "injector", "--mismatch", "lcls_mid", "--list-pvs"]) == 2
+    captured = capsys.readouterr()
+    refusal = "'lcls_mid': no such file, nor a shipped mismatch (lcls_experiment, lcls_mild)"
+    assert refusal in captured.out + captured.err
+
+
 def test_a_mismatch_naming_unknown_channels_is_refused():
     with pytest.raises(ValueError, match=r"mismatch.input_offset: unknown channels \['Q9'\]"):
         assemble("amis", mismatch=Mismatch(input_offset={"Q9": 1.0}))

@@ -6,7 +6,7 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from models.mismatch import Mismatch, MismatchedModel
+from models.mismatch import Mismatch, MismatchedModel, shipped_mismatches
 from tests.service.machine.toy import Linear
 
 
@@ -73,11 +73,18 @@ def test_advance_refuses_negative_time():
 
 
 def test_the_shipped_lcls_mismatches_load_and_name_injector_channels():
-    from models.injector import INJECTOR_INPUTS, INJECTOR_OUTPUTS, MISMATCHES
+    from models.injector import INJECTOR_INPUTS, INJECTOR_OUTPUTS
 
-    files = sorted(MISMATCHES.glob("*.yaml"))
-    assert [f.stem for f in files] == ["lcls_experiment", "lcls_mild"]
-    for f in files:
-        mismatch = Mismatch.from_yaml(f)
+    shipped = shipped_mismatches()
+    assert sorted(shipped) == ["lcls_experiment", "lcls_mild"]
+    for name, path in shipped.items():
+        mismatch = Mismatch.load(name)
+        assert mismatch == Mismatch.load(path)  # by name or by path, the same
         mismatch.check_names([c.name for c in INJECTOR_INPUTS], [c.name for c in INJECTOR_OUTPUTS])
-        assert mismatch.input_offset, f"{f.name} offsets no input"
+        assert mismatch.input_offset, f"{name} offsets no input"
+
+
+def test_a_mismatch_that_is_neither_a_file_nor_shipped_is_refused_naming_the_shipped_ones():
+    refusal = r"'lcls_mid': no such file, nor a shipped mismatch \(lcls_experiment, lcls_mild\)$"
+    with pytest.raises(ValueError, match=refusal):
+        Mismatch.load("lcls_mid")

@@ -3,7 +3,7 @@
 # initial points of `heron bench sim-to-machine-experiment`, the surrogate's r and MAE against the
 # objective measured in a run are near the paper's r = 0.29 ± 0.06, MAE 0.25 ± 0.01 mm; how these
 # offsets and those points were chosen: benchmarks/results/README.md.
-# Serve it with: heron sim-ioc --machine injector --mismatch models/injector/mismatches/lcls_experiment.yaml
+# Serve it with: heron sim-ioc --machine injector --mismatch lcls_experiment
 input_offset:
   SOLN:IN20:121:BCTRL: 0.003
   QUAD:IN20:361:BCTRL: 0.45

@@ -1,6 +1,6 @@
 # The LCLS injector's sim-to-machine mismatch, mild regime: the nominal surrogate stays well correlated
 # with the machine it meets (r = 0.91 on random points, 0.93 in the runs of `heron bench sim-to-machine`).
-# Serve it with: heron sim-ioc --machine injector --mismatch models/injector/mismatches/lcls_mild.yaml
+# Serve it with: heron sim-ioc --machine injector --mismatch lcls_mild
 input_offset:
   SOLN:IN20:121:BCTRL: 0.004
   QUAD:IN20:361:BCTRL: 0.25

@@ -73,6 +73,14 @@ def test_the_package_comes_from_the_wheel(installed, empty):
     assert all(str(installed.parent) in path for path in out.split()), out
 
 
+def test_the_shipped_mismatches_come_with_the_wheel(installed, empty):
+    out = _run([str(installed / "python"), "-c", "from models.mismatch import shipped_mismatches; "
+                "print(*sorted(shipped_mismatches().values()))"], empty, 60)
+    paths = out.split()
+    assert [Path(p).name for p in paths] == ["lcls_experiment.yaml", "lcls_mild.yaml"], out
+    assert all(str(installed.parent) in p for p in paths), out
+
+
 @pytest.mark.timeout(300)
 def test_demo_tunes_the_injector_over_channel_access_from_an_empty_folder(installed, empty):
     out = _run([str(installed / "heron"), "demo", "--steps", "2"], empty, 280, _fresh_env())

@@ -25,7 +25,8 @@ from benchmarks.speed import common
 OUT = common.RESULTS / "startup.json"
 SERVERS = {
     "sim-ioc": (["-m", "ioc_sim", "--machine", "injector"], "SIM:INJECTOR:TICK"),
-    "serve": (["-m", "service.cli", "serve", "--machine", "sim:injector", "--store", "{store}"], "HERON:HEARTBEAT"),
+    "serve": (["-m", "service.cli", "serve", "--machine", "sim:injector", "--configs", "{configs}",
+               "--store", "{store}"], "HERON:HEARTBEAT"),
 }
 PROBE = """
 import sys, time
@@ -48,14 +49,23 @@ def first_pv_s(server: str, root: Path) -> float:
           "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1"}
     args, pv = SERVERS[server]
     with tempfile.TemporaryDirectory() as tmp:
-        argv = [sys.executable, *(a.format(store=Path(tmp) / "runs.sqlite") for a in args)]
+        configs = root / "service" / "share" / "configs"  # the checkout's own example configs
+        argv = [sys.executable, *(a.format(store=Path(tmp) / "runs.sqlite", configs=configs) for a in args)]
         env = {**os.environ, **ca, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
         t0 = time.perf_counter()
-        process = subprocess.Popen(argv, env=env, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        log = Path(tmp) / "server.log"
+        with log.open("w") as out:
+            process = subprocess.Popen(argv, env=env, cwd=root, stdout=out, stderr=subprocess.STDOUT)
+        probe = subprocess.Popen([sys.executable, "-c", PROBE, pv], env={**os.environ, **ca})
         try:
-            subprocess.run([sys.executable, "-c", PROBE, pv], env={**os.environ, **ca}, timeout=300, check=True)
+            while probe.poll() is None:
+                if process.poll() is not None:  # a server that refused to start must not be waited for
+                    raise RuntimeError(f"{server} exited with {process.returncode} before answering {pv}:\n"
+                                       f"{log.read_text()[-2000:]}")
+                time.sleep(0.01)
             return time.perf_counter() - t0
         finally:
+            probe.kill()
             process.terminate()
             process.wait(60)
 

@@ -66,6 +66,7 @@ def first_pv_s(server: str, root: Path) -> float:
             return time.perf_counter() - t0
         finally:
             probe.kill()
+            probe.wait()
             process.terminate()
             process.wait(60)
 

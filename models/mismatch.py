@@ -66,10 +66,10 @@ class Mismatch(BaseModel):
         a wheel's users have no checkout to give a path into."""
         if Path(source).is_file():
             return cls.from_yaml(source)
-        shipped = shipped_mismatches()
-        if str(source) in shipped:
-            return cls.from_yaml(shipped[str(source)])
-        raise ValueError(f"mismatch {str(source)!r}: no such file, nor a shipped mismatch ({', '.join(shipped)})")
+        name, shipped = str(source), shipped_mismatches()
+        if name in shipped:
+            return cls.from_yaml(shipped[name])
+        raise ValueError(f"mismatch {name!r}: no such file, nor a shipped mismatch ({', '.join(shipped)})")
 
     def check_names(self, input_names: Sequence[str], output_names: Sequence[str]) -> None:
         """Raise ValueError naming the field and the keys that the model does not have."""

@@ -28,6 +28,7 @@ SERVERS = {
     "serve": (["-m", "service.cli", "serve", "--machine", "sim:injector", "--configs", "{configs}",
                "--store", "{store}"], "HERON:HEARTBEAT"),
 }
+TIMEOUT_S = 300.0  # a server that runs but never answers
 PROBE = """
 import sys, time
 from caproto.sync.client import read
@@ -61,6 +62,9 @@ def first_pv_s(server: str, root: Path) -> float:
             while probe.poll() is None:
                 if process.poll() is not None:  # a server that refused to start must not be waited for
                     raise RuntimeError(f"{server} exited with {process.returncode} before answering {pv}:\n"
+                                       f"{log.read_text()[-2000:]}")
+                if time.perf_counter() - t0 > TIMEOUT_S:
+                    raise TimeoutError(f"{server} did not answer {pv} within {TIMEOUT_S:.0f} s:\n"
                                        f"{log.read_text()[-2000:]}")
                 time.sleep(0.01)
             return time.perf_counter() - t0

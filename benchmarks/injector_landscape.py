@@ -20,6 +20,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -46,19 +47,26 @@ from models.training.data import simulate
 
 RESULTS = Path(__file__).parent / "results" / "injector-landscape"
 BOX_LABELS = {9: "9 (experiment ranges)", 11: "11 (full ranges, laser at defaults)", 13: "13 (paper's ranges)"}
-# one physics choice changed at a time (undone, but for the last): label → simulator arguments
+# the defaults before the joint fit (models.injector.physics_fit): the public facts' MTE, cut and gun, and no pipe
+EARLIER_LATTICE = Lattice(solenoid_flat=0.085, beam_pipe_radius=None)
+EARLIER_GUN = Gun(crest_energy_mev=6.0, launch_phase_deg=30.0, mte_ev=0.414, laser_cutoff_sigmas=1.5)
+# one physics choice changed at a time: label → simulator arguments
 ABLATIONS: dict[str, dict] = {
-    "R_DIST as the rms spot (no 1.5 σ cut)": {"gun": Gun(laser_cutoff_sigmas=30.0)},
-    "flat-top pulse (no Tukey taper)": {"gun": Gun(tukey_ratio=0.0)},
-    "gun launched at its crest (48.4°), not 30°": {"gun": Gun(launch_phase_deg=48.4)},
-    "no longitudinal space charge": {"gun": Gun(emitted_beyond_m=1e9)},
     "SOL1 cos² (no flat part)": {"lattice": Lattice(solenoid_flat=0.0)},
-    "SOL1 as the IMPACT-T envelope asks (flat 30 %)": {"lattice": Lattice(solenoid_flat=0.3)},
-    "no apertures": {"apertures": False},
+    "SOL1 flat 30 % (the IMPACT-T envelope's)": {"lattice": Lattice(solenoid_flat=0.3)},
+    "gun crest 6.0 MeV": {"gun": Gun(crest_energy_mev=6.0)},
+    "launched at 30°": {"gun": Gun(launch_phase_deg=30.0)},
+    "MTE 0.414 eV (the reference's)": {"gun": Gun(mte_ev=0.414)},
+    "laser cut at 1.5 σ (the IMPACT-T input's)": {"gun": Gun(laser_cutoff_sigmas=1.5)},
+    "R_DIST as the rms spot (no cut)": {"gun": Gun(laser_cutoff_sigmas=30.0)},
+    "pipe at the irises' 11.6 mm": {"lattice": Lattice(beam_pipe_radius=0.0116)},
+    "no pipe": {"lattice": Lattice(beam_pipe_radius=None)},
+    "flat-top pulse (no Tukey taper)": {"gun": Gun(tukey_ratio=0.0)},
+    "no longitudinal space charge": {"gun": Gun(emitted_beyond_m=1e9)},
+    "no apertures (nor pipe)": {"apertures": False},
     "no space charge": {"space_charge": False},
-    # a choice added, not undone: not in the shipped model (the surrogate would need retraining)
-    "with a beam pipe of the quads' 16 mm bore along the drifts and at OTR2": {
-        "lattice": Lattice(beam_pipe_radius=0.016)},
+    "the defaults before the fit (SOL1 flat 8.5 %, 6.0 MeV, 30°, 0.414 eV, 1.5 σ, no pipe)": {
+        "lattice": EARLIER_LATTICE, "gun": EARLIER_GUN},
 }
 INPUT_LOW = {c.name: c.low for c in INJECTOR_INPUTS}
 INPUT_HIGH = {c.name: c.high for c in INJECTOR_INPUTS}
@@ -262,7 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     results["widening"] = {label: landscape(InjectorSimulator(), box, args.ablation_samples, args.seed)
                            for label, box in WIDENING.items()}
     impact = {"this simulator": envelope(InjectorSimulator()),
-              "SOL1 flat 30 %": envelope(InjectorSimulator(lattice=Lattice(solenoid_flat=0.3)))}
+              "SOL1 flat 30 %": envelope(InjectorSimulator(lattice=Lattice(solenoid_flat=0.3))),
+              "the defaults before the fit": envelope(InjectorSimulator(EARLIER_LATTICE, EARLIER_GUN)),
+              "the defaults before the fit, SOL1 flat 30 %": envelope(InjectorSimulator(
+                  replace(EARLIER_LATTICE, solenoid_flat=0.3), EARLIER_GUN))}
     results["impact"] = json.loads(json.dumps(impact))  # z keys as strings, as in results.json
     args.out.mkdir(parents=True, exist_ok=True)
     plot(results, args.out / "landscape.png")

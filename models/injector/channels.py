@@ -56,11 +56,11 @@ INJECTOR_INPUTS: tuple[Channel, ...] = (
 
 # Output defaults are the simulator's values at the default inputs; ranges are what a screen shows.
 INJECTOR_OUTPUTS: tuple[Channel, ...] = (
-    Channel(name=XRMS, unit="um", low=0.0, high=20000.0, default=370.0, description="horizontal rms size at OTR2"),
-    Channel(name=YRMS, unit="um", low=0.0, high=20000.0, default=95.0, description="vertical rms size at OTR2"),
+    Channel(name=XRMS, unit="um", low=0.0, high=20000.0, default=262.0, description="horizontal rms size at OTR2"),
+    Channel(name=YRMS, unit="um", low=0.0, high=20000.0, default=143.0, description="vertical rms size at OTR2"),
     Channel(name="sigma_z", unit="m", low=0.0, high=0.01, default=3.6e-4, description="rms bunch length at OTR2"),
-    Channel(name="norm_emit_x", unit="m*rad", low=0.0, high=1e-4, default=8.9e-7, description="normalized emittance x"),
-    Channel(name="norm_emit_y", unit="m*rad", low=0.0, high=1e-4, default=9.7e-7, description="normalized emittance y"),
+    Channel(name="norm_emit_x", unit="m*rad", low=0.0, high=1e-4, default=9.4e-7, description="normalized emittance x"),
+    Channel(name="norm_emit_y", unit="m*rad", low=0.0, high=1e-4, default=1.1e-6, description="normalized emittance y"),
 )
 
 # The paper's objective, f = sqrt(σx² + σy²) + |σx − σy| in mm, over the OTR2 sizes (µm).

@@ -9,7 +9,9 @@ is compared only outside it.
 
 from __future__ import annotations
 
+import copy
 import math
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -29,11 +31,14 @@ IMPACT_T_ENVELOPE: dict[float, tuple[float, float | None]] = {
     1.485: (0.255, 1.19),
 }
 IMPACT_T_SIGMA_Z_UM = 515.0  # fort.26 at 2 m
+IMPACT_T_LASER_CUTOFF_SIGMAS = 1.5  # the run's distgen input
 
 
 def envelope(sim: InjectorSimulator) -> dict[str, Any]:
     """The simulator's x rms (mm) and εn x (µm) at the run's z, and its bunch length (µm) at L0A's entrance,
-    for the run's settings (the simulator's own gun: see the module docstring of the simulator)."""
+    for the run's settings and laser (the simulator's own gun and cathode: see the simulator's docstring)."""
+    sim = copy.copy(sim)
+    sim.gun = replace(sim.gun, laser_cutoff_sigmas=IMPACT_T_LASER_CUTOFF_SIGMAS)
     x = sim.defaults()[None].clone()
     x[0, 0], x[0, 1] = 400.0, 7.5 / FWHM_TO_TUKEY
     x[0, 3] = 0.243 / SOLENOID_T_PER_KGM

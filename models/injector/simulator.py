@@ -6,14 +6,14 @@ charge-weighted sum. Emittance growth and its compensation come out of the slice
 
 Physics included
 ----------------
-* Laser and cathode: R_DIST is the σ of a radial Gaussian cut at 1.5 σ (the public IMPACT-T model's
-  distgen input; the same rms as R_DIST = √(XRMS² + YRMS²) of the laser camera), so the rms spot is
-  0.677 R_DIST; the pulse is a Tukey window of length 1.65 × the FWHM PV whose taper (0.79) makes its
-  FWHM the PV; thermal emittance from a mean transverse energy of 0.414 eV.
+* Laser and cathode: R_DIST is the σ of a radial Gaussian cut at 2.34 σ (the public IMPACT-T model's
+  distgen input cuts at 1.5 σ), so the rms spot is 0.901 R_DIST; the pulse is a Tukey window of length
+  1.65 × the FWHM PV whose taper (0.79) makes its FWHM the PV; thermal emittance from a mean transverse
+  energy of 0.81 eV (1.26 µm per mm of rms spot).
 * Gun (``gun``): a 1.6-cell π-mode standing wave integrated from the cathode (RK4 for γ and time; the
-  paraxial RF force (r/2)(∂ℰ/∂z + (β/c)∂ℰ/∂t) on the envelope), scaled so its crest gives 6 MeV;
-  the bunch centre launched at 30° from the zero crossing, each slice at its own phase (RF emittance).
-* SOL1 as a continuous field (cos² ends, flat over 8.5 % of its 0.194 m effective length; peak
+  paraxial RF force (r/2)(∂ℰ/∂z + (β/c)∂ℰ/∂t) on the envelope), scaled so its crest gives 6.13 MeV;
+  the bunch centre launched at 35.9° from the zero crossing, each slice at its own phase (RF emittance).
+* SOL1 as a continuous field (cos² ends, flat over 25 % of its 0.194 m effective length; peak
   0.51427 T per kG·m), integrated in its Larmor frame from the cathode, where the field is zero as
   with the bucking coil; CQ01 and SQ01 (0.21 m effective length, peak 0.47619 T/m per kG) share its
   centre at 0.196 m and are seen turned by the Larmor angle; the beam turns back to the lab at the end
@@ -28,21 +28,22 @@ Physics included
   RF phase (0 = crest); velocity differences change the arrival times all along.
 * Thick quadrupoles QA01–QE04 (0.108 m, −0.92593 T/m per kG) at the public IMPACT-T deck's field
   centres, each slice at its own momentum (chromatic); drifts to OTR2 at 14.236 m.
-* Apertures: the 16 mm quad bores and the 11.6 mm irises at the linacs' ends cut each slice (as the
-  equal-area square) and lose its charge; what passes is taken as Gaussian again. A vacuum pipe along
-  the drifts (``Lattice.beam_pipe_radius``) is optional and off, as the shipped surrogate was trained.
+* Apertures: the 16 mm quad bores, the 11.6 mm irises at the linacs' ends and a 10 mm vacuum pipe along
+  the drifts and at OTR2 cut each slice (as the equal-area square) and lose its charge; what passes is
+  taken as Gaussian again.
 * XRMS/YRMS add a 30 µm screen resolution in quadrature.
 
-Calibration, and the public IMPACT-T run
-----------------------------------------
-``impact_check`` compares the part from the cathode to L0A with the public lume-impact LCLS injector
-run (250 pC, σxy 0.4 mm, 7.5 ps Tukey, SOL1 0.243 T; its fort.24/26). With SOL1 flat over 30 % of its
-effective length this model gives 1.09 / 1.52 / 0.58 / 0.25 mm rms at 0.084 / 0.5 / 0.99 / 1.485 m
-against IMPACT-T's 0.98 / 1.40 / 0.68 / 0.26 mm, εn 1.03 µm at L0A's entrance against 1.19, σz 411 µm
-against 515. The published surrogate's landscape asks for a weaker solenoid: the flat part, 8.5 % (∫B²
-3 % smaller), is the one parameter chosen on the surrogate's figures (its defaults and 9-variable box),
-and with it the same run reaches L0A at 0.65 mm; the launch phase (30°) is the LCLS gun's operating one.
-What each choice changes: benchmarks/results/injector-landscape/table.md (``python -m
+Fitted parameters, and the public IMPACT-T run
+----------------------------------------------
+The public facts leave six parameters open that shape the landscape: SOL1's flat share, the gun's
+energy and launch phase, the MTE, the laser's cut and the narrowest pipe. They are fitted jointly,
+within physical ranges, to the published surrogate's landscape (``physics_fit``: its sizes at the
+defaults and f's median and 95th percentile on the paper's three boxes); one at a time none of them
+gets there. Two land outside the public facts: the MTE (0.81 eV; the reference gives about 0.4, the
+upper end of copper cathodes' measured thermal emittance gives this) and the pipe, at the low end of
+its range, narrower than the irises. ``impact_check`` compares the part from the cathode to L0A with
+the public lume-impact LCLS injector run (250 pC, σxy 0.4 mm cut at 1.5 σ, 7.5 ps Tukey, SOL1 0.243 T;
+its fort.24/26). What each choice changes: benchmarks/results/injector-landscape/table.md (``python -m
 benchmarks.injector_landscape``).
 
 Left out
@@ -88,9 +89,9 @@ class Lattice:
     solenoid_center: float = 0.196
     # SOL1's field integral per peak field (0.1 T·m per kG·m over 0.51427 T per kG·m)
     solenoid_effective_length: float = 0.1 / SOLENOID_T_PER_KGM
-    # the fraction of that length over which SOL1's field is flat (cos² ends); chosen on the published
-    # surrogate's landscape (0.3 reproduces the public IMPACT-T run's envelope; see the module docstring)
-    solenoid_flat: float = 0.085
+    # the fraction of that length over which SOL1's field is flat (cos² ends); fitted (physics_fit; the public
+    # IMPACT-T run's envelope asks for 0.3)
+    solenoid_flat: float = 0.2496
     corrector_effective_length: float = 0.21
     l0a: tuple[float, float] = (1.485, 4.527856)
     l0b: tuple[float, float] = (5.328756, 8.371612)
@@ -100,25 +101,27 @@ class Lattice:
     quad_bore: float = 0.016
     iris_radius: float = 0.0116
     otr2: float = 14.236304
-    # a vacuum pipe that cuts the beam along the drifts (after each space-charge step) and at OTR2; None:
-    # none, as the shipped surrogate was trained (a choice tried in benchmarks/results/injector-landscape)
-    beam_pipe_radius: float | None = None
+    # the narrowest vacuum pipe, cutting the beam along the drifts (after each space-charge step) and at
+    # OTR2; fitted (physics_fit) at the low end of its range, below the irises; None: no pipe
+    beam_pipe_radius: float | None = 0.010
 
 
 @dataclass(frozen=True)
 class Gun:
     """The photo-injector's fixed parts: the cathode, the laser's shape, the gun's energy."""
 
-    # the peak field gives 6 MeV (total) at the phase of highest energy; the bunch centre is launched
-    # at 30° from the field's zero crossing, the LCLS gun's operating phase, below that crest
-    crest_energy_mev: float = 6.0
-    launch_phase_deg: float = 30.0
-    mte_ev: float = 0.414
+    # the peak field gives this total energy at the phase of highest energy; the bunch centre is launched
+    # this far from the field's zero crossing, below that crest (the LCLS gun runs near 30°); with the
+    # cathode's MTE and the laser's cut, fitted to the published surrogate's landscape (physics_fit)
+    crest_energy_mev: float = 6.1277
+    launch_phase_deg: float = 35.93
+    mte_ev: float = 0.8108
     # the longitudinal space-charge field acts once the whole pulse has left the cathode; before, the
     # emission and the cathode's image charge (not modelled) decide the bunch's shape
     emitted_beyond_m: float = 1e-3
-    # R_DIST is the σ of a radial Gaussian cut at 1.5 σ (the laser's aperture)
-    laser_cutoff_sigmas: float = 1.5
+    # R_DIST is the σ of a radial Gaussian cut at this many σ (the laser's aperture; 1.5 in the public
+    # IMPACT-T model's distgen input)
+    laser_cutoff_sigmas: float = 2.3428
     # the Tukey pulse's tapered fraction that makes its FWHM the PV when its length is 1.65 × FWHM
     tukey_ratio: float = 2 * (1 - 1 / FWHM_TO_TUKEY)
 

@@ -46,8 +46,8 @@ def test_fit_learns():
     x = sobol_inputs(INJECTOR_INPUTS, 256, seed=0)
     y = simulate(InjectorSimulator(), x, progress=False)
     model = new_surrogate(y, seed=0)
-    history = fit(model, x, y, FitConfig(epochs=10, batch_size=32), progress=False)
-    assert history[-1] < 0.8 * history[0]  # measured 0.62–0.68 over initial-weight seeds 0–2
+    history = fit(model, x, y, FitConfig(epochs=20, batch_size=32), progress=False)
+    assert history[-1] < 0.85 * history[0]  # measured 0.74–0.78 over initial-weight seeds 0–2
 
 
 def test_state_dict_is_small():
@@ -87,8 +87,8 @@ def test_shipped_models_have_the_accuracy_their_table_claims():
         with torch.no_grad():
             predicted = objective_mm(load_model(shipped_path(name))(x))
         r[name], err[name] = pearson(predicted, f), mae(predicted, f)
-    # measured: r 0.990 / -0.047 / 0.016 / 0.409 / 0.666, MAE 0.95 / 8.6 / 8.4 / 8.3 / 6.7 mm
-    assert r["injector"] > 0.98 and err["injector"] < 1.3
+    # measured: r 0.982 / -0.009 / 0.006 / 0.415 / 0.508, MAE 0.32 / 2.65 / 2.94 / 2.79 / 2.14 mm
+    assert r["injector"] > 0.97 and err["injector"] < 0.5
     assert r["injector_epochs_0"] < r["injector_epochs_2"] < r["injector_epochs_10"] < 0.9
     assert err["injector_epochs_10"] > 3 * err["injector"]
 
@@ -99,7 +99,7 @@ def test_shipped_variants_have_the_papers_qualities_where_the_studies_use_them()
     with torch.no_grad():
         truth = objective_mm(load_model(shipped_path("injector"))(x))
         r = [pearson(objective_mm(load_model(shipped_path(f"injector_epochs_{e}"))(x)), truth) for e in (0, 1, 2, 10)]
-    # measured: -0.101 / 0.055 / 0.356 / 0.589 (the paper's 1-, 2- and 10-epoch models: -0.13, 0.35, 0.69)
+    # measured: -0.130 / -0.013 / 0.384 / 0.558 (the paper's 1-, 2- and 10-epoch models: -0.13, 0.35, 0.69)
     assert r[0] < -0.05  # the anti-correlated prior the paper's studies need
     assert r[0] < r[1] < r[2] < r[3] < 0.8
 

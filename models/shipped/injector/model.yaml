@@ -100,13 +100,13 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 370.0
+    default_value: 262.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 95.0
+    default_value: 143.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
@@ -118,13 +118,13 @@ output_variables:
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 8.9e-07
+    default_value: 9.4e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 9.7e-07
+    default_value: 1.09e-06
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -166,9 +166,9 @@ heron:
     fit: {epochs: 30, batch_size: 256, lr: 0.002, lr_final: 1.0e-05, warmup_steps: 0,
       seed: 0}
     accuracy_held_out:
-      OTRS:IN20:571:XRMS: {r: 0.9900434885139349, mae: 422.82636517605965}
-      OTRS:IN20:571:YRMS: {r: 0.9904862564852839, mae: 257.1122953513899}
-      sigma_z: {r: 0.30538058050642825, mae: 4.671516535546362e-05}
-      norm_emit_x: {r: 0.9813839700035762, mae: 2.67645354138085e-06}
-      norm_emit_y: {r: 0.9784943860066159, mae: 1.741921963256271e-06}
-      f: {r: 0.9880747892416073, mae: 0.9695967550521855}
+      OTRS:IN20:571:XRMS: {r: 0.9874495670178357, mae: 155.8645183995833}
+      OTRS:IN20:571:YRMS: {r: 0.9907786526490086, mae: 114.09891283387155}
+      sigma_z: {r: 0.399684598171087, mae: 5.432627346988746e-05}
+      norm_emit_x: {r: 0.9762323855854969, mae: 4.917181222282252e-07}
+      norm_emit_y: {r: 0.9845280881598397, mae: 5.507870650398118e-07}
+      f: {r: 0.9829334458158747, mae: 0.3186724024051209}

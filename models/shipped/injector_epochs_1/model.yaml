@@ -100,13 +100,13 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 370.0
+    default_value: 262.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 95.0
+    default_value: 143.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
@@ -118,13 +118,13 @@ output_variables:
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 8.9e-07
+    default_value: 9.4e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 9.7e-07
+    default_value: 1.09e-06
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -166,5 +166,5 @@ heron:
     fit: {epochs: 1, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
       seed: 109}
     accuracy_held_out:
-      f: {r: 0.055859181648421324, mae: 7.776082682011981, study_r: 0.07175588395995935,
-        study_mae: 6.525929784959434}
+      f: {r: 0.04353175294010388, mae: 2.86362700401619, study_r: -0.01078796888698359,
+        study_mae: 2.6217433846129725}

@@ -100,13 +100,13 @@ output_variables:
   OTRS:IN20:571:XRMS:
     variable_class: TorchScalarVariable
     description: horizontal rms size at OTR2
-    default_value: 370.0
+    default_value: 262.0
     value_range: [0.0, 20000.0]
     unit: um
   OTRS:IN20:571:YRMS:
     variable_class: TorchScalarVariable
     description: vertical rms size at OTR2
-    default_value: 95.0
+    default_value: 143.0
     value_range: [0.0, 20000.0]
     unit: um
   sigma_z:
@@ -118,13 +118,13 @@ output_variables:
   norm_emit_x:
     variable_class: TorchScalarVariable
     description: normalized emittance x
-    default_value: 8.9e-07
+    default_value: 9.4e-07
     value_range: [0.0, 0.0001]
     unit: m*rad
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 9.7e-07
+    default_value: 1.09e-06
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -164,7 +164,7 @@ heron:
       variant_warmup_steps: 0
       variant_selection_samples: 10000
     fit: {epochs: 2, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 206}
+      seed: 207}
     accuracy_held_out:
-      f: {r: 0.35036950762364805, mae: 7.670531607923864, study_r: 0.3580563422427931,
-        study_mae: 6.51537313382914}
+      f: {r: 0.30869690510214637, mae: 2.729703230526617, study_r: 0.3600458720062741,
+        study_mae: 2.502017589821475}

@@ -16,7 +16,7 @@ from tests.service.daemon.test_screen import SCREEN, by_name, run_script
 pytestmark = pytest.mark.timeout(180)
 
 CONSTRAINTS = [
-    {"name": "emit_x", "pvs": {"ex": "norm_emit_x"}, "expression": "ex * 1e6", "below": 0.9},  # µm
+    {"name": "emit_x", "pvs": {"ex": "norm_emit_x"}, "expression": "ex * 1e6", "below": 1.05},  # µm
     {"name": "size_x", "pv": "OTRS:IN20:571:XRMS", "above": 1.0},  # µm: always holds on this machine
 ]
 
@@ -37,12 +37,12 @@ def test_constraint_values_limits_and_violations_are_served_and_stored(machine, 
     for e in evals:
         assert e.constraints["emit_x"] == pytest.approx(e.channel_values["norm_emit_x"] * 1e6)
         assert e.constraints["size_x"] == e.channel_values["OTRS:IN20:571:XRMS"]
-        assert e.held == {"emit_x": e.constraints["emit_x"] < 0.9, "size_x": True}
+        assert e.held == {"emit_x": e.constraints["emit_x"] < 1.05, "size_x": True}
     violated = sum(not e.held["emit_x"] for e in evals)
-    # both sides of the limit; measured: 1.51, 0.857, 0.921, 0.799, 0.802, 0.813, 0.888 µm (2 of 7 violated)
+    # both sides of the limit; measured in two runs: 0.972 and 1.085–1.088 µm first, then 1.008–1.102 µm
     assert 0 < violated < len(evals), [round(e.constraints["emit_x"], 3) for e in evals]
     assert list(get("CON_NAMES")) == ["emit_x", "size_x"]
-    assert list(get("CON_LIMITS")) == [0.9, 1.0]
+    assert list(get("CON_LIMITS")) == [1.05, 1.0]
     assert list(get("CON_VALUES")) == pytest.approx([evals[-1].constraints["emit_x"], evals[-1].constraints["size_x"]])
     assert list(get("CON_VIOLATIONS")) == [violated, 0] and get("VIOLATIONS") == violated
     # one update per evaluation, stamped with its stored time: the values then, the count so far
@@ -54,7 +54,7 @@ def test_constraint_values_limits_and_violations_are_served_and_stored(machine, 
     table = by_name(ET.parse(SCREEN).getroot(), "constraints")
     served = {n: get(n) for n in ("CON_NAMES", "CON_VALUES", "CON_LIMITS", "CON_VIOLATIONS", "CON_PRIOR_W")}
     rows = run_script(table, served).rows
-    assert [(r[0], float(r[2]), int(r[3])) for r in rows] == [("emit_x", 0.9, violated), ("size_x", 1.0, 0)]
+    assert [(r[0], float(r[2]), int(r[3])) for r in rows] == [("emit_x", 1.05, violated), ("size_x", 1.0, 0)]
     feasible = [e.objective for e in evals if e.feasible]
     best = store.run(run_id).best_objective
     assert best == (min(feasible) if feasible else None)

@@ -117,8 +117,9 @@ def lcls_mismatch(regime: str = "mild"):
 
 
 # The seed of each regime's 3 initial points, fixed for every run. The experiment's offsets (0.75 of an
-# earlier draw's) and its seed were chosen together on probe runs outside the campaign's (results README).
-FIXED_START_SEEDS = {"mild": 2024, "experiment": 268}
+# earlier draw's) and its seed were chosen on probe runs outside the campaign's (results README); the
+# seed again after the surrogate's retraining on the fitted landscape.
+FIXED_START_SEEDS = {"mild": 2024, "experiment": 185}
 
 
 def _sim_to_machine(regime: str = "mild") -> World:

@@ -73,7 +73,6 @@ def simulator(values: Mapping[str, float]) -> InjectorSimulator:
 
 def figures(sim: InjectorSimulator, samples: int, seed: int = 0) -> dict[str, float]:
     """The sizes at the defaults (µm) and each box's median and 95th percentile of f (mm), as in ``TARGETS``."""
-    torch.set_num_threads(1)
     with torch.no_grad():
         y = sim(sim.defaults()[None])[0]
     out = {"sigma_x_um": float(y[0]), "sigma_y_um": float(y[1])}
@@ -101,6 +100,8 @@ def within(values: Mapping[str, float]) -> dict[str, bool]:
 
 @dataclass(frozen=True)
 class Trial:
+    """One simulator tried: its parameter values, its figures (empty if it could not be tracked), its misfit."""
+
     values: dict[str, float]
     figures: dict[str, float]
     misfit: float
@@ -108,6 +109,7 @@ class Trial:
 
 def _evaluate(args: tuple[dict[str, float], int, int]) -> Trial:
     values, samples, seed = args
+    torch.set_num_threads(1)  # one thread per pool worker: the workers share the cores
     try:
         fig = figures(simulator(values), samples, seed)
     except (FloatingPointError, ValueError):  # a setting the simulator cannot track scores as the worst
@@ -122,11 +124,14 @@ def _point(u: torch.Tensor) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class FitResult:
+    """Every trial of the design and of the refinement, in the order they ran."""
+
     design: list[Trial]
     refinement: list[Trial]
 
     @property
     def best(self) -> Trial:
+        """The refinement's best (measured on more samples than the design), or the design's without one."""
         return min(self.refinement or self.design, key=lambda t: t.misfit)
 
 

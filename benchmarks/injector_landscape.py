@@ -42,6 +42,7 @@ from models.injector.landscape import (
     box_inputs,
     landscape,
 )
+from models.injector.physics_fit import within
 from models.injector.simulator import Gun, Lattice
 from models.training.data import simulate
 
@@ -127,13 +128,12 @@ def measure(sim: InjectorSimulator, samples: int, seed: int, starts: int, progre
     }
 
 
-def _within(value: float, reference: float, tolerance: float) -> str:
-    return "yes" if abs(value / reference - 1) <= tolerance else "no"
-
-
 def markdown(results: dict) -> str:
     d, s, b = results["defaults"], results["solenoid_scan"], results["best_9"]
     ref_x, ref_y = REFERENCE_DEFAULT_SIZES_UM
+    ok = {key: "yes" if held else "no" for key, held in within({
+        "sigma_x_um": d["sigma_x_um"], "sigma_y_um": d["sigma_y_um"],
+        **{f"{key}_{box}": results["boxes"][str(box)][key] for box in BOXES for key in ("median", "95%")}}).items()}
     lines = [
         "# Injector landscape: the simulator beside the published surrogate",
         "",
@@ -155,13 +155,13 @@ def markdown(results: dict) -> str:
         "",
         "| figure | simulator | reference | within the target (defaults 20 %, quantiles 30 %) |",
         "|---|---|---|---|",
-        f"| σx at defaults (µm) | {d['sigma_x_um']:.0f} | {ref_x:.0f} | {_within(d['sigma_x_um'], ref_x, 0.2)} |",
-        f"| σy at defaults (µm) | {d['sigma_y_um']:.0f} | {ref_y:.0f} | {_within(d['sigma_y_um'], ref_y, 0.2)} |",
+        f"| σx at defaults (µm) | {d['sigma_x_um']:.0f} | {ref_x:.0f} | {ok['sigma_x_um']} |",
+        f"| σy at defaults (µm) | {d['sigma_y_um']:.0f} | {ref_y:.0f} | {ok['sigma_y_um']} |",
     ]
     for box in BOXES:
         t, r = results["boxes"][str(box)], REFERENCE[box]
         for key in ("median", "95%"):
-            lines.append(f"| {key} f, {box}-box (mm) | {t[key]:.2f} | {r[key]:.2f} | {_within(t[key], r[key], 0.3)} |")
+            lines.append(f"| {key} f, {box}-box (mm) | {t[key]:.2f} | {r[key]:.2f} | {ok[f'{key}_{box}']} |")
     lines += [
         f"| εn x / y at defaults (µm) | {d['emit_x_um']:.2f} / {d['emit_y_um']:.2f} | 0.5–0.6 | |",
         (f"| solenoid scan: emittance minimum | {s['minimum_emit_um']:.2f} µm at {s['minimum_kgm']:.3f} kG·m | "

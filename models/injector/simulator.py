@@ -52,8 +52,8 @@ Non-linear space charge and the emittance it causes, image charges and the emiss
 longitudinal field acts from 1 mm on), slices overtaking one another (their spacing is held at a
 quarter of the initial one), wakefields, CSR, the laser heater chicane and TCAV (drifts here, as in
 IMPACT-T), dispersion and misalignments, the linacs' phase slippage, fringe-field shapes of the quads,
-and the Schottky effect. It is an envelope model, not IMPACT-T: a 2000-setting batch takes 1.4–1.6 s
-of one core.
+and the Schottky effect. It is an envelope model, not IMPACT-T: a 2000-setting batch takes about 1 s
+of one core (benchmarks/results/injector-landscape).
 """
 
 from __future__ import annotations

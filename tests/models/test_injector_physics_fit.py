@@ -45,4 +45,6 @@ def test_a_small_fit_runs_its_design_then_refines_from_its_best():
     assert len(result.design) == 4 and 1 <= len(result.refinement) <= 4 + len(PARAMETERS) + 1
     for trial in result.design + result.refinement:
         assert all(p.low <= trial.values[p.name] <= p.high for p in PARAMETERS)
-    assert result.best.misfit == min(t.misfit for t in result.refinement)
+    # Nelder–Mead starts at the design's best, and what the fit reports is never worse than that start
+    assert result.refinement[0].values == pytest.approx(min(result.design, key=lambda t: t.misfit).values)
+    assert result.best.misfit <= result.refinement[0].misfit

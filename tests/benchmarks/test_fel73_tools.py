@@ -28,7 +28,8 @@ def test_the_extended_run_is_the_campaigns_run_continued_and_saved_with_its_figu
     assert doc["steps"] == 2 and len(doc["y"]) == 3 + 2 and len(doc["suggest_s"]) == 2  # 0 minutes: min-steps
     assert doc["best"] == [max(doc["y"][:i + 1]) for i in range(5)]
     committed = json.loads((RESULTS / "fel73" / "extended.json").read_text())
-    assert doc["seed"] == committed["seed"] and doc["y"][:3] == committed["y"][:3]  # the same starts and noise
+    # the same starts and noise; the tracking's last digits depend on the CPU's BLAS (Intel vs AMD: 2e-14 relative)
+    assert doc["seed"] == committed["seed"] and doc["y"][:3] == pytest.approx(committed["y"][:3], rel=1e-9)
     assert (tmp_path / "extended.png").read_bytes()[:4] == b"\x89PNG"
     assert "2 steps in" in capsys.readouterr().out
 

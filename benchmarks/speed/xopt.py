@@ -15,8 +15,11 @@ Each tool runs as its users would set it up:
   numerical optimizer), the prior as StandardModelConstructor(mean_modules={"f": ...}), the same
   max-travel box as max_travel_distances (fractions of each range); generate(1) is timed.
 
-Xopt is not a dependency of Heron: run this in an environment that has it (the ``bench-xopt`` extra,
-or a venv under /tmp whose site-packages also see Heron's; see benchmarks/README.md).
+Xopt is not a dependency of Heron: run this in a venv of its own, with Heron and the ``bench-xopt``
+extra installed against the project's constraints (else pip takes a CUDA build of torch for Xopt):
+
+    python3 -m venv /tmp/xopt && /tmp/xopt/bin/pip install -c constraints.txt torch
+    /tmp/xopt/bin/pip install -c constraints.txt -e '.[bench,bench-xopt]'
 
     python -m benchmarks.speed.xopt [--seeds 0 1 2 3 4] [--steps 20]   # Heron against Xopt, run i against run i
     python -m benchmarks.speed.xopt --replot

@@ -35,7 +35,7 @@ class OptimizerSettings(BaseModel):
     while a float32 network carries weight in the mean (`float32_prior_ftol`): the acquisition is then
     resolved only to float32's precision, and iterations below it chase rounding. There 1e-6 cut the
     evaluations per step from 219 to 131 with the shipped prior, and best-seen did not change: 60 paired
-    runs, Wilcoxon p = 0.8 / 0.54 / 0.9 at steps 5 / 10 / 20 (README, Engine speed).
+    runs, Wilcoxon p = 0.8 / 0.54 / 0.9 at steps 5 / 10 / 20 (benchmarks/results/speed/README.md).
     """
 
     model_config = ConfigDict(frozen=True)

@@ -126,11 +126,11 @@ def load() -> float:
 
 def machine() -> dict[str, Any]:
     """Where and with what: take it when the measurement starts (its commit is the code measured)."""
-    from benchmarks.campaign.provenance import git_commit
+    from benchmarks.campaign.provenance import git_commit, machine_info
 
     return {
         "machine": platform.machine(),
-        "processor": platform.processor(),
+        "cpu": machine_info()["cpu"],  # the model name: timings compare only within one kind of CPU
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "torch": torch.__version__,

@@ -13,6 +13,7 @@ from dataclasses import astuple, dataclass
 import pytest
 
 from service.ca_server import free_port
+from service.machine.epics import start_repeater
 
 
 @dataclass(frozen=True)
@@ -28,16 +29,24 @@ class CAPorts:
 
 
 PORTS = CAPorts(ioc=free_port(), ioc_aux=free_port(), daemon=free_port(), daemon_aux=free_port())
+REPEATER_PORT = free_port()
 os.environ.update(
     {
+        # This session's own repeater and beacon port: a restarted server's beacons tell the clients
+        # here to search again at once. Without them a channel whose server had been gone for minutes
+        # waits out libca's search backoff (111 s after a 150 s outage): under load, past a fixture's
+        # timeout.
+        "EPICS_CA_REPEATER_PORT": str(REPEATER_PORT),
+        "EPICS_CAS_BEACON_PORT": str(REPEATER_PORT),
         "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in astuple(PORTS)),
         "EPICS_CA_AUTO_ADDR_LIST": "NO",
-        "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
+        "EPICS_CAS_BEACON_ADDR_LIST": "127.0.0.1",
         "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
         "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
         "EPICS_CA_MAX_ARRAY_BYTES": "1000000",
     }
 )
+start_repeater()  # after the environment above and before any CA call, at which libca registers with it
 
 
 @pytest.fixture(scope="session")

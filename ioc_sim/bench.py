@@ -72,7 +72,7 @@ def measure(reads: int = 200, ioc_args: tuple[str, ...] = ()) -> dict[str, dict[
         EPICS_CA_ADDR_LIST=f"127.0.0.1:{port}",
         EPICS_CA_AUTO_ADDR_LIST="NO",
         EPICS_CAS_INTF_ADDR_LIST="127.0.0.1",
-        EPICS_CAS_BEACON_ADDR_LIST="127.0.0.1",
+        EPICS_CAS_BEACON_ADDR_LIST="127.255.255.255",
         EPICS_CAS_AUTO_BEACON_ADDR_LIST="NO",
     )
     import epics  # reads the CA environment at its first call: after the lines above

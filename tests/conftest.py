@@ -35,7 +35,9 @@ os.environ.update(
         # This session's own repeater and beacon port: a restarted server's beacons tell the clients
         # here to search again at once. Without them a channel whose server had been gone for minutes
         # waits out libca's search backoff (111 s after a 150 s outage): under load, past a fixture's
-        # timeout.
+        # timeout. The beacons go to 127.0.0.1, since a repeater bound to loopback hears nothing sent to
+        # 127.255.255.255; a server beaconing to a port where none listens logs an error per beacon,
+        # which this session's repeater, always up, spares it.
         "EPICS_CA_REPEATER_PORT": str(REPEATER_PORT),
         "EPICS_CAS_BEACON_PORT": str(REPEATER_PORT),
         "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in astuple(PORTS)),

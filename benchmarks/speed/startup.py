@@ -46,7 +46,7 @@ def first_pv_s(server: str, root: Path) -> float:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     ca = {"EPICS_CA_SERVER_PORT": str(port), "EPICS_CA_ADDR_LIST": f"127.0.0.1:{port}", "EPICS_CA_AUTO_ADDR_LIST": "NO",
-          "EPICS_CAS_BEACON_ADDR_LIST": "127.0.0.1", "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
+          "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255", "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
           "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1"}
     args, pv = SERVERS[server]
     with tempfile.TemporaryDirectory() as tmp:

@@ -142,18 +142,13 @@ def trusted_model_folders(given: list[Path] | None) -> tuple[Path, ...]:
 
 
 def _interfaces() -> list[str]:
-    """EPICS_CAS_INTF_ADDR_LIST's interfaces, else loopback; a loopback-only daemon beacons on loopback only.
-
-    To 127.0.0.1, not 127.255.255.255: a repeater bound to 127.0.0.1 (start_repeater's choice on such a
-    host) receives no datagram addressed to the loopback broadcast. With the beacons lost, a client
-    reconnected 111 s after a 150 s outage; with them, 3.5 s.
-    """
+    """EPICS_CAS_INTF_ADDR_LIST's interfaces, else loopback; a loopback-only daemon beacons on loopback only."""
     from service.ca_server import is_loopback
 
     interfaces = os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "").split() or ["127.0.0.1"]
     beacons_unset = not {"EPICS_CAS_BEACON_ADDR_LIST", "EPICS_CAS_AUTO_BEACON_ADDR_LIST"} & set(os.environ)
     if beacons_unset and all(is_loopback(i) for i in interfaces):
-        os.environ.update(EPICS_CAS_BEACON_ADDR_LIST="127.0.0.1", EPICS_CAS_AUTO_BEACON_ADDR_LIST="NO")
+        os.environ.update(EPICS_CAS_BEACON_ADDR_LIST="127.255.255.255", EPICS_CAS_AUTO_BEACON_ADDR_LIST="NO")
     return interfaces
 
 

@@ -33,7 +33,7 @@ def _ca_env(ports: list[int]) -> dict[str, str]:
         "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in ports),
         "EPICS_CA_AUTO_ADDR_LIST": "NO",
         "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
-        "EPICS_CAS_BEACON_ADDR_LIST": "127.0.0.1",
+        "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
         "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
     }
 

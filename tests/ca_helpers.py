@@ -45,8 +45,11 @@ def wait_for_pv(name: str, timeout: float = 30.0, process: subprocess.Popen | No
     while time.monotonic() < deadline:
         if process is not None and process.poll() is not None:
             return False
-        if pv.wait_for_connection(timeout=0.5) and pv.get(use_monitor=False, timeout=1.0) is not None:
-            return True
+        try:
+            if pv.wait_for_connection(timeout=0.5) and pv.get(use_monitor=False, timeout=1.0) is not None:
+                return True
+        except epics.ca.ChannelAccessGetFailure:  # a circuit to a server just killed, not yet noticed as gone
+            continue
     return False
 
 

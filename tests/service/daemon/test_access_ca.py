@@ -148,7 +148,8 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
             epics.caput(P + "CMD", "START", wait=True, timeout=5)
         with NamedClient(ca_ports.daemon_aux, host="OPI1", user="bob") as bob:  # host names ignore case
             assert bob.access(P + "DRY_RUN") == RW and bob.access(P + "CMD") == ca.AccessRights.READ
-        with NamedClient(ca_ports.daemon_aux, host="opi1", user="alice") as alice:
+        # a START's put completes when it is decided (up to DECISION_WAIT_S), so the client waits as long
+        with NamedClient(ca_ports.daemon_aux, host="opi1", user="alice", timeout=40) as alice:
             assert isinstance(alice.put(P + "CONFIG", "small"), ca.WriteNotifyResponse)
             assert isinstance(alice.put(P + "CMD", "START"), ca.WriteNotifyResponse)
             assert get("CMD_SEQ") == seq + 1, message()

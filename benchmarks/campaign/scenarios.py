@@ -264,6 +264,7 @@ SCENARIOS: dict[str, Scenario] = {
              Arm("Cheetah prior (nominal)", "sim"),
              Arm("Cheetah prior, recalibrated every 5 steps", "sim", recalibrate_every=5)),
             {"kind": "ei"}, True, "FEL pulse energy (mJ)", FEL73_NOISE, _fel73, 30, 50,
+            comparisons=(("NN prior, no prior-optimum starts", "NN prior"),),
         ),
     )
 }

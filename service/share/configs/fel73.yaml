@@ -15,9 +15,10 @@
 # 1.0 and would have switched the NN prior off (w = 0) before its first step in 11 of them.
 # Prior-optimum starts: off. This NN prior is poor on the machine (r = 0.21 on random settings), and
 # starting the acquisition search from its own optima holds the run there: in `heron bench fel73`
-# (30 runs x 50 steps) the NN prior with them is worse than the constant prior from step 20 (p = 0.002),
-# without them it is better at steps 1-20 (step 5: 1.39 against 0.027 mJ, 24 of 30 runs, p = 3e-04) and
-# level at step 50 (p = 0.46). For the physics prior below, turn them back on (its step 1: 1.41 mJ).
+# (30 runs x 50 steps) the NN prior with them is behind the constant prior from step 5 and worse at step 50
+# (p = 0.003); without them it is better at steps 1-20 (step 5: 1.46 against 0.19 mJ, 22 of 30 runs,
+# p = 1e-04), level at step 50 in the paired test (p = 0.41), and better than with them in 23-24 of 30
+# runs at steps 5-50. For the physics prior below, turn them back on (its step 1: 1.50 mJ).
 # Physics prior instead: prior.model: sim:fel73 (the Cheetah tracking itself, nominal lattice), with
 # recalibrate_every: 5, recalibrate_terms: [input_scales], recalibrate_l2: 1.0 to refit it online:
 # quad calibration errors are scales, so a scale per quad is fitted (log loss, as `heron bench

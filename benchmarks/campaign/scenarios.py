@@ -261,10 +261,14 @@ SCENARIOS: dict[str, Scenario] = {
             (_CONST, Arm("NN prior", "fel73"),
              *(Arm(f"NN prior, {n} samples", f"fel73_samples_{n}") for n in FEL73_VARIANTS),
              Arm("NN prior, no prior-optimum starts", "fel73", prior_optimum_starts=False),
+             *(Arm(f"NN prior, {n} samples, no prior-optimum starts", f"fel73_samples_{n}", prior_optimum_starts=False)
+               for n in FEL73_VARIANTS),
              Arm("Cheetah prior (nominal)", "sim"),
              Arm("Cheetah prior, recalibrated every 5 steps", "sim", recalibrate_every=5)),
             {"kind": "ei"}, True, "FEL pulse energy (mJ)", FEL73_NOISE, _fel73, 30, 50,
-            comparisons=(("NN prior, no prior-optimum starts", "NN prior"),),
+            comparisons=(("NN prior, no prior-optimum starts", "NN prior"),
+                         *((f"NN prior, {n} samples, no prior-optimum starts", f"NN prior, {n} samples")
+                           for n in FEL73_VARIANTS)),
         ),
     )
 }

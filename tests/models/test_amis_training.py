@@ -8,7 +8,7 @@ import torch
 
 from models import io
 from models.amis import AMIS_INPUTS
-from models.amis.training import EPOCH_VARIANTS, SPEC, format_table, train_amis, tuning_log
+from models.amis.training import EPOCH_VARIANTS, QUICK, SPEC, format_table, train_amis, tuning_log
 
 NAMES = ["amis_14N", *(f"amis_14N_epochs_{e}" for e in EPOCH_VARIANTS)]
 
@@ -26,6 +26,8 @@ def test_quick_training_ships_loadable_models(tmp_path):
         t = model(torch.rand(50, 5, dtype=torch.float64) * 100)
         assert ((t > 0) & (t < 1)).all()  # sigmoid output
     assert set(results["table"]) == {str(e) for e in EPOCH_VARIANTS}
+    draws = {e: len(results["variants"][str(e)]) for e in EPOCH_VARIANTS}
+    assert draws == {0: QUICK.untrained_restarts, 1: QUICK.restarts, 10: QUICK.restarts, 100: QUICK.restarts}
     assert json.loads((tmp_path / "amis_14N" / "accuracy.json").read_text())["table"] == json.loads(
         json.dumps(results["table"])
     )

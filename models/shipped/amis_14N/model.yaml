@@ -56,5 +56,5 @@ heron:
     output_activation: sigmoid
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata: {trained_on: AmisSimulator('14N'), n_train: 3000, seed: 0, evaluated_on: AmisSimulator('16O'),
-    n_test: 2000, quick: false, epochs: 400, r_16O: 0.8208716462070779, mae_16O: 0.05358370224265428,
-    r_14N_train: 0.9449119174772735}
+    n_test: 2000, quick: false, epochs: 400, r_16O: 0.8208709923606524, mae_16O: 0.05358379632288171,
+    r_14N_train: 0.9449115420869479}

@@ -56,5 +56,5 @@ heron:
     output_activation: sigmoid
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata: {trained_on: AmisSimulator('14N'), n_train: 3000, seed: 0, evaluated_on: AmisSimulator('16O'),
-    n_test: 2000, quick: false, epochs: 0, restart: 7, r_16O: -0.14460676089541188,
-    mae_16O: 0.4116706016024351, target_r: -0.21}
+    n_test: 2000, quick: false, epochs: 0, restart: 462, r_16O: -0.20919108889866955,
+    mae_16O: 0.38584986716663844, target_r: -0.21}

@@ -56,5 +56,5 @@ heron:
     output_activation: sigmoid
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata: {trained_on: AmisSimulator('14N'), n_train: 3000, seed: 0, evaluated_on: AmisSimulator('16O'),
-    n_test: 2000, quick: false, epochs: 1, restart: 6, r_16O: -0.04751952566844203,
-    mae_16O: 0.09349946834859253, target_r: 0.09}
+    n_test: 2000, quick: false, epochs: 1, restart: 6, r_16O: -0.04751952538078632,
+    mae_16O: 0.09349946703170241, target_r: 0.09}

@@ -56,5 +56,5 @@ heron:
     output_activation: sigmoid
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata: {trained_on: AmisSimulator('14N'), n_train: 3000, seed: 0, evaluated_on: AmisSimulator('16O'),
-    n_test: 2000, quick: false, epochs: 10, restart: 16, r_16O: 0.18726432758968398,
-    mae_16O: 0.100780204945039, target_r: -0.21}
+    n_test: 2000, quick: false, epochs: 10, restart: 16, r_16O: 0.18726434564971325,
+    mae_16O: 0.10078019752146676, target_r: -0.21}

@@ -56,5 +56,5 @@ heron:
     output_activation: sigmoid
   transformer_class: botorch.models.transforms.input.AffineInputTransform
   metadata: {trained_on: AmisSimulator('14N'), n_train: 3000, seed: 0, evaluated_on: AmisSimulator('16O'),
-    n_test: 2000, quick: false, epochs: 100, restart: 14, r_16O: 0.8497653150955987,
-    mae_16O: 0.04460096151342523, target_r: 0.88}
+    n_test: 2000, quick: false, epochs: 100, restart: 14, r_16O: 0.8497654639546106,
+    mae_16O: 0.04460093585513905, target_r: 0.88}

@@ -75,15 +75,14 @@ def measure(priors: list[str], sizes: list[int], repeats: int, workdir: Path) ->
     rows = []
     for kind in priors:
         model = common.prior_model(kind, workdir)
-        compiled_forward = None  # one torch.compile per prior: later sizes show whether it recompiles
         for n in sizes:
             acq, box = step_acquisition(cfg, model, truth, n)
             g = torch.Generator().manual_seed(n)
             x = box[0] + torch.rand(BATCH, 1, box.shape[1], generator=g, dtype=torch.float64) * (box[1] - box[0])
             eager = value_and_gradient(acq)
-            if compiled_forward is None:
-                compiled_forward = torch.compile(acq.forward, dynamic=True)
-            compiled = value_and_gradient(compiled_forward)
+            # each step's acquisition is a new object; dynamo's cache is per code, so a later one that
+            # passes the guards reuses the compiled graph: the first call's time shows recompiles
+            compiled = value_and_gradient(torch.compile(acq.forward, dynamic=True))
             t0 = time.perf_counter()
             value, gradient = compiled(x)
             first = time.perf_counter() - t0

@@ -137,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--replot", action="store_true")
     args = parser.parse_args(argv)
+    from service.logs import configure_logging
+
+    configure_logging(level="WARNING")  # the engine's per-step debug lines would bury the table
     if args.replot:
         results = json.loads(args.out.read_text())
     else:

@@ -3,11 +3,12 @@
 An acquisition evaluation with the shipped prior is some 300 small torch operations (the closed-form
 posterior, the prior's network and transforms, log EI) at a few microseconds each, and L-BFGS-B makes
 about a hundred of them per step. torch.compile (inductor, CPU) fuses them. This measures, for the
-injector_9d config's steady-state step at n evaluations (as benchmarks.speed.suggest builds it), the
-acquisition the engine hands to its optimizer: forward and gradient at a batch of 8 points of the
-step's box (the batched local searches' shape), eager and compiled, median over --repeats calls; the
-compiled version's first call (the compile, or a recompile for a new n); and how far its value and
-gradient lie from eager's. Nothing in the engine compiles: this is the measurement behind that choice.
+injector_9d config's step at n evaluations (uniform random points measured on the physics simulator,
+as in benchmarks.speed.suggest), the acquisition the engine hands to its optimizer: forward and
+gradient at a batch of 8 points of the step's box (the batched local searches' shape), eager and
+compiled, median over --repeats calls; the compiled version's first call (the compile, or a recompile
+for a new n); and how far its value and gradient lie from eager's. Nothing in the engine compiles:
+this is the measurement behind that choice.
 
     python -m benchmarks.speed.compiled [--priors shipped constant] [--sizes 20 50 100] [--repeats 300]
     python -m benchmarks.speed.compiled --replot

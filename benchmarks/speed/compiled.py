@@ -116,7 +116,7 @@ def table(results: dict) -> str:
 
 def plot(results: dict, path: Path) -> None:
     fig, ax = common.subplots(figsize=(6.4, 3.6))
-    for kind, marker in (("shipped", "o"), ("constant", "s"), ("foreign", "^")):
+    for kind, marker in zip(common.PRIORS, "so^"):
         rows = [r for r in results["rows"] if r["prior"] == kind]
         if not rows:
             continue

@@ -7,7 +7,8 @@ injector_9d config's step at n evaluations (uniform random points measured on th
 as in benchmarks.speed.suggest), the acquisition the engine hands to its optimizer: forward and
 gradient at a batch of 8 points of the step's box (the batched local searches' shape), eager and
 compiled, median over --repeats calls; the compiled version's first call (the compile, or a recompile
-for a new n); and how far its value and gradient lie from eager's. Nothing in the engine compiles:
+for a new n), or the error where dynamo cannot trace the prior; and how far its value and gradient
+lie from eager's. Nothing in the engine compiles:
 this is the measurement behind that choice.
 
     python -m benchmarks.speed.compiled [--priors shipped constant] [--sizes 20 50 100] [--repeats 300]
@@ -84,18 +85,21 @@ def measure(priors: list[str], sizes: list[int], repeats: int, workdir: Path) ->
             # each step's acquisition is a new object; dynamo's cache is per code, so a later one that
             # passes the guards reuses the compiled graph: the first call's time shows recompiles
             compiled = value_and_gradient(torch.compile(acq.forward, dynamic=True))
+            row: dict[str, Any] = {"prior": kind, "n": n, "load": common.load(),
+                                   "eager_ms": per_call_ms(eager, x, repeats)}
             t0 = time.perf_counter()
-            value, gradient = compiled(x)
-            first = time.perf_counter() - t0
-            value_0, gradient_0 = eager(x)
-            rows.append({
-                "prior": kind, "n": n, "load": common.load(),
-                "eager_ms": per_call_ms(eager, x, repeats), "compiled_ms": per_call_ms(compiled, x, repeats),
-                "first_call_s": first,
-                "value_max_abs_diff": float((value - value_0).abs().max()),
-                "value_max_abs": float(value_0.abs().max()),
-                "gradient_rel_diff": float((gradient - gradient_0).norm() / gradient_0.norm()),
-            })
+            try:
+                value, gradient = compiled(x)
+            except Exception as err:  # noqa: BLE001 - a prior dynamo cannot trace is a result, not a crash
+                row["compile_error"] = f"{type(err).__name__}: {str(err).splitlines()[0]}"
+            else:
+                first = time.perf_counter() - t0
+                value_0, gradient_0 = eager(x)
+                row.update(first_call_s=first, compiled_ms=per_call_ms(compiled, x, repeats),
+                           value_max_abs_diff=float((value - value_0).abs().max()),
+                           value_max_abs=float(value_0.abs().max()),
+                           gradient_rel_diff=float((gradient - gradient_0).norm() / gradient_0.norm()))
+            rows.append(row)
             print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -104,6 +108,10 @@ def table(results: dict) -> str:
     lines = ["| prior | n | eager | compiled | speed-up | first compiled call | value: max abs diff (of max abs) "
              "| gradient: relative diff | load |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
+        if "compile_error" in r:
+            lines.append(f"| {r['prior']} | {r['n']} | {r['eager_ms']:.2f} ms | fails: {r['compile_error']} "
+                         f"| | | | | {r['load']:.1f} |")
+            continue
         lines.append(f"| {r['prior']} | {r['n']} | {r['eager_ms']:.2f} ms | {r['compiled_ms']:.2f} ms "
                      f"| {r['eager_ms'] / r['compiled_ms']:.1f}x | {r['first_call_s']:.1f} s "
                      f"| {r['value_max_abs_diff']:.1e} ({r['value_max_abs']:.3g}) | {r['gradient_rel_diff']:.1e} "
@@ -117,7 +125,7 @@ def table(results: dict) -> str:
 def plot(results: dict, path: Path) -> None:
     fig, ax = common.subplots(figsize=(6.4, 3.6))
     for kind, marker in zip(common.PRIORS, "so^"):
-        rows = [r for r in results["rows"] if r["prior"] == kind]
+        rows = [r for r in results["rows"] if r["prior"] == kind and "compile_error" not in r]
         if not rows:
             continue
         n = [r["n"] for r in rows]

@@ -260,14 +260,19 @@ def render_campaign(scenario: Scenario, document: dict[str, Any], out: Path) -> 
         paths["png"],
         logy=scenario.log_y,
     )
-    machine, wall_s = document["machine"], document["wall_s"]
+    paths["md"].write_text(campaign_table(scenario, document))
+    return paths
+
+
+def campaign_table(scenario: Scenario, document: dict[str, Any]) -> str:
+    """The markdown of table.md: the document's stored summary and how the campaign ran."""
+    config, machine, steps = document["config"], document["machine"], document["config"]["steps"]
     extra = (
         f"{config['runs']} runs × {steps} steps, {_where(config)}, wall time "
-        f"{wall_s / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "
+        f"{document['wall_s'] / 60:.1f} min on {machine['cpu_count']}-core {machine['cpu']} "
         f"(shared). Step 0 is the best of the initial points. Figure: `best_seen.png`."
     )
-    paths["md"].write_text(markdown_table(scenario, document["summary"], steps, extra))
-    return paths
+    return markdown_table(scenario, document["summary"], steps, extra)
 
 
 def write_gp_scaling(

@@ -34,6 +34,7 @@ SCENARIO = "fel73"
 def extended_run(run: int, minutes: float, min_steps: int, max_steps: int, path: Path) -> dict[str, Any]:
     """The constant-prior run, step by step, saved to ``path`` every 10 steps and at the end."""
     from benchmarks.campaign.loop import Measure
+    from benchmarks.campaign.provenance import git_commit, machine_info, versions
     from benchmarks.campaign.runner import _quiet_worker, _world
     from benchmarks.campaign.scenarios import get_scenario
     from service.engine import Engine
@@ -49,7 +50,8 @@ def extended_run(run: int, minutes: float, min_steps: int, max_steps: int, path:
     doc: dict[str, Any] = {"scenario": SCENARIO, "arm": "constant prior", "run": run, "seed": seed,
                            "budget_minutes": minutes, "min_steps": min_steps, "max_steps": max_steps,
                            "load_average_1min_at_start": os.getloadavg()[0], "y": [], "suggest_s": [], "fit_s": [],
-                           "acq_s": [], "fit_ok": [], "notes": world.notes}
+                           "acq_s": [], "fit_ok": [], "notes": world.notes, "git_commit": git_commit(),
+                           "machine": machine_info(), "versions": versions()}
     for x0 in world.initial_points(seed):
         setpoints = dict(zip(names, x0.tolist()))
         doc["y"].append(measure(setpoints).objective)

@@ -1,11 +1,13 @@
 """Fit the injector simulator's free physical parameters to the published surrogate's landscape.
 
     python -m benchmarks.injector_fit [--designs 400] [--evaluations 150] [--samples 600] [--workers 2]
+    python -m benchmarks.injector_fit --emittance --evaluations 300   # εn at the defaults among the targets
 
 Runs ``models.injector.physics_fit.fit`` and writes benchmarks/results/injector-fit/{results.json,
 table.md, fit.png}: every trial, the best parameters (the defaults of ``Lattice`` and ``Gun``) and its figures
 beside the targets. The benchmark ``injector_landscape`` then measures the fitted simulator on the full
-20,000 samples per box.
+20,000 samples per box. ``--emittance`` fits to EMITTANCE_TARGETS over EMITTANCE_PARAMETERS (the MTE near
+the reference's 0.4 eV) and writes benchmarks/results/injector-fit-emittance/: a candidate, not the defaults.
 """
 
 from __future__ import annotations
@@ -18,14 +20,25 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from models.injector.physics_fit import PARAMETERS, TARGETS, FitResult, fit, within
+from benchmarks.campaign.provenance import git_commit, machine_info, versions
+from models.injector.physics_fit import (
+    EMITTANCE_PARAMETERS,
+    EMITTANCE_TARGETS,
+    PARAMETERS,
+    TARGETS,
+    FitResult,
+    Parameter,
+    Targets,
+    fit,
+    within,
+)
 
-RESULTS = Path(__file__).parent / "results" / "injector-fit"
+RESULTS = Path(__file__).parent / "results"
 
 
-def markdown(result: FitResult, meta: dict) -> str:
+def markdown(result: FitResult, meta: dict, parameters: tuple[Parameter, ...], targets: Targets) -> str:
     best = result.best
-    ok = within(best.figures)
+    ok = within(best.figures, targets)
     lines = [
         "# The injector simulator's physics, fitted to the published surrogate's landscape",
         "",
@@ -36,11 +49,11 @@ def markdown(result: FitResult, meta: dict) -> str:
         "| parameter | range | fitted | why the range |",
         "|---|---|---|---|",
     ]
-    for p in PARAMETERS:
+    for p in parameters:
         lines.append(f"| {p.name} | {p.low:g}–{p.high:g} | {best.values[p.name]:.4g} | {p.why} |")
     lines += ["", f"Misfit {best.misfit:.4f} (design's best {min(t.misfit for t in result.design):.4f}).", "",
               "| figure | fitted | reference | within (defaults 20 %, quantiles 30 %) |", "|---|---|---|---|"]
-    for key, (reference, _) in TARGETS.items():
+    for key, (reference, _) in targets.items():
         lines.append(f"| {key} | {best.figures[key]:.3g} | {reference:.3g} | {'yes' if ok[key] else 'no'} |")
     return "\n".join(lines + [""])
 
@@ -73,19 +86,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evaluations", type=int, default=150)
     parser.add_argument("--samples", type=int, default=600)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--emittance", action="store_true",
+                        help="εn at the defaults among the targets, the MTE near 0.4 eV")
+    parser.add_argument("--out", type=Path, help="default: benchmarks/results/injector-fit[-emittance]")
     args = parser.parse_args(argv)
-    clock = time.perf_counter()
-    result = fit(args.designs, args.design_samples, args.evaluations, args.samples, workers=args.workers)
-    meta = {"designs": args.designs, "design_samples": args.design_samples, "samples": args.samples,
+    parameters, targets = (EMITTANCE_PARAMETERS, EMITTANCE_TARGETS) if args.emittance else (PARAMETERS, TARGETS)
+    args.out = args.out or RESULTS / ("injector-fit-emittance" if args.emittance else "injector-fit")
+    commit, clock = git_commit(), time.perf_counter()
+    result = fit(args.designs, args.design_samples, args.evaluations, args.samples, workers=args.workers,
+                 parameters=parameters, targets=targets)
+    meta = {"targets": "emittance" if args.emittance else "landscape",
+            "designs": args.designs, "design_samples": args.design_samples, "samples": args.samples,
             "workers": args.workers, "wall_s": time.perf_counter() - clock, "load_average": os.getloadavg()[0],
-            "machine": f"{os.cpu_count()}-core {platform.processor() or platform.machine()}"}
+            "machine": f"{os.cpu_count()}-core {platform.processor() or platform.machine()}",
+            "git_commit": commit, "cpu": machine_info()["cpu"], "versions": versions()}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(
         {"meta": meta, "best": asdict(result.best), "design": [asdict(t) for t in result.design],
          "refinement": [asdict(t) for t in result.refinement]}, indent=1, allow_nan=True))
     plot(result, args.out / "fit.png")
-    table = markdown(result, meta)
+    table = markdown(result, meta, parameters, targets)
     (args.out / "table.md").write_text(table)
     print(table)
     print("fitted:", {k: round(v, 4) for k, v in result.best.values.items()})

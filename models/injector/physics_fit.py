@@ -50,12 +50,22 @@ PARAMETERS: tuple[Parameter, ...] = (
               "the 11.6 mm irises) to wider than any bore"),
 )
 
+Targets = Mapping[str, tuple[float, float]]  # figure → (reference, relative tolerance)
+
 DEFAULT_TOLERANCE, QUANTILE_TOLERANCE = 0.2, 0.3
 TARGETS: dict[str, tuple[float, float]] = {  # figure → (reference, tolerance)
     "sigma_x_um": (REFERENCE_DEFAULT_SIZES_UM[0], DEFAULT_TOLERANCE),
     "sigma_y_um": (REFERENCE_DEFAULT_SIZES_UM[1], DEFAULT_TOLERANCE),
     **{f"{key}_{box}": (REFERENCE[box][key], QUANTILE_TOLERANCE) for box in BOXES for key in ("median", "95%")},
 }
+# The reference's εn at the defaults, 0.5–0.6 µm (``--emittance`` of benchmarks.injector_fit): a sanity range the
+# landscape fit misses (0.94 / 1.09 µm), largely through its MTE. With these targets the MTE is held near the
+# reference's "about 0.4 eV" too (EMITTANCE_PARAMETERS).
+EMITTANCE_TARGETS: dict[str, tuple[float, float]] = {
+    **TARGETS, "emit_x_um": (0.55, DEFAULT_TOLERANCE), "emit_y_um": (0.55, DEFAULT_TOLERANCE)}
+EMITTANCE_PARAMETERS: tuple[Parameter, ...] = tuple(
+    replace(p, low=0.3, high=0.5, why="the reference's about 0.4 eV, ± 0.1") if p.name == "mte_ev" else p
+    for p in PARAMETERS)
 AIM = 0.8  # of each tolerance band
 PULL = 0.01  # weight of the squared log ratio to each reference value
 
@@ -72,20 +82,22 @@ def simulator(values: Mapping[str, float]) -> InjectorSimulator:
 
 
 def figures(sim: InjectorSimulator, samples: int, seed: int = 0) -> dict[str, float]:
-    """The sizes at the defaults (µm) and each box's median and 95th percentile of f (mm), as in ``TARGETS``."""
+    """The sizes (µm) and normalized emittances (µm) at the defaults, and each box's median and 95th
+    percentile of f (mm): every figure of ``TARGETS`` and ``EMITTANCE_TARGETS``."""
     with torch.no_grad():
         y = sim(sim.defaults()[None])[0]
-    out = {"sigma_x_um": float(y[0]), "sigma_y_um": float(y[1])}
+    emit = [float(y[list(sim.output_names).index(f"norm_emit_{axis}")]) * 1e6 for axis in "xy"]
+    out = {"sigma_x_um": float(y[0]), "sigma_y_um": float(y[1]), "emit_x_um": emit[0], "emit_y_um": emit[1]}
     for box in BOXES:
         table = landscape(sim, box, n=samples, seed=seed)
         out[f"median_{box}"], out[f"95%_{box}"] = table["median"], table["95%"]
     return out
 
 
-def misfit(values: Mapping[str, float]) -> float:
-    """0 when every figure lies within ``AIM`` of its band, apart from the small pull to the references."""
+def misfit(values: Mapping[str, float], targets: Targets = TARGETS) -> float:
+    """0 when every figure of ``targets`` lies within ``AIM`` of its band, but for the small pull to the references."""
     total = 0.0
-    for key, (reference, tolerance) in TARGETS.items():
+    for key, (reference, tolerance) in targets.items():
         if not math.isfinite(values[key]) or values[key] <= 0:
             return math.inf
         error = abs(math.log(values[key] / reference))
@@ -93,9 +105,9 @@ def misfit(values: Mapping[str, float]) -> float:
     return total
 
 
-def within(values: Mapping[str, float]) -> dict[str, bool]:
-    """Whether each figure lies within its tolerance of the reference."""
-    return {key: abs(values[key] / reference - 1) <= tolerance for key, (reference, tolerance) in TARGETS.items()}
+def within(values: Mapping[str, float], targets: Targets = TARGETS) -> dict[str, bool]:
+    """Whether each figure of ``targets`` lies within its tolerance of the reference."""
+    return {key: abs(values[key] / reference - 1) <= tolerance for key, (reference, tolerance) in targets.items()}
 
 
 @dataclass(frozen=True)
@@ -107,19 +119,19 @@ class Trial:
     misfit: float
 
 
-def _evaluate(args: tuple[dict[str, float], int, int]) -> Trial:
-    values, samples, seed = args
+def _evaluate(args: tuple[dict[str, float], int, int, Targets]) -> Trial:
+    values, samples, seed, targets = args
     torch.set_num_threads(1)  # one thread per pool worker: the workers share the cores
     try:
         fig = figures(simulator(values), samples, seed)
     except (FloatingPointError, ValueError):  # a setting the simulator cannot track scores as the worst
         return Trial(values, {}, math.inf)
-    return Trial(values, fig, misfit(fig))
+    return Trial(values, fig, misfit(fig, targets))
 
 
-def _point(u: torch.Tensor) -> dict[str, float]:
+def _point(u: torch.Tensor, parameters: tuple[Parameter, ...]) -> dict[str, float]:
     """Parameter values at unit-cube coordinates ``u`` (clipped into the cube)."""
-    return {p.name: p.low + (p.high - p.low) * min(max(float(c), 0.0), 1.0) for p, c in zip(PARAMETERS, u)}
+    return {p.name: p.low + (p.high - p.low) * min(max(float(c), 0.0), 1.0) for p, c in zip(parameters, u)}
 
 
 @dataclass(frozen=True)
@@ -136,13 +148,15 @@ class FitResult:
 
 
 def fit(designs: int = 400, design_samples: int = 300, evaluations: int = 150, samples: int = 600, seed: int = 1,
-        workers: int = 2, progress: bool = True) -> FitResult:
+        workers: int = 2, progress: bool = True, parameters: tuple[Parameter, ...] = PARAMETERS,
+        targets: Targets = TARGETS) -> FitResult:
     """Sobol design (``designs`` points, ``design_samples`` per box), then Nelder–Mead (``evaluations``, at
-    ``samples`` per box) from the design's best; every landscape on the same uniform samples (seed 0)."""
+    ``samples`` per box) from the design's best; every landscape on the same uniform samples (seed 0).
+    ``parameters`` and ``targets``: the landscape fit's by default, EMITTANCE_PARAMETERS and _TARGETS with εn."""
     from scipy.optimize import minimize
 
-    cube = torch.quasirandom.SobolEngine(len(PARAMETERS), scramble=True, seed=seed).draw(designs).double()
-    jobs = [(_point(u), design_samples, 0) for u in cube]
+    cube = torch.quasirandom.SobolEngine(len(parameters), scramble=True, seed=seed).draw(designs).double()
+    jobs = [(_point(u, parameters), design_samples, 0, targets) for u in cube]
     with ProcessPoolExecutor(workers) as pool:
         design = list(tqdm(pool.map(_evaluate, jobs), total=designs, desc="design", unit="model", disable=not progress))
     start = min(design, key=lambda t: t.misfit)
@@ -150,14 +164,14 @@ def fit(designs: int = 400, design_samples: int = 300, evaluations: int = 150, s
     bar = tqdm(total=evaluations, desc="Nelder–Mead", unit="model", disable=not progress)
 
     def score(u) -> float:
-        trial = _evaluate((_point(torch.as_tensor(u)), samples, 0))
+        trial = _evaluate((_point(torch.as_tensor(u), parameters), samples, 0, targets))
         refinement.append(trial)
         bar.update()
         return trial.misfit
 
-    lows = torch.tensor([p.low for p in PARAMETERS], dtype=torch.float64)
-    spans = torch.tensor([p.high - p.low for p in PARAMETERS], dtype=torch.float64)
-    u0 = (torch.tensor([start.values[p.name] for p in PARAMETERS], dtype=torch.float64) - lows) / spans
+    lows = torch.tensor([p.low for p in parameters], dtype=torch.float64)
+    spans = torch.tensor([p.high - p.low for p in parameters], dtype=torch.float64)
+    u0 = (torch.tensor([start.values[p.name] for p in parameters], dtype=torch.float64) - lows) / spans
     minimize(score, u0.numpy(), method="Nelder-Mead", options={"maxfev": evaluations, "xatol": 1e-3, "fatol": 1e-4})
     bar.close()
     return FitResult(design, refinement)

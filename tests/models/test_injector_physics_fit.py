@@ -8,7 +8,17 @@ from dataclasses import fields
 import pytest
 
 from models.injector import Gun, InjectorSimulator, Lattice
-from models.injector.physics_fit import PARAMETERS, TARGETS, figures, fit, misfit, simulator, within
+from models.injector.physics_fit import (
+    EMITTANCE_PARAMETERS,
+    EMITTANCE_TARGETS,
+    PARAMETERS,
+    TARGETS,
+    figures,
+    fit,
+    misfit,
+    simulator,
+    within,
+)
 
 
 def test_the_defaults_lie_in_the_parameters_ranges_and_simulator_sets_each_where_it_lives():
@@ -48,3 +58,13 @@ def test_a_small_fit_runs_its_design_then_refines_from_its_best():
     # Nelder–Mead starts at the design's best, and what the fit reports is never worse than that start
     assert result.refinement[0].values == pytest.approx(min(result.design, key=lambda t: t.misfit).values)
     assert result.best.misfit <= result.refinement[0].misfit
+
+
+def test_the_emittance_fit_adds_the_references_en_and_holds_the_mte_near_its_0_4_ev():
+    assert set(EMITTANCE_TARGETS) == set(TARGETS) | {"emit_x_um", "emit_y_um"}
+    mte = next(p for p in EMITTANCE_PARAMETERS if p.name == "mte_ev")
+    assert (mte.low, mte.high) == (0.3, 0.5)
+    # the landscape fit's defaults miss the reference's εn of 0.5–0.6 µm (measured 0.94 / 1.09 µm)
+    values = figures(InjectorSimulator(), samples=40)
+    assert not any(within(values, EMITTANCE_TARGETS)[key] for key in ("emit_x_um", "emit_y_um"))
+    assert misfit(values, EMITTANCE_TARGETS) > misfit(values)

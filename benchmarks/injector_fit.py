@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evaluations", type=int, default=150)
     parser.add_argument("--samples", type=int, default=600)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=1, help="of the Sobol design's scrambling")
     parser.add_argument("--emittance", action="store_true",
                         help="εn at the defaults among the targets, the MTE near 0.4 eV")
     parser.add_argument("--out", type=Path, help="default: benchmarks/results/injector-fit[-emittance]")
@@ -93,10 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     parameters, targets = (EMITTANCE_PARAMETERS, EMITTANCE_TARGETS) if args.emittance else (PARAMETERS, TARGETS)
     args.out = args.out or RESULTS / ("injector-fit-emittance" if args.emittance else "injector-fit")
     commit, clock = git_commit(), time.perf_counter()
-    result = fit(args.designs, args.design_samples, args.evaluations, args.samples, workers=args.workers,
+    result = fit(args.designs, args.design_samples, args.evaluations, args.samples, args.seed, args.workers,
                  parameters=parameters, targets=targets)
     meta = {"targets": "emittance" if args.emittance else "landscape",
-            "designs": args.designs, "design_samples": args.design_samples, "samples": args.samples,
+            "designs": args.designs, "seed": args.seed, "design_samples": args.design_samples, "samples": args.samples,
             "workers": args.workers, "wall_s": time.perf_counter() - clock, "load_average": os.getloadavg()[0],
             "machine": f"{os.cpu_count()}-core {platform.processor() or platform.machine()}",
             "git_commit": commit, "cpu": machine_info()["cpu"], "versions": versions()}

@@ -40,8 +40,10 @@ energy and launch phase, the MTE, the laser's cut and the narrowest pipe. They a
 within physical ranges, to the published surrogate's landscape (``physics_fit``: its sizes at the
 defaults and f's median and 95th percentile on the paper's three boxes); one at a time none of them
 gets there. Two land outside the public facts: the MTE (0.81 eV where the reference gives about 0.4;
-it lies at the upper end of copper cathodes' measured thermal emittance) and the pipe, at the low end
-of its range, narrower than the irises. ``impact_check`` compares the part from the cathode to L0A with
+it lies at the upper end of copper cathodes' measured thermal emittance, and gives εn 0.94 / 1.09 µm at
+the defaults against the reference's 0.5–0.6; with εn among the targets and the MTE near 0.4 eV the fit
+met 8 of 10 figures at best: benchmarks/results/injector-fit-emittance) and the pipe, at the low end of
+its range, narrower than the irises. ``impact_check`` compares the part from the cathode to L0A with
 the public lume-impact LCLS injector run (250 pC, σxy 0.4 mm cut at 1.5 σ, 7.5 ps Tukey, SOL1 0.243 T;
 its fort.24/26). What each choice changes: benchmarks/results/injector-landscape/table.md (``python -m
 benchmarks.injector_landscape``).

@@ -105,9 +105,9 @@ def lcls_mismatch(regime: str = "mild"):
     """The documented sim-to-machine mismatches (models/injector/mismatches, benchmarks/results/README.md).
 
     mild: offsets, scales and screen scales that keep the nominal prior well correlated (r ≈ 0.9 on
-    random points). experiment: every tuned magnet offset (the machine's optimum moves); with that
-    regime's fixed initial points (`FIXED_START_SEEDS`) the prior's r and MAE in the runs come near the
-    paper's experiment, r = 0.29 ± 0.06 and MAE 0.25 ± 0.01 mm.
+    random points). experiment: every tuned magnet offset (the machine's optimum moves) and the OTR2
+    screen reading 0.9 of the sizes; with that regime's fixed initial points (`FIXED_START_SEEDS`) the
+    prior's r and MAE in the runs come near the paper's experiment, r = 0.29 ± 0.06 and MAE 0.25 ± 0.01 mm.
     """
     from models.mismatch import Mismatch, shipped_mismatches
 
@@ -118,7 +118,7 @@ def lcls_mismatch(regime: str = "mild"):
 
 # The seed of each regime's 3 initial points, fixed for every run. The experiment's offsets (0.75 of an
 # earlier draw's) and its seed were chosen on probe runs outside the campaign's (results README); the
-# seed again after the surrogate's retraining on the fitted landscape.
+# seed again after the surrogate's retraining on the fitted landscape, and the screen's scale after that.
 FIXED_START_SEEDS = {"mild": 2024, "experiment": 185}
 
 

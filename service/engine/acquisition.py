@@ -43,6 +43,7 @@ class OptimizerSettings(BaseModel):
     raw_samples: int = Field(128, gt=0)
     num_restarts: int = Field(4, gt=0)
     maxiter: int = Field(100, gt=0)
+    maxls: int = Field(20, gt=0)  # line-search evaluations per L-BFGS-B iteration (scipy's default)
     ftol: float = Field(2.2204460492503131e-09, gt=0)
     float32_prior_ftol: float = Field(1e-6, gt=0)
     # The prior's own optima are searched once per prior, over the whole bounds, so the search can be
@@ -138,7 +139,7 @@ def maximize(
         q=1,
         num_restarts=len(starts),
         batch_initial_conditions=starts,
-        options={"maxiter": settings.maxiter, "factr": factr},
+        options={"maxiter": settings.maxiter, "maxls": settings.maxls, "factr": factr},
         # A line search that ends abnormally (usual on a float32 network's surface) still returns its
         # best point, and the best start wins anyway: no retry, no warning to the operator.
         retry_on_optimization_warning=False,

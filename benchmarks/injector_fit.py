@@ -7,7 +7,7 @@ Runs ``models.injector.physics_fit.fit`` and writes benchmarks/results/injector-
 table.md, fit.png}: every trial, the best parameters (the defaults of ``Lattice`` and ``Gun``) and its figures
 beside the targets. The benchmark ``injector_landscape`` then measures the fitted simulator on the full
 20,000 samples per box. ``--emittance`` fits to EMITTANCE_TARGETS over EMITTANCE_PARAMETERS (the MTE near
-the reference's 0.4 eV) and writes benchmarks/results/injector-fit-emittance/: a candidate, not the defaults.
+the reference's 0.4 eV) and writes benchmarks/results/injector-fit-emittance/: a comparison, not the defaults.
 """
 
 from __future__ import annotations

@@ -36,6 +36,8 @@ class OptimizerSettings(BaseModel):
     resolved only to float32's precision, and iterations below it chase rounding. There 1e-6 cut the
     evaluations per step from 219 to 131 with the shipped prior, and best-seen did not change: 60 paired
     runs, Wilcoxon p = 0.8 / 0.54 / 0.9 at steps 5 / 10 / 20 (benchmarks/results/speed/README.md).
+    `maxls` stays scipy's 20: at 8 the shipped prior's steps took 0.31 s instead of 0.43, but best-seen
+    trailed by 5-8 % in 40 paired runs, not significantly either way (python -m benchmarks.speed.line_search).
     """
 
     model_config = ConfigDict(frozen=True)

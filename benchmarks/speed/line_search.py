@@ -1,11 +1,11 @@
 """What the acquisition optimizer's line searches cost and buy: suggest() time and best-seen, paired.
 
-L-BFGS-B tries up to `maxls` points per line search (scipy's default 20, the engine's). On the shipped
-float32 prior's surface, kinked where |sx − sy| is (see OptimizerSettings), a local search's line
-search often spends all of them and then ends the search anyway; --maxls (default 8) ends it sooner.
+L-BFGS-B tries up to `maxls` points per line search (scipy's default 20, the engine's), and a line
+search that finds no acceptable point ends its local search. On the shipped float32 prior's surface,
+kinked where |sx − sy| is (see OptimizerSettings), --maxls (default 8) ends such searches sooner.
 In the paired runs of benchmarks.speed.paired (9-D injector config, physics simulator).
 
-    python -m benchmarks.speed.line_search --priors shipped [--seeds 60] [--maxls 8]
+    python -m benchmarks.speed.line_search --priors shipped [--seeds 40] [--maxls 8]
     python -m benchmarks.speed.line_search --replot
 """
 

@@ -53,7 +53,7 @@ PARAMETERS: tuple[Parameter, ...] = (
 Targets = Mapping[str, tuple[float, float]]  # figure → (reference, relative tolerance)
 
 DEFAULT_TOLERANCE, QUANTILE_TOLERANCE = 0.2, 0.3
-TARGETS: dict[str, tuple[float, float]] = {  # figure → (reference, tolerance)
+TARGETS: dict[str, tuple[float, float]] = {
     "sigma_x_um": (REFERENCE_DEFAULT_SIZES_UM[0], DEFAULT_TOLERANCE),
     "sigma_y_um": (REFERENCE_DEFAULT_SIZES_UM[1], DEFAULT_TOLERANCE),
     **{f"{key}_{box}": (REFERENCE[box][key], QUANTILE_TOLERANCE) for box in BOXES for key in ("median", "95%")},

@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +29,7 @@ import torch
 from benchmarks.campaign.stats import band, compare
 from benchmarks.speed import common
 
-PRIORS = ("shipped", "constant")
+PRIORS = ("shipped", "constant", "foreign")  # see benchmarks.speed.common
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,8 @@ def run(cfg: Any, prior: str, seed: int, steps: int, arms: tuple[Arm, Arm]) -> d
     from service.engine import acquisition
 
     f = common.measure(cfg, common.truth(cfg))
-    model = common.prior_model(prior, Path("."))
+    with tempfile.TemporaryDirectory() as workdir:
+        model = common.prior_model(prior, Path(workdir))
     cfg, initial = common.seeded(cfg, seed)
     engines = {}
     for arm in arms:
@@ -145,6 +149,14 @@ def plot(results: dict, path: Path, legends: dict[str, str], title: str) -> None
     common.save_figure(fig, path, f"{title}: median and 5–95 % band (9-D injector config, physics simulator)")
 
 
+def _quiet() -> None:
+    """One thread per process (the daemon's engine worker runs so) and only warnings logged."""
+    from service.logs import configure_logging
+
+    configure_logging(level="WARNING")
+    torch.set_num_threads(1)
+
+
 def main(
     argv: list[str] | None,
     doc: str,
@@ -157,22 +169,26 @@ def main(
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=15)
     parser.add_argument("--steps", type=int, default=20)
-    parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
+    parser.add_argument("--priors", nargs="+", default=["shipped", "constant"], choices=PRIORS)
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes, one run each at a time (each arm's steps still alternate within a run)")
     parser.add_argument("--out", type=Path, default=out)
     parser.add_argument("--replot", action="store_true", help="only redraw the figure and table from --out")
     add_arguments(parser)
     args = parser.parse_args(argv)
-    from service.logs import configure_logging
-
-    configure_logging(level="WARNING")
-    torch.set_num_threads(1)
+    _quiet()
     arms = arms_of(args)
     labels = (arms[0].label, arms[1].label)
     if args.replot:
         results = json.loads(args.out.read_text())
     else:
         cfg, started, machine = common.config(9), time.time(), common.machine()
-        runs = [run(cfg, prior, seed, args.steps, arms) for prior in args.priors for seed in range(args.seeds)]
+        jobs = [(cfg, prior, seed, args.steps, arms) for prior in args.priors for seed in range(args.seeds)]
+        if args.workers > 1:
+            with ProcessPoolExecutor(args.workers, multiprocessing.get_context("spawn"), initializer=_quiet) as pool:
+                runs = list(pool.map(run, *zip(*jobs)))
+        else:
+            runs = [run(*job) for job in jobs]
         meta = {k: v for k, v in vars(args).items() if k not in ("out", "replot", "priors", "seeds", "steps")}
         results = {"meta": {**machine, **meta, "wall_s": time.time() - started}, "runs": runs}
         results["summary"] = summary(results, labels)

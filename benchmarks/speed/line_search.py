@@ -25,8 +25,8 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 def _arms(args: argparse.Namespace) -> tuple[paired.Arm, paired.Arm]:
     from service.engine import EngineSettings, OptimizerSettings
 
-    short = EngineSettings(optimizer=OptimizerSettings(maxls=args.maxls))
-    return (paired.Arm("maxls20", "line searches of up to 20 points (scipy's, the engine's)", EngineSettings()),
+    long, short = (EngineSettings(optimizer=OptimizerSettings(maxls=n)) for n in (20, args.maxls))
+    return (paired.Arm("maxls20", "line searches of up to 20 points (scipy's)", long),
             paired.Arm("short", f"up to {args.maxls} points", short))
 
 

@@ -36,8 +36,10 @@ class OptimizerSettings(BaseModel):
     resolved only to float32's precision, and iterations below it chase rounding. There 1e-6 cut the
     evaluations per step from 219 to 131 with the shipped prior, and best-seen did not change: 60 paired
     runs, Wilcoxon p = 0.8 / 0.54 / 0.9 at steps 5 / 10 / 20 (benchmarks/results/speed/README.md).
-    `maxls` stays scipy's 20: at 8 the shipped prior's steps took 0.31 s instead of 0.43, but best-seen
-    trailed by 5-8 % in 40 paired runs, not significantly either way (python -m benchmarks.speed.line_search).
+    `maxls` caps L-BFGS-B's line searches at 8 points, not scipy's 20: on the kink they bounce, and
+    with the shipped prior a step took 0.35 s instead of 0.51 (131 -> 88 evaluations) with the same
+    best-seen, 80 paired runs, Wilcoxon p = 0.85 / 0.95 / 0.85 at steps 5 / 10 / 20 (python -m
+    benchmarks.speed.line_search). With the constant prior no line search reaches 8 points.
     """
 
     model_config = ConfigDict(frozen=True)
@@ -45,7 +47,7 @@ class OptimizerSettings(BaseModel):
     raw_samples: int = Field(128, gt=0)
     num_restarts: int = Field(4, gt=0)
     maxiter: int = Field(100, gt=0)
-    maxls: int = Field(20, gt=0)  # line-search evaluations per L-BFGS-B iteration (scipy's default)
+    maxls: int = Field(8, gt=0)  # line-search evaluations per L-BFGS-B iteration
     ftol: float = Field(2.2204460492503131e-09, gt=0)
     float32_prior_ftol: float = Field(1e-6, gt=0)
     # The prior's own optima are searched once per prior, over the whole bounds, so the search can be

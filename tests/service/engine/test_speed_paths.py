@@ -119,6 +119,28 @@ def test_a_looser_acquisition_tolerance_stops_the_local_searches_sooner(monkeypa
     assert evaluations[1e-2] < evaluations[default]
 
 
+class Ridge(Quadratic):
+    """A quadratic bowl with a kink along x0 = x1, as |σx − σy| puts one in the injector's objective."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(x) + 3 * (x[..., 0] - x[..., 1]).abs()
+
+
+def test_shorter_line_searches_stop_bouncing_on_a_ridge(monkeypatch):
+    """OptimizerSettings.maxls reaches L-BFGS-B, and on a kinked prior the default 8 spends far fewer
+    acquisition evaluations than scipy's 20 (measured on this toy: 27 against 98)."""
+    calls: list[int] = []
+    original = _OnUnitCube.forward
+    monkeypatch.setattr(_OnUnitCube, "forward", lambda self, X: calls.append(maxls) or original(self, X))
+    default = OptimizerSettings().maxls
+    for maxls in (20, default):
+        engine = _engine(Ridge(CENTRE).float(), weight={"kind": "fixed", "w": 1.0})
+        optimizer = FAST.optimizer.model_copy(update={"maxls": maxls})
+        engine.settings = FAST.model_copy(update={"optimizer": optimizer})
+        engine.suggest()
+    assert calls.count(default) < calls.count(20) / 2
+
+
 @pytest.mark.parametrize(
     ("dtype", "weight", "tolerance"),
     [(torch.float32, 1.0, "float32_prior_ftol"), (torch.float64, 1.0, "ftol"), (torch.float32, 0.0, "ftol")],

@@ -448,6 +448,9 @@ class LumeTorchModel(MachineModel):
         outputs = _channels(dump[1], path, "output_variables")
         super().__init__(inputs, outputs)
         self.torch_model = torch_model
+        # lume-torch's `dtype` casts the model and its transformers to their precision at every read
+        # (0.25-0.4 ms, half of a forward pass at 8 points): read once, which casts them once.
+        self._dtype = torch_model.dtype
         # Registered so that .eval(), .to() and parameters() see the wrapped modules.
         self.net = torch_model.model
         self.transformers = torch.nn.ModuleList(
@@ -467,7 +470,7 @@ class LumeTorchModel(MachineModel):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch = x.shape[:-1]
-        z = x.reshape(-1, x.shape[-1]).to(self.torch_model.dtype)
+        z = x.reshape(-1, x.shape[-1]).to(self._dtype)
         y = self.torch_model._transform_outputs(self.torch_model.model(self.torch_model._transform_inputs(z)))
         return y.reshape(*batch, len(self.outputs)).to(torch.float64)
 

@@ -1,11 +1,13 @@
 """What the acquisition optimizer's line searches cost and buy: suggest() time and best-seen, paired.
 
-L-BFGS-B tries up to `maxls` points per line search (scipy's default 20, the engine's), and a line
-search that finds no acceptable point ends its local search. On the shipped float32 prior's surface,
-kinked where |sx − sy| is (see OptimizerSettings), --maxls (default 8) ends such searches sooner.
-In the paired runs of benchmarks.speed.paired (9-D injector config, physics simulator).
+L-BFGS-B tries up to `maxls` points per line search, and a line search that finds no acceptable
+point ends its local search. On the shipped float32 prior's surface, kinked where |sx − sy| is (see
+OptimizerSettings), scipy's 20 bounce; the arms are 20 against --maxls (default 8, the engine's since
+this study). In the paired runs of benchmarks.speed.paired (9-D injector config, physics simulator).
 
-    python -m benchmarks.speed.line_search --priors shipped [--seeds 40] [--maxls 8]
+    python -m benchmarks.speed.line_search --priors shipped --seeds 80 --workers 2 [--maxls 8]
+    python -m benchmarks.speed.line_search --priors foreign --seeds 40 --workers 2 \
+        --out benchmarks/results/speed/line_search-foreign.json
     python -m benchmarks.speed.line_search --replot
 """
 

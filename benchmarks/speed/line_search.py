@@ -6,8 +6,7 @@ OptimizerSettings), scipy's 20 bounce; the arms are 20 against --maxls (default 
 this study). In the paired runs of benchmarks.speed.paired (9-D injector config, physics simulator).
 
     python -m benchmarks.speed.line_search --priors shipped --seeds 80 --workers 2 [--maxls 8]
-    python -m benchmarks.speed.line_search --priors foreign --seeds 40 --workers 2 \
-        --out benchmarks/results/speed/line_search-foreign.json
+    python -m benchmarks.speed.line_search --priors foreign --seeds 40 --workers 2 --out OUT.json
     python -m benchmarks.speed.line_search --replot
 """
 

@@ -4,7 +4,8 @@ The 9-D injector run config (service/share/configs/injector_9d.yaml: its bounds,
 correlation-adaptive weight), measured on the injector's physics simulator through the config's
 objective (so the shipped prior is good, not perfect). Per seed, one run of each arm starts from the
 same three initial points and takes `steps` steps, one step of each in turn so both see the same
-load; with the shipped prior and with the constant prior. Reported: median suggest() time,
+load; with the shipped prior and the constant prior (or `foreign`, the same network as a lab's
+lume-torch file: benchmarks.speed.common). Reported: median suggest() time,
 evaluations of the acquisition per step, and the median best-seen at steps 5, 10 and 20 with the
 paired Wilcoxon p-value (run i against run i) of the second arm against the first.
 benchmarks.speed.tolerance and benchmarks.speed.fit_ahead are its two studies.

@@ -8,7 +8,7 @@ load; with the shipped prior and the constant prior (or `foreign`, the same netw
 lume-torch file: benchmarks.speed.common). Reported: median suggest() time,
 evaluations of the acquisition per step, and the median best-seen at steps 5, 10 and 20 with the
 paired Wilcoxon p-value (run i against run i) of the second arm against the first.
-benchmarks.speed.tolerance and benchmarks.speed.fit_ahead are its two studies.
+Its studies: benchmarks.speed.tolerance, .fit_ahead, .restarts and .line_search.
 """
 
 from __future__ import annotations

@@ -449,7 +449,7 @@ class LumeTorchModel(MachineModel):
         super().__init__(inputs, outputs)
         self.torch_model = torch_model
         # lume-torch's `dtype` casts the model and its transformers to their precision at every read
-        # (0.25-0.4 ms, half of a forward pass at 8 points): read once, which casts them once.
+        # (0.25-0.4 ms; a forward pass at 8 points took 1.3-1.4 ms with it, 0.7-0.9 without): read once.
         self._dtype = torch_model.dtype
         # Registered so that .eval(), .to() and parameters() see the wrapped modules.
         self.net = torch_model.model

@@ -39,7 +39,8 @@ class OptimizerSettings(BaseModel):
     `maxls` caps L-BFGS-B's line searches at 8 points, not scipy's 20: on the kink they bounce, and
     with the shipped prior a step took 0.35 s instead of 0.51 (131 -> 88 evaluations) with the same
     best-seen, 80 paired runs, Wilcoxon p = 0.85 / 0.95 / 0.85 at steps 5 / 10 / 20 (python -m
-    benchmarks.speed.line_search). With the constant prior no line search reaches 8 points.
+    benchmarks.speed.line_search). With the constant prior the cap rarely binds: 43 -> 44 evaluations
+    per step, best-seen tied in 15-19 of 20 paired runs (an ad-hoc probe).
     """
 
     model_config = ConfigDict(frozen=True)

@@ -150,7 +150,7 @@ def plot(results: dict, path: Path, legends: dict[str, str], title: str) -> None
     common.save_figure(fig, path, f"{title}: median and 5–95 % band (9-D injector config, physics simulator)")
 
 
-def _quiet() -> None:
+def _process_setup() -> None:
     """One thread per process (the daemon's engine worker runs so) and only warnings logged."""
     from service.logs import configure_logging
 
@@ -177,7 +177,7 @@ def main(
     parser.add_argument("--replot", action="store_true", help="only redraw the figure and table from --out")
     add_arguments(parser)
     args = parser.parse_args(argv)
-    _quiet()
+    _process_setup()
     arms = arms_of(args)
     labels = (arms[0].label, arms[1].label)
     if args.replot:
@@ -186,7 +186,8 @@ def main(
         cfg, started, machine = common.config(9), time.time(), common.machine()
         jobs = [(cfg, prior, seed, args.steps, arms) for prior in args.priors for seed in range(args.seeds)]
         if args.workers > 1:
-            with ProcessPoolExecutor(args.workers, multiprocessing.get_context("spawn"), initializer=_quiet) as pool:
+            spawn = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(args.workers, spawn, initializer=_process_setup) as pool:
                 runs = list(pool.map(run, *zip(*jobs)))
         else:
             runs = [run(*job) for job in jobs]

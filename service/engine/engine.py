@@ -60,11 +60,19 @@ class EngineSettings(BaseModel):
     # From this many evaluations on (None: never), hyperparameters one evaluation behind: with n
     # evaluations the GP conditions on all n, with hyperparameters fitted on the first n − 1, so a host
     # fits them while the machine measures the n-th point (fit_ahead) and the fit leaves the step;
-    # fitted ahead or not, the suggestion depends on the data alone. Not from the start: lagged at every
-    # n, constant-prior runs trended worse (9-D injector, 40 paired runs, step 20: 171 -> 210 um, p = 0.063;
-    # python -m benchmarks.speed.fit_ahead). From 100 on, one point moves the hyperparameters least and
-    # the fit costs most (d = 73: 0.1 s at n = 400, 0.8 s at n = 900).
+    # fitted ahead or not, the suggestion depends on the data alone. Without a prior's weight, not from
+    # the start: lagged at every n, constant-prior runs trended worse (9-D injector, 40 paired runs,
+    # step 20: 171 -> 210 um, p = 0.063; python -m benchmarks.speed.fit_ahead). From 100 on, one point
+    # moves the hyperparameters least and the fit costs most (d = 73: 0.1 s at n = 400, 0.8 s at n = 900).
     lagged_fit_from: int | None = Field(100, ge=1)
+    # While the prior carries weight (w > 0), lag from this many evaluations on (None: as without one):
+    # the mean then does much of the GP's work. With the shipped injector prior, lagged at every n,
+    # suggest() took 0.28 s instead of 0.31 and best-seen was no worse: 40 paired runs, median 98 -> 88 /
+    # 84 -> 82 / 74 -> 75 um at steps 5 / 10 / 20, Wilcoxon p = 0.053 / 0.15 / 0.92 (python -m
+    # benchmarks.speed.fit_ahead --priors shipped). Not from the first fit: on a few points one more
+    # moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.3 -> 2.5 from n = 2 to 3, and
+    # the lagged step there went astray).
+    lagged_fit_with_prior_from: int | None = Field(10, ge=1)
 
 
 class EngineState(BaseModel):
@@ -78,7 +86,7 @@ class EngineState(BaseModel):
     fit_ok: bool  # False if the latest hyperparameter fit failed (fit_message says what was kept)
     fit_message: str
     fit_s: float  # seconds of the latest fit (fit_ahead()'s too, which ran outside suggest())
-    fitted_on: int = 0  # evaluations the hyperparameters were fitted on (see EngineSettings.lagged_fit_from)
+    fitted_on: int = 0  # evaluations the hyperparameters were fitted on (see EngineSettings.lagged_fit_*)
     acq_s: float  # seconds of the latest acquisition optimization (prior seeding included)
     best_x: dict[str, float] | None  # the best feasible observation (every constraint held)
     best_y: float | None
@@ -220,7 +228,8 @@ class Engine:
         The box is centred on `current` (where the machine is, {name: value}, may lie outside the
         bounds by up to one max_travel) if given, else on the last evaluated point; with neither it
         is the bounds. Fits the hyperparameters if they are behind the data (see
-        EngineSettings.lagged_fit_from), unless fit_ahead() did so since the last observe().
+        EngineSettings.lagged_fit_from and lagged_fit_with_prior_from), unless fit_ahead() did so since
+        the last observe().
 
         `cancelled` (e.g. an ABORT event's is_set) is asked at every step of the fit and every
         evaluation of the acquisition: once it is true, suggest() raises service.cancel.Cancelled
@@ -245,8 +254,9 @@ class Engine:
 
     def fit_ahead(self, cancelled: CancelCheck | None = None) -> bool:
         """Fit the hyperparameters on every evaluation so far, for the next suggest(): what a host does
-        while the machine measures the point just suggested, so that the fit leaves the step (with
-        EngineSettings.lagged_fit_from, that suggest() then has them; else it refits with the new point).
+        while the machine measures the point just suggested, so that the fit leaves the step (where the
+        fit lags, see EngineSettings.lagged_fit_from, that suggest() then has them; else it refits with
+        the new point).
         Returns False, nothing changed, if `cancelled` said so first."""
         if not self._y or self._fitted_on >= len(self._y):
             return bool(self._y)
@@ -438,8 +448,10 @@ class Engine:
     def _fit_target(self) -> int:
         """How many evaluations the hyperparameters should be fitted on: all, or with a lagged fit all
         but the latest, once there was a first fit."""
-        n, lag_from = len(self._y), self.settings.lagged_fit_from
-        return max(self._fitted_on, n - 1) if lag_from is not None and n >= lag_from and self._fitted_on > 0 else n
+        n, settings = len(self._y), self.settings
+        lag_from = settings.lagged_fit_with_prior_from if self.prior_weight > 0 else None
+        lagged = any(k is not None and n >= k for k in (settings.lagged_fit_from, lag_from))
+        return max(self._fitted_on, n - 1) if lagged and self._fitted_on > 0 else n
 
     def _catch_up(self, cancelled: CancelCheck | None) -> None:
         if self._fitted_on < self._fit_target():

@@ -13,6 +13,7 @@ from service.cancel import Cancelled
 from service.config import RunConfig
 from service.daemon import wiring
 from service.daemon.engine_host import EngineHost
+from service.engine import EngineSettings
 from tests.service.machine.toy import Bowl
 
 CONFIG = RunConfig.model_validate({
@@ -75,15 +76,16 @@ def test_remote_engine_suggests_what_the_in_process_engine_does(host):
 
 
 def test_the_worker_fits_ahead_while_the_machine_measures_and_suggests_the_same(host):
-    grid = torch.linspace(-1.9, 1.9, 10).tolist()
-    many = [({"A:BCTRL": a, "B:BCTRL": b}, (a - 1) ** 2 + (b - 1) ** 2) for a in grid for b in grid][:99]
+    lag_from = EngineSettings().lagged_fit_with_prior_from  # the prior carries weight: the fit lags from here
+    assert lag_from is not None
+    grid = torch.linspace(-1.9, 1.9, 4).tolist()
+    many = [({"A:BCTRL": a, "B:BCTRL": b}, (a - 1) ** 2 + (b - 1) ** 2) for a in grid for b in grid][: lag_from - 1]
     local, remote = wiring.engine_of(CONFIG, Bowl(), many), host.engine_of(CONFIG, Bowl(), many)
-    # at n = 99 the fit is on all 99, inline; from 100 on (EngineSettings.lagged_fit_from) it lags
-    for n, x_next in ((99, {"A:BCTRL": 0.9, "B:BCTRL": 1.1}), (100, {"A:BCTRL": 1.05, "B:BCTRL": 0.95})):
+    for n, x_next in ((lag_from - 1, {"A:BCTRL": 0.9, "B:BCTRL": 1.1}), (lag_from, {"A:BCTRL": 1.05, "B:BCTRL": 0.95})):
         assert remote.suggest() == local.suggest()
         time.sleep(MEASURING_S)  # the machine at work: the worker fits on all n meanwhile
         assert remote.state.fitted_on == n
-        assert local.state.fitted_on == (n if n < 100 else n - 1)  # in-process, lagged: not yet
+        assert local.state.fitted_on == (n if n < lag_from else n - 1)  # in-process, lagged: not yet
         for engine in (local, remote):
             engine.observe(x_next, 0.01)
     assert remote.suggest() == local.suggest()  # which fitted inline what the worker fitted ahead

@@ -176,6 +176,20 @@ def test_the_fit_lags_from_lagged_fit_from_evaluations_on(problem3, monkeypatch)
     assert fits == [5, 6, 7]  # at n = 7 the fit on 6 is there already; at n = 8 it is on 7
 
 
+@pytest.mark.parametrize("w, lag_from, fitted_on", [(1.0, 6, [5, 5, 6]), (1.0, 7, [5, 6, 6]), (0.0, 6, [5, 6, 7]),
+                                                  (1.0, None, [5, 6, 7])])
+def test_the_fit_lags_while_the_prior_carries_weight(problem3, monkeypatch, w, lag_from, fitted_on):
+    settings = FAST.model_copy(update={"lagged_fit_with_prior_from": lag_from})
+    prior, weight = Quadratic(CENTRE), {"kind": "fixed", "w": w}
+    engine = _observed(Engine(problem3, prior=prior, weight=weight, settings=settings), 5)
+    fits = _counting_fits(monkeypatch)
+    for seed in range(3):  # suggest at n = 5, 6, 7
+        engine.suggest()
+        assert engine.state.fitted_on == fitted_on[seed]
+        _observed(engine, 1, seed=10 + seed)
+    assert fits == sorted(set(fitted_on))
+
+
 def test_a_cancelled_fit_ahead_adopts_nothing(problem3):
     engine, twin = (_observed(Engine(problem3, settings=LAGGED), 5) for _ in range(2))
     for e in (engine, twin):

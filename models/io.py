@@ -47,7 +47,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from models.base import Channel, MachineModel
-from models.nn import MLPSpec, build_mlp
+from models.nn import EvalPath, MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
 
 if TYPE_CHECKING:  # BoTorch only to write transformers: loading a model must not need it
@@ -453,6 +453,7 @@ class LumeTorchModel(MachineModel):
         self._dtype = torch_model.dtype
         # Registered so that .eval(), .to() and parameters() see the wrapped modules.
         self.net = torch_model.model
+        self._run_net = EvalPath(self.net)
         self.transformers = torch.nn.ModuleList(
             t
             for t in torch_model.input_transformers + torch_model.output_transformers
@@ -471,7 +472,7 @@ class LumeTorchModel(MachineModel):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch = x.shape[:-1]
         z = x.reshape(-1, x.shape[-1]).to(self._dtype)
-        y = self.torch_model._transform_outputs(self.torch_model.model(self.torch_model._transform_inputs(z)))
+        y = self.torch_model._transform_outputs(self._run_net(self.torch_model._transform_inputs(z)))
         return y.reshape(*batch, len(self.outputs)).to(torch.float64)
 
 

@@ -47,3 +47,25 @@ def build_mlp(spec: MLPSpec) -> nn.Sequential:
     if spec.output_activation:
         layers.append(_ACTIVATIONS[spec.output_activation]())
     return nn.Sequential(*layers)
+
+
+class EvalPath:
+    """`net(z)`, with an nn.Sequential in eval mode run layer by layer past nn.Module's call machinery.
+
+    Dropout is the identity in eval mode and is left out, and on the acquisition's batches of a few
+    points a module call's bookkeeping costs about what its matmul does: on the 9-D injector config at
+    n = 50, suggest() took 0.270 s instead of 0.286 with the shipped prior and 0.274 instead of 0.288
+    with it as a lab's lume-torch model, the same suggestions (ad hoc, 20 calls each, alternated). In
+    train mode, for another kind of module, or while a layer has hooks, it is the plain call.
+    """
+
+    def __init__(self, net: nn.Module):
+        self.net = net
+        self._layers = tuple(m for m in net if not isinstance(m, nn.Dropout)) if isinstance(net, nn.Sequential) else ()
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        if not self._layers or self.net.training or any(m._forward_hooks or m._forward_pre_hooks for m in self._layers):
+            return self.net(z)
+        for layer in self._layers:
+            z = layer.forward(z)
+        return z

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 
 from models.base import Channel, MachineModel
-from models.nn import MLPSpec, build_mlp
+from models.nn import EvalPath, MLPSpec, build_mlp
 
 
 class SurrogateModel(MachineModel):
@@ -40,6 +40,7 @@ class SurrogateModel(MachineModel):
             )
         self.spec = spec
         self.net = build_mlp(spec)
+        self._run_net = EvalPath(self.net)
         for name, value, n in [
             ("input_offset", input_offset, spec.n_inputs),
             ("input_scale", input_scale, spec.n_inputs),
@@ -54,5 +55,5 @@ class SurrogateModel(MachineModel):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         dtype = next(self.net.parameters()).dtype
         z = (x.to(dtype) - self.input_offset.to(dtype)) / self.input_scale.to(dtype)
-        y = self.output_scale.to(dtype) * self.net(z) + self.output_offset.to(dtype)
+        y = self.output_scale.to(dtype) * self._run_net(z) + self.output_offset.to(dtype)
         return y.to(torch.float64)

@@ -10,8 +10,9 @@ bounds, measured on the physics simulator) and has suggested once (the prior's o
 there: that call is reported as ``first_s``); it observes the (n − 1)-th point and fits on n − 1
 (Engine.fit_ahead, warm: what the daemon's engine worker does while the machine measures),
 observes the n-th, and suggest() is timed, with the config's max-travel box around the last point.
-Below 100 evaluations the timed call refits on all n (warm), from 100 on the fit lags and the call
-is the acquisition alone (EngineSettings.lagged_fit_from); ``fit_s`` is the latest fit. Median over
+Where the fit lags (from 100 evaluations on, and from 10 while the prior carries weight:
+EngineSettings.lagged_fit_from) the call is the acquisition alone; elsewhere it refits on all n
+(warm). ``fit_s`` is the latest fit. Median over
 --repeats seeds; wall and CPU seconds; the load average before and after each row.
 
     python -m benchmarks.speed.suggest [--repeats 5] [--sizes 5 20 50 100 300]

@@ -66,12 +66,12 @@ class EngineSettings(BaseModel):
     # moves the hyperparameters least and the fit costs most (d = 73: 0.1 s at n = 400, 0.8 s at n = 900).
     lagged_fit_from: int | None = Field(100, ge=1)
     # While the prior carries weight (w > 0), lag from this many evaluations on (None: as without one):
-    # the mean then does much of the GP's work. With the shipped injector prior, lagged at every n,
-    # suggest() took 0.28 s instead of 0.31 and best-seen was no worse: 40 paired runs, median 98 -> 88 /
-    # 84 -> 82 / 74 -> 75 um at steps 5 / 10 / 20, Wilcoxon p = 0.053 / 0.15 / 0.92 (python -m
-    # benchmarks.speed.fit_ahead --priors shipped). Not from the first fit: on a few points one more
-    # moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.3 -> 2.5 from n = 2 to 3, and
-    # the lagged step there went astray).
+    # the mean then does much of the GP's work. With the shipped injector prior, suggest() took 0.29 s
+    # instead of 0.33 and best-seen was level: 40 paired runs, median 84 -> 87 / 74 -> 71 um at steps
+    # 10 / 20, Wilcoxon p = 0.54 / 0.52 (python -m benchmarks.speed.fit_ahead --priors shipped
+    # --ahead-from 10; lagged at every n, too, it was no worse). Not from the first fit: on a few points
+    # one more moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.3 -> 2.5 from n = 2
+    # to 3, and the lagged step there went astray).
     lagged_fit_with_prior_from: int | None = Field(10, ge=1)
 
 

@@ -5,7 +5,7 @@ arm alone its runs repeat to the digit, and elsewhere the pairs say what the cha
 the campaign's last step: how many runs the re-run beats its earlier twin in, how many it loses, and
 the paired Wilcoxon p; then every changed arm pooled, with a sign test.
 
-    python -m benchmarks.campaign.against REV [SCENARIO ...]   # default: every campaign folder with a results.json
+    python -m benchmarks.campaign.against REV SCENARIO [SCENARIO ...]   # folders under benchmarks/results
 """
 
 from __future__ import annotations
@@ -65,11 +65,10 @@ def _committed(rev: str, folder: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("rev", help="the earlier commit")
-    parser.add_argument("scenarios", nargs="*", help="folders under benchmarks/results")
+    parser.add_argument("scenarios", nargs="+", help="campaign folders under benchmarks/results")
     args = parser.parse_args(argv)
-    names = args.scenarios or sorted(p.parent.name for p in RESULTS.glob("*/results.json*"))
     better = worse = 0
-    for name in names:
+    for name in args.scenarios:
         for row in against(load_campaign(RESULTS / name), _committed(args.rev, RESULTS / name)):
             if row["tied"] == row["n"]:
                 print(f"{name:26} {row['arm']:45} unchanged ({row['n']} runs repeat)")

@@ -74,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:26} {row['arm']:45} unchanged ({row['n']} runs repeat)")
                 continue
             better, worse = better + row["better"], worse + row["worse"]
+            p = "–" if row["p_wilcoxon"] is None else f"{row['p_wilcoxon']:.2g}"  # one run: no test
             print(f"{name:26} {row['arm']:45} step {row['step']}: better in {row['better']}, worse in "
-                  f"{row['worse']}, tied {row['tied']} of {row['n']}; paired Wilcoxon p = {row['p_wilcoxon']:.2g}")
+                  f"{row['worse']}, tied {row['tied']} of {row['n']}; paired Wilcoxon p = {p}")
     if better + worse:
         from scipy.stats import binomtest
 

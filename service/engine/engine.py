@@ -70,8 +70,8 @@ class EngineSettings(BaseModel):
     # instead of 0.33 and best-seen was level: 40 paired runs, median 84 -> 87 / 74 -> 71 um at steps
     # 10 / 20, Wilcoxon p = 0.54 / 0.52 (python -m benchmarks.speed.fit_ahead --priors shipped
     # --ahead-from 10; lagged at every n, too, it was no worse). Not from the first fit: on a few points
-    # one more moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.3 -> 2.5 from n = 2
-    # to 3, and the lagged step there went astray).
+    # one more moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.86 -> 2.6 and 2.0
+    # from n = 2 to 3, and the lagged step there went astray).
     lagged_fit_with_prior_from: int | None = Field(10, ge=1)
 
 

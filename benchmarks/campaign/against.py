@@ -17,10 +17,8 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from benchmarks.campaign.report import load_campaign
+from benchmarks.campaign.report import RESULTS, load_campaign
 from benchmarks.campaign.stats import compare
-
-RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 
 def _curve_key(doc: dict[str, Any]) -> str:

@@ -454,8 +454,9 @@ class Engine:
         return max(self._fitted_on, n - 1) if lagged and self._fitted_on > 0 else n
 
     def _catch_up(self, cancelled: CancelCheck | None) -> None:
-        if self._fitted_on < self._fit_target():
-            self._fit_first(self._fit_target(), cancelled)
+        target = self._fit_target()
+        if self._fitted_on < target:
+            self._fit_first(target, cancelled)
 
     def _fit_first(self, k: int, cancelled: CancelCheck | None) -> None:
         """Fit the objective's and every constraint's hyperparameters on the first k evaluations, all

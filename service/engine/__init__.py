@@ -22,7 +22,7 @@ _WHERE = {
     **dict.fromkeys(("FitSettings", "build_gp"), "service.engine.gp"),
     "ObjectivePrior": "service.engine.objective_prior",
     **dict.fromkeys(
-        ("CorrelationAdaptive", "FixedWeight", "LinearFlattening", "PriorQuality", "WeightPolicy"),
+        ("CorrelationAdaptive", "FixedWeight", "LearnedWeight", "LinearFlattening", "PriorQuality", "WeightPolicy"),
         "service.engine.policies",
     ),
     **dict.fromkeys(("PriorFunction", "PriorMean"), "service.engine.prior"),
@@ -38,6 +38,7 @@ if TYPE_CHECKING:
     from service.engine.policies import (
         CorrelationAdaptive,
         FixedWeight,
+        LearnedWeight,
         LinearFlattening,
         PriorQuality,
         WeightPolicy,
@@ -61,6 +62,7 @@ __all__ = [
     "EngineState",
     "FitSettings",
     "FixedWeight",
+    "LearnedWeight",
     "LinearFlattening",
     "LogEI",
     "Objective",

@@ -21,6 +21,8 @@ from service.engine.gp import (
     Hyperparameters,
     build_gp,
     fit_warm,
+    weight_in_mean,
+    weight_spread,
     with_hyperparameters,
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
@@ -98,7 +100,7 @@ class ConstraintModel:
         return self.weight_of_first(len(self.values))
 
     def weight_of_first(self, k: int) -> float:
-        return self.weight.weight(self.quality_of_first(k)) if self.prior is not None else 0.0
+        return weight_in_mean(self.weight, self.quality_of_first(k), self._hyper) if self.prior is not None else 0.0
 
     def fit(
         self, x_free: Tensor, bounds: Tensor, settings: FitSettings, cancelled: CancelCheck | None = None
@@ -107,7 +109,8 @@ class ConstraintModel:
         ones, and the GP that holds them; what to `adopt` (nothing changes here)."""
         k = len(x_free)
         y = torch.tensor(self.values[:k], dtype=torch.float64)
-        model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.weight_of_first(k))
+        prior = self.prior.maximand if self.prior else None
+        model = build_gp(x_free, y, bounds, prior, self.weight_of_first(k), weight_spread(self.weight))
         return (*fit_warm(model, settings, self._hyper, cancelled), model)
 
     def adopt(self, fit: FitResult, hyperparameters: Hyperparameters | None, model: SingleTaskGP | None) -> None:
@@ -120,7 +123,8 @@ class ConstraintModel:
         """The GP on every value, with the adopted hyperparameters (the initial ones if none were)."""
         if self._model is None:
             y = torch.tensor(self.values, dtype=torch.float64)
-            model = build_gp(x_free, y, bounds, self.prior.maximand if self.prior else None, self.prior_weight)
+            prior = self.prior.maximand if self.prior else None
+            model = build_gp(x_free, y, bounds, prior, self.prior_weight, weight_spread(self.weight))
             self._model = with_hyperparameters(model, self._hyper)
         return self._model
 

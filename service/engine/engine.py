@@ -34,6 +34,8 @@ from service.engine.gp import (
     Hyperparameters,
     build_gp,
     fit_warm,
+    weight_in_mean,
+    weight_spread,
     with_hyperparameters,
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
@@ -362,7 +364,9 @@ class Engine:
         return self._weight_of_first(len(self._y))
 
     def _weight_of_first(self, k: int) -> float:
-        return self.weight.weight(PriorQuality.of(self._m[:k], self._y[:k])) if self._prior is not None else 0.0
+        if self._prior is None:
+            return 0.0
+        return weight_in_mean(self.weight, PriorQuality.of(self._m[:k], self._y[:k]), self._hyper)
 
     @property
     def model(self) -> SingleTaskGP | None:
@@ -434,8 +438,9 @@ class Engine:
         if self._model is None:
             self._catch_up(cancelled)
             prior = self._prior.maximand if self._prior else None
-            self._model = with_hyperparameters(build_gp(*self._data(len(self._y)), self._bounds, prior,
-                                                        self.prior_weight), self._hyper)
+            model = build_gp(*self._data(len(self._y)), self._bounds, prior, self.prior_weight,
+                             weight_spread(self.weight))
+            self._model = with_hyperparameters(model, self._hyper)
         return self._model
 
     def _constraint_models(self, cancelled: CancelCheck | None = None) -> list[SingleTaskGP]:
@@ -463,7 +468,7 @@ class Engine:
         or none: a cancelled fit adopts nothing, so the next one starts from the same place."""
         x, y = self._data(k)
         prior = self._prior.maximand if self._prior else None
-        model = build_gp(x, y, self._bounds, prior, self._weight_of_first(k))
+        model = build_gp(x, y, self._bounds, prior, self._weight_of_first(k), weight_spread(self.weight))
         fit, hyper = fit_warm(model, self.settings.fit, self._hyper, cancelled)
         constraint_fits = [c.fit(x, self._bounds, self.settings.fit, cancelled) for c in self._constraints]
         on_all = k == len(self._y)  # then the fitted GPs are the GPs on every evaluation: kept, not rebuilt

@@ -21,7 +21,8 @@ from torch import Tensor
 
 from service.cancel import CancelCheck, Cancelled, check
 from service.engine import likelihood
-from service.engine.prior import PriorMean
+from service.engine.policies import LearnedWeight, PriorQuality, WeightPolicy
+from service.engine.prior import LEARNED_WEIGHT, PriorMean
 
 Hyperparameters = dict[str, Tensor]
 
@@ -49,26 +50,42 @@ def build_gp(
     bounds: Tensor,
     prior: Callable[[Tensor], Tensor] | None = None,
     weight: float = 0.0,
+    weight_spread: float | None = None,
 ) -> SingleTaskGP:
     """A GP on `train_x` `[*batch, n, d]` (physical) and `train_y` `[*batch, n]` (to be maximized),
     inputs normalized on `bounds` `[2, d]` (low; high), outcomes standardized; not yet fitted.
 
-    `prior` maps physical `[..., d]` to `[...]` in the units of `train_y`. Without it, or at weight 0,
-    the mean is BoTorch's plain ConstantMean: the constant-prior baseline. Both name the constant
-    `mean_module.raw_constant`, so hyperparameters carry over when w reaches 0.
+    `prior` maps physical `[..., d]` to `[...]` in the units of `train_y`. Without it, or at a fixed
+    weight of 0, the mean is BoTorch's plain ConstantMean: the constant-prior baseline. Both name the
+    constant `mean_module.raw_constant`, so hyperparameters carry over when w reaches 0. With
+    `weight_spread`, w is learned (PriorMean), starting from `weight`, and the prior stays in the mean
+    at any w, so that the fit may raise it again.
     """
     batch_shape = train_x.shape[:-2]
     normalize = Normalize(train_x.shape[-1], bounds=bounds)
     standardize = Standardize(m=1, batch_shape=batch_shape)
     mean = None
-    if prior is not None and weight > 0:
-        mean = PriorMean(prior, normalize, standardize, weight, batch_shape=batch_shape)
+    if prior is not None and (weight > 0 or weight_spread is not None):
+        mean = PriorMean(prior, normalize, standardize, weight, batch_shape=batch_shape, weight_spread=weight_spread)
     model = SingleTaskGP(
         train_x, train_y.unsqueeze(-1), mean_module=mean, input_transform=normalize, outcome_transform=standardize
     )
     if mean is not None:
         mean.remember(normalize.transform(train_x))
     return model
+
+
+def weight_spread(policy: WeightPolicy) -> float | None:
+    """The hyperprior spread of a learned weight (`build_gp`'s `weight_spread`); None for the others."""
+    return policy.spread if isinstance(policy, LearnedWeight) else None
+
+
+def weight_in_mean(policy: WeightPolicy, quality: PriorQuality, fitted: Hyperparameters | None) -> float:
+    """w as the GP's mean uses it: a learned weight's last fit (its initial value before one), else the
+    policy's from the prior's track record."""
+    if isinstance(policy, LearnedWeight) and fitted is not None and LEARNED_WEIGHT in fitted:
+        return float(fitted[LEARNED_WEIGHT].reshape(-1)[0])
+    return policy.weight(quality)
 
 
 def hyperparameters(model: SingleTaskGP) -> Hyperparameters:

@@ -23,27 +23,34 @@ import math
 import torch
 from gpytorch.means import ConstantMean
 from gpytorch.mlls import ExactMarginalLogLikelihood
-from gpytorch.priors import LogNormalPrior
+from gpytorch.priors import LogNormalPrior, NormalPrior
 from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
 
 from service.engine import closed_form
-from service.engine.prior import PriorMean
+from service.engine.prior import LEARNED_WEIGHT, PriorMean
+
+_PARAMETERS = ["likelihood.noise_covar.raw_noise", "mean_module.raw_constant", "covar_module.raw_lengthscale"]
 
 
 def supports(mll: ExactMarginalLogLikelihood) -> bool:
     """Whether `MarginalLikelihood` covers `mll`: build_gp's GP (closed_form.supports), constraints
-    left to the optimizer's bounds (so a parameter's value is its raw value) and log-normal hyperpriors."""
+    left to the optimizer's bounds (so a parameter's value is its raw value), log-normal hyperpriors on
+    the lengthscales and the noise, and a normal one on a learned prior weight."""
     gp = mll.model
     if not (closed_form.supports(gp) and isinstance(gp.mean_module, ConstantMean)):
         return False
+    learned = isinstance(gp.mean_module, PriorMean) and gp.mean_module.learned
     priors = {name: prior for name, _, prior, *_ in gp.named_priors()}
+    expected = {"covar_module.lengthscale_prior": LogNormalPrior, "likelihood.noise_covar.noise_prior": LogNormalPrior}
+    if learned:
+        expected["mean_module.weight_prior"] = NormalPrior
+    names = [name for name, _ in gp.named_parameters()]
     return (
         not any(constraint.enforced for _, constraint in gp.named_constraints())
-        and set(priors) <= {"covar_module.lengthscale_prior", "likelihood.noise_covar.noise_prior"}
-        and all(isinstance(prior, LogNormalPrior) for prior in priors.values())
-        and [name for name, _ in gp.named_parameters()]
-        == ["likelihood.noise_covar.raw_noise", "mean_module.raw_constant", "covar_module.raw_lengthscale"]
+        and set(priors) <= set(expected)
+        and all(isinstance(prior, expected[name]) for name, prior in priors.items())
+        and sorted(names) == sorted(_PARAMETERS + ([LEARNED_WEIGHT] if learned else []))
         and not list(gp.added_loss_terms())
     )
 
@@ -64,20 +71,24 @@ class MarginalLikelihood:
         with torch.no_grad():
             self._x = gp.transform_inputs(gp.train_inputs[0])
             self._y = gp.train_targets
-            # The mean is c at the constant prior, w·T(m(x)) + (1 − w)·c with one: affine in c.
+            # The mean is affine in the constant c and the weight w: w·T(m(x)) + s·c, with s = 1 − w for a
+            # fixed weight, 1 for a learned one (PriorMean), and w·T(m) = 0, s = 1 at the constant prior.
             if isinstance(self._mean, PriorMean):
-                self._mean_offset = self._mean.weight * self._mean.standardized_prior(self._x)
-                self._mean_slope = 1 - self._mean.weight
+                self._prior_values = self._mean.standardized_prior(self._x)
             else:
-                self._mean_offset, self._mean_slope = torch.zeros_like(self._y), torch.ones((), dtype=self._y.dtype)
+                self._prior_values = torch.zeros_like(self._y)
         owners = {
             id(self._kernel.raw_lengthscale): "lengthscale",
             id(self._noise_model.raw_noise): "noise",
             id(self._mean.raw_constant): "constant",
         }
+        if isinstance(self._mean, PriorMean) and self._mean.learned:
+            owners[id(self._mean.raw_weight)] = "weight"
         unknown = [name for name, p in parameters.items() if id(p) not in owners]
         if unknown:
-            raise ValueError(f"MarginalLikelihood: parameters {unknown} are not the lengthscales, noise or constant")
+            raise ValueError(
+                f"MarginalLikelihood: parameters {unknown} are not the lengthscales, noise, constant or weight"
+            )
         self._order = [owners[id(p)] for p in parameters.values()]
 
     def __call__(self) -> tuple[Tensor, tuple[Tensor, ...]]:
@@ -85,15 +96,21 @@ class MarginalLikelihood:
             value, grads = self._value_and_gradient()
         return value, tuple(grads[name] for name in self._order)
 
+    def _weight_and_share(self) -> tuple[Tensor, Tensor]:
+        if isinstance(self._mean, PriorMean):
+            return self._mean.weight, self._mean.constant_share
+        return torch.zeros((), dtype=self._y.dtype), torch.ones((), dtype=self._y.dtype)
+
     def _value_and_gradient(self) -> tuple[Tensor, dict[str, Tensor]]:
         x, y, n = self._x, self._y, len(self._y)
         lengthscale = self._kernel.raw_lengthscale  # [1, d]: unconstrained by transform (see supports)
         noise = self._noise_model.raw_noise  # [1]
         constant = self._mean.raw_constant
+        weight, share = self._weight_and_share()
         z = x / lengthscale
         gram = closed_form.rbf_gram(z - z.mean(0))
         chol = psd_safe_cholesky(gram + noise * torch.eye(n, dtype=x.dtype))
-        residual = y - (self._mean_offset + self._mean_slope * constant)
+        residual = y - (weight * self._prior_values + share * constant)
         alpha = torch.cholesky_solve(residual.unsqueeze(-1), chol).squeeze(-1)
         log_likelihood = -0.5 * (residual @ alpha + 2 * chol.diagonal().log().sum() + n * math.log(2 * math.pi))
 
@@ -104,8 +121,13 @@ class MarginalLikelihood:
         grads = {
             "lengthscale": squared_distances.unsqueeze(0) / lengthscale**3,
             "noise": d_gram.diagonal().sum().reshape(1),
-            "constant": (-self._mean_slope * alpha.sum()).reshape(constant.shape),
+            "constant": (-share * alpha.sum()).reshape(constant.shape),
         }
+        if isinstance(self._mean, PriorMean) and self._mean.learned:
+            grads["weight"] = (-(alpha @ self._prior_values)).reshape(weight.shape)
+            prior = self._mean.weight_prior
+            log_likelihood = log_likelihood + prior.log_prob(weight).sum()
+            grads["weight"] = grads["weight"] + (weight - prior.loc) / prior.scale**2
         for name, module, value in (("lengthscale", self._kernel, lengthscale), ("noise", self._noise_model, noise)):
             prior = getattr(module, f"{name}_prior", None)
             if prior is not None:

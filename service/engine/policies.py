@@ -71,4 +71,22 @@ class CorrelationAdaptive(BaseModel):
         return min(1.0, max(0.0, quality.r - self.w0))
 
 
-WeightPolicy = Annotated[FixedWeight | LinearFlattening | CorrelationAdaptive, Field(discriminator="kind")]
+class LearnedWeight(BaseModel):
+    """w fitted with the GP's other hyperparameters by marginal likelihood: m′(x) = w·m(x) + c, w in
+    [0, 1] and the constant c free (not (1 − w)·c), so a prior's scale and its offset are learned
+    apart. A Normal(1, `spread`) hyperprior on w trusts the prior's own scale until the data say
+    otherwise; w is `initial` until the first fit."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: Literal["learned"] = "learned"
+    spread: float = Field(0.5, gt=0.0, description="standard deviation of w's Normal(1, spread) hyperprior")
+    initial: float = Field(1.0, ge=0.0, le=1.0)
+
+    def weight(self, quality: PriorQuality) -> float:
+        return self.initial
+
+
+WeightPolicy = Annotated[
+    FixedWeight | LinearFlattening | CorrelationAdaptive | LearnedWeight, Field(discriminator="kind")
+]

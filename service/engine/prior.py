@@ -14,7 +14,9 @@ from contextlib import contextmanager
 import torch
 from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Standardize
+from gpytorch.constraints import Interval
 from gpytorch.means import ConstantMean
+from gpytorch.priors import NormalPrior
 from torch import Tensor, nn
 
 from service.problem import Problem
@@ -72,8 +74,13 @@ class PriorFunction:
         return x
 
 
+LEARNED_WEIGHT = "mean_module.raw_weight"  # a learned w among the GP's hyperparameters
+
+
 class PriorMean(ConstantMean):
-    """m'(x) = w · T(m(x)) + (1 − w) · c, with T the GP's Standardize and c its trainable constant.
+    """m'(x) = w · T(m(x)) + (1 − w) · c, with T the GP's Standardize and c its trainable constant; with
+    a learned weight (`weight_spread` given), m'(x) = w · T(m(x)) + c with w a hyperparameter in
+    [0, 1] under a Normal(1, weight_spread) hyperprior, fitted with the others.
 
     Inputs arrive normalized; the GP's own Normalize is undone before the prior. Both transforms are
     the model's own objects, held in a tuple so that they are not registered twice.
@@ -86,20 +93,39 @@ class PriorMean(ConstantMean):
         standardize: Standardize,
         weight: float,
         batch_shape: torch.Size = torch.Size(),
+        weight_spread: float | None = None,
     ):
         super().__init__(batch_shape=batch_shape)
         self._prior = prior
         self._transforms = (normalize, standardize)
-        self.register_buffer("weight", torch.tensor(float(weight), dtype=torch.float64))
+        self.learned = weight_spread is not None
+        w = torch.tensor(float(weight), dtype=torch.float64)
+        if weight_spread is None:
+            self.register_buffer("raw_weight", w)
+        else:
+            # bounds for L-BFGS-B, not a transform: the value is the raw value (as for the noise and lengthscales)
+            self.register_parameter("raw_weight", nn.Parameter(w.expand(*batch_shape, 1).clone()))
+            self.register_constraint("raw_weight", Interval(0.0, 1.0, transform=None))
+            self.register_prior("weight_prior", NormalPrior(1.0, weight_spread), "raw_weight")
         self._memo: tuple[Tensor, Tensor] | None = None
 
+    @property
+    def weight(self) -> Tensor:
+        """w: a scalar, or `[*batch, 1]` when learned; either broadcasts against the mean's `[..., n]`."""
+        return self.raw_weight
+
+    @property
+    def constant_share(self) -> Tensor:
+        """The constant's coefficient in the mean: 1 − w, or 1 with a learned weight."""
+        return torch.ones_like(self.weight) if self.learned else 1 - self.weight
+
     def forward(self, x: Tensor) -> Tensor:
-        return self.weight * self.standardized_prior(x) + (1 - self.weight) * super().forward(x)
+        return self.weight * self.standardized_prior(x) + self.constant_share * super().forward(x)
 
     def at_physical(self, x: Tensor) -> Tensor:
         """`forward` at physical inputs `[..., d]` (not normalized ones), without the memo: the closed-form
         posterior's path, which has the physical points at hand and so skips a normalize round trip."""
-        return self.weight * self._standardized(self._prior(x)) + (1 - self.weight) * self.constant
+        return self.weight * self._standardized(self._prior(x)) + self.constant_share * self.constant
 
     def standardized_prior(self, x: Tensor) -> Tensor:
         return self._standardized(self._prior_at(x))

@@ -11,14 +11,18 @@ from gpytorch.mlls import ExactMarginalLogLikelihood
 from service.engine import likelihood
 from service.engine.gp import FitSettings, build_gp, fit_gp, hyperparameters, load_hyperparameters
 
+MEANS = ["constant", "fixed weight", "learned weight"]
 
-def _problem(n: int, with_prior: bool, seed: int = 0) -> SingleTaskGP:
+
+def _problem(n: int, mean: str, seed: int = 0) -> SingleTaskGP:
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(n, 4, generator=g, dtype=torch.float64) * 2 - 1
     y = 5 * torch.sin(3 * x.sum(-1)) + 2 + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
     bounds = torch.tensor([[-1.0] * 4, [1.0] * 4], dtype=torch.float64)
-    prior = (lambda z: 4 * torch.sin(3 * z.sum(-1))) if with_prior else None
-    return build_gp(x, y, bounds, prior, weight=0.6 if with_prior else 0.0)
+    if mean == "constant":
+        return build_gp(x, y, bounds)
+    prior = lambda z: 4 * torch.sin(3 * z.sum(-1))  # noqa: E731
+    return build_gp(x, y, bounds, prior, weight=0.6, weight_spread=0.5 if mean == "learned weight" else None)
 
 
 def _mll(model: SingleTaskGP) -> ExactMarginalLogLikelihood:
@@ -27,10 +31,10 @@ def _mll(model: SingleTaskGP) -> ExactMarginalLogLikelihood:
     return mll
 
 
-@pytest.mark.parametrize("with_prior", [False, True])
+@pytest.mark.parametrize("mean", MEANS)
 @pytest.mark.parametrize("n", [7, 60])
-def test_value_and_gradient_agree_with_gpytorch(n: int, with_prior: bool):
-    mll = _mll(_problem(n, with_prior))
+def test_value_and_gradient_agree_with_gpytorch(n: int, mean: str):
+    mll = _mll(_problem(n, mean))
     assert likelihood.supports(mll)
     gp = mll.model
     with torch.no_grad():  # away from the initial values, where every term of the gradient is non-zero
@@ -46,21 +50,21 @@ def test_value_and_gradient_agree_with_gpytorch(n: int, with_prior: bool):
         torch.testing.assert_close(g, e, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("with_prior", [False, True])
-def test_a_fit_reaches_the_same_hyperparameters_as_through_gpytorch(with_prior: bool, monkeypatch):
-    model = _problem(40, with_prior, seed=3)
+@pytest.mark.parametrize("mean", MEANS)
+def test_a_fit_reaches_the_same_hyperparameters_as_through_gpytorch(mean: str, monkeypatch):
+    model = _problem(40, mean, seed=3)
     start = hyperparameters(model)
-    assert fit_gp(model, FitSettings(ftol=1e-12)).ok
+    assert fit_gp(model, FitSettings(ftol=1e-12, maxiter=1000)).ok
     closed = hyperparameters(model)
     load_hyperparameters(model, start)
     monkeypatch.setattr(likelihood, "supports", lambda mll: False)
-    assert fit_gp(model, FitSettings(ftol=1e-12)).ok
+    assert fit_gp(model, FitSettings(ftol=1e-12, maxiter=1000)).ok
     for name, value in hyperparameters(model).items():
         torch.testing.assert_close(closed[name], value, rtol=1e-4, atol=1e-6)
 
 
 def test_other_models_keep_gpytorch_likelihood():
-    model = _problem(20, with_prior=False)
+    model = _problem(20, "constant")
     other = SingleTaskGP(model.train_inputs[0], model.train_targets.unsqueeze(-1), covar_module=MaternKernel())
     mll = _mll(other)
     assert not likelihood.supports(mll)

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import argparse
 
-SCENARIO_NAMES = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "sim-to-machine-experiment",
-                  "amis-transfer", "constrained", "fel73")
+SCENARIO_NAMES = ("imperfect-priors", "prior-study", "gp-scaling", "recovery", "sim-to-machine",
+                  "sim-to-machine-experiment", "amis-transfer", "constrained", "fel73")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
 
 

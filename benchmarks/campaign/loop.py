@@ -68,6 +68,9 @@ def _calibrated_prior(world: World, base: Any, history: list[Sample]) -> Any:
     return world.objective_prior(calibrated)
 
 
+NOISE, LENGTHSCALES = "likelihood.noise_covar.raw_noise", "covar_module.raw_lengthscale"
+
+
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
     """Initial points, then ``steps`` suggest → measure → observe cycles.
 
@@ -87,12 +90,12 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         weight=dict(arm.weight),
         acquisition=dict(scenario.acquisition),
         seed=seed,
-        settings=EngineSettings(prior_optimum_starts=arm.prior_optimum_starts),
+        settings=EngineSettings(**arm.settings),
     )
     names = world.variable_names
     history: list[Sample] = []
     trace: dict[str, list] = {k: [] for k in ("prior_r", "prior_mae", "prior_w", "suggest_s", "fit_s", "acq_s",
-                                              "fit_ok")}
+                                              "fit_ok", "noise", "lengthscales")}
     started = time.perf_counter()
 
     for x0 in world.initial_points(seed):
@@ -113,6 +116,9 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
         state = engine.state
         for key in ("prior_r", "prior_mae", "prior_w", "fit_s", "acq_s", "fit_ok"):
             trace[key].append(getattr(state, key))
+        fitted = engine.hyperparameters or {}  # raw values are the values (the engine's GP: no transforms)
+        trace["noise"].append(float(fitted[NOISE]) if NOISE in fitted else None)
+        trace["lengthscales"].append(fitted[LENGTHSCALES].flatten().tolist() if LENGTHSCALES in fitted else None)
 
     ys = [m.objective for m in history]
     # best-seen at step k: over the initial points and the first k BO steps (step 0: initial points only)

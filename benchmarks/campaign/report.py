@@ -187,7 +187,7 @@ def write_campaign(
             "noise": scenario.noise,
             "arms_spec": [
                 {"label": a.label, "prior": a.prior, "weight": dict(a.weight), "recalibrate_every": a.recalibrate_every,
-                 "prior_optimum_starts": a.prior_optimum_starts}
+                 "settings": dict(a.settings)}
                 for a in scenario.arms
             ],
         },

@@ -69,15 +69,19 @@ def _injector_prior(name: str):
 
 
 def _simulation_study() -> World:
-    from models.injector.channels import SIMULATION_STUDY_RANGES
+    from models.injector.channels import THIRTEEN_D_RANGES
 
     truth = _shipped("injector")
-    problem, constants, bounds = _problem(truth, SIMULATION_STUDY_RANGES, "minimize")
+    problem, constants, bounds = _problem(truth, THIRTEEN_D_RANGES, "minimize")
     expression, aliases = lcls_objective()
     world = World(problem, truth, constants, aliases, expression, _injector_prior,
                   initial_points=lambda seed: _uniform(bounds, 3, seed))
     world.notes.update(truth="shipped surrogate 'injector'", ideal_prior="the truth model itself",
-                       fixed="laser spot size, pulse length, charge at the model defaults; amplitudes pinned",
+                       free="the 13 ranged inputs of the paper's table 'LCLS Simulation Parameter Ranges' "
+                            "(laser spot size and pulse length among them)",
+                       fixed="charge and both cavity amplitudes at the model defaults",
+                       departure="the paper's text fixes the laser spot size and pulse length and frees the "
+                                 "amplitudes; its range table, followed here, does the opposite",
                        initial="3 uniform random points per run seed", free_variables=len(problem.variables))
     return world
 
@@ -211,24 +215,43 @@ def _fel73() -> World:
 
 _CONST = Arm("constant prior")
 _CORR = {"kind": "correlation", "w0": 0.2, "initial": 1.0}
+_NO_STARTS = {"prior_optimum_starts": False}
+_LEARNED = {"kind": "learned"}
+
+
+def _study_arms(epochs: int) -> tuple[Arm, ...]:
+    """One imperfect prior under each candidate remedy: the weight (fixed, correlation-adaptive, learned)
+    crossed with the prior-optimum starts."""
+    name, label = f"injector_epochs_{epochs}", f"NN {epochs} epoch{'' if epochs == 1 else 's'}"
+    return tuple(Arm(f"{label}, {w_label}{starts_label}", name, weight, settings=settings)
+                 for w_label, weight in (("w = 1", {"kind": "fixed", "w": 1.0}), ("correlation w0=0.2", _CORR),
+                                         ("learned w", _LEARNED))
+                 for starts_label, settings in (("", {}), (", no starts", _NO_STARTS)))
 
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
         Scenario(
-            "imperfect-priors", "LCLS injector surrogate, magnets + RF phases (11 free), EI: priors of graded accuracy",
+            "imperfect-priors", "LCLS injector surrogate, 13 free, EI: priors of graded accuracy",
             "Fig. 'LCLS BO with imperfect models'",
             (_CONST, *(Arm(f"NN {e} epoch{'' if e == 1 else 's'}", f"injector_epochs_{e}") for e in EPOCHS),
              Arm("ideal prior", "ideal")),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 10, 30, log_y=True,
         ),
         Scenario(
-            "recovery", "Recovery from the least correlated prior (injector, 11 free, EI)",
+            "prior-study",
+            "Why an imperfect prior stalls: weight policies and prior-optimum starts (injector, 13 free, EI)",
+            "Fig. 'LCLS BO with imperfect models' (causes)",
+            (_CONST, *_study_arms(2), *_study_arms(10), *_study_arms(0)),
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 20, 30, log_y=True,
+        ),
+        Scenario(
+            "recovery", "Recovery from the least correlated prior (injector, 13 free, EI)",
             "Fig. 'LCLS BO recovery'",
             (_CONST, Arm("worst prior, raw", "worst"),
              Arm("worst prior, linear flattening N=10", "worst", {"kind": "linear", "n_steps": 10}),
              Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR),
-             Arm("worst prior, raw, no prior-optimum starts", "worst", prior_optimum_starts=False)),
+             Arm("worst prior, raw, no prior-optimum starts", "worst", settings=_NO_STARTS)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30, log_y=True,
             comparisons=(("worst prior, raw, no prior-optimum starts", "worst prior, raw"),),
         ),
@@ -260,8 +283,8 @@ SCENARIOS: dict[str, Scenario] = {
             "Fig. 'High-dimensional BO' (5a)",
             (_CONST, Arm("NN prior", "fel73"),
              *(Arm(f"NN prior, {n} samples", f"fel73_samples_{n}") for n in FEL73_VARIANTS),
-             Arm("NN prior, no prior-optimum starts", "fel73", prior_optimum_starts=False),
-             *(Arm(f"NN prior, {n} samples, no prior-optimum starts", f"fel73_samples_{n}", prior_optimum_starts=False)
+             Arm("NN prior, no prior-optimum starts", "fel73", settings=_NO_STARTS),
+             *(Arm(f"NN prior, {n} samples, no prior-optimum starts", f"fel73_samples_{n}", settings=_NO_STARTS)
                for n in FEL73_VARIANTS),
              Arm("Cheetah prior (nominal)", "sim"),
              Arm("Cheetah prior, recalibrated every 5 steps", "sim", recalibrate_every=5)),

@@ -25,7 +25,9 @@ class Arm:
     prior: str | None = None  # name the world resolves; None: the GP's constant prior mean
     weight: Mapping[str, Any] = field(default_factory=lambda: {"kind": "fixed", "w": 1.0})
     recalibrate_every: int | None = None  # refit a CalibratedModel on the run's data every k steps
-    prior_optimum_starts: bool = True  # EngineSettings.prior_optimum_starts; False: the paper's plain search
+    # EngineSettings fields that differ from the engine's defaults, e.g. {"prior_optimum_starts": False}:
+    # the paper's plain search, without starts from the prior's optima
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def constant(self) -> bool:

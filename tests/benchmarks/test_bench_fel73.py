@@ -44,7 +44,7 @@ def test_a_two_run_two_step_campaign(tmp_path):
     paths = write_campaign(scenario, _world("fel73"), results, config, wall_s=1.0, out=tmp_path)
     doc = json.loads(paths["json"].read_text())
     assert [row["arm"] for row in doc["summary"]] == ARMS and "vs_constant" in doc["summary"][1]
-    ablation = [a for a in doc["config"]["arms_spec"] if not a["prior_optimum_starts"]]
+    ablation = [a for a in doc["config"]["arms_spec"] if a["settings"].get("prior_optimum_starts") is False]
     assert [a["label"] for a in ablation] == ["NN prior, no prior-optimum starts"]
     assert paths["png"].read_bytes()[:4] == b"\x89PNG"
 

@@ -98,7 +98,8 @@ def test_a_scenarios_further_comparisons_pair_runs_and_survive_a_replot(tmp_path
 
     recovery = get_scenario("recovery")
     raw, ablation = "worst prior, raw", "worst prior, raw, no prior-optimum starts"
-    assert (ablation, raw) in recovery.comparisons and not recovery.arm(ablation).prior_optimum_starts
+    assert (ablation, raw) in recovery.comparisons
+    assert recovery.arm(ablation).settings == {"prior_optimum_starts": False}
     scenario = replace(recovery, arms=(recovery.arm("constant prior"), recovery.arm(raw), recovery.arm(ablation)))
     # the ablation ends lower (better, minimizing) than its twin in runs 0-3 and higher in run 4
     ends = {"constant prior": [5.0] * 5, raw: [3.0, 3.0, 3.0, 3.0, 1.0], ablation: [2.0, 2.0, 2.0, 2.0, 2.5]}

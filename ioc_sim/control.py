@@ -7,6 +7,7 @@ For tests and demos that run the IOC as a separate process::
     sim.fault("invalid")             # every output INVALID
     sim.stick("QUAD:IN20:425:BCTRL")
     sim.hang(2.0)                    # the IOC answers nothing for 2 s
+    sim.clamp()                      # puts beyond DRVL/DRVH clamped, as EPICS base does
 
 pyepics reports a refused put as a success, so every put here is confirmed by reading it back
 (with ``use_monitor=False``: right after a put, the monitor cache may still hold the old value).
@@ -70,6 +71,10 @@ class SimControl:
         if readback is not None:
             self._put("NOISE:READBACK", readback)
         self.wait_updates()
+
+    def clamp(self, on: bool = True) -> None:
+        """On: a put beyond a setpoint's DRVL/DRVH is clamped to it and succeeds (EPICS base), not refused."""
+        self._put("CLAMP", int(on))
 
     def set_slew(self, ranges_per_second: float) -> None:
         self._put("SLEW", ranges_per_second)

@@ -6,7 +6,9 @@ machine's channels (:func:`make_ioc`); the simulator's own PVs are a fixed subgr
 Every PV whose alarm matters has its own ``alarm_group`` (caproto shares one alarm between the PVs of
 a group otherwise). Setpoints are ``ao`` records: their ``.DRVL``/``.DRVH`` (and ``.LOPR``/``.HOPR``)
 are the limits a put is checked against, and a put outside them is refused (caproto answers with an
-error and raises the setpoint's alarm to MAJOR/WRITE until the next accepted put).
+error and raises the setpoint's alarm to MAJOR/WRITE until the next accepted put); with
+``SIM:<MACHINE>:CLAMP`` On, such a put is clamped to the limit and succeeds, and a limit moved past the
+setpoint drags it along, as an EPICS base ao record does.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from collections.abc import Mapping
 
 import structlog
 from caproto import AlarmSeverity, AlarmStatus, ChannelType
-from caproto.server import PVGroup, PvpropertyString, SubGroup, pvproperty
+from caproto.server import PVGroup, PvpropertyDouble, PvpropertyString, SubGroup, pvproperty
 from caproto.server.server import PVGroupMeta
 
 from models.base import Channel, MachineModel
@@ -53,6 +55,7 @@ class SimControlGroup(PVGroup):
     output_noise = pvproperty(name="NOISE:OUTPUT", value=0.0, precision=4, doc="relative rms output noise")
     readback_noise = pvproperty(name="NOISE:READBACK", value=0.0, precision=6, doc="rms readback noise / range")
     slew = pvproperty(name="SLEW", value=0.0, precision=3, units="1/s", doc="readback slew, ranges per second")
+    clamp = pvproperty(name="CLAMP", value=False, doc="On: clamp puts at DRVL/DRVH (EPICS ao), not refuse")
     drift_time = pvproperty(name="DRIFT:ELAPSED", value=0.0, read_only=True, precision=1, units="s")
 
     @property
@@ -138,7 +141,18 @@ async def _put_setpoint(group: SimIoc, instance, value: float) -> float:
     return value
 
 
-# The ao record's drive limits are the setpoint's control limits, which caproto checks every put against.
+class _Setpoint(PvpropertyDouble):
+    """An ao setpoint whose drive limits are its control limits, which caproto checks every put
+    against; with CLAMP On a put beyond them is first clamped to them, as EPICS base does."""
+
+    def clamped(self, value: float) -> float:
+        low, high = self.lower_ctrl_limit, self.upper_ctrl_limit
+        return min(max(value, low), high) if low < high and _on(self.group.sim.clamp.value) else value
+
+    async def verify_value(self, value):
+        return await super().verify_value(self.clamped(value))
+
+
 async def _get_drvh(fields, instance):
     return fields.parent.upper_ctrl_limit
 
@@ -148,11 +162,17 @@ async def _get_drvl(fields, instance):
 
 
 async def _put_drvh(fields, instance, value):
-    await fields.parent.write_metadata(upper_ctrl_limit=value)
+    await _move_limits(fields.parent, upper_ctrl_limit=value)
 
 
 async def _put_drvl(fields, instance, value):
-    await fields.parent.write_metadata(lower_ctrl_limit=value)
+    await _move_limits(fields.parent, lower_ctrl_limit=value)
+
+
+async def _move_limits(setpoint: _Setpoint, **limits: float) -> None:
+    await setpoint.write_metadata(**limits)
+    if setpoint.clamped(setpoint.value) != setpoint.value:  # a clamping record drags its value along at once
+        await setpoint.write(setpoint.clamped(setpoint.value))
 
 
 class SimIoc(PVGroup):
@@ -242,6 +262,7 @@ class SimIoc(PVGroup):
             (self.sim.beam_loss, "On" if f.beam_loss else "Off"),
             (self.sim.stuck, ""),
             (self.sim.hang, 0.0),
+            (self.sim.clamp, "Off"),
         ]:
             await pv.write(value, verify_value=False)
 
@@ -316,7 +337,7 @@ def make_ioc(
             alarm_group=p.setpoint,
             upper_ctrl_limit=high,
             lower_ctrl_limit=low,
-            **common,
+            **{**common, "dtype": _Setpoint if p.writable else float},
         )
         setpoint.fields.drive_high_limit.getter(_get_drvh)
         setpoint.fields.drive_low_limit.getter(_get_drvl)

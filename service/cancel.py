@@ -3,6 +3,7 @@ measurement) and the engine (a suggest() under way), so that the run loop handle
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 CancelCheck = Callable[[], bool]  # True once the work under way should stop, e.g. threading.Event.is_set
@@ -16,3 +17,12 @@ def check(cancelled: CancelCheck | None, what: str) -> None:
     """Raise Cancelled if `cancelled` says so."""
     if cancelled is not None and cancelled():
         raise Cancelled(f"interrupted while {what}")
+
+
+def wait(seconds: float, cancelled: CancelCheck | None, what: str, poll: float = 0.05) -> None:
+    """Sleep `seconds`, raising Cancelled within `poll` of `cancelled` saying so."""
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        check(cancelled, what)
+        time.sleep(min(poll, left))
+    check(cancelled, what)

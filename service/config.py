@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from service.engine.choices import Acquisition, LogEI
 from service.engine.policies import FixedWeight, WeightPolicy
-from service.problem import Constraint, Objective, Problem, Variable
+from service.problem import MAX_COUNT, Constraint, Objective, Problem, Variable
 
 
 class _Strict(BaseModel):
@@ -35,7 +35,9 @@ class PriorConfig(_Strict):
     optimum_starts: bool = Field(
         True, description="start the acquisition search also from the prior's own optima (off: raw samples "
                           "only; better for a poor prior in many dimensions, see fel73.yaml)")
-    recalibrate_every: int | None = Field(None, ge=1, description="refit the calibration every k evaluations")
+    recalibrate_every: int | None = Field(
+        None, ge=1, le=MAX_COUNT, description="refit the calibration every k evaluations"
+    )
     recalibrate_terms: tuple[CalibrationTerm, ...] = Field(
         ("input_offsets",), min_length=1,
         description="what the refit fits: input_offsets/input_scales of the tuned variables, "
@@ -81,9 +83,9 @@ class InitialConfig(_Strict):
     the current bounds) are the engine's data, written nowhere; the run measures the current point, then steps."""
 
     kind: Literal["current", "random", "fixed", "from_run"] = "current"
-    n: int = Field(1, ge=1, description="random: number of points")
+    n: int = Field(1, ge=1, le=MAX_COUNT, description="random: number of points")
     box: dict[str, tuple[float, float]] | None = Field(None, description="random: per-variable (low, high)")
-    points: list[dict[str, float]] = Field(default_factory=list, description="fixed: the points")
+    points: list[dict[str, float]] = Field(default_factory=list, max_length=MAX_COUNT, description="fixed: the points")
     run: str | None = Field(None, min_length=1, description="from_run: the earlier run's id or unique prefix")
     seed: int = 0
 
@@ -109,20 +111,20 @@ class AbortCondition(_Strict):
 class SettleConfig(_Strict):
     timeout: float = Field(30.0, gt=0, description="seconds for every readback to settle")
     poll: float = Field(0.05, gt=0)
-    delay: float = Field(0.0, ge=0, description="extra wait after settling, before measuring")
+    delay: float = Field(0.0, ge=0, le=3600, description="extra wait after settling, before measuring")
 
 
 class RunConfig(_Strict):
     name: str = ""
     description: str = ""
-    variables: Annotated[list[Variable], Field(min_length=1)]
+    variables: Annotated[list[Variable], Field(min_length=1, max_length=MAX_COUNT)]
     objective: Objective
     prior: PriorConfig = Field(default_factory=PriorConfig)
     acquisition: Acquisition = Field(default_factory=LogEI)
     initial: InitialConfig = Field(default_factory=InitialConfig)
-    steps: int = Field(20, ge=0, description="optimization steps after the initial points")
-    constraints: list[ConstraintConfig] = Field(default_factory=list)
-    abort: list[AbortCondition] = Field(default_factory=list)
+    steps: int = Field(20, ge=0, le=MAX_COUNT, description="optimization steps after the initial points")
+    constraints: list[ConstraintConfig] = Field(default_factory=list, max_length=MAX_COUNT)
+    abort: list[AbortCondition] = Field(default_factory=list, max_length=MAX_COUNT)
     end_action: Literal["restore", "set_best"] = "restore"
     settle: SettleConfig = Field(default_factory=SettleConfig)
     restore_timeout: float = Field(600.0, gt=0, description="seconds to keep trying to restore after a fault")
@@ -254,7 +256,12 @@ def is_model_path(name: str) -> bool:
 
 
 class ConfigError(ValueError):
-    """A run config that cannot be used; the message names the file and the fields."""
+    """A run config that cannot be used; the message names the file and the fields. `brief`: the same
+    for a status line (the first few of many items and how many more), where the message is long."""
+
+    def __init__(self, message: str, brief: str | None = None):
+        super().__init__(message)
+        self.brief = brief or message
 
 
 def describe(err: ValidationError) -> str:

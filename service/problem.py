@@ -18,6 +18,10 @@ from models.bounded import Bounded
 from service.expression import Expression, ExpressionError
 from service.naming import default_readback
 
+# The most of anything a config counts (evaluations, shots, retries, points): every count is bounded,
+# so that no config can make the daemon allocate or loop without end.
+MAX_COUNT = 10_000
+
 
 class Variable(Bounded):
     """One setpoint a run may move: inside [low, high] (finite), at most `max_travel` per write.
@@ -90,9 +94,9 @@ class Objective(BaseModel):
     direction: Literal["minimize", "maximize"] = "minimize"
     pvs: dict[str, str] = Field(default_factory=dict, description="expression name → PV, e.g. sx: OTRS:IN20:571:XRMS")
     expression: str | None = None
-    shots: int = Field(1, ge=1, description="samples averaged per evaluation")
-    shot_interval: float = Field(0.0, ge=0, description="seconds between samples")
-    max_retries: int = Field(3, ge=0, description="unusable samples in a row before a fault")
+    shots: int = Field(1, ge=1, le=MAX_COUNT, description="samples averaged per evaluation")
+    shot_interval: float = Field(0.0, ge=0, le=3600, description="seconds between samples")
+    max_retries: int = Field(3, ge=0, le=MAX_COUNT, description="unusable samples in a row before a fault")
 
     @model_validator(mode="after")
     def _parses(self) -> Objective:

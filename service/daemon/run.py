@@ -25,13 +25,15 @@ from typing import TYPE_CHECKING
 
 import structlog
 
+from service.cancel import check, wait
 from service.config import ConfigError, RunConfig
 from service.daemon import wiring
 from service.daemon.background import Worker
 from service.daemon.samples import Sample
 from service.expression import Expression
-from service.machine import Cancelled, Guard, MachineFault, Measurement
+from service.machine import Cancelled, Guard, MachineFault, Measurement, SetpointChanged
 from service.store import Evaluation, RunStore
+from service.text import MSG_SIZE, clip, listed
 
 if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engine_host), not to serve PVs
     from models.base import MachineModel
@@ -53,7 +55,12 @@ class CriticalConstraintViolated(AbortConditionMet):
 
 
 class StartRefused(Exception):
-    """Something a run needs before its first write is missing; nothing was written."""
+    """Something a run needs before its first write is missing; nothing was written. `brief`: the
+    reason for a status line."""
+
+    def __init__(self, message: str, brief: str | None = None):
+        super().__init__(message)
+        self.brief = brief or message
 
 
 class Stopped(Exception):
@@ -140,21 +147,26 @@ class Run:
         Raises StartRefused with the reason if anything is missing; nothing is then written anywhere.
         `trusted_models`: the folders a pickled prior model may be loaded from (`heron serve --trusted-models`).
         """
+        aborted = signals.abort.is_set  # ABORT while STARTING: refused between any two of the checks
         try:
             prior_model = wiring.load_prior_model(cfg, trusted_models)  # first: a bad model reads no PV
+            check(aborted, "starting")
             _check_connected(cfg, guard)
             if not dry_run:
                 _check_write_access(cfg, guard)
             cfg, clipped = _fit_drive_limits(cfg, guard)
             cfg, seed = wiring.resolve_seed(cfg, store)  # the seed's points inside the bounds as they now are
+            check(aborted, "starting")
             current_sp = guard.snapshot(cfg.setpoints)
             current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
             if resume is None:
                 _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
             done = store.evaluations(resume) if resume else []
             pairs = [] if seed is None else list(seed.pairs)
+            check(aborted, "starting")
             # in-process, or EngineHost.engine_of: a worker process of its own
             engine = engine_of(cfg, prior_model, pairs + _observed_inside(cfg, done))
+            check(aborted, "starting")
             wait, never = store_writer.wait, _never
             if resume is None:
                 stored = cfg.with_paths_resolved().to_yaml()  # a RESUME from anywhere finds the model files
@@ -170,7 +182,7 @@ class Run:
                     wait(never, store.set_restore, run_id, "pending")
         except Exception as err:
             log.exception("start refused")
-            raise StartRefused(str(err)) from err
+            raise StartRefused(str(err), getattr(err, "brief", None)) from err
         note = f"; bounds clipped to the drive limits: {', '.join(clipped)}" if clipped else ""
         return cls(cfg, run_id, guard, store, store_writer, engine, prior_model, snapshot, current, done, dry_run,
                    signals, report, note, seed)
@@ -202,7 +214,7 @@ class Run:
             con_values=[math.nan] * len(cfg.constraints), con_prior_w=[math.nan] * len(cfg.constraints),
             con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
-            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}{seeded}"[:255],
+            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}{seeded}",
         )
         log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run, seeded=seeded)
         try:
@@ -258,7 +270,7 @@ class Run:
             reason = f"{kind} {self.step}" if kind == "step" else "initial point"
             guard.move({v.setpoint_pv: x[v.name] for v in cfg.variables}, reason, settle)
         if cfg.settle.delay:
-            time.sleep(cfg.settle.delay)
+            wait(cfg.settle.delay, self.signals.abort.is_set, "waiting out the settle delay")
             settle_s += cfg.settle.delay
         t_moved = time.perf_counter()
         o = cfg.objective
@@ -267,6 +279,7 @@ class Run:
             shot_interval=o.shot_interval, cancelled=self.signals.abort.is_set,
         )
         t_measured = time.perf_counter()
+        moved = self._moved_under_the_run()
         self._check_abort_conditions(m)
         values = self._constraint_values(m)
         held = {c.name: c.held(values[c.name]) for c in cfg.constraints}
@@ -274,8 +287,10 @@ class Run:
             prediction = self.engine.prior_prediction(x)
         except ValueError:  # x outside the problem (a start outside the bounds)
             prediction = None
-        observed, flags = not self.dry_run, list(m.flags)
+        observed, flags = not self.dry_run and moved is None, list(m.flags)
         flags += [f"constraint violated: {c.describe(values[c.name])}" for c in cfg.constraints if not held[c.name]]
+        if moved is not None:
+            flags.append(f"not observed: {moved}")
         if observed:
             try:
                 if any(v is None for v in values.values()):
@@ -310,8 +325,8 @@ class Run:
         self.store_writer.later(self.store.update_timings, self.run_id, e.idx, dict(e.timings))
         self._track(e)
         self.last_x = dict(x)
-        msg = (f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
-               f"best {nan_if_none(self.best_y):.6g}{self._violated_note(held)}")[:255]
+        msg = clip(f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
+                   f"best {nan_if_none(self.best_y):.6g}{self._violated_note(held)}")
         self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list(),
                                       [self.violations[c.name] for c in cfg.constraints], self.n_infeasible, msg))
         self.report(
@@ -327,11 +342,23 @@ class Run:
             con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,
         )
         log.debug("evaluation timings", run_id=self.run_id, idx=e.idx, timings=e.timings)
+        if moved is not None:  # stored and shown, not observed: the run ends (fault, restore)
+            raise moved
         self._check_critical(values, held)  # shown and stored first; no recalibration on a violated machine
         every = cfg.prior.recalibrate_every
         if every and self.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
         self.t_end = time.perf_counter()
+
+    def _moved_under_the_run(self) -> SetpointChanged | None:
+        """Whether a setpoint no longer holds what was written (or its readback disagrees) after a
+        measurement: then the measurement is not of the setting it would be stored at."""
+        try:
+            self.guard.check_held(self.cfg.variables)
+        except SetpointChanged as err:
+            log.error("setpoint changed under the run", run_id=self.run_id, error=str(err))
+            return err
+        return None
 
     def _progress(self, kind: str) -> str:
         if kind == "initial":
@@ -390,7 +417,7 @@ class Run:
 
     def _violated_note(self, held: Mapping[str, bool]) -> str:
         broken = [n for n, ok in held.items() if not ok]
-        return f"; violated: {', '.join(broken)}" if broken else ""
+        return f"; violated: {listed(broken)}" if broken else ""
 
     def _check_abort_conditions(self, m: Measurement) -> None:
         for a in self.cfg.abort:
@@ -420,16 +447,18 @@ class Run:
         """
         reason = None if err is None else f"FAULT: {type(err).__name__}: {err}"
         if end is None:
-            self.report(state="FAULT" if reason else "RESTORING",
-                        msg=f"{reason or f'run {self.run_id} {how}'}; restoring the snapshot"[:255])
+            # RESTORING until the machine is back (or the restore gave up): FAULT only once it has ended
+            self.report(state="RESTORING", msg=clip(f"{reason or f'run {self.run_id} {how}'}; restoring the snapshot"))
             failed = self._restore("end action: restore" if how in ("done", "stopped") else f"{how}: restore snapshot")
-            if failed is not None and reason is None:  # an abort or an end action that could not restore
-                reason = f"FAULT: {how}, then the restore failed"
+            if failed is not None:
+                self.report(unrestored=self.run_id)  # at once, not at the next start: the machine is off its snapshot
+                if reason is None:  # an abort or an end action that could not restore
+                    reason = f"FAULT: {how}, then the restore failed"
             end = "snapshot restored" if failed is None else f"snapshot NOT restored ({failed}); use RESTORE"
         else:
             failed = None
         if reason is not None:
-            msg, state, status = f"{reason[:200]}; {end}", "FAULT", "fault"
+            msg, state, status = f"{clip(reason, MSG_SIZE - len(end) - 3)}; {end}", "FAULT", "fault"
             log.error("fault", run_id=self.run_id, reason=reason, restored=failed is None)
         elif how == "aborted":
             msg, state, status = f"run {self.run_id} aborted at step {self.step}; {end}", "IDLE", "aborted"
@@ -442,20 +471,20 @@ class Run:
         # never held up for long by a slow store: the machine is already back.
         concurrent.futures.wait([recorded], timeout=RECORD_WAIT_S)
         if not (recorded.done() and recorded.exception()):  # a failed record reports itself
-            self.report(state=state, msg=msg[:255])
+            self.report(state=state, msg=msg)
 
     def _record(self, state: str, status: str, msg: str, restore: str | None) -> concurrent.futures.Future:
         """The outcome into the store, in the background; if the store cannot take it, MSG says so and the
         store's fallback file keeps it for the next start."""
 
         def record() -> None:
-            self.store.set_status(self.run_id, status, msg[:500], ended=True)
+            self.store.set_status(self.run_id, status, msg, ended=True)
             if restore is not None:
                 self.store.set_restore(self.run_id, restore)
 
         def unwritable(err: BaseException) -> None:
             why = f"{type(err).__name__}: {err}"
-            self.report(state=state, msg=f"{msg[:150]}; the store could not record it: {why}"[:255])
+            self.report(state=state, msg=f"{clip(msg, 150)}; the store could not record it: {clip(why, 90)}")
             try:
                 self.store.keep_for_later(self.run_id, outcome={"status": status, "message": msg, "restore": restore})
             except OSError as again:
@@ -496,13 +525,14 @@ def _restore_stored_run(
     try:
         guard.restore(snapshot, f"RESTORE of run {run_id}", lambda: guard.settle(cfg.variables, s.timeout, s.poll))
     except Exception as err:  # noqa: BLE001
-        report(state="FAULT", run_id=run_id, msg=f"RESTORE of run {run_id} failed: {type(err).__name__}: {err}"[:255])
+        report(state="FAULT", run_id=run_id, unrestored=run_id,
+               msg=clip(f"RESTORE of run {run_id} failed: {type(err).__name__}: {err}"))
         return
     msg = f"run {run_id}: snapshot restored"
-    report(state="IDLE", run_id=run_id, msg=msg)
+    report(state="IDLE", run_id=run_id, msg=msg, unrestored="")
 
     def unwritable(err: BaseException) -> None:
-        report(msg=f"{msg}; the store could not record it: {type(err).__name__}: {err}"[:255])
+        report(msg=clip(f"{msg}; the store could not record it: {type(err).__name__}: {err}"))
 
     note = f"snapshot restored by an operator at {time.strftime('%H:%M:%S')}"
     store_writer.later(store.set_status, run_id, "restored", note, True, on_error=unwritable)
@@ -534,8 +564,8 @@ def _fit_drive_limits(cfg: RunConfig, guard: Guard) -> tuple[RunConfig, list[str
     if not outside:
         return cfg, []
     if cfg.drive_limits == "refuse":
-        raise ConfigError(f"variables outside their setpoints' drive limits: {'; '.join(outside)} "
-                          "(narrow the bounds, or set drive_limits: clip)")
+        what, fix = "variables outside their setpoints' drive limits", "(narrow the bounds, or set drive_limits: clip)"
+        raise ConfigError(f"{what}: {'; '.join(outside)} {fix}", brief=f"{what}: {listed(outside, 2, '; ')} {fix}")
     log.warning("bounds clipped to the drive limits", config=cfg.name, variables=outside)
     clipped = cfg.with_variables(fitted)
     guard.narrow(clipped.variables)
@@ -549,13 +579,13 @@ def _check_connected(cfg: RunConfig, guard: Guard) -> None:
     r = guard.read(names)
     bad = [n for n in names if not r[n].connected]
     if bad:
-        raise MachineFault(f"cannot connect to {', '.join(bad[:5])}")
+        raise MachineFault(f"cannot connect to {listed(bad)}")
 
 
 def _check_write_access(cfg: RunConfig, guard: Guard) -> None:
     denied = [pv for pv, ok in guard.write_access(cfg.setpoints).items() if not ok]
     if denied:
-        raise MachineFault(f"no write access to {', '.join(denied[:5])}")
+        raise MachineFault(f"no write access to {listed(denied)}")
 
 
 def _check_ramps(cfg: RunConfig, guard: Guard, current: Mapping[str, float], points: list[dict[str, float]]) -> None:

@@ -37,6 +37,7 @@ from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.daemon.samples import Sample
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
+from service.text import MSG_SIZE, clip
 
 log = structlog.get_logger(__name__)
 
@@ -121,7 +122,7 @@ class Runner:
         if unrestored:
             run = store.run(unrestored[-1])
             self._set(unrestored=run.id, msg=f"idle; run {run.id} ({run.status}) may have left the machine away "
-                      "from its snapshot: RESTORE it, or START/RESUME to go on"[:255])
+                      "from its snapshot: RESTORE it, or START/RESUME to go on")
             log.warning("runs not restored", runs=unrestored, interrupted=interrupted)
         elif interrupted:
             self._set(msg=f"idle; interrupted run {interrupted[-1]} can be RESUMEd or RESTOREd")
@@ -218,8 +219,12 @@ class Runner:
 
     # --- under the lock ------------------------------------------------------------------------
 
-    def _refuse(self, cmd: str, why: str, state: str) -> tuple[bool, str]:
-        self._status.msg = self._status.last_refusal = f"{cmd} refused: {why}"[:255]
+    def _refuse(self, cmd: str, why: str, state: str, outcome: str = "", brief: str = "") -> tuple[bool, str]:
+        """LAST_REFUSAL: all of it; MSG: the refusal (`brief`, if given) within its size, with `outcome`
+        (what it left as it was) never cut off."""
+        tail = f"; {outcome}" if outcome else ""
+        self._status.last_refusal = f"{cmd} refused: {why}{tail}"
+        self._status.msg = clip(f"{cmd} refused: {brief or why}", MSG_SIZE - len(tail.encode())) + tail
         log.warning("command refused", cmd=cmd, state=state, reason=why)
         return False, self._status.msg
 
@@ -280,7 +285,7 @@ class Runner:
                 job()
             except Exception as err:
                 log.exception("run failed")
-                self._set(state="FAULT", msg=f"FAULT: internal error: {err}"[:255])
+                self._set(state="FAULT", msg=f"FAULT: internal error: {err}")
             finally:
                 with self._lock:
                     self._busy = False
@@ -308,7 +313,7 @@ class Runner:
         except StartRefused as err:
             with self._lock:
                 self._status.state, self._status.run_id = "IDLE", ""
-                decision.set_result(self._refuse(cmd, f"{err}; nothing was written", "STARTING"))
+                decision.set_result(self._refuse(cmd, str(err), "STARTING", "nothing was written", err.brief))
             return
         with self._lock:
             self._accept()
@@ -319,8 +324,7 @@ class Runner:
         run.execute()
 
     def _restore(self, cfg: RunConfig, run_id: str, guard: Guard, journal: _Journal) -> None:
-        journal.run_id = run_id
-        self._set(unrestored="")
+        journal.run_id = run_id  # UNRESTORED stays until the restore succeeds
         self._store_writer.later(self.store.supersede, run_id)
         restore_stored_run(cfg, run_id, guard, self.store, self._store_writer, self._set)
 

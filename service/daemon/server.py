@@ -35,12 +35,13 @@ from service.daemon import wiring
 from service.daemon.access import AccessRules, loopback_only
 from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
 from service.daemon.samples import Sample
+from service.text import MSG_SIZE, clip
 
 log = structlog.get_logger(__name__)
 
 MAX_VARS = 128  # length of the VAR_* waveforms: fel73 tunes 73 quads
 MAX_CONFIGS = 256
-MSG_LENGTH = 256
+REFUSAL_SIZE = 4095  # LAST_REFUSAL holds a refusal whole
 PUBLISH_PERIOD = 0.1
 # Written once per evaluation from the run's samples (the status field of the same name otherwise).
 PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best",
@@ -127,9 +128,9 @@ class RunControl(PVGroup):
     configs = _ro_strings("CONFIGS", "run configs START takes", MAX_CONFIGS)
     state = pvproperty(name="STATE", value="IDLE", enum_strings=STATES, dtype=ChannelType.ENUM, read_only=True,
                        alarm_group="state", record="mbbi", doc="run state (FAULT is a MAJOR alarm)")
-    msg = pvproperty(name="MSG", value="", max_length=MSG_LENGTH, string_encoding="utf-8", read_only=True,
+    msg = pvproperty(name="MSG", value="", max_length=MSG_SIZE + 1, string_encoding="utf-8", read_only=True,
                      report_as_string=True, alarm_group="msg", record="lsi", doc="status line (all of it: MSG.VAL$)")
-    last_refusal = pvproperty(name="LAST_REFUSAL", value="", max_length=MSG_LENGTH, string_encoding="utf-8",
+    last_refusal = pvproperty(name="LAST_REFUSAL", value="", max_length=REFUSAL_SIZE + 1, string_encoding="utf-8",
                               read_only=True, report_as_string=True, record="lsi",
                               doc="last refusal, until the next command")
     unrestored = pvproperty(name="UNRESTORED", value="", dtype=ChannelType.STRING, read_only=True,
@@ -249,13 +250,13 @@ class RunControl(PVGroup):
                 value = _plain(getattr(sample, name))
                 await getattr(self, name).write(value, timestamp=sample.t, verify_value=False)
                 self._shown[name] = value
-            msg = hide_paths(sample.msg)[:MSG_LENGTH - 1]
+            msg = clip(hide_paths(sample.msg))
             if msg and _changed(self._shown.get("msg"), msg):
                 await self.msg.write(msg, timestamp=sample.t, verify_value=False)
                 self._shown["msg"] = msg
             self._last_sample = sample
         values = {
-            "cmd_seq": st.cmd_seq, "msg": hide_paths(st.msg)[:MSG_LENGTH - 1], "step": st.step,
+            "cmd_seq": st.cmd_seq, "msg": clip(hide_paths(st.msg)), "step": st.step,
             "max_steps": st.max_steps, "eval": st.eval, "n_eval": st.n_eval, "obj": st.obj, "obj_best": st.obj_best,
             "var_names": st.var_names or [""], "var_units": st.var_units or [""], "var_values": st.var_values,
             "var_best": st.var_best, "var_initial": st.var_initial, "var_low": st.var_low, "var_high": st.var_high,
@@ -263,7 +264,7 @@ class RunControl(PVGroup):
             "run_id": st.run_id[:39], "dry_run": st.dry_run, "con_names": st.con_names or [""],
             "con_values": st.con_values, "con_limits": st.con_limits, "con_violations": st.con_violations,
             "con_prior_w": st.con_prior_w, "violations": st.violations,
-            "last_refusal": hide_paths(st.last_refusal)[:MSG_LENGTH - 1],
+            "last_refusal": clip(hide_paths(st.last_refusal), REFUSAL_SIZE),
         }
         for name, value in values.items():
             if _changed(self._shown.get(name), value):

@@ -50,7 +50,7 @@ class LinearFlattening(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     kind: Literal["linear"] = "linear"
-    n_steps: int = Field(10, gt=0)
+    n_steps: int = Field(10, gt=0, le=10_000)
 
     def weight(self, quality: PriorQuality) -> float:
         return max(0.0, 1.0 - quality.step / self.n_steps)

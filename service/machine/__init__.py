@@ -21,7 +21,7 @@ from service.machine.base import (
     Status,
     WriteRefused,
 )
-from service.machine.guard import Guard, GuardViolation, WriteRecord
+from service.machine.guard import Guard, GuardViolation, SetpointChanged, WriteRecord
 
 if TYPE_CHECKING:
     from service.machine.sim import SimMachine, SimSettings
@@ -45,6 +45,7 @@ __all__ = [
     "Measurement",
     "MeasurementFault",
     "Reading",
+    "SetpointChanged",
     "SettleTimeout",
     "Severity",
     "SimMachine",

@@ -13,7 +13,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-from service.cancel import Cancelled
+from service.cancel import Cancelled, wait
 from service.expression import Expression
 from service.problem import Variable
 
@@ -191,7 +191,7 @@ class Machine(ABC):
                 flags.append(f"discarded sample: {what}")
                 if in_a_row > max_retries:
                     raise MeasurementFault(f"{in_a_row} unusable samples in a row ({what})")
-                time.sleep(retry_interval)
+                wait(retry_interval, cancelled, "measuring")
                 continue
             else:
                 in_a_row = 0
@@ -202,7 +202,7 @@ class Machine(ABC):
                 if minor:
                     flags.append(f"MINOR alarm on {', '.join(minor)}")
             if len(objectives) < shots and shot_interval > 0:
-                time.sleep(shot_interval)
+                wait(shot_interval, cancelled, "waiting between shots")
         return Measurement(
             objective=sum(objectives) / shots,
             values={n: s / shots for n, s in sums.items()},

@@ -167,10 +167,23 @@ class EpicsMachine(Machine):
         except ca.ChannelAccessException as err:  # e.g. no write access: a refused write like any other
             raise WriteRefused(f"put refused: {err}") from err
         back = self.read(list(setpoints))
-        for n, v in setpoints.items():
-            rb = back[n]
-            if not rb.connected or abs(rb.value - v) > max(self.confirm_atol, self.confirm_rtol * abs(v)):
-                raise WriteRefused(f"{n}: wrote {v:.9g} but it reads back {rb.value:.9g} (refused by the IOC?)")
+        wrong = [n for n, v in setpoints.items() if not (back[n].connected and self._same(back[n].value, v))]
+        if wrong:
+            limits = self.drive_limits(wrong)
+            raise WriteRefused("; ".join(self._not_taken(n, setpoints[n], back[n].value, limits[n]) for n in wrong))
+
+    def _same(self, a: float, b: float) -> bool:
+        return abs(a - b) <= max(self.confirm_atol, self.confirm_rtol * abs(b))
+
+    def _not_taken(self, name: str, wrote: float, found: float, limits: tuple[float, float] | None) -> str:
+        """Why a setpoint does not hold what was put: an EPICS ao record clamps a put at DRVL/DRVH
+        silently (the put still succeeds), which the limits, read again now, tell apart from a refusal."""
+        if limits is not None:
+            low, high = limits
+            for field, limit, beyond in (("DRVH", high, wrote > high), ("DRVL", low, wrote < low)):
+                if beyond and self._same(found, limit):
+                    return f"{name}: wrote {wrote:.9g}, clamped by the IOC at {field} = {limit:.9g}"
+        return f"{name}: wrote {wrote:.9g} but it reads back {found:.9g} (refused by the IOC?)"
 
     def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
         """Each channel's control limits: what the server checks a put against (an ao record's DRVL/DRVH,

@@ -19,6 +19,7 @@ import structlog
 
 from service.machine.base import Cancelled, Machine, MachineFault, Reading
 from service.problem import Variable
+from service.text import listed
 
 log = structlog.get_logger(__name__)
 
@@ -35,6 +36,11 @@ class WriteRecord:
 
 class GuardViolation(MachineFault):
     """A write the guard refused; nothing was written."""
+
+
+class SetpointChanged(MachineFault):
+    """A setpoint no longer holds what the guard wrote to it (an IOC clamped it to a lowered DRVH,
+    someone else wrote it), or its readback disagrees: the machine is not where the run thinks."""
 
 
 # journal(records, wait): store the records; with wait, only return once they are committed (raise if
@@ -74,6 +80,7 @@ class Guard(Machine):
         self._journal = journal
         self._cancelled = cancelled
         self._dry_setpoints: dict[str, float] = {}  # what dry run "wrote", so ramps check travel from there
+        self._written: dict[str, float] = {}  # the value last written to each setpoint, which it must hold
 
     @property
     def limits(self) -> Mapping[str, Variable]:
@@ -176,7 +183,26 @@ class Guard(Machine):
         if self.dry_run:
             self._dry_setpoints.update(setpoints)
         else:
+            self._written.update(setpoints)  # before the write: a write that half took is checked too
             self.__machine.write(setpoints, reason)
+
+    def check_held(self, variables: Sequence[Variable], readbacks: bool = True) -> None:
+        """Raise SetpointChanged unless each variable's setpoint still holds the value last written to it
+        and (with `readbacks`) its readback agrees, both within the variable's tolerance; one batched
+        read. Variables not written by this guard pass, and so does everything in dry run."""
+        written = [v for v in variables if v.setpoint_pv in self._written]
+        if self.dry_run or not written:
+            return
+        r = self.__machine.read([n for v in written for n in (v.setpoint_pv, v.readback_pv)])
+        wrong = []
+        for v in written:
+            value, sp, rb = self._written[v.setpoint_pv], r[v.setpoint_pv], r[v.readback_pv]
+            if not (sp.usable and v.settled(value, sp.value)):
+                wrong.append(f"{v.setpoint_pv} holds {sp.value:.9g}, not the {value:.9g} written")
+            elif readbacks and not (rb.usable and v.settled(value, rb.value)):
+                wrong.append(f"{v.readback_pv} reads {rb.value:.9g}, not the {value:.9g} written to {v.setpoint_pv}")
+        if wrong:
+            raise SetpointChanged(f"setpoint changed under the run: {listed(wrong, 2, '; ')}")
 
     def restore(self, snapshot: Mapping[str, float], reason: str, between: Callable[[], object] | None = None) -> int:
         """Go back to `snapshot` (values known to be safe) from wherever the machine is, even outside the
@@ -202,6 +228,8 @@ class Guard(Machine):
         targets = {pv: float(v) for pv, v in targets.items()}
         self.check(targets, None)
         old = self.current(list(targets))
+        if not restoring and not self.dry_run:
+            self._check_unchanged(old)
         n = self.ramp_length(old, targets)
         if n > self.max_ramp:
             raise GuardViolation(
@@ -215,7 +243,16 @@ class Guard(Machine):
             self._write(point, reason if n == 1 else f"{reason} (ramp {k}/{n})", old if k == 1 else None, restoring)
             if between is not None:
                 between()
+        self.check_held([self._limits[pv] for pv in targets], readbacks=between is not None)  # settled: readbacks too
         return n
+
+    def _check_unchanged(self, current: Mapping[str, float]) -> None:
+        """Between writes, a setpoint must still hold what was last written to it."""
+        changed = [f"{pv} holds {value:.9g}, not the {self._written[pv]:.9g} written"
+                   for pv, value in current.items()
+                   if pv in self._written and not self._limits[pv].settled(self._written[pv], value)]
+        if changed:
+            raise SetpointChanged(f"setpoint changed under the run: {listed(changed, 2, '; ')}")
 
     def ramp_length(self, old: Mapping[str, float], targets: Mapping[str, float]) -> int:
         """How many writes a move from `old` to `targets` takes at the allowed max travel."""

@@ -51,6 +51,20 @@ def test_read_write_settle_and_a_refused_put(machine, batch):
     assert in_thread(body)
 
 
+def test_a_put_the_ioc_clamps_is_called_clamped(machine):
+    machine.clamp()  # as EPICS base: a put beyond DRVH is clamped to it and still succeeds
+
+    def body():
+        m = EpicsMachine()
+        with pytest.raises(WriteRefused, match=r"QUAD:IN20:425:BCTRL: wrote -1, clamped by the IOC at DRVH = -1.08"):
+            m.write({QUADS[2]: -1.0}, "test")
+        with pytest.raises(WriteRefused, match=r"QUAD:IN20:361:BCTRL: wrote -9, clamped by the IOC at DRVL = -4.3"):
+            m.write({QUADS[0]: -9.0}, "test")
+        return m.read([QUADS[2]])[QUADS[2]].value
+
+    assert in_thread(body) == pytest.approx(-1.08076)
+
+
 def test_use_from_another_thread_is_refused(machine):
     m = in_thread(EpicsMachine)
     with pytest.raises(RuntimeError, match="other than the one"):

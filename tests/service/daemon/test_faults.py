@@ -142,6 +142,18 @@ def test_abort_writes_nothing_but_the_restore_and_starts_it_within_a_second(mach
     assert setpoints() == OPERATOR and "snapshot restored" in msg()
 
 
+@pytest.mark.parametrize("wait", ["settle", "shots"])
+def test_abort_cuts_short_the_settle_delay_and_the_wait_between_shots(machine, configs, store_path, wait):
+    changes = ({"settle": {**SMALL["settle"], "delay": 20.0}} if wait == "settle"
+               else {"objective": {**SMALL["objective"], "shots": 3, "shot_interval": 20.0}})
+    run_id = start(config(configs, f"waits_{wait}", steps=200, **changes), store_path)
+    time.sleep(1.5)  # inside the first initial point's 20 s wait
+    assert RunStore(store_path).run(run_id).n_evaluations == 0
+    t_abort, after = aborted(store_path, run_id)
+    assert after and after[0].timestamp - t_abort < 1.0, [(w.reason, w.timestamp - t_abort) for w in after]
+    assert setpoints() == OPERATOR and "snapshot restored" in msg()
+
+
 def test_abort_while_the_store_is_stalled_restores_at_once(machine, configs, store_path):
     run_id = start(config(configs, "long", steps=200), store_path)
     wait_evaluations(store_path, run_id, 2)
@@ -276,6 +288,18 @@ def test_a_start_refused_while_loading_leaves_cmd_seq_alone_and_names_no_run(mac
     assert "no_such_model" in get("LAST_REFUSAL.VAL$", as_string=True, count=256) and get("RUN_ID") == ""
 
 
+@pytest.mark.parametrize(("field", "changes"), [
+    ("initial.n", {"initial": {"kind": "random", "n": 1_000_000_000_000}}),
+    ("steps", {"steps": 10**9}),
+    ("objective.shots", {"objective": {**SMALL["objective"], "shots": 10**9}}),
+])
+def test_a_count_without_end_is_refused_by_field_at_once(machine, configs, field, changes):
+    t0 = time.monotonic()
+    assert command("START", config(configs, "endless", **changes)) == 0
+    assert field in get("LAST_REFUSAL.VAL$", as_string=True, count=256) and time.monotonic() - t0 < 5
+    assert state() == "IDLE"
+
+
 def test_nan_and_infinite_bounds_are_refused_by_field(machine, configs):
     for bad in (float("nan"), float("inf")):
         name = config(configs, "nanbound", variables=with_variable(QE01, low=bad))
@@ -327,3 +351,69 @@ def test_config_names_are_utf8_end_to_end(machine):
     assert command("START", "größe") == 0
     raw = get("MSG.VAL$", count=256)  # the bytes as served (pyepics itself decodes text as latin-1)
     assert "no run config 'größe'" in bytes(raw.astype("uint8")).rstrip(b"\0").decode("utf-8")
+
+
+# --- 10. a setpoint changed under the run (an IOC that clamps at a lowered DRVH, as EPICS base does) -------
+
+
+def watch_states(seconds: float) -> list[str]:
+    """STATE, read every 20 ms for `seconds`, each change once."""
+    seen: list[str] = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        now = state()
+        if not seen or seen[-1] != now:
+            seen.append(now)
+        if now in ("FAULT", "IDLE", "DONE") and len(seen) > 1:
+            break
+        time.sleep(0.02)
+    return seen
+
+
+def test_a_setpoint_clamped_mid_run_is_not_observed_and_the_failed_restore_raises_unrestored_at_once(
+    machine, configs, store_path
+):
+    machine.clamp()  # as an EPICS base ao record: a lowered DRVH drags the setpoint down with it at once
+    name = config(configs, "clamped", steps=200, restore_timeout=3.0)
+    run_id = start(name, store_path)
+    wait_evaluations(store_path, run_id, 3)
+    assert epics.caput(QE01 + ".DRVH", -3.45, wait=True, timeout=5) == 1
+    states = watch_states(30)
+    assert states[-1] == "FAULT" and "RESTORING" in states, states  # FAULT only once the restore has ended
+    text = msg()
+    assert "SetpointChanged" in text and QE01 in text and "NOT restored" in text, text
+    assert "clamped by the IOC at DRVH = -3.45" in text, text  # the restore's write, not "refused"
+    # raised at the failure, not at the next start
+    unrestored = epics.PV(PREFIX + "UNRESTORED").get_with_metadata(form="time", as_string=True, use_monitor=False)
+    assert unrestored["value"] == run_id and unrestored["severity"] == 1
+    store = RunStore(store_path)
+    evaluations = store.evaluations(run_id)
+    tolerance = SMALL["variables"][2]["atol"]
+    # an evaluation counts only if the machine held its setting: every observed one did
+    assert all(abs(e.readbacks[QE01] - e.x[QE01]) <= 2 * tolerance for e in evaluations if e.observed)
+    flagged = [e for e in evaluations if not e.observed]
+    assert all(any("setpoint changed under the run" in f for f in e.flags) for e in flagged)
+    assert store.run(run_id).status == "fault"
+    # the limit back where it was, RESTORE succeeds and clears UNRESTORED
+    assert epics.caput(QE01 + ".DRVH", -1.08076, wait=True, timeout=5) == 1
+    epics.caput(PREFIX + "TARGET_RUN", run_id, wait=True)
+    assert command("RESTORE") == 1
+    assert wait_state({"IDLE", "FAULT"}) == "IDLE" and setpoints() == OPERATOR, msg()
+    time.sleep(0.3)
+    assert get("UNRESTORED", as_string=True) == ""
+
+
+def test_a_long_refusal_keeps_its_outcome_in_msg_and_all_of_it_in_last_refusal(machine, configs):
+    # every variable's box leaves its drive limits: MSG names two and how many more, and still ends with
+    # the outcome; LAST_REFUSAL has all of them
+    wide = [{**v, "low": -20.0, "high": 20.0, "name": v["name"]} for v in SMALL["variables"]]
+    many = wide + [
+        {"name": q, "unit": "kG", "low": -20.0, "high": 20.0, "atol": 0.01, "rtol": 0.0}
+        for q in ("QUAD:IN20:441:BCTRL", "QUAD:IN20:511:BCTRL", "QUAD:IN20:525:BCTRL")
+    ]
+    name = config(configs, "too_wide", variables=many, initial={"kind": "current"})
+    assert command("START", name) == 0
+    text, whole = msg(), get("LAST_REFUSAL.VAL$", as_string=True, count=4096)
+    assert len(text.encode()) <= 255 and text.endswith("; nothing was written"), text
+    assert "and 4 more" in text, text
+    assert all(v["name"] in whole for v in many) and whole.endswith("nothing was written"), whole

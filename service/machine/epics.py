@@ -30,6 +30,9 @@ from service.machine.base import Machine, Reading, Severity, WriteRefused
 
 log = structlog.get_logger(__name__)
 
+# What pyepics raises when a channel drops under a get: the read's documented path is a disconnected reading.
+_CA_FAILURES = (ca.ChannelAccessException, ca.ChannelAccessGetFailure, ca.CASeverityException)
+
 
 def start_repeater() -> str:
     """A CA repeater in a thread of this process, unless one already runs on this host; returns its address.
@@ -134,14 +137,21 @@ class EpicsMachine(Machine):
         chids = self._connected(names)
         types = {n: ca.promote_type(c, use_time=True) for n, c in chids.items()}
         if self.batch:
-            for n, c in chids.items():
-                ca.get_with_metadata(c, ftype=types[n], wait=False)
+            for n, c in list(chids.items()):
+                try:
+                    ca.get_with_metadata(c, ftype=types[n], wait=False)
+                except _CA_FAILURES as err:
+                    log.warning("ca read failed", pv=n, error=str(err))
+                    del chids[n]
         out: dict[str, Reading] = {}
         for n in names:
             data = None
             if n in chids:
                 complete = ca.get_complete_with_metadata if self.batch else ca.get_with_metadata
-                data = complete(chids[n], ftype=types[n], timeout=self.get_timeout)
+                try:
+                    data = complete(chids[n], ftype=types[n], timeout=self.get_timeout)
+                except _CA_FAILURES as err:  # a disconnect under the get: a disconnected reading, retried above
+                    log.warning("ca read failed", pv=n, error=str(err))
             if data is None:
                 out[n] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
             else:

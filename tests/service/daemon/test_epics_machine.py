@@ -2,6 +2,7 @@
 
 import math
 import threading
+import time
 
 import pytest
 
@@ -63,6 +64,23 @@ def test_a_put_the_ioc_clamps_is_called_clamped(machine):
         return m.read([QUADS[2]])[QUADS[2]].value
 
     assert in_thread(body) == pytest.approx(-1.08076)
+
+
+def test_a_disconnect_under_a_read_gives_a_disconnected_reading_not_an_exception(machine, ioc):
+    def body():
+        m = EpicsMachine(get_timeout=10.0)
+        assert all(r.connected for r in m.read(QUADS).values())
+        machine.hang(3.0)  # the IOC stops answering: the next read waits for its replies ...
+        time.sleep(0.2)
+        threading.Timer(1.0, ioc.process.kill).start()  # ... and the IOC dies under it
+        return m.read(QUADS)
+
+    try:
+        readings = in_thread(body)
+    finally:
+        ioc.process.wait()
+        ioc.start()
+    assert all(not r.connected and not r.usable for r in readings.values()), readings
 
 
 def test_use_from_another_thread_is_refused(machine):

@@ -3,7 +3,7 @@
     heron models list
     heron models export injector out/             # Heron's own format (state dicts), a copy
     heron models export injector out/ --lume-torch   # a folder lume_torch.models.TorchModel loads
-    heron models update-channels injector injector_epochs_1 --machine injector
+    heron models update-channels injector injector_fair --machine injector
 
 `update-channels` rewrites the variables (ranges, defaults, units) of shipped models from their
 machine's current channel definitions, leaving the weights as they are: how the shipped injector

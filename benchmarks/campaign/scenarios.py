@@ -4,8 +4,8 @@ Choices that the paper leaves open are made here and recorded in each world's ``
 the results JSON):
 
 - Ground truth of the simulation studies is the shipped ``injector`` surrogate, as in the paper
-  ("the original model is used to represent the objective function"). Its epoch variants are priors
-  of graded accuracy with respect to it, and the ideal prior is the truth model itself.
+  ("the original model is used to represent the objective function"). Its graded variants (poor, fair,
+  good) are priors of graded accuracy with respect to it, and the ideal prior is the truth model itself.
 - Runs start from 3 uniform random points drawn from the run seed (the same for every prior),
   as the paper's 73-D study does; the sim-to-machine runs start from 3 points fixed for all runs,
   as the LCLS experiment did.
@@ -29,7 +29,7 @@ import torch
 from benchmarks.campaign.spec import Arm, Scenario, World
 from models.metrics import pearson
 
-EPOCHS = (0, 1, 2, 10)  # 0: the initial weights, the anti-correlated prior (models/injector/training.py)
+GRADES = ("poor", "fair", "good")  # injector_<grade>: the paper's r −0.13 / 0.35 / 0.69 (models/injector/training.py)
 
 
 def lcls_objective() -> tuple[str, dict[str, str]]:
@@ -87,12 +87,11 @@ def _simulation_study() -> World:
 
 
 def _worst_prior_name(world: World) -> str:
-    """The least correlated epoch variant on a fixed random sample: the recovery study's prior."""
+    """The least correlated graded variant on a fixed random sample: the recovery study's prior."""
     x = _uniform(world.bounds(), 1000, seed=99)
     with torch.no_grad():
         y = world.objective_prior(world.machine)(x)
-        r = {f"injector_epochs_{e}": pearson(world.objective_prior(_shipped(f"injector_epochs_{e}"))(x), y)
-             for e in EPOCHS}
+        r = {f"injector_{g}": pearson(world.objective_prior(_shipped(f"injector_{g}"))(x), y) for g in GRADES}
     world.notes["recovery_candidates_r"] = r
     return min(r, key=lambda name: r[name] or 0.0)  # an undefined r counts as none
 
@@ -217,16 +216,16 @@ _CONST = Arm("constant prior")
 _CORR = {"kind": "correlation", "w0": 0.2, "initial": 1.0}
 _NO_STARTS = {"prior_optimum_starts": False}
 _LEARNED = {"kind": "learned"}
+DEFAULT_WEIGHT = _LEARNED  # the shipped run configs' weight policy, chosen by the prior-study scenario
 
 
-def _study_arms(epochs: int) -> tuple[Arm, ...]:
+def _study_arms(grade: str, weights: tuple[str, ...] = ("w = 1", "correlation w0=0.2", "learned w")) -> tuple[Arm, ...]:
     """One imperfect prior under each candidate remedy: the weight (fixed, correlation-adaptive, learned)
     crossed with the prior-optimum starts."""
-    name, label = f"injector_epochs_{epochs}", f"NN {epochs} epoch{'' if epochs == 1 else 's'}"
-    return tuple(Arm(f"{label}, {w_label}{starts_label}", name, weight, settings=settings)
-                 for w_label, weight in (("w = 1", {"kind": "fixed", "w": 1.0}), ("correlation w0=0.2", _CORR),
-                                         ("learned w", _LEARNED))
-                 for starts_label, settings in (("", {}), (", no starts", _NO_STARTS)))
+    policies = {"w = 1": {"kind": "fixed", "w": 1.0}, "correlation w0=0.2": _CORR, "learned w": _LEARNED}
+    return tuple(Arm(f"NN {grade}, {w}{starts_label}", f"injector_{grade}", policies[w], settings=settings)
+                 for w in weights for starts_label, settings in (("", {}), (", no starts", _NO_STARTS)))
+
 
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
@@ -234,16 +233,16 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             "imperfect-priors", "LCLS injector surrogate, 13 free, EI: priors of graded accuracy",
             "Fig. 'LCLS BO with imperfect models'",
-            (_CONST, *(Arm(f"NN {e} epoch{'' if e == 1 else 's'}", f"injector_epochs_{e}") for e in EPOCHS),
-             Arm("ideal prior", "ideal")),
+            (_CONST, *(Arm(f"NN {g}", f"injector_{g}", DEFAULT_WEIGHT) for g in GRADES),
+             Arm("ideal prior", "ideal", DEFAULT_WEIGHT)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 10, 30, log_y=True,
         ),
         Scenario(
             "prior-study",
             "Why an imperfect prior stalls: weight policies and prior-optimum starts (injector, 13 free, EI)",
             "Fig. 'LCLS BO with imperfect models' (causes)",
-            (_CONST, *_study_arms(2), *_study_arms(10), *_study_arms(0)),
-            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 20, 30, log_y=True,
+            (_CONST, *_study_arms("fair"), *_study_arms("poor"), *_study_arms("good", ("w = 1", "learned w"))),
+            {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 12, 30, log_y=True,
         ),
         Scenario(
             "recovery", "Recovery from the least correlated prior (injector, 13 free, EI)",

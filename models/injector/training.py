@@ -1,4 +1,4 @@
-"""The injector surrogate and its low-accuracy variants, trained on the simulator, as in the paper.
+"""The injector surrogate and its graded variants, trained on the simulator, as in the paper.
 
 The full model is the paper's shape: nine ELU hidden layers of up to 300 nodes, dropout 0.05 after
 hidden layers 2–7, here tapered (48 … 300 … 12) so the state dict stays under 1 MB, and with an exp
@@ -6,26 +6,26 @@ output: beam sizes span three decades, so the network fits their logs and a 40 �
 relative error, not lost beside 10 mm ones. It is trained on a scrambled Sobol sample of the 16-input
 box; accuracy is measured on a separate uniform sample.
 
-The variants reproduce the paper's Table of models trained for 1, 2 and 10 epochs: the same
-architecture, where an epoch is one pass over the first ``variant_samples`` training samples in
-batches of ``variant_batch_size`` at a constant learning rate: 20 Adam steps per epoch, chosen so that
-1, 2 and 10 epochs span the paper's range of prior quality (poor, fair, good).
-Each is restarted from several seeds; the table gives mean ± standard deviation over the restarts.
-The shipped restart of each variant is the one whose r is closest to the paper's r for that number of
-epochs (−0.13, 0.35, 0.69), measured where the paper's studies use the priors: on the simulation
-study's 11-variable box (``SIMULATION_STUDY_RANGES``), against the full model, which is the studies'
-truth. The studies need priors of those qualities, an anti-correlated one among them, and picking by
-target r (not, say, the median restart) is what gives them. The held-out r on the 16-input box,
-against the simulator, is reported beside it; the two differ by up to 0.12 for one network. One pass
-of 20 Adam steps already lifts r to 0.24 ± 0.08 on the study box, so the anti-correlated prior is a
-0-epoch variant (the initial weights), shipped as ``injector_epochs_0``.
+The variants stand in for the paper's models trained for 1, 2 and 10 epochs (its Table of model
+accuracies: r −0.13, 0.35, 0.69), shipped as ``injector_poor``, ``injector_fair`` and
+``injector_good``. They have the full model's architecture and are trained on the first
+``variant_samples`` training samples in batches of ``variant_batch_size`` at a constant learning
+rate, an epoch being one pass (20 Adam steps). Our epochs are not the paper's, so the rule picks by
+accuracy, not by epoch count: every restart is checkpointed at each entry of ``variant_epoch_grid``
+(0: the initial weights), each checkpoint is scored where the studies use the priors (on the
+13-variable box of the paper's range table, ``THIRTEEN_D_RANGES``, against the full model, which is
+the studies' truth), and each grade ships the checkpoint of lowest MAE among those whose r lies
+within ``variant_r_tolerance`` of the paper's r (the one of nearest r if none does). The held-out r
+and MAE on the 16-input box, against the simulator, are reported beside it.
 """
 
 from __future__ import annotations
 
+import copy
 import json
+import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import structlog
@@ -33,7 +33,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tqdm.auto import tqdm
 
-from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS, SIMULATION_STUDY_RANGES, objective_mm
+from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS, THIRTEEN_D_RANGES, objective_mm
 from models.injector.landscape import box_inputs
 from models.injector.simulator import InjectorSimulator
 from models.io import save_model
@@ -67,28 +67,38 @@ class InjectorTraining(BaseModel):
     epochs: int = Field(30, ge=0)
     batch_size: int = Field(256, gt=0)
     lr: float = Field(2e-3, gt=0)
-    # 0 epochs: the initial weights, untrained; the paper's 1-epoch models (r = -0.13 ± 0.13) were no better
-    variant_epochs: tuple[int, ...] = (0, 1, 2, 10)
-    variant_target_r: tuple[float, ...] = (-0.13, -0.13, 0.35, 0.69)  # the paper's r of each; nearest restart ships
-    variant_restarts: int = Field(20, gt=0)
+    # grade → the paper's r of the model it stands in for (1, 2 and 10 epochs); shipped as injector_<grade>
+    variant_grades: dict[str, float] = {"poor": -0.13, "fair": 0.35, "good": 0.69}
+    variant_epoch_grid: tuple[int, ...] = (0, 1, 2, 5, 10, 20, 40, 80)  # checkpoints of every restart
+    variant_r_tolerance: float = Field(0.05, gt=0)
+    variant_restarts: int = Field(10, gt=0)
     variant_samples: int = Field(1280, gt=0)
     variant_batch_size: int = Field(64, gt=0)
     variant_lr: float = Field(5e-4, gt=0)
-    variant_warmup_steps: int = Field(0, ge=0)
-    # uniform settings of the simulation study's box on which a variant's r selects the shipped restart
+    # uniform settings of the 13-variable box on which a checkpoint's r and MAE select the shipped ones
     variant_selection_samples: int = Field(10_000, gt=1)
 
     @model_validator(mode="after")
-    def _one_target_per_variant(self) -> InjectorTraining:
-        if len(self.variant_target_r) != len(self.variant_epochs):
-            raise ValueError("variant_target_r: give one target r per entry of variant_epochs")
+    def _grid_rises(self) -> InjectorTraining:
+        grid = self.variant_epoch_grid
+        if not grid or grid[0] < 0 or any(b <= a for a, b in zip(grid, grid[1:])):
+            raise ValueError("variant_epoch_grid: give rising epoch counts from 0 up")
         return self
 
     @classmethod
     def quick(cls, seed: int = 0) -> InjectorTraining:
         """A tiny run that exercises every step in seconds (tests, smoke checks); its models are poor."""
-        return cls(seed=seed, n_train=512, n_test=256, epochs=2, variant_epochs=(0, 2), variant_target_r=(-0.13, 0.35),
-                   variant_restarts=3, variant_samples=128, variant_batch_size=64, variant_selection_samples=128)
+        return cls(
+            seed=seed,
+            n_train=512,
+            n_test=256,
+            epochs=2,
+            variant_epoch_grid=(0, 1, 2),
+            variant_restarts=2,
+            variant_samples=128,
+            variant_batch_size=64,
+            variant_selection_samples=128,
+        )
 
 
 def new_surrogate(y_train: torch.Tensor, seed: int) -> SurrogateModel:
@@ -115,80 +125,139 @@ def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[s
     return table
 
 
-class VariantRow(BaseModel):
-    """One variant's restarts: held-out r and MAE against the simulator (``r``, ``mae``) and on the
-    simulation study's box against the full model (``study_r``, ``study_mae``), which selects."""
+class Checkpoint(BaseModel):
+    """One restart of a variant after ``epochs`` epochs: held-out r and MAE against the simulator (``r``,
+    ``mae``), and on the 13-variable box against the full model (``box_r``, ``box_mae``), which select."""
 
+    restart: int
     epochs: int
-    r_mean: float
-    r_std: float
-    mae_mean: float
-    mae_std: float
-    study_r_mean: float
-    study_r_std: float
-    study_mae_mean: float
-    study_mae_std: float
-    restarts: list[dict[str, float]]
-    shipped_restart: int
+    r: float
+    mae: float
+    box_r: float
+    box_mae: float
+
+
+class VariantRow(BaseModel):
+    grade: str
+    target_r: float  # the paper's r for the model this grade stands in for
+    shipped: Checkpoint
+    within_tolerance: int  # checkpoints whose box r lay within the tolerance of target_r
+
+
+def select_checkpoint(checkpoints: Sequence[Checkpoint], target_r: float, tolerance: float) -> Checkpoint:
+    """The rule: lowest box MAE among the checkpoints whose box r is within ``tolerance`` of ``target_r``
+    (fewer epochs breaking a tie); the nearest box r if none is."""
+    near = [c for c in checkpoints if abs(c.box_r - target_r) <= tolerance]
+    if near:
+        return min(near, key=lambda c: (c.box_mae, c.epochs))
+    return min(checkpoints, key=lambda c: abs(c.box_r - target_r))
 
 
 class InjectorReport(BaseModel):
     config: InjectorTraining
     full: dict[str, dict[str, float]]
-    variants: list[VariantRow]
     runtime_s: dict[str, float]
     paths: dict[str, str]
 
     def markdown(self) -> str:
         lines = [
-            "# Injector surrogates: accuracy against the simulator",
+            "# Injector surrogate: accuracy against the simulator",
             "",
             f"Held-out: {self.config.n_test} uniform samples of the 16-input box (seed {self.config.seed + 1}).",
-            f"Study box: {self.config.variant_selection_samples} uniform samples of the simulation study's 11 "
-            f"variables (seed {self.config.seed + 2}), against the full model.",
             "f = √(σx² + σy²) + |σx − σy| in mm.",
-            "",
-            "## Full model",
             "",
             "| output | r | MAE |",
             "|---|---|---|",
             *[f"| {name} | {v['r']:.3f} | {v['mae']:.4g} |" for name, v in self.full.items()],
             "",
-            f"## Variants ({self.config.variant_restarts} restarts each)",
+            "Runtime (s): " + ", ".join(f"{k} {v:.0f}" for k, v in self.runtime_s.items()),
             "",
-            "| epochs | held-out r ± spread | held-out MAE ± spread (mm) | study-box r ± spread "
-            "| study-box MAE ± spread (mm) | target r (paper) | shipped restart: study-box r, MAE; held-out r, MAE |",
-            "|---|---|---|---|---|---|---|",
         ]
-        for row, target in zip(self.variants, self.config.variant_target_r):
-            shipped = row.restarts[row.shipped_restart]
+        return "\n".join(lines)
+
+
+class VariantReport(BaseModel):
+    config: InjectorTraining
+    checkpoints: list[Checkpoint]
+    variants: list[VariantRow]
+    box_f_std: float  # the full model's f spread on the box (mm): what bounds a prior's MAE at a given r
+    runtime_s: float
+
+    def mae_floor(self, r: float) -> float:
+        """The least MAE of any predictor with Pearson r against f, were the errors Gaussian:
+        √(2/π) · σ_f · √(1 − r²), reached by r²·f plus independent noise."""
+        return math.sqrt(2 / math.pi) * self.box_f_std * math.sqrt(1 - r**2)
+
+    def markdown(self) -> str:
+        c = self.config
+        lines = [
+            "# Injector variants: priors of graded accuracy",
+            "",
+            f"{c.variant_restarts} restarts, each checkpointed after {', '.join(map(str, c.variant_epoch_grid))} "
+            f"epochs ({c.variant_samples} samples, batch {c.variant_batch_size}, constant lr {c.variant_lr:g}).",
+            f"Box: {c.variant_selection_samples} uniform samples of the 13 variables of the paper's range table "
+            f"(seed {c.seed + 2}), against the full model. Held-out: against the simulator, as for the full model.",
+            f"Rule: per grade, the lowest box MAE among checkpoints with box r within {c.variant_r_tolerance:g} of "
+            "the paper's r; the nearest r if none.",
+            "",
+            "| epochs | box r ± spread | box MAE ± spread (mm) | held-out r ± spread | held-out MAE ± spread (mm) |",
+            "|---|---|---|---|---|",
+        ]
+        for epochs in c.variant_epoch_grid:
+            at = [k for k in self.checkpoints if k.epochs == epochs]
+            stats = [spread([getattr(k, key) for k in at]) for key in ("box_r", "box_mae", "r", "mae")]
+            lines.append(f"| {epochs} | " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in stats) + " |")
+        lines += [
+            "",
+            "| shipped | paper's r | restart, epochs | box r | box MAE (mm) | MAE floor at the paper's r (mm) "
+            "| held-out r | held-out MAE (mm) | checkpoints within tolerance |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for row in self.variants:
+            k = row.shipped
             lines.append(
-                f"| {row.epochs} | {row.r_mean:.2f} ± {row.r_std:.2f} | {row.mae_mean:.2f} ± {row.mae_std:.2f} "
-                f"| {row.study_r_mean:.2f} ± {row.study_r_std:.2f} "
-                f"| {row.study_mae_mean:.2f} ± {row.study_mae_std:.2f} "
-                f"| {target:.2f} | {row.shipped_restart}: {shipped['study_r']:.2f}, {shipped['study_mae']:.2f}; "
-                f"{shipped['r']:.2f}, {shipped['mae']:.2f} |"
+                f"| injector_{row.grade} | {row.target_r:.2f} | {k.restart}, {k.epochs} | {k.box_r:.2f} "
+                f"| {k.box_mae:.2f} | {self.mae_floor(row.target_r):.2f} | {k.r:.2f} | {k.mae:.2f} "
+                f"| {row.within_tolerance} |"
             )
-        lines += ["", "Runtime (s): " + ", ".join(f"{k} {v:.0f}" for k, v in self.runtime_s.items()), ""]
+        lines += [
+            "",
+            f"MAE floor: √(2/π) · σ_f · √(1 − r²) with σ_f = {self.box_f_std:.2f} mm, the full model's spread of f "
+            "on the box: no predictor with that r has a lower MAE if its errors are Gaussian.",
+            "",
+            f"Runtime: {self.runtime_s:.0f} s",
+            "",
+        ]
         return "\n".join(lines)
 
 
 def train(out: Path, seed: int = 0, quick: bool = False, progress: bool = True) -> str:
-    """The registry's trainer: `heron train injector`. Returns the accuracy table (markdown)."""
+    """The registry's trainer: `heron train injector`. Returns the accuracy tables (markdown)."""
     config = InjectorTraining.quick(seed) if quick else InjectorTraining(seed=seed)
-    report = train_injector(config, out, progress=progress)
-    return report.markdown() + f"\nfiles: {', '.join(report.paths.values())}"
+    report, variants = train_injector(config, out, progress=progress)
+    return report.markdown() + "\n" + variants.markdown() + f"\nfiles: {', '.join(report.paths.values())}"
 
 
-def train_injector(config: InjectorTraining, out: str | Path, progress: bool = True) -> InjectorReport:
+def training_data(config: InjectorTraining, n: int, progress: bool = True) -> tuple[torch.Tensor, ...]:
+    """The first ``n`` training samples and the held-out set: (x, y, x_test, y_test)."""
+    sim = InjectorSimulator()
+    x = sobol_inputs(INJECTOR_INPUTS, n, seed=config.seed)
+    x_test = uniform_inputs(INJECTOR_INPUTS, config.n_test, seed=config.seed + 1)
+    return (
+        x,
+        simulate(sim, x, desc="simulate train", progress=progress),
+        x_test,
+        simulate(sim, x_test, desc="simulate test", progress=progress),
+    )
+
+
+def train_injector(
+    config: InjectorTraining, out: str | Path, progress: bool = True
+) -> tuple[InjectorReport, VariantReport]:
     """Regenerate the data, train the full model and the variants, save all of them under ``out``."""
     out = Path(out)
     clock = {"start": time.perf_counter()}
-    sim = InjectorSimulator()
-    x = sobol_inputs(INJECTOR_INPUTS, config.n_train, seed=config.seed)
-    y = simulate(sim, x, desc="simulate train", progress=progress)
-    x_test = uniform_inputs(INJECTOR_INPUTS, config.n_test, seed=config.seed + 1)
-    y_test = simulate(sim, x_test, desc="simulate test", progress=progress)
+    x, y, x_test, y_test = training_data(config, config.n_train, progress)
     clock["simulate"] = time.perf_counter()
 
     full = new_surrogate(y, seed=config.seed)
@@ -196,33 +265,115 @@ def train_injector(config: InjectorTraining, out: str | Path, progress: bool = T
     fit(full, x, y, fit_config, progress=progress, desc="train injector")
     full_accuracy = accuracy(full, x_test, y_test)
     clock["train full"] = time.perf_counter()
-    paths = {"injector": save_model(full, out / "injector", metadata=_metadata(config, fit_config, full_accuracy))}
+    save_model(full, out / "injector", metadata=_metadata(config, fit_config.model_dump(mode="json"), full_accuracy))
     log.info("injector trained", r=full_accuracy["f"]["r"], mae_mm=full_accuracy["f"]["mae"])
-    x_study = box_inputs(SIMULATION_STUDY_RANGES, config.variant_selection_samples, seed=config.seed + 2)
-    with torch.no_grad():
-        study = (x_study, objective_mm(full.eval()(x_study)))
-
-    rows = []
-    shipped_models = {"injector": full}
-    bar = tqdm(total=len(config.variant_epochs) * config.variant_restarts, desc="variants", disable=not progress)
-    for epochs, target in zip(config.variant_epochs, config.variant_target_r):
-        row, model, variant_fit = _train_variant(config, epochs, target, x, y, x_test, y_test, study, bar)
-        rows.append(row)
-        name = f"injector_epochs_{epochs}"
-        shipped_models[name] = model
-        metadata = _metadata(config, variant_fit, {"f": row.restarts[row.shipped_restart]})
-        paths[name] = save_model(model, out / name, metadata=metadata)
-    bar.close()
+    variants, models = train_variants(config, (x, y, x_test, y_test), full, out, progress)
     clock["train variants"] = time.perf_counter()
 
     runtime = {k: clock[k] - prev for (k, prev) in zip(list(clock)[1:], list(clock.values())[:-1])}
     runtime["total"] = clock["train variants"] - clock["start"]
-    relative = {name: str(path.relative_to(out)) for name, path in paths.items()}
-    report = InjectorReport(config=config, full=full_accuracy, variants=rows, runtime_s=runtime, paths=relative)
+    paths = {name: f"{name}/model.yaml" for name in ("injector", *models)}
+    report = InjectorReport(config=config, full=full_accuracy, runtime_s=runtime, paths=paths)
     (out / "injector" / "accuracy.md").write_text(report.markdown())
     (out / "injector" / "accuracy.json").write_text(json.dumps(report.model_dump(mode="json"), indent=2))
-    plot_accuracy(shipped_models, x_test, y_test, out / "injector" / "accuracy.png")
-    return report
+    plot_accuracy({"injector": full, **models}, x_test, y_test, out / "injector" / "accuracy.png")
+    return report, variants
+
+
+def train_variants(
+    config: InjectorTraining,
+    data: tuple[torch.Tensor, ...],
+    full: torch.nn.Module,
+    out: Path,
+    progress: bool = True,
+) -> tuple[VariantReport, dict[str, SurrogateModel]]:
+    """Train every restart through the epoch grid, ship one checkpoint per grade (the module's rule)
+    as ``out/injector_<grade>``, and write the table to ``out/injector/variants.{md,json}``.
+    ``data``: (x, y, x_test, y_test) of ``training_data``; the first ``variant_samples`` are used."""
+    started = time.perf_counter()
+    x, y, x_test, y_test = data
+    x, y = x[: config.variant_samples], y[: config.variant_samples]
+    x_box = box_inputs(THIRTEEN_D_RANGES, config.variant_selection_samples, seed=config.seed + 2)
+    with torch.no_grad():
+        f_box = objective_mm(full.eval()(x_box))
+    checkpoints: list[Checkpoint] = []
+    models: dict[tuple[int, int], SurrogateModel] = {}
+    grid = config.variant_epoch_grid
+    bar = tqdm(total=config.variant_restarts * len(grid), desc="variants", unit="checkpoint", disable=not progress)
+    for restart in range(config.variant_restarts):
+        seed = config.seed * 10_000 + restart
+        model, done = new_surrogate(y, seed=seed), 0
+        for epochs in grid:
+            if epochs > done:  # train on from the last checkpoint, with its own shuffling seed
+                fit(
+                    model,
+                    x,
+                    y,
+                    FitConfig(
+                        epochs=epochs - done,
+                        batch_size=config.variant_batch_size,
+                        lr=config.variant_lr,
+                        lr_final=config.variant_lr,
+                        seed=seed + done,
+                    ),
+                    progress=False,
+                )
+                done = epochs
+            checkpoints.append(_score(model, restart, epochs, (x_test, y_test), (x_box, f_box)))
+            models[restart, epochs] = copy.deepcopy(model)
+            bar.update()
+    bar.close()
+
+    rows, shipped = [], {}
+    for grade, target in config.variant_grades.items():
+        pick = select_checkpoint(checkpoints, target, config.variant_r_tolerance)
+        near = sum(abs(c.box_r - target) <= config.variant_r_tolerance for c in checkpoints)
+        rows.append(VariantRow(grade=grade, target_r=target, shipped=pick, within_tolerance=near))
+        name = f"injector_{grade}"
+        shipped[name] = models[pick.restart, pick.epochs]
+        training = {
+            "restart": pick.restart,
+            "epochs": pick.epochs,
+            "seed": config.seed * 10_000 + pick.restart,
+            "samples": config.variant_samples,
+            "batch_size": config.variant_batch_size,
+            "lr": config.variant_lr,
+        }
+        save_model(shipped[name], out / name, metadata=_metadata(config, training, {"f": pick.model_dump()}))
+        log.info(
+            "variant shipped",
+            name=name,
+            epochs=pick.epochs,
+            box_r=round(pick.box_r, 3),
+            box_mae_mm=round(pick.box_mae, 3),
+        )
+    report = VariantReport(
+        config=config,
+        checkpoints=checkpoints,
+        variants=rows,
+        box_f_std=float(f_box.std()),
+        runtime_s=time.perf_counter() - started,
+    )
+    (out / "injector").mkdir(parents=True, exist_ok=True)
+    (out / "injector" / "variants.md").write_text(report.markdown())
+    (out / "injector" / "variants.json").write_text(json.dumps(report.model_dump(mode="json"), indent=2))
+    return report, shipped
+
+
+def _score(
+    model: SurrogateModel,
+    restart: int,
+    epochs: int,
+    held_out: tuple[torch.Tensor, torch.Tensor],
+    box: tuple[torch.Tensor, torch.Tensor],
+) -> Checkpoint:
+    f = accuracy(model, *held_out)["f"]
+    with torch.no_grad():
+        f_box = objective_mm(model(box[0]))  # in eval mode: accuracy() set it
+    scores = {"r": f["r"], "mae": f["mae"], "box_r": pearson(f_box, box[1]), "box_mae": mae(f_box, box[1])}
+    if any(v is None for v in scores.values()):
+        raise FloatingPointError(f"restart {restart} after {epochs} epochs predicts a constant f")
+    return Checkpoint(restart=restart, epochs=epochs, **scores)
 
 
 def plot_accuracy(models: Mapping[str, torch.nn.Module], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
@@ -252,64 +403,11 @@ def plot_accuracy(models: Mapping[str, torch.nn.Module], x: torch.Tensor, y: tor
     plt.close(fig)
 
 
-def _train_variant(
-    config: InjectorTraining,
-    epochs: int,
-    target: float,
-    x: torch.Tensor,
-    y: torch.Tensor,
-    x_test: torch.Tensor,
-    y_test: torch.Tensor,
-    study: tuple[torch.Tensor, torch.Tensor],
-    bar: tqdm,
-) -> tuple[VariantRow, SurrogateModel, FitConfig]:
-    """All restarts of one variant; returns its table row and the restart whose r on the study box
-    (`study`: settings and the full model's f there) is closest to `target`."""
-    runs, scores = [], []  # scores: VariantRow.restarts
-    for restart in range(config.variant_restarts):
-        seed = config.seed * 10_000 + 100 * epochs + restart
-        model = new_surrogate(y, seed=seed)
-        variant_fit = FitConfig(
-            epochs=epochs,
-            batch_size=config.variant_batch_size,
-            lr=config.variant_lr,
-            lr_final=config.variant_lr,
-            warmup_steps=config.variant_warmup_steps,
-            seed=seed,
-        )
-        fit(model, x[: config.variant_samples], y[: config.variant_samples], variant_fit, progress=False)
-        runs.append((model, variant_fit))
-        f = accuracy(model, x_test, y_test)["f"]
-        with torch.no_grad():
-            f_study = objective_mm(model(study[0]))  # in eval mode: accuracy() set it
-        r, err, study_r, study_err = f["r"], f["mae"], pearson(f_study, study[1]), mae(f_study, study[1])
-        if r is None or err is None or study_r is None or study_err is None:
-            raise FloatingPointError(f"the {epochs}-epoch variant (restart {restart}) predicts a constant f")
-        scores.append({"r": r, "mae": err, "study_r": study_r, "study_mae": study_err})
-        bar.update()
-    stats = {key: spread([s[key] for s in scores]) for key in ("r", "mae", "study_r", "study_mae")}
-    shipped = min(range(len(scores)), key=lambda i: abs(scores[i]["study_r"] - target))
-    row = VariantRow(
-        epochs=epochs,
-        r_mean=stats["r"][0],
-        r_std=stats["r"][1],
-        mae_mean=stats["mae"][0],
-        mae_std=stats["mae"][1],
-        study_r_mean=stats["study_r"][0],
-        study_r_std=stats["study_r"][1],
-        study_mae_mean=stats["study_mae"][0],
-        study_mae_std=stats["study_mae"][1],
-        restarts=scores,
-        shipped_restart=shipped,
-    )
-    return row, *runs[shipped]
-
-
-def _metadata(config: InjectorTraining, fit_config: FitConfig, acc: dict) -> dict:
+def _metadata(config: InjectorTraining, training: dict, acc: dict) -> dict:
     return {
         "trained_by": "heron train injector",
         "simulator": "models.injector.InjectorSimulator",
         "training": config.model_dump(mode="json"),
-        "fit": fit_config.model_dump(mode="json"),
+        "fit": training,
         "accuracy_held_out": acc,
     }

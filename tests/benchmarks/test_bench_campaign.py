@@ -76,8 +76,9 @@ def test_injector_worlds_are_built_as_documented():
     from benchmarks.campaign.report import prior_accuracy
 
     recovery = _world("recovery")
-    assert len(recovery.variable_names) == 11  # laser and charge held, cavity amplitudes pinned
-    assert "CAMR:IN20:186:R_DIST" not in recovery.variable_names
+    assert len(recovery.variable_names) == 13  # the paper's range table: charge and cavity amplitudes pinned
+    assert "CAMR:IN20:186:R_DIST" in recovery.variable_names
+    assert "FBCK:BCI0:1:CHRG_S" not in recovery.variable_names
     candidates = recovery.notes["recovery_candidates_r"]
     assert recovery.notes["worst_prior"] == min(candidates, key=candidates.get)
     assert (recovery.initial_points(1) == recovery.initial_points(1)).all()

@@ -124,7 +124,7 @@ output_variables:
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 1.09e-06
+    default_value: 1.1e-06
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -155,16 +155,15 @@ heron:
       epochs: 30
       batch_size: 256
       lr: 0.002
-      variant_epochs: [0, 1, 2, 10]
-      variant_target_r: [-0.13, -0.13, 0.35, 0.69]
-      variant_restarts: 20
+      variant_grades: {poor: -0.13, fair: 0.35, good: 0.69}
+      variant_epoch_grid: [0, 1, 2, 5, 10, 20, 40, 80]
+      variant_r_tolerance: 0.05
+      variant_restarts: 10
       variant_samples: 1280
       variant_batch_size: 64
       variant_lr: 0.0005
-      variant_warmup_steps: 0
       variant_selection_samples: 10000
-    fit: {epochs: 10, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 1008}
+    fit: {restart: 9, epochs: 10, seed: 9, samples: 1280, batch_size: 64, lr: 0.0005}
     accuracy_held_out:
-      f: {r: 0.5041752001195474, mae: 2.1131730652834513, study_r: 0.5512185876880029,
-        study_mae: 1.9453815867117865}
+      f: {restart: 9, epochs: 10, r: 0.3640425085516254, mae: 2.22476070154718, box_r: 0.37253176733214627,
+        box_mae: 2.154933854678418}

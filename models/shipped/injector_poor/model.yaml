@@ -124,7 +124,7 @@ output_variables:
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 1.09e-06
+    default_value: 1.1e-06
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -155,16 +155,15 @@ heron:
       epochs: 30
       batch_size: 256
       lr: 0.002
-      variant_epochs: [0, 1, 2, 10]
-      variant_target_r: [-0.13, -0.13, 0.35, 0.69]
-      variant_restarts: 20
+      variant_grades: {poor: -0.13, fair: 0.35, good: 0.69}
+      variant_epoch_grid: [0, 1, 2, 5, 10, 20, 40, 80]
+      variant_r_tolerance: 0.05
+      variant_restarts: 10
       variant_samples: 1280
       variant_batch_size: 64
       variant_lr: 0.0005
-      variant_warmup_steps: 0
       variant_selection_samples: 10000
-    fit: {epochs: 1, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 109}
+    fit: {restart: 5, epochs: 0, seed: 5, samples: 1280, batch_size: 64, lr: 0.0005}
     accuracy_held_out:
-      f: {r: 0.04353175294010388, mae: 2.86362700401619, study_r: -0.01078796888698359,
-        study_mae: 2.6217433846129725}
+      f: {restart: 5, epochs: 0, r: -0.11987423060079032, mae: 2.731895489051118,
+        box_r: -0.10270351295958473, box_mae: 2.6774980406873405}

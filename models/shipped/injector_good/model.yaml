@@ -124,7 +124,7 @@ output_variables:
   norm_emit_y:
     variable_class: TorchScalarVariable
     description: normalized emittance y
-    default_value: 1.09e-06
+    default_value: 1.1e-06
     value_range: [0.0, 0.0001]
     unit: m*rad
 model: model.pt
@@ -155,16 +155,15 @@ heron:
       epochs: 30
       batch_size: 256
       lr: 0.002
-      variant_epochs: [0, 1, 2, 10]
-      variant_target_r: [-0.13, -0.13, 0.35, 0.69]
-      variant_restarts: 20
+      variant_grades: {poor: -0.13, fair: 0.35, good: 0.69}
+      variant_epoch_grid: [0, 1, 2, 5, 10, 20, 40, 80]
+      variant_r_tolerance: 0.05
+      variant_restarts: 10
       variant_samples: 1280
       variant_batch_size: 64
       variant_lr: 0.0005
-      variant_warmup_steps: 0
       variant_selection_samples: 10000
-    fit: {epochs: 0, batch_size: 64, lr: 0.0005, lr_final: 0.0005, warmup_steps: 0,
-      seed: 6}
+    fit: {restart: 6, epochs: 80, seed: 6, samples: 1280, batch_size: 64, lr: 0.0005}
     accuracy_held_out:
-      f: {r: -0.01982734766764278, mae: 2.605595716567586, study_r: -0.12217748212316434,
-        study_mae: 2.405516040079979}
+      f: {restart: 6, epochs: 80, r: 0.6757381828211041, mae: 1.5114079897493227,
+        box_r: 0.6947690838626022, box_mae: 1.4380145549346872}

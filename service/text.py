@@ -21,3 +21,10 @@ def clip(text: str, size: int = MSG_SIZE) -> str:
     if len(data) <= size:
         return text
     return data[: size - 3].decode(errors="ignore") + "..."
+
+
+def ending(head: str, *tail: str, size: int = MSG_SIZE) -> str:
+    """``head`` and then each of ``tail``, "; "-joined within ``size`` bytes: only the head is clipped, so
+    what the line ends with (how a run ended, what was restored) is never lost."""
+    rest = "".join(f"; {t}" for t in tail)
+    return clip(head, size - len(rest.encode())) + rest

@@ -33,7 +33,7 @@ from service.daemon.samples import Sample
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement, SetpointChanged
 from service.store import Evaluation, RunStore
-from service.text import MSG_SIZE, clip, listed
+from service.text import clip, ending, listed
 
 if TYPE_CHECKING:  # torch: imported where the engine runs (service.daemon.engine_host), not to serve PVs
     from models.base import MachineModel
@@ -448,7 +448,7 @@ class Run:
         reason = None if err is None else f"FAULT: {type(err).__name__}: {err}"
         if end is None:
             # RESTORING until the machine is back (or the restore gave up): FAULT only once it has ended
-            self.report(state="RESTORING", msg=clip(f"{reason or f'run {self.run_id} {how}'}; restoring the snapshot"))
+            self.report(state="RESTORING", msg=ending(reason or f"run {self.run_id} {how}", "restoring the snapshot"))
             failed = self._restore("end action: restore" if how in ("done", "stopped") else f"{how}: restore snapshot")
             if failed is not None:
                 self.report(unrestored=self.run_id)  # at once, not at the next start: the machine is off its snapshot
@@ -458,24 +458,28 @@ class Run:
         else:
             failed = None
         if reason is not None:
-            msg, state, status = f"{clip(reason, MSG_SIZE - len(end) - 3)}; {end}", "FAULT", "fault"
+            head, state, status = reason, "FAULT", "fault"
             log.error("fault", run_id=self.run_id, reason=reason, restored=failed is None)
         elif how == "aborted":
-            msg, state, status = f"run {self.run_id} aborted at step {self.step}; {end}", "IDLE", "aborted"
+            head, state, status = f"run {self.run_id} aborted at step {self.step}", "IDLE", "aborted"
         else:
-            msg = f"run {self.run_id} {how} after {self.step} steps: best {nan_if_none(self.best_y):.6g}; {end}"
+            head = f"run {self.run_id} {how} after {self.step} steps: best {nan_if_none(self.best_y):.6g}"
             state, status = "DONE", how
             log.info("run finished", run_id=self.run_id, status=how, best=self.best_y)
-        recorded = self._record(state, status, msg, None if self.dry_run else ("failed" if failed else "done"))
+        msg = ending(head, end)
+        recorded = self._record(state, status, (head, end), None if self.dry_run else ("failed" if failed else "done"))
         # The final state once the store holds the outcome (a client reading the store then finds it), but
         # never held up for long by a slow store: the machine is already back.
         concurrent.futures.wait([recorded], timeout=RECORD_WAIT_S)
         if not (recorded.done() and recorded.exception()):  # a failed record reports itself
             self.report(state=state, msg=msg)
 
-    def _record(self, state: str, status: str, msg: str, restore: str | None) -> concurrent.futures.Future:
-        """The outcome into the store, in the background; if the store cannot take it, MSG says so and the
-        store's fallback file keeps it for the next start."""
+    def _record(
+        self, state: str, status: str, parts: tuple[str, str], restore: str | None
+    ) -> concurrent.futures.Future:
+        """The outcome (MSG's head and end) into the store, in the background; if the store cannot take it,
+        MSG says so and the store's fallback file keeps it for the next start."""
+        msg = ending(*parts)
 
         def record() -> None:
             self.store.set_status(self.run_id, status, msg, ended=True)
@@ -483,8 +487,8 @@ class Run:
                 self.store.set_restore(self.run_id, restore)
 
         def unwritable(err: BaseException) -> None:
-            why = f"{type(err).__name__}: {err}"
-            self.report(state=state, msg=f"{clip(msg, 150)}; the store could not record it: {clip(why, 90)}")
+            self.report(state=state, msg=ending(*parts, f"the store could not record it: {type(err).__name__}"))
+            log.error("outcome not recorded in the store", run_id=self.run_id, error=f"{type(err).__name__}: {err}")
             try:
                 self.store.keep_for_later(self.run_id, outcome={"status": status, "message": msg, "restore": restore})
             except OSError as again:

@@ -1,4 +1,4 @@
-"""The run store (SQLite, WAL) and the `heron runs` command."""
+"""The run store (SQLite) and the `heron runs` command."""
 
 from service.store.db import (
     Evaluation,

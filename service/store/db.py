@@ -1,8 +1,12 @@
-"""The run store: one SQLite file in WAL mode, written by the daemon, read by `heron runs`.
+"""The run store: one SQLite file with a rollback journal, written by the daemon, read by `heron runs`.
 
 Everything is committed as it happens (snapshot before the first write, each write before it reaches
 the machine, each evaluation before the next write), so a kill -9 loses at most the step under way.
-WAL lets `heron runs` read while the daemon writes.
+Not WAL: its index is a memory-mapped `-shm` file, and one truncated or made unwritable under the
+daemon raised SIGBUS and killed it before any restore; a rollback journal fails as an I/O error, which
+the run survives. `heron runs` still reads while the daemon writes, waiting out a commit at most.
+The file is checked before every commit to be the one opened: one removed or replaced under the
+daemon (SQLite would go on writing into the unlinked inode) is a store failure like a full disk.
 
 Each run also records whether the machine is back where the run found it (`restore`): 'pending' from
 its first write until its end action, 'done' after it, 'failed' if a restore gave up, 'superseded'
@@ -126,6 +130,10 @@ def _finite(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
+class StoreReplaced(sqlite3.OperationalError):
+    """The store's file is not the one the store opened: removed, or another put in its place."""
+
+
 class RunStore:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
@@ -133,8 +141,8 @@ class RunStore:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._lock = threading.Lock()
         with self._lock:
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")  # durable across a process kill; WAL keeps it consistent
+            self._db.execute("PRAGMA journal_mode=DELETE")  # also turns a store written in WAL mode back
+            self._db.execute("PRAGMA synchronous=FULL")  # a rollback journal needs it to survive a power cut
             self._db.execute("PRAGMA busy_timeout=5000")
             self._db.executescript(_SCHEMA)
             columns = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
@@ -143,6 +151,14 @@ class RunStore:
             columns = {row[1] for row in self._db.execute("PRAGMA table_info(evaluations)")}
             if "constraints" not in columns:  # a store written before constraints: its runs had none
                 self._db.execute("ALTER TABLE evaluations ADD COLUMN constraints TEXT NOT NULL DEFAULT '{}'")
+        self._identity = self._file_identity()
+
+    def _file_identity(self) -> tuple[int, int] | None:
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return None
+        return st.st_dev, st.st_ino
 
     def close(self) -> None:
         self._db.close()
@@ -155,6 +171,8 @@ class RunStore:
     def _tx(self, sql: str, rows: Iterable[tuple] | tuple = (), *more: tuple[str, tuple]) -> None:
         """One transaction: `sql` with `rows` (one tuple, or many), then each (sql, params) of `more`."""
         with self._lock:
+            if self._file_identity() != self._identity:
+                raise StoreReplaced(f"the store file {self.path} was removed or replaced under the daemon")
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 if isinstance(rows, tuple):

@@ -4,6 +4,8 @@ MSG names the cause, and that no committed evaluation is lost."""
 
 from __future__ import annotations
 
+import json
+import os
 import resource
 import signal
 import sqlite3
@@ -116,6 +118,48 @@ def test_a_store_that_fills_up_mid_run_restores_first_and_names_the_real_error(m
         assert restores and restores[-1].new == OPERATOR[restores[-1].pv]
         assert store.run(run_id).status == "fault" and store.unrestored() == []
         assert [e.idx for e in store.evaluations(run_id)] == [e.idx for e in committed]
+
+
+def test_a_store_deleted_mid_run_is_a_store_failure_the_run_faults_restores_and_keeps_the_journal(
+    machine, ca_ports, tmp_path
+):
+    (tmp_path / "configs").mkdir()
+    config(tmp_path / "configs", "long", steps=200)
+    store_path = tmp_path / "runs.sqlite"
+    with own_daemon(ca_ports, tmp_path, "HF:"):
+        run_id = start("long", store_path, prefix="HF:")
+        wait_evaluations(store_path, run_id, 3)
+        for file in tmp_path.glob("runs.sqlite*"):
+            file.unlink()  # SQLite would go on writing into the unlinked file: the run's data then goes nowhere
+        assert wait_state({"FAULT"}, prefix="HF:") == "FAULT"
+        text = wait_msg("snapshot restored", prefix="HF:")
+        assert "removed or replaced" in text, text
+        assert setpoints() == OPERATOR
+    # the restore's writes were kept beside the store, and the next start takes them in
+    kept = [json.loads(line) for line in (tmp_path / "runs.sqlite.unjournaled.jsonl").read_text().splitlines()]
+    assert any("restore" in line.get("write", {}).get("reason", "") for line in kept), kept
+    with own_daemon(ca_ports, tmp_path, "HF:"):
+        restores = [w for w in RunStore(store_path).writes(run_id) if "restore" in w.reason]
+        assert restores and restores[-1].new == OPERATOR[restores[-1].pv]
+
+
+def test_a_store_side_file_made_unwritable_cannot_take_the_daemon_down(machine, ca_ports, tmp_path):
+    # a WAL store maps its -shm index into memory: truncated (or made immutable) under the daemon, the next
+    # access was a SIGBUS that killed it before any restore; the store keeps no memory-mapped file now
+    (tmp_path / "configs").mkdir()
+    config(tmp_path / "configs", "short", steps=8)
+    store_path = tmp_path / "runs.sqlite"
+    with own_daemon(ca_ports, tmp_path, "HF:") as daemon:
+        run_id = start("short", store_path, prefix="HF:")
+        wait_evaluations(store_path, run_id, 3)
+        shm = store_path.with_name("runs.sqlite-shm")
+        mapped = shm.exists()
+        if mapped:
+            os.truncate(shm, 0)
+        assert wait_state({"DONE", "FAULT"}, prefix="HF:") == "DONE", msg("HF:")
+        assert daemon.process.poll() is None and not mapped
+        assert setpoints() == OPERATOR
+        assert RunStore(store_path).run(run_id).n_evaluations >= 8
 
 
 # --- 2. and 3. ABORT acts at once, whatever the run is doing -------------------------------------------

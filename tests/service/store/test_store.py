@@ -54,7 +54,7 @@ def test_everything_committed_is_read_back_by_a_fresh_connection(tmp_path):
     assert [(w.pv, w.old, w.new, w.reason) for w in other.writes(run)] == [("A", 0.5, 0.7, "step 1")]
     evals = other.evaluations(run)
     assert [e.objective for e in evals][:2] == [3.0, 2.0] and evals[2].objective is None and not evals[2].observed
-    assert sqlite3.connect(tmp_path / "runs.sqlite").execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert sqlite3.connect(tmp_path / "runs.sqlite").execute("PRAGMA journal_mode").fetchone()[0] == "delete"  # no -shm
     assert other.mark_interrupted() == [run] and other.run(run[:10]).status == "interrupted"
 
 

@@ -132,6 +132,7 @@ class Run:
     def begin(
         cls,
         cfg: RunConfig,
+        config_file: str,
         guard: Guard,
         store: RunStore,
         store_writer: Worker,
@@ -145,7 +146,9 @@ class Run:
         """Check and build everything before the first write, then create (or reopen) the run in the store.
 
         Raises StartRefused with the reason if anything is missing; nothing is then written anywhere.
-        `trusted_models`: the folders a pickled prior model may be loaded from (`heron serve --trusted-models`).
+        `config_file`: the configs folder's name of the file `cfg` came from, stored with the run (RESUME
+        tightens the run by it). `trusted_models`: the folders a pickled prior model may be loaded from
+        (`heron serve --trusted-models`).
         """
         aborted = signals.abort.is_set  # ABORT while STARTING: refused between any two of the checks
         try:
@@ -171,7 +174,7 @@ class Run:
             if resume is None:
                 stored = cfg.with_paths_resolved().to_yaml()  # a RESUME from anywhere finds the model files
                 seeded = "" if seed is None else seed.describe()
-                run_id = wait(never, store.create_run, cfg.name, stored, cfg.objective.direction, dry_run, seeded)
+                run_id = wait(never, store.create_run, config_file, stored, cfg.objective.direction, dry_run, seeded)
                 wait(never, store.save_snapshot, run_id, current_sp)
                 snapshot = current_sp
             else:

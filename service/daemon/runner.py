@@ -248,11 +248,13 @@ class Runner:
         dry = self._status.dry_run
         if cmd == "START":
             try:
-                cfg = wiring.load_config(self.configs, config)
+                path = wiring.config_path(self.configs, config)
+                cfg = RunConfig.from_yaml(path)
                 cfg, _ = wiring.resolve_seed(wiring.with_seed_run(cfg, seed_run), self.store)  # SEED_RUN
             except ConfigError as err:
                 return str(err), None
-            return None, lambda: self._with_guard(cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision))
+            return None, lambda: self._with_guard(
+                cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision, path.stem))
         try:
             record = self.store.run(target_run.strip() or None)
             stored = _stored_config(record.config_yaml)
@@ -263,11 +265,11 @@ class Runner:
         if record.status == "done":
             return f"run {record.id} is complete; START a new one", None
         try:
-            cfg = wiring.resumed_config(stored, self.configs)
+            cfg = wiring.resumed_config(stored, self.configs, record.config_name)
         except ConfigError as err:
             return str(err), None
         return None, lambda: self._with_guard(
-            cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision, resume=record.id))
+            cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision, record.config_name, resume=record.id))
 
     # --- the worker ----------------------------------------------------------------------------
 
@@ -304,12 +306,12 @@ class Runner:
 
     def _run(
         self, cmd: str, cfg: RunConfig, guard: Guard, journal: _Journal, dry_run: bool, decision: Decision,
-        resume: str | None = None,
+        config_file: str, resume: str | None = None,
     ) -> None:
         try:
             engine_of = self._engines.engine_of if self._engines is not None else wiring.engine_of
-            run = Run.begin(cfg, guard, self.store, self._store_writer, dry_run, self._signals, self._set, resume,
-                            trusted_models=self.trusted_models, engine_of=engine_of)
+            run = Run.begin(cfg, config_file, guard, self.store, self._store_writer, dry_run, self._signals, self._set,
+                            resume, trusted_models=self.trusted_models, engine_of=engine_of)
         except StartRefused as err:
             with self._lock:
                 self._status.state, self._status.run_id = "IDLE", ""

@@ -26,8 +26,8 @@ if TYPE_CHECKING:  # torch and the engine: imported by the functions that use th
 CONFIG_SUFFIXES = (".yaml", ".yml")
 
 
-def load_config(configs: Path, name: str) -> RunConfig:
-    """`name` or `name.yaml` inside the configs folder, nowhere else."""
+def config_path(configs: Path, name: str) -> Path:
+    """The file of config `name` (or `name.yaml`) inside the configs folder, nowhere else."""
     name = name.strip()
     if not name:
         raise ConfigError("CONFIG is empty: write the name of a run config first")
@@ -39,7 +39,7 @@ def load_config(configs: Path, name: str) -> RunConfig:
     if not path.exists():
         known = config_names(configs)
         raise ConfigError(f"no run config {name!r} in the configs folder; known: {', '.join(known) or 'none'}")
-    return RunConfig.from_yaml(path)
+    return path
 
 
 def config_names(configs: Path) -> list[str]:
@@ -117,19 +117,20 @@ def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | Non
     return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped, unconstrained)
 
 
-def resumed_config(stored: RunConfig, configs: Path) -> RunConfig:
-    """The envelope a resumed run obeys: its stored config, tightened by the config file of the same name
-    as it is now (an operator may have narrowed the bounds or max_travel since), variable by variable.
+def resumed_config(stored: RunConfig, configs: Path, started_from: str) -> RunConfig:
+    """The envelope a resumed run obeys: its stored config, tightened by the config file it was started
+    from (`started_from`, the name START was given) as it is now: an operator may have narrowed the
+    bounds or max_travel since, variable by variable.
 
-    Raises ConfigError if the file now names other variables, or leaves a variable no room.
+    Raises ConfigError if that file is gone (nothing then says what the operator allows now), now names
+    other variables, or leaves a variable no room.
     """
     try:
-        current = load_config(configs, stored.name)
+        path = config_path(configs, started_from)
     except ConfigError as err:
-        if (configs / f"{stored.name}.yaml").exists():
-            raise  # the file is there but broken: the operator must fix it first
-        log.info("resume: no config file of that name; the stored envelope holds", config=stored.name, reason=str(err))
-        return stored
+        raise ConfigError(f"the config file the run was started from, {started_from!r}, is gone from the configs "
+                          "folder; put it back, RESTORE the run, or START a new one") from err
+    current = RunConfig.from_yaml(path)
     now = {v.setpoint_pv: v for v in current.variables}
     if set(now) != set(stored.setpoints):
         raise ConfigError(f"{stored.name}: the config file now tunes other setpoints than the stored run; "

@@ -39,10 +39,10 @@ pytestmark = pytest.mark.timeout(240)
 QE01 = QUADS[2]  # QUAD:IN20:425:BCTRL, the operator leaves it at -1.9
 
 
-def config(configs: Path, name: str, **changes) -> str:
+def config(configs: Path, file: str, **changes) -> str:
     data = {**SMALL, **changes}
-    (configs / f"{name}.yaml").write_text(yaml.safe_dump(data))
-    return name
+    (configs / f"{file}.yaml").write_text(yaml.safe_dump(data))
+    return file
 
 
 def with_variable(name: str, **changes) -> list[dict]:
@@ -234,12 +234,13 @@ def test_a_runaway_expression_is_refused_at_start_and_the_pvs_keep_answering(mac
 # --- 5. RESUME obeys a config tightened since -----------------------------------------------------------
 
 
-def test_resume_obeys_the_config_file_as_tightened_since(machine, configs, store_path):
-    name = config(configs, "resumable", steps=200, initial={"kind": "current"})
+def test_resume_obeys_the_config_file_it_started_from_as_tightened_since(machine, configs, store_path):
+    # the config's own name differs from its file's, as in every file `heron config import --out` writes
+    name = config(configs, "resumable", name="my-routine", steps=200, initial={"kind": "current"})
     run_id = start(name, store_path)
     wait_evaluations(store_path, run_id, 3)
     aborted(store_path, run_id)
-    config(configs, name, steps=200, initial={"kind": "current"},
+    config(configs, name, name="my-routine", steps=200, initial={"kind": "current"},
            variables=with_variable(QE01, low=-2.6, high=-2.4, max_travel=0.05))
     n_writes = len(RunStore(store_path).writes(run_id))
     epics.caput(PREFIX + "TARGET_RUN", run_id, wait=True)
@@ -251,6 +252,8 @@ def test_resume_obeys_the_config_file_as_tightened_since(machine, configs, store
     assert steps and all(abs(w.new - w.old) <= 0.05 + 1e-12 for w in resumed)
     assert all(-2.6 <= w.new <= -2.4 for w in steps if "ramp" not in w.reason)
     assert setpoints() == OPERATOR
+    (configs / f"{name}.yaml").unlink()  # the file it started from is gone: nothing says what may be tuned now
+    assert command("RESUME") == 0 and "resumable" in msg() and "gone" in msg(), msg()
 
 
 # --- 6. and 7. a restore from outside the box, and a crash during one ------------------------------------

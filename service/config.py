@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -209,8 +209,8 @@ class RunConfig(_Strict):
         """Load and validate; raise ConfigError with the file and every bad field named."""
         path = Path(path)
         try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as err:
+            data = read_yaml(path)
+        except ConfigError as err:
             raise ConfigError(f"{path.name}: {err}") from None
         if not isinstance(data, dict):
             raise ConfigError(f"{path.name}: expected a mapping of fields, got {type(data).__name__}")
@@ -253,6 +253,25 @@ class RunConfig(_Strict):
 def is_model_path(name: str) -> bool:
     """Whether prior.model names a model file (else a shipped model's name or sim:NAME)."""
     return Path(name).suffix in (".yaml", ".yml") or "/" in name or "\\" in name
+
+
+MAX_FILE_BYTES = 4 * 2**20  # a run config, VOCS or routine; a 10k-variable VOCS is about 0.5 MB
+
+
+def read_yaml(path: Path) -> Any:
+    """The data of a YAML (or JSON: YAML is a superset) file; ConfigError with the reason (not the
+    file's name) for anything that is not one: unreadable, too large, not UTF-8, nested too deeply."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(f"{size} bytes; a config file is at most {MAX_FILE_BYTES} bytes")
+        return yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(str(err)) from None
+    except UnicodeDecodeError:
+        raise ConfigError("not a UTF-8 text file") from None
+    except RecursionError:
+        raise ConfigError("nested too deeply") from None
 
 
 class ConfigError(ValueError):

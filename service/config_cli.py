@@ -62,14 +62,18 @@ def _terminal_ask(question: str, default: str | None) -> str:
 
 
 def _read(path: str) -> Any:
-    import yaml
-
+    from service.config import ConfigError, read_yaml
     from service.interchange import InterchangeError
 
     try:
-        return yaml.safe_load(Path(path).read_text())  # YAML is a superset of JSON: both read here
-    except (OSError, yaml.YAMLError) as err:
+        return read_yaml(Path(path))
+    except ConfigError as err:
         raise InterchangeError(f"cannot read {path}: {err}") from None
+
+
+def _comment(text: str) -> str:
+    """One YAML comment line, whatever `text` holds: a line break in it would start a key."""
+    return "# " + "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def _write(text: str, out: str | None) -> None:
@@ -112,10 +116,9 @@ def _import(args: argparse.Namespace) -> int:
         raise InterchangeError(f"{args.file}: {err}") from None
     config["name"] = config["name"] or Path(args.file).stem
     _notes(notes)
-    header = [
-        f"# imported by `heron config import` from {Path(args.file).name} ({'Xopt' if fmt == 'vocs' else 'Badger'})"
-    ]
-    header += [f"# note: {n}" for n in notes]
+    header = [_comment(f"imported by `heron config import` from {Path(args.file).name} "
+                       f"({'Xopt' if fmt == 'vocs' else 'Badger'})")]
+    header += [_comment(f"note: {n}") for n in notes]
     _write("\n".join(header) + "\n" + yaml.safe_dump(config, sort_keys=False, allow_unicode=True), args.out)
     return 0
 
@@ -142,17 +145,16 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    import yaml
     from pydantic import ValidationError
 
-    from service.config import ConfigError, RunConfig
+    from service.config import ConfigError, RunConfig, read_yaml
     from service.daemon.cli import trusted_model_folders
 
     path = Path(args.file)
     problems: list[str] = []
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
+        data = read_yaml(path)
+    except ConfigError as err:
         return _report(path, [f"config: {err}"])
     if not isinstance(data, dict):
         return _report(path, [f"config: expected a mapping of fields, got {type(data).__name__}"])

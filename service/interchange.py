@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from service.config import RunConfig, describe
 from service.expression import FUNCTIONS
 from service.naming import default_readback
+from service.problem import MAX_COUNT
 
 # (question, default or None) → the answer as typed; "" takes the default.
 Ask = Callable[[str, str | None], str]
@@ -130,9 +131,22 @@ def _xopt_vocs(data: Mapping[str, Any]) -> tuple[str, Any] | None:
 
 
 def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InterchangeError(f"{where}: expected a number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InterchangeError(f"{where}: expected a finite number, got {value!r}")
     return float(value)
+
+
+def _name(value: Any, where: str) -> str:
+    """A name that becomes a PV or a config key: printable, so that no file it is written to changes shape."""
+    name = str(value)
+    if not name or not name.isprintable():
+        raise InterchangeError(f"{where}: {name!r} is not a name (empty, or holding control characters)")
+    return name
+
+
+def _at_most(items: Any, where: str) -> None:
+    if len(items) > MAX_COUNT:
+        raise InterchangeError(f"{where}: {len(items)} given, at most {MAX_COUNT}")
 
 
 def _bounds(value: Any, where: str) -> tuple[float, float]:
@@ -201,10 +215,9 @@ def _constraint(value: Any, where: str) -> dict[str, float]:
 def _names(value: Any, where: str) -> list[str]:
     if value is None:
         return []
-    if isinstance(value, Mapping):
-        return [str(k) for k in value]
-    if isinstance(value, list):
-        return [str(v) for v in value]
+    if isinstance(value, (Mapping, list)):
+        _at_most(value, where)
+        return [_name(v, where) for v in value]
     raise InterchangeError(f"{where}: expected a list of names")
 
 
@@ -219,13 +232,16 @@ def _parse_vocs(vocs: Any, where: str) -> _Problem:
     if not isinstance(variables, Mapping) or not variables:
         raise InterchangeError(f"{p}variables: give at least one, as {{name: [low, high]}}")
     problem = _Problem()
+    for section in ("variables", "objectives", "constraints", "constants"):
+        if not isinstance(vocs.get(section) or {}, Mapping):
+            raise InterchangeError(f"{p}{section}: expected a mapping of names")
+        _at_most(vocs.get(section) or {}, f"{p}{section}")
+        for n in vocs.get(section) or {}:
+            _name(n, f"{p}{section}")
     for n, v in variables.items():
         if v is None:
             raise InterchangeError(f"{p}variables.{n}: expected [low, high], got None")
         problem.variables[str(n)] = _variable(str(n), v, f"{p}variables.{n}")
-    for section in ("objectives", "constraints", "constants"):
-        if not isinstance(vocs.get(section) or {}, Mapping):
-            raise InterchangeError(f"{p}{section}: expected a mapping of names")
     problem.objectives = {
         str(n): _direction(v, f"{p}objectives.{n}") for n, v in (vocs.get("objectives") or {}).items()
     }
@@ -242,10 +258,10 @@ def _parse_vocs(vocs: Any, where: str) -> _Problem:
 def _single_key(item: Any, where: str) -> tuple[str, Any]:
     """Badger's list entries: `name` or `{name: value}`."""
     if isinstance(item, str):
-        return item, None
+        return _name(item, where), None
     if isinstance(item, Mapping) and len(item) == 1:
         ((name, value),) = item.items()
-        return str(name), value
+        return _name(name, where), value
     raise InterchangeError(f"{where}: expected a name or {{name: value}}, got {item!r}")
 
 
@@ -254,6 +270,8 @@ def _parse_badger_lists(data: Mapping[str, Any], where: str, notes: list[str]) -
     p = where + "." if where else ""
     if not isinstance(data.get("variables"), list) or not data["variables"]:
         raise InterchangeError(f"{p}variables: give at least one, as a list of names or {{name: [low, high]}}")
+    for section in ("variables", "objectives", "constraints"):
+        _at_most(data.get(section) or [], f"{p}{section}")
     problem = _Problem()
     for i, item in enumerate(data["variables"]):
         name, value = _single_key(item, f"{p}variables[{i}]")
@@ -761,7 +779,7 @@ def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) ->
         "variables": {v.name: [v.low, v.high] for v in cfg.variables},
         "objectives": {cfg.objective.name: cfg.objective.direction.upper()},
         "constraints": constraints,
-        "constants": dict(cfg.prior.constants),
+        "constants": {},  # never the prior's fixed inputs: Xopt and Badger write every VOCS constant
         "observables": observables,
     }
     if observables:
@@ -769,7 +787,10 @@ def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) ->
             f"observables {observables}: the objective's PVs; the objective is {cfg.objective.expression!r} of them"
         )
     if cfg.prior.constants:
-        notes.append(f"constants {sorted(cfg.prior.constants)}: the prior model's fixed inputs")
+        notes.append(
+            f"prior.constants {sorted(cfg.prior.constants)}: the prior model's fixed inputs, which Heron never "
+            "writes: kept in the map, not as VOCS constants (Xopt and Badger would write them on every evaluation)"
+        )
     notes.append(
         "not in a VOCS (kept in the map, see --map-out): setpoint/readback PVs, units, tolerances, "
         "max_travel, the objective's PVs and expression, prior, acquisition, initial points, abort, settle"
@@ -796,9 +817,8 @@ def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
     objective = {k: v for k, v in dumped["objective"].items() if k not in ("name", "pvs", "expression", "direction")}
     if objective:
         rest["objective"] = objective
-    prior = {k: v for k, v in dumped.get("prior", {}).items() if k != "constants"}
-    if prior:
-        rest["prior"] = prior
+    if dumped.get("prior"):
+        rest["prior"] = dumped["prior"]
     return {
         "name": cfg.name,
         "variables": variables,

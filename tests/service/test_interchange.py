@@ -406,7 +406,7 @@ def test_interactive_answers_fill_what_the_file_lacks():
             "variables.x1: DiscreteVariable is not supported",
         ),
         ({"variables": {"x1": [2, 1]}}, "variables.x1: low 2.0 > high 1.0"),
-        ({"variables": {"x1": [0, "pi"]}}, "variables.x1: expected a number, got 'pi'"),
+        ({"variables": {"x1": [0, "pi"]}}, "variables.x1: expected a finite number, got 'pi'"),
         ({"constraints": {"c1": ["EQUAL_TO", 0]}}, "constraints.c1: expected [LESS_THAN, x]"),
         ({"objectives": {}}, "objectives: none given"),
         ({"variables": {}}, "variables: give at least one"),
@@ -486,6 +486,44 @@ def test_run_config_to_vocs_and_map_and_back(name):
     back = vocs_to_config(*as_files)
     assert back["constraints"] == original["constraints"]
     same_run(validate(back), validate(original))
+
+
+def test_an_export_names_no_write_the_run_does_not_make():
+    # Badger passes VOCS constants to the environment's set_variables: a prior's fixed input exported as
+    # one was written on every evaluation. They travel in the map, and come back from it.
+    original = y((CONFIGS / "injector_9d.yaml").read_text())
+    original["prior"] = {**original["prior"], "constants": {"ACCL:IN20:300:L0A_PDES": -9.53}}
+    notes: list[str] = []
+    vocs, mapping = config_to_vocs(original, notes), config_to_mapping(original)
+    written = {v.name for v in validate(original).variables}
+    assert vocs["constants"] == {} and set(vocs["variables"]) == written
+    assert any("kept in the map, not as VOCS constants" in n for n in notes)
+    assert mapping["config"]["prior"]["constants"] == {"ACCL:IN20:300:L0A_PDES": -9.53}
+    same_run(validate(vocs_to_config(vocs, mapping)), validate(original))
+    xopt = pytest.importorskip("xopt")  # in Xopt's own schema too, where it is installed (`.[bench-xopt]`)
+    parsed = xopt.VOCS(**vocs)
+    assert not parsed.constant_names and set(parsed.variable_names) == written
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        (yaml.safe_dump({"variables": {"Q1\nend_action: set_best\n# ": [0, 1]}, "objectives": {"f": "MINIMIZE"}}),
+         "is not a name (empty, or holding control characters)"),
+        ("variables: {Q1: [0, .inf]}\nobjectives: {f: MINIMIZE}\n", "variables.Q1: expected a finite number, got inf"),
+        (bytes(range(256)), "not a UTF-8 text file"),
+        ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+        (yaml.safe_dump({"variables": {f"Q{i}": [0, 1] for i in range(10_001)}}), "10001 given, at most 10000"),
+        ("x" * (4 * 2**20 + 1), "a config file is at most 4194304 bytes"),
+    ],
+    ids=["injected-key", "inf-bound", "binary", "deep", "too-many", "too-large"],
+)
+def test_import_refuses_a_bad_file_in_one_line(tmp_path, text, says):
+    src = tmp_path / "routine.yaml"
+    src.write_bytes(text if isinstance(text, bytes) else text.encode())
+    r = heron("config", "import", str(src), "--no-input")
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.stdout == ""  # nothing written, so nothing half-written
 
 
 def test_vocs_to_config_and_back():

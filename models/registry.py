@@ -123,13 +123,27 @@ _BUILT_IN = (
 )
 
 
+class PluginError(RuntimeError):
+    """A module named in $HERON_MACHINES that cannot be used; the message is one line naming it."""
+
+
 def machines() -> dict[str, MachineEntry]:
-    """Every machine: the built-in ones and those of the modules named in $HERON_MACHINES."""
+    """Every machine: the built-in ones and those of the modules named in $HERON_MACHINES.
+
+    A plugin adds machines; one whose name is taken (a built-in's, another plugin's) is refused, not
+    put in its place. Raises PluginError.
+    """
     entries = {e.name: e for e in _BUILT_IN}
     for module in filter(None, (m.strip() for m in os.environ.get(PLUGINS_ENV, "").split(","))):
-        entry = getattr(importlib.import_module(module), "MACHINE", None)
+        try:
+            entry = getattr(importlib.import_module(module), "MACHINE", None)
+        except Exception as err:  # noqa: BLE001 - a plugin may raise anything on import: name it in one line
+            raise PluginError(f"{PLUGINS_ENV}: cannot import {module}: {type(err).__name__}: {err}") from None
         if not isinstance(entry, MachineEntry):
-            raise TypeError(f"{PLUGINS_ENV}: module {module} has no MACHINE = MachineEntry(...)")
+            raise PluginError(f"{PLUGINS_ENV}: module {module} has no MACHINE = MachineEntry(...)")
+        if entry.name in entries:
+            raise PluginError(f"{PLUGINS_ENV}: module {module} names machine {entry.name!r}, which is taken; "
+                              "rename it")
         entries[entry.name] = entry
     return entries
 

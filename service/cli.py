@@ -11,6 +11,7 @@ import importlib
 import os
 import sys
 
+from models.registry import PluginError
 from service import __version__
 
 # sub-command → (module, one-line help)
@@ -61,7 +62,11 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    args = build_parser(argv).parse_args(argv)
+    try:
+        args = build_parser(argv).parse_args(argv)  # `sim-ioc --machine` lists the machines: plugins load here
+    except PluginError as err:
+        print(f"heron: {err}", file=sys.stderr)
+        return 2
     from service.logs import configure_logging
 
     json = args.log_json or (args.command in DAEMONS and not args.log_console)
@@ -70,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         code = int(args._run(args) or 0)
         sys.stdout.flush()  # here, not at exit: a closed pipe is then this function's to handle
         return code
+    except PluginError as err:
+        print(f"heron {args.command}: {err}", file=sys.stderr)
+        return 2
     except BrokenPipeError:
         # `heron runs show | head`: the reader has gone. Stop quietly, as `cat` would (128 + SIGPIPE).
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -84,4 +92,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    # `python -m service.cli` put the working directory first on sys.path: drop it, as -P would, so that
+    # no module lying there is imported (a $HERON_MACHINES plugin among them) unless PYTHONPATH names it
+    if not sys.flags.safe_path and sys.path[0] == os.getcwd():
+        if os.getcwd() not in map(os.path.abspath, filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))):
+            del sys.path[0]
     sys.exit(main())

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import epics
 import pytest
@@ -19,7 +20,8 @@ from service.store import RunStore
 
 pytestmark = pytest.mark.timeout(180)
 
-PLUGIN = {PLUGINS_ENV: "tests.parabola.machine"}
+# `python -m` imports no plugin from the working directory: PYTHONPATH says where this one lies
+PLUGIN = {PLUGINS_ENV: "tests.parabola.machine", "PYTHONPATH": str(Path(__file__).parents[2])}
 PREFIX = "PB:"
 QUAD = {"unit": "kG", "low": -1.0, "high": 1.0, "atol": 0.005, "rtol": 0.0, "max_travel": 1.0}
 CONFIG = {

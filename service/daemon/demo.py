@@ -84,6 +84,9 @@ def run_demo(steps: int, keep: bool) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     ioc_port, daemon_port = free_port(), free_port()
     os.environ.update(_ca_env([ioc_port, daemon_port]))  # before pyepics' first CA call
+    from service.machine.epics import start_repeater
+
+    start_repeater()  # else libca's first context looks for a caRepeater executable, which pyepics does not ship
     import epics
     from tqdm import tqdm
 

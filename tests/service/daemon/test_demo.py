@@ -27,9 +27,14 @@ ROOT = Path(__file__).parents[3]
 
 
 def _run(argv: list[str], cwd: Path, timeout: float, env: dict[str, str] | None = None) -> str:
+    return _completed(argv, cwd, timeout, env).stdout
+
+
+def _completed(argv: list[str], cwd: Path, timeout: float, env: dict[str, str] | None = None
+               ) -> subprocess.CompletedProcess:
     done = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, f"{argv}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
-    return done.stdout
+    return done
 
 
 @pytest.fixture(scope="module")
@@ -83,8 +88,10 @@ def test_the_shipped_mismatches_come_with_the_wheel(installed, empty):
 
 @pytest.mark.timeout(300)
 def test_demo_tunes_the_injector_over_channel_access_from_an_empty_folder(installed, empty):
-    out = _run([str(installed / "heron"), "demo", "--steps", "2"], empty, 280, _fresh_env())
+    done = _completed([str(installed / "heron"), "demo", "--steps", "2"], empty, 280, _fresh_env())
+    out = done.stdout
     assert "done after 2 steps" in out, out
+    assert "caRepeater" not in done.stderr  # libca found a repeater: it did not look for the executable
     first, best = map(float, re.search(r"first point ([\d.]+), best ([\d.]+)", out).groups())
     assert best < first  # the first point is random over the 9-D box; tuning must beat it
     plot = Path(re.search(r"plot: (\S+\.png)", out).group(1))

@@ -199,6 +199,15 @@ class Runner:
         with self._lock:
             self._refuse(cmd, why, self._status.state)
 
+    def may_change(self, pv: str) -> bool:
+        """Whether a PV that describes the run (CONFIG: the config it runs) may change now: not during one."""
+        with self._lock:
+            if self._busy:
+                self._refuse(pv, "it can only change while no run is active: it names the running one",
+                             self._status.state)
+                return False
+            return True
+
     def set_dry_run(self, on: bool) -> tuple[bool, str]:
         with self._lock:
             if self._busy:

@@ -107,7 +107,10 @@ class _Guarded(ChannelData):
             try:
                 return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
             except Exception as err:  # e.g. a CMD value that is no command: refused by caproto before our putter
-                self.group.runner.refuse(self.pvname.removeprefix(self.group.prefix), f"{type(err).__name__}: {err}")
+                why = str(err) or f"{_plain(data)!r} is not a value it takes"
+                if getattr(self, "enum_strings", None):
+                    why += f" (one of {', '.join(self.enum_strings)})"
+                self.group.runner.refuse(self.pvname.removeprefix(self.group.prefix), why)
                 await self.group.publish()  # before the client hears of the refusal and reads LAST_REFUSAL
                 raise
 
@@ -194,6 +197,13 @@ class RunControl(PVGroup):
             await asyncio.get_running_loop().run_in_executor(None, contextvars.copy_context().run, command)
             await self.publish()
         return "NONE"
+
+    @config.putter
+    async def config(self, instance, value):
+        if self.runner.may_change("CONFIG"):
+            return value
+        await self.publish()
+        return instance.value
 
     @dry_run.putter
     async def dry_run(self, instance, value):

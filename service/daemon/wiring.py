@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,12 +44,26 @@ def config_path(configs: Path, name: str) -> Path:
     return path
 
 
+@functools.cache  # CONFIGS is refreshed every second: one log line per file is enough
+def _skip_undecodable(name: bytes) -> None:
+    log.warning("config file skipped: its name is not UTF-8", file=name.decode(errors="replace"))
+
+
 def config_names(configs: Path) -> list[str]:
     """The names START takes (file stems of the configs folder's YAML files), sorted."""
     try:
-        return sorted({p.stem for p in configs.iterdir() if p.suffix in CONFIG_SUFFIXES and not p.name.startswith(".")})
+        files = [p for p in configs.iterdir() if p.suffix in CONFIG_SUFFIXES and not p.name.startswith(".")]
     except OSError:
         return []
+    names = set()
+    for p in files:
+        try:
+            p.stem.encode()  # a name that is not UTF-8 (os.fsdecode's surrogates) cannot go into CONFIGS
+        except UnicodeEncodeError:
+            _skip_undecodable(os.fsencode(p.name))
+            continue
+        names.add(p.stem)
+    return sorted(names)
 
 
 @dataclass(frozen=True)

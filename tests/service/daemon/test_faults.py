@@ -315,7 +315,30 @@ def test_a_cmd_value_that_is_no_command_is_refused_with_a_reason(machine, value)
     seq = get("CMD_SEQ")
     epics.caput(PREFIX + "CMD", value, wait=True, timeout=5)
     assert get("CMD_SEQ") == seq
-    assert "CMD refused" in get("LAST_REFUSAL.VAL$", as_string=True, count=256) and "CMD refused" in msg()
+    refusal = get("LAST_REFUSAL.VAL$", as_string=True, count=256)
+    assert "CMD refused" in refusal and "CMD refused" in msg()
+    assert "one of NONE, START, STOP, ABORT, RESUME, RESTORE" in refusal, refusal  # the reason, not only a type
+
+
+def test_config_cannot_change_under_a_run_it_names(machine, configs, store_path):
+    run_id = start(config(configs, "long", steps=200), store_path)
+    wait_evaluations(store_path, run_id, 1)
+    epics.caput(PREFIX + "CONFIG", "other", wait=True, timeout=5)
+    assert get("CONFIG", as_string=True) == "long"
+    assert "CONFIG refused: it can only change while no run is active" in get("LAST_REFUSAL.VAL$", as_string=True,
+                                                                             count=256)
+    assert command("ABORT") == 1
+    wait_state({"IDLE"})
+    epics.caput(PREFIX + "CONFIG", "other", wait=True, timeout=5)
+    assert get("CONFIG", as_string=True) == "other"
+
+
+def test_a_config_file_name_that_is_not_utf8_is_skipped_and_configs_stays_readable(machine, configs):
+    config(configs, "readable")
+    (Path(os.fsdecode(bytes(configs) + b"/caf\xe9.yaml"))).write_text("steps: 1\n")  # latin-1 é
+    time.sleep(1.5)  # CONFIGS is refreshed every second
+    names = epics.caget(PREFIX + "CONFIGS", use_monitor=False, timeout=5)
+    assert "readable" in list(names), names
 
 
 def test_a_refusal_stays_in_last_refusal_while_the_run_goes_on(machine, configs, store_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -16,7 +16,7 @@ import torch
 from benchmarks.campaign.plotting import plot_best_seen
 from benchmarks.campaign.provenance import git_commit, machine_info, versions
 from benchmarks.campaign.spec import Arm, Scenario, World
-from benchmarks.campaign.stats import BAND, compare, steps_to_match
+from benchmarks.campaign.stats import BAND, SAME_SETTING, compare, repeats, steps_to_match
 from models.metrics import mae, pearson
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
@@ -50,9 +50,16 @@ def table_steps(steps: int) -> list[int]:
     return sorted({s for s in (1, 5, 10, 20, steps) if s <= steps})
 
 
-def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accuracy: dict[str, dict]) -> list[dict]:
+def summarise(
+    scenario: Scenario,
+    runs: list[dict[str, Any]],
+    steps: int,
+    accuracy: dict[str, dict],
+    ranges: Sequence[float] | None = None,
+) -> list[dict]:
     """Per arm: accuracy, and per table step the median best-seen with its 5–95 % band and, for the NN
-    arms, the comparison with the constant prior (paired by run) and the steps it needs to match."""
+    arms, the comparison with the constant prior (paired by run) and the steps it needs to match.
+    With the variables' `ranges`, also how the search went (`search_diagnostics`)."""
     by_arm = {a.label: [r for r in runs if r["arm"] == a.label and "error" not in r] for a in scenario.arms}
     by_arm = {label: sorted(mine, key=lambda r: r["run"]) for label, mine in by_arm.items() if mine}
     constant = next((a.label for a in scenario.arms if a.constant and a.label in by_arm), None)
@@ -79,6 +86,8 @@ def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accura
                                   for s in table_steps(steps)}
             matched = steps_to_match(np.median(best, axis=0), np.median(constant_best, axis=0), scenario.maximize)
             row["constant_matches_at"] = {str(s): matched[s] for s in table_steps(steps)}
+        if ranges is not None:
+            row["search"] = search_diagnostics(mine, ranges)
         against = [other for arm, other in scenario.comparisons if arm == label and other in by_arm]
         if against:
             other_best = {other: np.array([r["best"] for r in by_arm[other]]) for other in against}
@@ -88,7 +97,29 @@ def summarise(scenario: Scenario, runs: list[dict[str, Any]], steps: int, accura
     return rows
 
 
-def _last(runs: list[dict[str, Any]], key: str) -> list[float]:
+def search_diagnostics(runs: list[dict[str, Any]], ranges: Sequence[float]) -> dict[str, float | int | None]:
+    """How an arm's runs searched: distinct settings evaluated (median), the most evaluations of one
+    setting in any run and how many runs evaluated one setting more than 3 times (stats.repeats), and at
+    the last step the median fitted noise (standardized units), prior weight w and lengthscale (each
+    run's geometric mean over the variables, in units of the normalized box)."""
+    counted = [repeats(r["x"], ranges) for r in runs]
+
+    def last_median(values: list[float]) -> float | None:
+        return float(np.median(values)) if values else None
+
+    lengthscales = [float(np.exp(np.mean(np.log(ls)))) for ls in _last(runs, "lengthscales")]
+    return {
+        "distinct_median": float(np.median([d for d, _ in counted])),
+        "evaluations": len(runs[0]["x"]),
+        "most_repeats": max(m for _, m in counted),
+        "runs_over_3": sum(m > 3 for _, m in counted),
+        "noise_median": last_median(_last(runs, "noise")),
+        "w_median": last_median(_last(runs, "prior_w")),
+        "lengthscale_median": last_median(lengthscales),
+    }
+
+
+def _last(runs: list[dict[str, Any]], key: str) -> list[Any]:
     """Each run's last value of the trace `key` (the engine's state after the last step), where defined."""
     return [r[key][-1] for r in runs if r.get(key) and r[key][-1] is not None]
 
@@ -154,6 +185,22 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
         for arm, other, c in others:
             cells = [arm, other] + [_compared(c[str(s)]) for s in cols]
             lines.append("| " + " | ".join(cells) + " |")
+    searched = [row for row in rows if "search" in row]
+    if searched:
+        lines += ["", "How each arm searched: distinct settings among a run's evaluations (median; two settings are "
+                  f"one within {SAME_SETTING:g} of every variable's range), the most evaluations of one setting in "
+                  "any run, the runs that evaluated one setting more than 3 times, and at the last step the median "
+                  "fitted noise (standardized units), prior weight w and lengthscale (geometric mean, normalized "
+                  "box).", "",
+                  "| prior | distinct settings of evaluations | most evaluations of one setting | runs over 3 "
+                  "| noise | w | lengthscale |", "|---|---|---|---|---|---|---|"]
+        for row in searched:
+            d = row["search"]
+            lines.append(
+                f"| {row['arm']} | {_fmt(d['distinct_median'])} of {d['evaluations']} | {d['most_repeats']} "
+                f"| {d['runs_over_3']} | {_fmt(d['noise_median'], 2)} | {_fmt(d['w_median'], 2)} "
+                f"| {_fmt(d['lengthscale_median'], 2)} |"
+            )
     if extra:
         lines += ["", extra]
     return "\n".join(lines) + "\n"
@@ -174,7 +221,9 @@ def write_campaign(
     out.mkdir(parents=True, exist_ok=True)
     steps = config["steps"]
     accuracy = {a.label: prior_accuracy(world, a) for a in scenario.arms if a.label in config["arms"]}
-    rows = summarise(scenario, runs, steps, accuracy)
+    bounds = world.bounds()
+    config = {**config, "ranges": (bounds[1] - bounds[0]).tolist()}
+    rows = summarise(scenario, runs, steps, accuracy, config["ranges"])
     document = {
         "scenario": scenario.name,
         "title": scenario.title,
@@ -236,7 +285,8 @@ def resummarise(scenario: Scenario, document: dict[str, Any]) -> list[dict]:
     keeping the prior accuracy it stored: that was measured on the world, which a replot does not build."""
     accuracy = {row["arm"]: {k: row[k] for k in ("r", "r_std", "mae", "mae_std") if k in row}
                 for row in document["summary"]}
-    return summarise(scenario, document["runs"], document["config"]["steps"], accuracy)
+    config = document["config"]
+    return summarise(scenario, document["runs"], config["steps"], accuracy, config.get("ranges"))
 
 
 def _where(config: Mapping[str, Any]) -> str:

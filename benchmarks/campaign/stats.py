@@ -53,3 +53,23 @@ def steps_to_match(arm_median: npt.ArrayLike, constant_median: npt.ArrayLike, ma
         reached = np.nonzero(c >= target if maximize else c <= target)[0]
         out.append(int(reached[0]) if reached.size else None)
     return out
+
+
+SAME_SETTING = 1e-3  # two settings are one where every variable differs by at most this fraction of its range
+
+
+def repeats(points: Sequence[Sequence[float]], ranges: Sequence[float]) -> tuple[int, int]:
+    """(distinct settings, most evaluations of one setting) among a run's evaluated points, a point
+    being the same setting as the first earlier one within SAME_SETTING of every range."""
+    x = np.asarray(points, dtype=float)
+    scale = SAME_SETTING * np.asarray(ranges, dtype=float)
+    seen: list[np.ndarray] = []
+    counts: list[int] = []
+    for p in x:
+        same = next((i for i, q in enumerate(seen) if np.all(np.abs(p - q) <= scale)), None)
+        if same is None:
+            seen.append(p)
+            counts.append(1)
+        else:
+            counts[same] += 1
+    return len(seen), max(counts, default=0)

@@ -14,7 +14,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from service.engine.choices import Acquisition, LogEI
-from service.engine.policies import FixedWeight, WeightPolicy
+from service.engine.policies import FixedWeight, LearnedWeight, WeightPolicy
 from service.problem import MAX_COUNT, Constraint, Objective, Problem, Variable
 
 
@@ -31,7 +31,9 @@ class PriorConfig(_Strict):
     calibration: str | None = Field(None, description="calibration file fitted for this model")
     outputs: dict[str, str] | None = Field(None, description="expression name → model output (default: objective.pvs)")
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
-    weight: WeightPolicy = Field(default_factory=FixedWeight)
+    # learned: the policy that kept graded priors level with or ahead of the constant prior
+    # (benchmarks/results/prior-study); the paper's fixed, linear and correlation policies stay available
+    weight: WeightPolicy = Field(default_factory=LearnedWeight)
     optimum_starts: bool = Field(
         True, description="start the acquisition search also from the prior's own optima (off: raw samples "
                           "only; better for a poor prior in many dimensions, see fel73.yaml)")

@@ -42,7 +42,7 @@ def test_defaults_and_derived_names(tmp_path):
     v = cfg.variables[0]
     assert (v.setpoint_pv, v.readback_pv, v.rtol, v.max_travel) == ("Q1:BCTRL", "Q1:BACT", 1e-3, None)
     assert (cfg.name, cfg.steps, cfg.end_action, cfg.initial.kind, cfg.acquisition.kind, cfg.prior.weight.kind) == (
-        "run", 20, "restore", "current", "ei", "fixed")
+        "run", 20, "restore", "current", "ei", "learned")
     assert cfg.objective.unit == "" and cfg.initial.run is None
     seeded = RunConfig.from_yaml(write(tmp_path, {**GOOD, "initial": {"kind": "from_run", "run": "2026"}}))
     assert seeded.initial_points({"Q1:BCTRL": 0.25}) == [{"Q1:BCTRL": 0.25}]  # the current point, measured in place

@@ -28,7 +28,7 @@ objective:
   shots: 3
 prior:
   model: injector
-  weight: {kind: linear, n_steps: 10}
+  weight: {kind: learned, spread: 0.5}  # the default (benchmarks/results/prior-study)
 acquisition: {kind: ei}
 initial:
   kind: random   # the paper's experiment: three random points

@@ -1,7 +1,7 @@
 # The LCLS injector, 9 variables (the paper's experiment): solenoid, CQ01, SQ01 and the six main quads,
 # with the narrowed ranges of the paper's Table "LCLS Experimental Parameter Ranges". The objective is
 # f = sqrt(sx^2 + sy^2) + |sx - sy| of the OTR2 rms sizes (um), minimized, with the shipped NN
-# surrogate as the GP's prior mean and the correlation-adaptive prior weight.
+# surrogate as the GP's prior mean and the learned prior weight (the default; benchmarks/results/prior-study).
 # Readbacks follow SLAC naming (…:BCTRL -> …:BACT). Tolerances are 1e-3 of each magnet's full range
 # (10x the simulated IOC's readback noise); one write moves a magnet by at most half its range here.
 name: injector_9d
@@ -25,7 +25,7 @@ objective:
   shots: 3
 prior:
   model: injector
-  weight: {kind: correlation, w0: 0.2, initial: 1.0}
+  weight: {kind: learned, spread: 0.5}  # m' = w·m + c, w in [0, 1] fitted with the lengthscales
 acquisition: {kind: ei}
 initial:
   kind: random   # the paper's experiment: three random points

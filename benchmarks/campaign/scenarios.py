@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping
+from typing import Any
 
 import torch
 
 from benchmarks.campaign.spec import Arm, Scenario, World
 from models.metrics import pearson
+from service.config import PriorConfig
 
 GRADES = ("poor", "fair", "good")  # injector_<grade>: the paper's r −0.13 / 0.35 / 0.69 (models/injector/training.py)
 
@@ -213,16 +215,18 @@ def _fel73() -> World:
 
 
 _CONST = Arm("constant prior")
-_CORR = {"kind": "correlation", "w0": 0.2, "initial": 1.0}
-_NO_STARTS = {"prior_optimum_starts": False}
-_LEARNED = {"kind": "learned"}
-DEFAULT_WEIGHT = _LEARNED  # the shipped run configs' weight policy, chosen by the prior-study scenario
+_CORR: Mapping[str, Any] = {"kind": "correlation", "w0": 0.2, "initial": 1.0}
+_NO_STARTS: Mapping[str, Any] = {"prior_optimum_starts": False}
+_LEARNED: Mapping[str, Any] = {"kind": "learned"}
+# A run config's weight policy when it names none (chosen by the prior-study scenario)
+DEFAULT_WEIGHT: Mapping[str, Any] = PriorConfig().weight.model_dump()
 
 
 def _study_arms(grade: str, weights: tuple[str, ...] = ("w = 1", "correlation w0=0.2", "learned w")) -> tuple[Arm, ...]:
     """One imperfect prior under each candidate remedy: the weight (fixed, correlation-adaptive, learned)
     crossed with the prior-optimum starts."""
-    policies = {"w = 1": {"kind": "fixed", "w": 1.0}, "correlation w0=0.2": _CORR, "learned w": _LEARNED}
+    policies: dict[str, Mapping[str, Any]] = {"w = 1": {"kind": "fixed", "w": 1.0}, "correlation w0=0.2": _CORR,
+                                              "learned w": _LEARNED}
     return tuple(Arm(f"NN {grade}, {w}{starts_label}", f"injector_{grade}", policies[w], settings=settings)
                  for w in weights for starts_label, settings in (("", {}), (", no starts", _NO_STARTS)))
 

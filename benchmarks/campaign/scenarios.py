@@ -254,6 +254,7 @@ SCENARIOS: dict[str, Scenario] = {
             (_CONST, Arm("worst prior, raw", "worst"),
              Arm("worst prior, linear flattening N=10", "worst", {"kind": "linear", "n_steps": 10}),
              Arm("worst prior, correlation-adaptive w0=0.2", "worst", _CORR),
+             Arm("worst prior, learned w (the default)", "worst", DEFAULT_WEIGHT),
              Arm("worst prior, raw, no prior-optimum starts", "worst", settings=_NO_STARTS)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _recovery, 10, 30, log_y=True,
             comparisons=(("worst prior, raw, no prior-optimum starts", "worst prior, raw"),),

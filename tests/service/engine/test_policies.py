@@ -1,9 +1,19 @@
 import numpy as np
 import pytest
 import scipy.stats
+import torch
 from pydantic import TypeAdapter, ValidationError
 
-from service.engine import CorrelationAdaptive, FixedWeight, LinearFlattening, PriorQuality, WeightPolicy
+from service.engine import (
+    CorrelationAdaptive,
+    Engine,
+    FixedWeight,
+    LearnedWeight,
+    LinearFlattening,
+    PriorQuality,
+    WeightPolicy,
+)
+from tests.service.engine.conftest import FAST, Quadratic, box_problem
 
 
 def test_linear_flattening_formula():
@@ -50,3 +60,28 @@ def test_r_undefined_before_three_points_or_without_variance():
     assert PriorQuality.of([1.0, 2.0, 3.0], [5.0, 5.0, 5.0]).r is None
     assert PriorQuality.of([1.0, 2.0, 3.0], [1.0, 2.0, 4.0]).r is not None
     assert PriorQuality.of([], []).mae is None
+
+
+def _learned_w(prior: torch.nn.Module, n: int = 15) -> float:
+    """The learned weight after n random evaluations of the quadratic bowl centred at 0.3 (2-D)."""
+    truth = Quadratic(torch.tensor([0.3, -0.2]))
+    engine = Engine(box_problem(2), prior=prior, weight=LearnedWeight(), settings=FAST)
+    g = torch.Generator().manual_seed(3)
+    for x in 2 * torch.rand(n, 2, generator=g, dtype=torch.float64) - 1:
+        engine.observe(engine.problem.as_dict(x), float(truth(x)))
+    engine.suggest()  # the fit that sets w
+    return engine.state.prior_w
+
+
+class _Shifted(torch.nn.Module):
+    """The bowl with its optimum in the wrong corner: a prior of the right scale and the wrong shape."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return 4.0 - Quadratic(torch.tensor([-0.9, 0.9]))(x)
+
+
+def test_the_learned_weight_stays_in_bounds_trusts_a_true_prior_and_lowers_a_misleading_one():
+    exact, misleading = _learned_w(Quadratic(torch.tensor([0.3, -0.2]))), _learned_w(_Shifted())
+    assert 0.0 <= misleading <= 1.0 and 0.0 <= exact <= 1.0
+    assert exact > 0.9  # measured: 1.0 and 0.035
+    assert misleading < exact - 0.2

@@ -77,6 +77,20 @@ class _Circuit(VirtualCircuit):
                 opened(self.client_hostname, self.client_username)
         return await super()._process_command(command)
 
+    async def send(self, *commands):
+        # caproto answers a put with callback that raised (refused, a value it cannot take) with an
+        # ErrorResponse alone, not with the put's own reply, which is what a client waiting on the put
+        # looks for. Reply to the put itself, with the failure status, as EPICS base does.
+        return await super().send(*map(_as_put_reply, commands))
+
+
+def _as_put_reply(command):
+    if isinstance(command, ca.ErrorResponse):
+        request = command.original_request
+        if request.command == ca.WriteNotifyRequest.ID:
+            return ca.WriteNotifyResponse(request.data_type, request.data_count, command.status, request.parameter2)
+    return command
+
 
 class NoDelayContext(Context):
     CircuitClass = _Circuit

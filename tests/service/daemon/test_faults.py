@@ -320,6 +320,15 @@ def test_a_cmd_value_that_is_no_command_is_refused_with_a_reason(machine, value)
     assert "one of NONE, START, STOP, ABORT, RESUME, RESTORE" in refusal, refusal  # the reason, not only a type
 
 
+def test_a_refused_put_with_callback_is_answered_at_once(machine):
+    # the put's own reply with the failure status, not a bare error message beside it
+    from caproto.sync.client import write
+
+    t0 = time.monotonic()
+    reply = write(PREFIX + "CMD", [99], notify=True, timeout=5)
+    assert time.monotonic() - t0 < 1.0 and reply.status.name == "ECA_PUTFAIL", reply
+
+
 def test_config_cannot_change_under_a_run_it_names(machine, configs, store_path):
     run_id = start(config(configs, "long", steps=200), store_path)
     wait_evaluations(store_path, run_id, 1)

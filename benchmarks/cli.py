@@ -53,7 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="base seed; run i of every prior shares one seed")
     parser.add_argument("--arms", default=None, help="semicolon-separated subset of the scenario's arms")
     parser.add_argument("--sizes", type=_sizes, default=GP_SIZES, help="gp-scaling: training-set sizes n")
-    parser.add_argument("--out", default=None, help="results folder (default benchmarks/results)")
+    parser.add_argument("--out", default="heron-results",
+                        help="results folder (default ./heron-results; a checkout's committed results: "
+                             "--out benchmarks/results)")
     parser.add_argument("--replot", action="store_true",
                         help="redraw the PNG and table from the scenario's results.json; run nothing")
 
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     import structlog
 
     log = structlog.get_logger(__name__)
-    out = Path(args.out) if args.out else None
+    out = Path(args.out)
     started = time.perf_counter()
     if args.replot:
         return _replot(args.scenario, out)

@@ -5,7 +5,7 @@
     heron models export injector out/ --lume-torch   # a folder lume_torch.models.TorchModel loads
     heron models update-channels injector injector_fair --machine injector
 
-`update-channels` rewrites the variables (ranges, defaults, units) of shipped models from their
+`update-channels` writes copies of shipped models with their variables (ranges, defaults, units) rewritten from their
 machine's current channel definitions, leaving the weights as they are: how the shipped injector
 models got the corrected QE01 range.
 """
@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     upd.add_argument("models", nargs="+", help="shipped model names")
     upd.add_argument("--machine", required=True, help="the registry machine whose simulator defines the channels")
     upd.add_argument("--species", help="the machine's species, if it has several")
+    upd.add_argument("--out", type=Path, default=Path("heron-models"),
+                     help="where the updated copies go, one folder per model (default ./heron-models; the shipped "
+                          "models stay as they are unless this names models/shipped in a checkout)")
 
 
 def _path(name: str) -> Path:
@@ -74,7 +77,7 @@ def _update_channels(args: argparse.Namespace) -> int:
     simulator = machine(args.machine).simulate(args.species)
     channels = [*simulator.inputs, *simulator.outputs]
     for name in args.models:
-        print(update_variables(shipped_path(name), channels))
+        print(update_variables(shipped_path(name), channels, args.out / name))
     return 0
 
 

@@ -35,6 +35,7 @@ refuses a file where it does not) and names the variable that breaks it.
 from __future__ import annotations
 
 import math
+import shutil
 import re
 import warnings
 from collections.abc import Mapping, Sequence
@@ -394,11 +395,12 @@ def load_model(
     return model.eval().requires_grad_(False)
 
 
-def update_variables(path: str | Path, channels: Sequence[Channel]) -> Path:
-    """Rewrite the variables of Heron's model YAML at `path` from `channels` (by name): ranges,
-    defaults, units and descriptions as the machine defines them now. The weight files stay as they
-    are; the file must load afterwards. For models saved before a channel definition was corrected."""
-    path = Path(path)
+def update_variables(path: str | Path, channels: Sequence[Channel], out: str | Path) -> Path:
+    """Heron's model YAML at `path`, its variables rewritten from `channels` (by name): ranges,
+    defaults, units and descriptions as the machine defines them now, written with the weight files
+    (as they are) into the folder `out` (`path`'s own folder: in place). The file must load afterwards.
+    For models saved before a channel definition was corrected."""
+    path, out = Path(path), Path(out)
     config = _read_yaml(path)
     if "heron" not in config:
         raise ModelFileError(f"{path}: not a Heron model (no heron: block); only Heron's own files are rewritten")
@@ -408,6 +410,9 @@ def update_variables(path: str | Path, channels: Sequence[Channel]) -> Path:
         if unknown:
             raise ModelFileError(f"{path}: {field} {unknown} are not channels of the machine")
         config[field] = _variables(tuple(by_name[n] for n in config[field]), field)
+    if out.resolve() != path.parent.resolve():
+        shutil.copytree(path.parent, out, dirs_exist_ok=True)
+    path = out / path.name
     path.write_text(yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
     load_model(path)
     log.info("model_variables_updated", path=str(path))

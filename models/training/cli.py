@@ -1,10 +1,10 @@
 """`heron train MACHINE`: regenerate a registry machine's training data and shipped surrogates, seeded.
 
-    heron train injector             # ~100k simulations + full model + 1/2/10-epoch variants
+    heron train injector             # ~100k simulations + full model + graded variants
     heron train amis --seed 0        # the AMIS 14N surrogate and its variants, judged on 16O
     heron train injector --quick --out /tmp/models   # seconds; for tests and smoke checks
 
-Models go to models/shipped/<name>/ (or --out), with the accuracy table as markdown and JSON.
+Models go to ./heron-models/<name>/ (or --out), with the accuracy table as markdown and JSON.
 `heron train injector` takes about 3 minutes on one core (110k simulations, then 30 epochs), up to
 13 minutes on a 2-core box shared with other jobs; a rerun reproduces the weights bit for bit.
 """
@@ -23,7 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="tiny data and few epochs: seconds, poor models")
     parser.add_argument("--seed", type=int, default=0, help="seeds the data, the initial weights and the batches")
     parser.add_argument(
-        "--out", type=Path, default=None, help="directory for the model folders (default: models/shipped)"
+        "--out", type=Path, default=Path("heron-models"),
+        help="directory for the model folders (default ./heron-models; the shipped models are read-only data: "
+             "--out models/shipped in a checkout regenerates them)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -31,11 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from models.io import SHIPPED_DIR
     from models.registry import machine
 
     torch.set_num_threads(1)  # the data loops are small-matrix work; more threads only contend
-    out = args.out or SHIPPED_DIR
+    out = args.out
     print(machine(args.machine).train(out, seed=args.seed, quick=args.quick, progress=not args.no_progress))
     print(f"written under {out}")
     return 0

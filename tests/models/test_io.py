@@ -238,19 +238,22 @@ def test_read_only_inputs_round_trip(tmp_path):
     assert [c.read_only for c in io.load_model(path).inputs] == [False, False, True]
 
 
-def test_update_variables_rewrites_ranges_and_keeps_the_weights(tmp_path):
+def test_update_variables_writes_a_copy_with_new_ranges_and_the_same_weights(tmp_path):
     model = _surrogate()
-    path = io.save_model(model, tmp_path)
-    weights = (tmp_path / "model.pt").read_bytes()
+    path = io.save_model(model, tmp_path / "original")
+    before = path.read_text()
+    weights = (tmp_path / "original" / "model.pt").read_bytes()
     wider = INPUTS[0].model_copy(update={"low": -12.0, "description": "first quad, wider"})
-    io.update_variables(path, [wider, *INPUTS[1:], *OUTPUTS])
-    loaded = io.load_model(path)
+    copy = io.update_variables(path, [wider, *INPUTS[1:], *OUTPUTS], tmp_path / "copy")
+    assert path.read_text() == before  # the source (a shipped model, say) is left as it was
+    loaded = io.load_model(copy)
     assert loaded.inputs[0].low == -12.0 and loaded.inputs[0].description == "first quad, wider"
     assert loaded.inputs[1:] == model.inputs[1:] and loaded.outputs == model.outputs
-    assert (tmp_path / "model.pt").read_bytes() == weights
+    assert (tmp_path / "copy" / "model.pt").read_bytes() == weights
     torch.testing.assert_close(loaded(_x()), model(_x()), rtol=0, atol=0)
     with pytest.raises(io.ModelFileError, match=r"input_variables \['FIXED'\] are not channels"):
-        io.update_variables(path, [*INPUTS[:2], *OUTPUTS])
+        io.update_variables(path, [*INPUTS[:2], *OUTPUTS], tmp_path / "refused")
+    assert not (tmp_path / "refused").exists()  # checked before anything is written
 
 
 # --- Heron → lume-torch -----------------------------------------------------------------------

@@ -163,7 +163,8 @@ class NamedClient:
         return self.channel(name).access_rights
 
     def put(self, name: str, value: str | float) -> ca.Message:
-        """Write with notification; the server's WriteNotifyResponse or ErrorResponse."""
+        """Write with notification; the server's WriteNotifyResponse (its status says whether the put was
+        taken) or ErrorResponse."""
         chan = self.channel(name)
         if isinstance(value, str):
             request = chan.write([value.encode()], data_type=ca.ChannelType.STRING, data_count=1, notify=True)
@@ -172,6 +173,11 @@ class NamedClient:
         self._send(request)
         return self._until(lambda c: isinstance(c, ca.ErrorResponse)
                            or (isinstance(c, ca.WriteNotifyResponse) and c.ioid == request.ioid))
+
+    def refused(self, name: str, value: str | float) -> bool:
+        """Whether the server refused this put (with notification)."""
+        reply = self.put(name, value)
+        return isinstance(reply, ca.ErrorResponse) or not reply.status.success
 
     def close(self) -> None:
         self.sock.close()

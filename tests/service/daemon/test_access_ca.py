@@ -106,14 +106,14 @@ def test_default_serves_on_loopback_and_lets_only_this_host_write(ioc, ca_ports,
         assert listening(ca_ports.daemon_aux) == {"tcp": {"127.0.0.1"}, "udp": {"127.0.0.1"}}
         with NamedClient(ca_ports.daemon_aux, host="far-away-host", user=getpass.getuser()) as far:
             assert {pv: far.access(P + pv) for pv in COMMAND_PVS} == dict.fromkeys(COMMAND_PVS, ca.AccessRights.READ)
-            assert isinstance(far.put(P + "CONFIG", "small"), ca.ErrorResponse)
+            assert far.refused(P + "CONFIG", "small")
         assert get("CONFIG") == ""
         # a START's put completes when it is decided (up to DECISION_WAIT_S), so the client waits as long
         with NamedClient(ca_ports.daemon_aux, host=socket.gethostname(), user="anyone", timeout=40) as here:
             assert {pv: here.access(P + pv) for pv in COMMAND_PVS} == dict.fromkeys(COMMAND_PVS, RW)
             assert here.access(P + "STATE") == ca.AccessRights.READ
-            assert isinstance(here.put(P + "CONFIG", "nope"), ca.WriteNotifyResponse)
-            assert isinstance(here.put(P + "CMD", "START"), ca.WriteNotifyResponse)
+            assert not here.refused(P + "CONFIG", "nope")
+            assert not here.refused(P + "CMD", "START")
             # MSG names the config and never the configs folder's path
             msg = message()
             assert "no run config 'nope' in the configs folder" in msg and str(folder) not in msg, msg
@@ -138,7 +138,7 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
             with NamedClient(ca_ports.daemon_aux, host=host, user=user) as client:
                 for pv, value in PUTS.items():
                     assert client.access(P + pv) == ca.AccessRights.READ, (host, user, pv)
-                    assert isinstance(client.put(P + pv, value), ca.ErrorResponse), (host, user, pv)
+                    assert client.refused(P + pv, value), (host, user, pv)
         time.sleep(0.5)  # a command that got through would show within the 10 Hz publishing period
         assert get("CMD_SEQ") == seq and get("STATE", as_string=True) == "IDLE"
         assert get("CONFIG") == get("TARGET_RUN") == get("SEED_RUN") == "" and get("DRY_RUN") == 0
@@ -150,13 +150,13 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
             assert bob.access(P + "DRY_RUN") == RW and bob.access(P + "CMD") == ca.AccessRights.READ
         # a START's put completes when it is decided (up to DECISION_WAIT_S), so the client waits as long
         with NamedClient(ca_ports.daemon_aux, host="opi1", user="alice", timeout=40) as alice:
-            assert isinstance(alice.put(P + "CONFIG", "small"), ca.WriteNotifyResponse)
-            assert isinstance(alice.put(P + "CMD", "START"), ca.WriteNotifyResponse)
+            assert not alice.refused(P + "CONFIG", "small")
+            assert not alice.refused(P + "CMD", "START")
             assert get("CMD_SEQ") == seq + 1, message()
             t0 = time.monotonic()
             while not get("RUN_ID") and time.monotonic() - t0 < 60:
                 time.sleep(0.05)
-            assert isinstance(alice.put(P + "CMD", "ABORT"), ca.WriteNotifyResponse)
+            assert not alice.refused(P + "CMD", "ABORT")
         t0 = time.monotonic()
         while get("STATE", as_string=True) != "IDLE" and time.monotonic() - t0 < 60:
             time.sleep(0.05)
@@ -177,7 +177,7 @@ def test_read_only_refuses_every_write_even_from_this_host(ioc, ca_ports, folder
         with NamedClient(ca_ports.daemon_aux, host=socket.gethostname(), user="alice") as here:
             for pv, value in PUTS.items():
                 assert here.access(P + pv) == ca.AccessRights.READ
-                assert isinstance(here.put(P + pv, value), ca.ErrorResponse)
+                assert here.refused(P + pv, value)
         with NamedClient(ca_ports.daemon_aux, host="opi1", user="alice") as alice:
             assert {pv: alice.access(P + pv) for pv in COMMAND_PVS} == dict.fromkeys(COMMAND_PVS, ca.AccessRights.READ)
         assert get("CONFIG") == "" and get("CMD_SEQ") == 0

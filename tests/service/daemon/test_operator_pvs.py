@@ -60,8 +60,7 @@ def test_every_pv_is_a_record_whose_fields_answer_and_none_can_be_written(daemon
         assert here.access(PREFIX + "CMD") == ca.AccessRights.READ | ca.AccessRights.WRITE
         for field in ("CMD.DESC", "CMD.PROC", "CONFIG.DESC", "OBJ.EGU", "OBJ.MDEL", "STATE.ZRST"):
             assert here.access(PREFIX + field) == ca.AccessRights.READ, field
-            assert isinstance(here.put(PREFIX + field, "x" if field.endswith(("DESC", "EGU", "ZRST")) else 1),
-                              ca.ErrorResponse), field
+            assert here.refused(PREFIX + field, "x" if field.endswith(("DESC", "EGU", "ZRST")) else 1), field
     assert get("CMD.DESC") == "command; CMD_SEQ +1 when accepted"
 
 

@@ -8,6 +8,7 @@ import torch
 
 from models.base import Channel, MachineModel
 from service.machine import Machine, Reading
+from service.naming import default_readback
 
 
 class Bowl(MachineModel):
@@ -32,14 +33,16 @@ class Bowl(MachineModel):
 
 
 class Recorder(Machine):
-    """Remembers every write that reaches it, with the value it replaced."""
+    """Remembers every write that reaches it, with the value it replaced; each setpoint's default
+    readback reads what it was set to (a magnet that gets there at once)."""
 
     def __init__(self, values: Mapping[str, float]):
         self.values = dict(values)
         self.writes: list[tuple[str, float, float]] = []  # (pv, old, new)
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
-        return {n: Reading(self.values.get(n, float("nan"))) for n in names}
+        setpoint_of = {default_readback(pv): pv for pv in self.values}
+        return {n: Reading(self.values.get(setpoint_of.get(n, n), float("nan"))) for n in names}
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
         for pv, v in setpoints.items():

@@ -114,15 +114,14 @@ def test_ioc_killed_mid_run_faults_then_restores_when_it_returns(machine, ioc, d
     wait_evaluations(store_path, run_id, 3)
     ioc.process.kill()
     ioc.process.wait()
-    assert wait_state({"FAULT"}, timeout=60) == "FAULT"
+    # RESTORING while the restore retries against the dead IOC, FAULT once it has ended
+    assert wait_state({"RESTORING"}, timeout=60) == "RESTORING"
     assert "FAULT" in msg() and daemon.alive
+    ioc.start()  # a fresh IOC: every setpoint back at its default
+    assert wait_state({"FAULT"}, timeout=60) == "FAULT"
+    assert "snapshot restored" in msg(), msg()
     meta = epics.PV("HT:STATE").get_with_metadata(form="time", use_monitor=False, timeout=5)
     assert meta["severity"] == 2  # MAJOR
-    ioc.start()  # a fresh IOC: every setpoint back at its default
-    t0 = time.monotonic()
-    while "snapshot restored" not in msg() and time.monotonic() - t0 < 60:
-        time.sleep(0.1)
-    assert "snapshot restored" in msg(), msg()
     assert setpoints() == OPERATOR and daemon.alive
     assert RunStore(store_path).run(run_id).status == "fault"
 

@@ -267,8 +267,9 @@ def test_a_fault_restore_ramps_back_from_outside_the_box(machine, ioc, configs, 
     wait_evaluations(store_path, run_id, 3)
     ioc.process.kill()
     ioc.process.wait()
-    assert wait_state({"FAULT"}) == "FAULT"
+    assert wait_state({"RESTORING"}) == "RESTORING"  # retrying against the dead IOC
     ioc.start()
+    assert wait_state({"FAULT"}) == "FAULT"
     text = wait_msg("snapshot restored")
     assert "NOT" not in text and setpoints() == OPERATOR
 
@@ -278,7 +279,7 @@ def test_a_crash_during_a_fault_restore_is_reported_until_an_operator_acts(machi
     wait_evaluations(store_path, run_id, 3)
     ioc.process.kill()
     ioc.process.wait()
-    assert wait_state({"FAULT"}) == "FAULT"
+    assert wait_state({"RESTORING"}) == "RESTORING"
     time.sleep(1.5)  # the daemon is retrying its restore against a machine that does not answer
     daemon.process.kill()
     daemon.process.wait()

@@ -169,9 +169,10 @@ async def _put_drvl(fields, instance, value):
     await _move_limits(fields.parent, lower_ctrl_limit=value)
 
 
-async def _move_limits(setpoint: _Setpoint, **limits: float) -> None:
+async def _move_limits(setpoint: PvpropertyDouble, **limits: float) -> None:
     await setpoint.write_metadata(**limits)
-    if setpoint.clamped(setpoint.value) != setpoint.value:  # a clamping record drags its value along at once
+    # a clamping record drags its value along at once (a read-only setpoint is no _Setpoint: none to drag)
+    if isinstance(setpoint, _Setpoint) and setpoint.clamped(setpoint.value) != setpoint.value:
         await setpoint.write(setpoint.clamped(setpoint.value))
 
 

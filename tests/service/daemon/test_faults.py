@@ -345,10 +345,14 @@ def test_config_cannot_change_under_a_run_it_names(machine, configs, store_path)
 
 def test_a_config_file_name_that_is_not_utf8_is_skipped_and_configs_stays_readable(machine, configs):
     config(configs, "readable")
-    (Path(os.fsdecode(bytes(configs) + b"/caf\xe9.yaml"))).write_text("steps: 1\n")  # latin-1 é
-    time.sleep(1.5)  # CONFIGS is refreshed every second
-    names = epics.caget(PREFIX + "CONFIGS", use_monitor=False, timeout=5)
-    assert "readable" in list(names), names
+    undecodable = Path(os.fsdecode(bytes(configs) + b"/caf\xe9.yaml"))  # latin-1 é
+    undecodable.write_text("steps: 1\n")
+    try:
+        time.sleep(1.5)  # CONFIGS is refreshed every second
+        names = epics.caget(PREFIX + "CONFIGS", use_monitor=False, timeout=5)
+        assert "readable" in list(names), names
+    finally:
+        undecodable.unlink()  # the folder is the session's: the other tests list it
 
 
 def test_a_refusal_stays_in_last_refusal_while_the_run_goes_on(machine, configs, store_path):

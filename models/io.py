@@ -35,8 +35,8 @@ refuses a file where it does not) and names the variable that breaks it.
 from __future__ import annotations
 
 import math
-import shutil
 import re
+import shutil
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path

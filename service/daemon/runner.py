@@ -37,7 +37,7 @@ from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.daemon.samples import Sample
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
-from service.text import MSG_SIZE, clip
+from service.text import ending
 
 log = structlog.get_logger(__name__)
 
@@ -231,9 +231,9 @@ class Runner:
     def _refuse(self, cmd: str, why: str, state: str, outcome: str = "", brief: str = "") -> tuple[bool, str]:
         """LAST_REFUSAL: all of it; MSG: the refusal (`brief`, if given) within its size, with `outcome`
         (what it left as it was) never cut off."""
-        tail = f"; {outcome}" if outcome else ""
-        self._status.last_refusal = f"{cmd} refused: {why}{tail}"
-        self._status.msg = clip(f"{cmd} refused: {brief or why}", MSG_SIZE - len(tail.encode())) + tail
+        tail = (outcome,) if outcome else ()
+        self._status.last_refusal = "; ".join((f"{cmd} refused: {why}", *tail))
+        self._status.msg = ending(f"{cmd} refused: {brief or why}", *tail)
         log.warning("command refused", cmd=cmd, state=state, reason=why)
         return False, self._status.msg
 

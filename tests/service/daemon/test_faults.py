@@ -94,13 +94,20 @@ def own_daemon(ca_ports, folder: Path, prefix: str):
         yield server
 
 
-def test_a_store_that_fills_up_mid_run_restores_first_and_names_the_real_error(machine, ca_ports, tmp_path):
-    (tmp_path / "configs").mkdir()
-    config(tmp_path / "configs", "long", steps=200)
-    store_path = tmp_path / "runs.sqlite"
-    with own_daemon(ca_ports, tmp_path, "HF:") as daemon:
-        run_id = start("long", store_path, prefix="HF:")
+@contextmanager
+def own_run(ca_ports, folder: Path, steps: int):
+    """A run of `steps` steps on a daemon of this module's own, 3 evaluations in: (daemon, store path, run id)."""
+    (folder / "configs").mkdir()
+    config(folder / "configs", "own", steps=steps)
+    store_path = folder / "runs.sqlite"
+    with own_daemon(ca_ports, folder, "HF:") as daemon:
+        run_id = start("own", store_path, prefix="HF:")
         wait_evaluations(store_path, run_id, 3)
+        yield daemon, store_path, run_id
+
+
+def test_a_store_that_fills_up_mid_run_restores_first_and_names_the_real_error(machine, ca_ports, tmp_path):
+    with own_run(ca_ports, tmp_path, steps=200) as (daemon, store_path, run_id):
         # no file the daemon writes may grow any more: the store's next commit fails as on a full disk
         limit = max(p.stat().st_size for p in tmp_path.glob("runs.sqlite*"))
         resource.prlimit(daemon.process.pid, resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
@@ -123,12 +130,7 @@ def test_a_store_that_fills_up_mid_run_restores_first_and_names_the_real_error(m
 def test_a_store_deleted_mid_run_is_a_store_failure_the_run_faults_restores_and_keeps_the_journal(
     machine, ca_ports, tmp_path
 ):
-    (tmp_path / "configs").mkdir()
-    config(tmp_path / "configs", "long", steps=200)
-    store_path = tmp_path / "runs.sqlite"
-    with own_daemon(ca_ports, tmp_path, "HF:"):
-        run_id = start("long", store_path, prefix="HF:")
-        wait_evaluations(store_path, run_id, 3)
+    with own_run(ca_ports, tmp_path, steps=200) as (_, store_path, run_id):
         for file in tmp_path.glob("runs.sqlite*"):
             file.unlink()  # SQLite would go on writing into the unlinked file: the run's data then goes nowhere
         assert wait_state({"FAULT"}, prefix="HF:") == "FAULT"
@@ -146,12 +148,7 @@ def test_a_store_deleted_mid_run_is_a_store_failure_the_run_faults_restores_and_
 def test_a_store_side_file_made_unwritable_cannot_take_the_daemon_down(machine, ca_ports, tmp_path):
     # a WAL store maps its -shm index into memory: truncated (or made immutable) under the daemon, the next
     # access was a SIGBUS that killed it before any restore; the store keeps no memory-mapped file now
-    (tmp_path / "configs").mkdir()
-    config(tmp_path / "configs", "short", steps=8)
-    store_path = tmp_path / "runs.sqlite"
-    with own_daemon(ca_ports, tmp_path, "HF:") as daemon:
-        run_id = start("short", store_path, prefix="HF:")
-        wait_evaluations(store_path, run_id, 3)
+    with own_run(ca_ports, tmp_path, steps=8) as (daemon, store_path, run_id):
         shm = store_path.with_name("runs.sqlite-shm")
         mapped = shm.exists()
         if mapped:

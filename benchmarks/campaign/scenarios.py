@@ -263,7 +263,8 @@ SCENARIOS: dict[str, Scenario] = {
             "sim-to-machine", "9-D injector: nominal surrogate prior on a mismatched machine (EI)",
             "Fig. 'LCLS BO with NN prior' (experiment)",
             (_CONST, Arm("NN prior (nominal)", "injector"),
-             Arm("NN prior, recalibrated every 5 steps", "injector", recalibrate_every=5)),
+             Arm("NN prior, recalibrated every 5 steps", "injector", recalibrate_every=5),
+             Arm("NN prior, learned w (the default)", "injector", DEFAULT_WEIGHT)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02, _sim_to_machine, 10, 20, log_y=True,
         ),
         Scenario(
@@ -271,7 +272,8 @@ SCENARIOS: dict[str, Scenario] = {
             "Fig. 'LCLS BO with NN prior' (experiment), in its regime: a poorly correlated prior",
             (_CONST, Arm("NN prior (nominal)", "injector"),
              Arm("NN prior, recalibrated every 5 steps", "injector", recalibrate_every=5),
-             Arm("NN prior, correlation-adaptive w0=0.2", "injector", _CORR)),
+             Arm("NN prior, correlation-adaptive w0=0.2", "injector", _CORR),
+             Arm("NN prior, learned w (the default)", "injector", DEFAULT_WEIGHT)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.02,
             functools.partial(_sim_to_machine, "experiment"), 10, 20, log_y=True,
         ),
@@ -279,7 +281,11 @@ SCENARIOS: dict[str, Scenario] = {
             "amis-transfer", "AMIS 16O machine, UCB β=2: priors trained on 14N",
             "Figs. 'ATLAS NN prior' and 'ATLAS corr'",
             (_CONST, Arm("14N prior", "amis_14N"),
-             *(Arm(f"14N prior, {e} epoch{'' if e == 1 else 's'}", f"amis_14N_epochs_{e}") for e in (0, 1, 10, 100))),
+             *(Arm(f"14N prior, {e} epoch{'' if e == 1 else 's'}", f"amis_14N_epochs_{e}") for e in (0, 1, 10, 100)),
+             # the learned weight on the priors that stalled at w = 1 (AMIS's shipped config keeps w = 1)
+             Arm("14N prior, learned w", "amis_14N", _LEARNED),
+             *(Arm(f"14N prior, {e} epoch{'' if e == 1 else 's'}, learned w", f"amis_14N_epochs_{e}", _LEARNED)
+               for e in (1, 10))),
             {"kind": "ucb", "beta": 2.0}, True, "transmission", 0.02, _amis, 10, 20,
         ),
         Scenario(

@@ -45,13 +45,16 @@ def start_repeater() -> str:
     """
     import os
 
-    from caproto.sync import repeater
-
     from service.ca_server import is_loopback
+    from service.machine import repeater
 
     hosts = [h.rsplit(":", 1)[0] for h in os.environ.get("EPICS_CA_ADDR_LIST", "").split()]
     host = "127.0.0.1" if hosts and all(is_loopback(h) for h in hosts) else "0.0.0.0"
-    threading.Thread(target=repeater.run, args=(host,), name="ca-repeater", daemon=True).start()
+    sock = repeater.bind(host)
+    if sock is None:
+        log.info("ca repeater already running", port=repeater.port())
+    else:
+        threading.Thread(target=repeater.serve, args=(sock,), name="ca-repeater", daemon=True).start()
     return host
 
 
@@ -59,17 +62,40 @@ def start_repeater() -> str:
 def _route_libca_messages() -> None:
     """libca prints its own messages to stderr: make them log lines.
 
-    Two ways out: the context's printf handler (exceptions; through ctypes only the format string arrives,
-    pyepics' caveat, which still says what happened) and libCom's errlog (a circuit reset, a beacon anomaly),
-    whose console echo is turned off once a listener takes its messages.
+    Two ways out: the context's printf handler (exceptions, "unable to contact CA repeater"), formatted
+    here by the C library's vsnprintf from the format and argument list libca passes, and libCom's
+    errlog (a circuit reset, a beacon anomaly), whose console echo is turned off once a listener takes
+    its messages.
     """
-    ca.replace_printf_handler(lambda *parts: log.warning("ca message", message=" ".join(parts).strip()))
+    ca.libca.ca_replace_printf_handler(_CA_PRINTF)
     libcom = next(Path(ca.find_libca()).parent.glob("libCom*.so*"), None)
     if libcom is None:  # a system libca, linked to a libCom pyepics does not name: its messages stay on stderr
         return
     com = ctypes.CDLL(str(libcom))
     com.errlogAddListener(_ERRLOG_LISTENER, None)
     com.eltc(0)
+
+
+_LIBC = ctypes.CDLL(None)
+_LIBC.vsnprintf.argtypes = (ctypes.c_char_p, ctypes.c_size_t, ctypes.c_char_p, ctypes.c_void_p)
+
+
+_printed: list[str] = []  # libca prints a message in pieces; a line is logged once it ends
+
+
+def _ca_printf(format: bytes, arguments: int) -> int:
+    """libca's printf handler, `int (*)(const char *format, va_list arguments)`."""
+    text = ctypes.create_string_buffer(4096)
+    written = _LIBC.vsnprintf(text, len(text), format, arguments)
+    *lines, rest = ("".join(_printed) + text.value.decode(errors="replace")).split("\n")
+    _printed[:] = [rest]
+    for line in lines:
+        if line.strip(" ."):  # not the rows of dots around an exception
+            log.warning("ca message", message=line.strip())
+    return written
+
+
+_CA_PRINTF = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_char_p, ctypes.c_void_p)(_ca_printf)  # kept: C holds it
 
 
 def _errlog_message(_private: int | None, message: bytes) -> None:

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True)
     chk = sub.add_parser("check", help="validate a run config and its prior model; touches no machine")
-    chk.add_argument("file", help="run config YAML")
+    chk.add_argument("files", nargs="+", metavar="FILE", help="run config YAML files")
     chk.add_argument("--trusted-models", action="append", metavar="DIR", type=Path,
                      help="as `heron serve --trusted-models`: where a pickled prior model may lie "
                           "(default $HERON_TRUSTED_MODELS)")
@@ -145,12 +145,18 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
+    """Check each file; 1 if any has a problem."""
+    from service.daemon.cli import trusted_model_folders
+
+    trusted = trusted_model_folders(args.trusted_models)
+    return max(_check_file(Path(name), trusted) for name in args.files)
+
+
+def _check_file(path: Path, trusted: Sequence[Path]) -> int:
     from pydantic import ValidationError
 
     from service.config import ConfigError, RunConfig, read_yaml
-    from service.daemon.cli import trusted_model_folders
 
-    path = Path(args.file)
     problems: list[str] = []
     try:
         data = read_yaml(path)
@@ -168,7 +174,7 @@ def _check(args: argparse.Namespace) -> int:
         return _report(path, problems)
     cfg = RunConfig.from_yaml(path)  # the same, with its source: prior paths are relative to it
     try:
-        notes = _check_prior(cfg, trusted_model_folders(args.trusted_models))
+        notes = _check_prior(cfg, trusted)
     except ConfigError as err:
         return _report(path, [str(err)])
     return _report(path, [], notes)

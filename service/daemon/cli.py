@@ -13,6 +13,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from service.store import location
+
 if TYPE_CHECKING:
     from service.machine import Machine
 
@@ -31,8 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a folder of lume-torch models (pickles) a run config with prior.trust may load; "
                              "repeatable (default: $HERON_TRUSTED_MODELS, folders separated by ':'; none: "
                              "no pickled model is ever loaded)")
-    parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
-                        help="run store (SQLite; default $HERON_STORE or ./heron-runs.sqlite)")
+    parser.add_argument("--store", default=location.default_store(), help=location.HELP)
     parser.add_argument("--dry-run", action="store_true", help="start with DRY_RUN on")
     parser.add_argument("--access", default=os.environ.get("HERON_ACCESS") or None, metavar="FILE",
                         help="who may write the command PVs: an ACF-style rules file (default $HERON_ACCESS; "

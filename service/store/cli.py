@@ -7,6 +7,8 @@ import os
 import time
 from typing import TYPE_CHECKING, Any
 
+from service.store import location
+
 if TYPE_CHECKING:
     from service.store.db import Evaluation, RunRecord, RunStore
 
@@ -15,10 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # --store before or after the action: on `heron runs` itself and on each action (SUPPRESS: an action's
     # own default does not overwrite a --store given before it).
     store = argparse.ArgumentParser(add_help=False)
-    store.add_argument("--store", default=argparse.SUPPRESS,
-                       help="run store (default: $HERON_STORE or ./heron-runs.sqlite)")
-    parser.add_argument("--store", default=os.environ.get("HERON_STORE", "heron-runs.sqlite"),
-                        help="run store (default: $HERON_STORE or ./heron-runs.sqlite)")
+    store.add_argument("--store", default=argparse.SUPPRESS, help=location.HELP)
+    parser.add_argument("--store", default=location.default_store(), help=location.HELP)
     sub = parser.add_subparsers(dest="action", required=True)
     sub.add_parser("list", parents=[store], help="one line per run")
     show = sub.add_parser("show", parents=[store], help="a run's events, snapshot, evaluations, writes and config")

@@ -102,3 +102,12 @@ def test_a_calibration_fitted_for_the_lab_model_is_loaded_with_it(tmp_path, caps
     path = write(tmp_path, "calibrated", lab_run(lab, trust=True, calibration="calibration.yaml"))
     code, lines = check(capsys, path, "--trusted-models", str(lab.parent))
     assert code == 0 and "CalibratedModel, 3 inputs, 2 outputs" in lines[0], lines
+
+
+def test_several_files_are_checked_in_one_call_and_any_problem_fails_it(tmp_path, capsys):
+    good = str(site_files.example_config("amis"))
+    bad = write(tmp_path, "bad", {"variables": [], "objective": {"pvs": {"s": "SIZE"}, "expression": "s"}})
+    assert main(["config", "check", good, good]) == 0
+    assert main(["config", "check", good, bad]) == 1
+    out = capsys.readouterr().out
+    assert f"{good}: ok" in out and f"{bad}: variables" in out

@@ -1,0 +1,12 @@
+"""Where the run store lies unless a command is told: one default for `heron serve` and `heron runs`."""
+
+from __future__ import annotations
+
+import os
+
+ENV, FILE = "HERON_STORE", "heron-runs.sqlite"
+HELP = f"run store (SQLite; default ${ENV}, else ./{FILE} in the working directory)"
+
+
+def default_store() -> str:
+    return os.environ.get(ENV, FILE)

@@ -63,6 +63,10 @@ class StartRefused(Exception):
         self.brief = brief or message
 
 
+# What a START meets on a machine or config that is not ready: a refusal, not a defect
+_REFUSALS = (ConfigError, MachineFault, Cancelled)
+
+
 class Stopped(Exception):
     """STOP: finish the evaluation under way, then the end action."""
 
@@ -183,7 +187,10 @@ class Run:
                 wait(never, store.set_status, run_id, "running", "resumed")
                 if not dry_run:
                     wait(never, store.set_restore, run_id, "pending")
-        except Exception as err:
+        except _REFUSALS as err:  # the operator's to fix, as MSG says: no traceback
+            log.warning("start refused", reason=str(err))
+            raise StartRefused(str(err), getattr(err, "brief", None)) from err
+        except Exception as err:  # Heron's to fix
             log.exception("start refused")
             raise StartRefused(str(err), getattr(err, "brief", None)) from err
         note = f"; bounds clipped to the drive limits: {', '.join(clipped)}" if clipped else ""

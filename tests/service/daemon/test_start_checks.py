@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from structlog.testing import capture_logs
 
 from models.io import load_model
 from service.daemon.runner import Runner
@@ -52,6 +53,16 @@ def test_a_box_outside_the_drive_limits_is_refused_naming_the_variable_and_run_i
                              "leaves [-2, 2]") and "drive_limits: clip" in st.msg and "nothing was written" in st.msg
     assert st.run_id == ""  # not the previous run's id: no client may attribute this START to it
     assert machine.writes == writes and len(runner.store.runs()) == 1
+
+
+def test_a_refusal_is_logged_as_a_warning_with_its_reason_and_no_traceback(bowl):
+    runner, _, configs = bowl
+    (configs / "wide.yaml").write_text(yaml.safe_dump(wide()))
+    with capture_logs() as logs:
+        assert not runner.command("START", "wide")[0]
+    (refused,) = [entry for entry in logs if entry["event"] == "start refused"]
+    assert refused["log_level"] == "warning" and "A:BCTRL [-2.5, 2]" in refused["reason"]
+    assert "exc_info" not in refused
 
 
 def test_drive_limits_clip_narrows_the_box_and_says_so(bowl):

@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint clean
+.PHONY: setup demo test test-slow lint docs clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,10 @@ demo: $(STAMP)
 # thrash on a 2-core machine (measured 10x slower for small fits under load).
 test: $(STAMP)
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q
+
+# the tests marked slow (fel73 over Channel Access, campaign smokes with the Cheetah prior, libca's minute)
+test-slow: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
 # ruff (the rules in pyproject.toml) and mypy on the packages; CI runs this before the tests.
 lint: $(STAMP)

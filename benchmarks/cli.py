@@ -3,7 +3,7 @@
     heron bench imperfect-priors --runs 10 --steps 30              # LocalCluster, 2 workers
     heron bench recovery --runs 100 --steps 30 --scheduler tcp://head:8786
     heron bench gp-scaling --runs 5                                 # repeats per n; --steps unused
-    heron bench fel73 --runs 10 --steps 30                          # the 73-D study (issue 15)
+    heron bench fel73 --runs 10 --steps 30                          # the 73-D study
     heron bench constrained --runs 30 --steps 20                    # constant vs NN-prior constraint models
 
 Results go to benchmarks/results/<scenario>/: results.json, a PNG, table.md.

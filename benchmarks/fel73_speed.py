@@ -41,7 +41,7 @@ SIZES = (5, 20, 50, 100, 200, 400, 900)
 PRIORS = ("constant", "nn", "nn-lean", "cheetah")
 LEAN = EngineSettings(optimizer=OptimizerSettings(maxiter=30, prior_raw_samples=128, prior_restarts=2))
 LARGE_N = 400
-TARGET_N, TARGET_S = 100, 1.0  # issue 15: median suggest() at n = 100 with the NN prior, on the 2-core box
+TARGET_N, TARGET_S = 100, 1.0  # the target: median suggest() at n = 100 with the NN prior, on the 2-core box
 
 
 def _problem():
@@ -163,7 +163,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
     target = next((r for r in rows if r["prior"] == "nn" and r["n"] == TARGET_N), None)
     if target is not None:
         met = "met" if target["median_suggest_s"] <= TARGET_S else "NOT met"
-        lines += ["", f"Target (issue 15): NN prior at n = {TARGET_N}, median ≤ {TARGET_S} s: "
+        lines += ["", f"Target: NN prior at n = {TARGET_N}, median ≤ {TARGET_S} s: "
                   f"{target['median_suggest_s']:.2f} s, {met}."]
     return "\n".join(lines) + "\n"
 

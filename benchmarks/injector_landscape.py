@@ -1,4 +1,4 @@
-"""The injector simulator's landscape beside the published surrogate's (../shared/reference/lcls_injector.md).
+"""The injector simulator's landscape beside the published surrogate's.
 
 For the paper's three boxes it draws uniform settings (20,000 per box by default, the reference's count)
 and tabulates the quantiles of f = √(σx² + σy²) + |σx − σy| (mm), with the sanity figures: the sizes and
@@ -138,7 +138,8 @@ def markdown(results: dict) -> str:
         "# Injector landscape: the simulator beside the published surrogate",
         "",
         (f"{results['samples']} uniform samples per box (seed {results['seed']}), inputs outside a box at their "
-        "defaults; f = √(σx² + σy²) + |σx − σy| in mm. Reference: ../shared/reference/lcls_injector.md."),
+        "defaults; f = √(σx² + σy²) + |σx − σy| in mm. Reference: the published LCLS injector surrogate's "
+        "documented statistics."),
         "",
         "## f quantiles (mm): simulator / reference",
         "",
@@ -151,7 +152,7 @@ def markdown(results: dict) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {t['in_range']:.2f} |")
     lines += [
         "",
-        "## Targets (issue 14)",
+        "## Targets",
         "",
         "| figure | simulator | reference | within the target (defaults 20 %, quantiles 30 %) |",
         "|---|---|---|---|",

@@ -1,6 +1,6 @@
 """The injector's landscape: how the paper's objective f is distributed over uniform random settings.
 
-The published surrogate's figures (../shared/reference/lcls_injector.md, 20,000 uniform samples per box)
+The published surrogate's documented figures (20,000 uniform samples per box)
 describe a realistic LCLS injector; ``landscape`` measures the same quantiles on any injector model, so
 a simulator can be held to them. The three boxes are the paper's 9-variable experiment ranges, the
 13 free variables' full channel ranges with the laser at its defaults (11), and the paper's 13-variable

@@ -1,16 +1,16 @@
 """The injector simulator's free physical parameters, fitted jointly to the published surrogate's landscape.
 
-The public facts (../shared/reference/lcls_injector.md) fix the lattice, the channels and their units,
-but not some of the physics that shapes the landscape: SOL1's field profile, the gun's energy and
-launch phase, the cathode's MTE, where the laser's Gaussian is cut, and the narrowest vacuum pipe
-along the drifts. Varied one at a time, none of them brings the simulator to issue 14's figures
-(benchmarks/results/injector-landscape); varied together within their physical ranges, they do.
+The public facts about the LCLS injector fix the lattice, the channels and their units, but not some
+of the physics that shapes the landscape: SOL1's field profile, the gun's energy and launch phase, the
+cathode's MTE, where the laser's Gaussian is cut, and the narrowest vacuum pipe along the drifts.
+Varied one at a time, none of them brings the simulator to the figures the landscape study holds it
+to (benchmarks/results/injector-landscape); varied together within their physical ranges, they do.
 
 ``fit`` searches those ranges: a scrambled Sobol design on few samples per box, then Nelder–Mead from
-the design's best on more. Its score is the misfit of the figures issue 14 holds the simulator to
-(defaults within 20 %, medians and 95th percentiles within 30 %), aimed at 80 % of each band, with a
-small pull towards the reference values themselves. The defaults of ``Lattice`` and ``Gun`` are its
-result (``python -m benchmarks.injector_fit`` reruns it: benchmarks/results/injector-fit).
+the design's best on more. Its score is the misfit of those figures (defaults within 20 %, medians and
+95th percentiles within 30 %), aimed at 80 % of each band, with a small pull towards the reference
+values themselves. The defaults of ``Lattice`` and ``Gun`` are its result (``python -m
+benchmarks.injector_fit`` reruns it: benchmarks/results/injector-fit).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The fel73 campaign (issue 15): its world as documented, a 2-run × 2-step smoke, online recalibration."""
+"""The fel73 campaign: its world as documented, a 2-run × 2-step smoke, online recalibration."""
 
 from __future__ import annotations
 
@@ -45,7 +45,8 @@ def test_a_two_run_two_step_campaign(tmp_path):
     doc = json.loads(paths["json"].read_text())
     assert [row["arm"] for row in doc["summary"]] == ARMS and "vs_constant" in doc["summary"][1]
     ablation = [a for a in doc["config"]["arms_spec"] if a["settings"].get("prior_optimum_starts") is False]
-    assert [a["label"] for a in ablation] == ["NN prior, no prior-optimum starts"]
+    variants = [f"NN prior, {n} samples, no prior-optimum starts" for n in FEL73_VARIANTS]
+    assert [a["label"] for a in ablation] == ["NN prior, no prior-optimum starts", *variants]
     assert paths["png"].read_bytes()[:4] == b"\x89PNG"
 
 

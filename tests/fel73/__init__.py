@@ -1,1 +1,1 @@
-"""fel73 end to end: its simulated IOC, a daemon run over CA, a campaign (the CI smoke of issue 15)."""
+"""fel73 end to end: its simulated IOC, a daemon run over CA, a campaign (the CI smoke)."""

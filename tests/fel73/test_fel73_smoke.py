@@ -1,4 +1,4 @@
-"""The CI smoke of fel73 (issue 15): the machine through the registry and a 2-run × 2-step campaign of the
+"""The CI smoke of fel73: the machine through the registry and a 2-run × 2-step campaign of the
 constant and NN priors. The daemon's 2-step run over Channel Access is in test_fel73_served.py; the
 campaign with the Cheetah prior (tests/benchmarks/test_bench_fel73.py) is marked slow (`pytest -m slow`)."""
 

@@ -1,4 +1,4 @@
-"""The injector's physics fit: the defaults are its result and meet issue 14's figures; the search runs."""
+"""The injector's physics fit: the defaults are its result and meet the landscape study's figures; the search runs."""
 
 from __future__ import annotations
 

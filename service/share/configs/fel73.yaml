@@ -1,4 +1,4 @@
-# fel73, the seed paper's high-dimensional study (issue 15): maximize the FEL pulse energy with all 73
+# fel73, the seed paper's high-dimensional study: maximize the FEL pulse energy with all 73
 # quadrupoles of an LCLS-like hard-X-ray line (models/fel73/README.md), from 3 random initial points,
 # with the NN prior trained on the tracking (shipped model fel73).
 #

@@ -1,4 +1,4 @@
-"""The fault matrix (issue 11): the simulated IOC and the daemon as separate processes over CA, one test per
+"""The fault matrix: the simulated IOC and the daemon as separate processes over CA, one test per
 way a run can go wrong. Each checks that the machine ends at the snapshot (or the stated end action), that
 MSG names the cause, and that no committed evaluation is lost."""
 

@@ -92,7 +92,9 @@ def test_the_run_config_tunes_every_quad_over_its_range_towards_the_pulse_energy
     cfg = RunConfig.from_yaml(CONFIG)
     assert [v.name for v in cfg.variables] == [c.name for c in FEL73_INPUTS]
     for v, c in zip(cfg.variables, FEL73_INPUTS):
-        assert (v.low, v.high, v.unit) == (c.low, c.high, "kG")
+        margin = (c.high - c.low) * 1e-3  # the shipped configs' bounds lie 0.1 % of the range inside it
+        assert c.low < v.low <= c.low + 1.1 * margin and c.high - 1.1 * margin <= v.high < c.high
+        assert v.unit == "kG"
         assert v.max_travel == pytest.approx((c.high - c.low) / 4, abs=1e-4)  # the design is 2 steps from anywhere
     assert cfg.objective.pvs == {"E": PULSE_ENERGY} and cfg.objective.direction == "maximize"
     assert cfg.acquisition.kind == "ei" and cfg.initial.kind == "random" and cfg.initial.n == 3

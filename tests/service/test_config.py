@@ -20,7 +20,11 @@ def test_example_configs_match_the_models_ranges():
 
     for name, ranges in (("injector_9d", NINE_D_RANGES), ("injector_13d", THIRTEEN_D_RANGES)):
         cfg = RunConfig.from_yaml(CONFIGS / f"{name}.yaml")
-        assert {v.name: (v.low, v.high) for v in cfg.variables} == ranges
+        assert [v.name for v in cfg.variables] == list(ranges)
+        for v in cfg.variables:  # 0.1 % of the range inside it, rounded inward: a machine with these limits takes it
+            low, high = ranges[v.name]
+            margin = 1e-3 * (high - low)
+            assert low < v.low <= low + 1.1 * margin and high - 1.1 * margin <= v.high < high, v.name
     amis = RunConfig.from_yaml(CONFIGS / "amis.yaml")
     assert amis.acquisition.kind == "ucb" and amis.acquisition.beta == 2.0 and amis.objective.direction == "maximize"
 

@@ -455,7 +455,7 @@ def test_other_refusals():
     with pytest.raises(InterchangeError, match=r"outputs\.GDET:FEE1:241:ENRC: the objective .* is a Badger formula"):
         badger_to_config(routine)
     cfg = y((CONFIGS / "amis.yaml").read_text())
-    cfg["variables"][0]["high"] = cfg["variables"][0]["low"]
+    cfg["variables"][0]["low"] = cfg["variables"][0]["high"] = 0
     with pytest.raises(
         InterchangeError, match="variables.AMIS:Q1:CURRENT: low = high = 0; an Xopt variable needs low < high"
     ):

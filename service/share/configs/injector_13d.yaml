@@ -3,22 +3,24 @@
 # quads; charge and RF amplitudes stay fixed. At LCLS the laser spot and pulse length are measured,
 # not set, and the simulated IOC serves them read-only: this problem is for the in-process simulated
 # machine (benchmarks) or an IOC that lets them be set. The first write to a read-only PV faults.
+# Bounds: each lies 0.1 % of its range inside the published range (rounded inward), so that a machine
+# whose drive limits are that range, rounded, accepts the box at START.
 name: injector_13d
 description: LCLS injector, 13-D simulation study, NN prior, EI, linear flattening
 variables:
-  - {name: "CAMR:IN20:186:R_DIST", unit: "um", low: 210.2, high: 500.0, atol: 0.29, rtol: 0.0, max_travel: 145.0}
-  - {name: "Pulse_length", unit: "ps", low: 1.818, high: 7.272, atol: 0.0055, rtol: 0.0, max_travel: 2.73}
-  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.3774, high: 0.498, atol: 0.00012, rtol: 0.0, max_travel: 0.0605}
-  - {name: "QUAD:IN20:121:BCTRL", unit: "kG", low: -0.021, high: 0.021, atol: 4.2e-05, rtol: 0.0, max_travel: 0.021}
-  - {name: "QUAD:IN20:122:BCTRL", unit: "kG", low: -0.021, high: 0.021, atol: 4.2e-05, rtol: 0.0, max_travel: 0.021}
-  - {name: "ACCL:IN20:300:L0A_PDES", unit: "deg", low: -25.0, high: 10.0, atol: 0.035, rtol: 0.0, max_travel: 17.5}
-  - {name: "ACCL:IN20:400:L0B_PDES", unit: "deg", low: -25.0, high: 10.0, atol: 0.035, rtol: 0.0, max_travel: 17.5}
-  - {name: "QUAD:IN20:361:BCTRL", unit: "kG", low: -4.318, high: -1.08, atol: 0.0032, rtol: 0.0, max_travel: 1.62}
-  - {name: "QUAD:IN20:371:BCTRL", unit: "kG", low: 1.091, high: 4.31, atol: 0.0032, rtol: 0.0, max_travel: 1.61}
-  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -7.5598, high: -1.081, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
-  - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.078, high: 7.56, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
-  - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: -1.079, high: 7.558, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
-  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -7.558, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
+  - {name: "CAMR:IN20:186:R_DIST", unit: "um", low: 210.49, high: 499.71, atol: 0.29, rtol: 0.0, max_travel: 145.0}
+  - {name: "Pulse_length", unit: "ps", low: 1.8235, high: 7.2665, atol: 0.0055, rtol: 0.0, max_travel: 2.73}
+  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.37753, high: 0.49787, atol: 0.00012, rtol: 0.0, max_travel: 0.0605}
+  - {name: "QUAD:IN20:121:BCTRL", unit: "kG", low: -0.020958, high: 0.020958, atol: 4.2e-05, rtol: 0.0, max_travel: 0.021}
+  - {name: "QUAD:IN20:122:BCTRL", unit: "kG", low: -0.020958, high: 0.020958, atol: 4.2e-05, rtol: 0.0, max_travel: 0.021}
+  - {name: "ACCL:IN20:300:L0A_PDES", unit: "deg", low: -24.965, high: 9.965, atol: 0.035, rtol: 0.0, max_travel: 17.5}
+  - {name: "ACCL:IN20:400:L0B_PDES", unit: "deg", low: -24.965, high: 9.965, atol: 0.035, rtol: 0.0, max_travel: 17.5}
+  - {name: "QUAD:IN20:361:BCTRL", unit: "kG", low: -4.3147, high: -1.0833, atol: 0.0032, rtol: 0.0, max_travel: 1.62}
+  - {name: "QUAD:IN20:371:BCTRL", unit: "kG", low: 1.0943, high: 4.3067, atol: 0.0032, rtol: 0.0, max_travel: 1.61}
+  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -7.5533, high: -1.0875, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
+  - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.0693, high: 7.5513, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
+  - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: -1.0703, high: 7.5493, atol: 0.0086, rtol: 0.0, max_travel: 4.32}
+  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -7.5515, high: -1.0865, atol: 0.0065, rtol: 0.0, max_travel: 3.24}
 objective:
   name: total_size
   unit: um  # the OTR2 beam sizes are in µm

@@ -4,18 +4,20 @@
 # surrogate as the GP's prior mean and the learned prior weight (the default; benchmarks/results/prior-study).
 # Readbacks follow SLAC naming (…:BCTRL -> …:BACT). Tolerances are 1e-3 of each magnet's full range
 # (10x the simulated IOC's readback noise); one write moves a magnet by at most half its range here.
+# Bounds: each lies 0.1 % of its range inside the published range (rounded inward), so that a machine
+# whose drive limits are that range, rounded, accepts the box at START.
 name: injector_9d
 description: LCLS injector, 9-D, NN prior, EI
 variables:
-  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.479, high: 0.481, atol: 0.00012, rtol: 0.0, max_travel: 0.001}
-  - {name: "QUAD:IN20:121:BCTRL", unit: "kG", low: -0.015, high: 0.019, atol: 4.2e-05, rtol: 0.0, max_travel: 0.017}
-  - {name: "QUAD:IN20:122:BCTRL", unit: "kG", low: -0.021, high: 0.006, atol: 4.2e-05, rtol: 0.0, max_travel: 0.0135}
-  - {name: "QUAD:IN20:361:BCTRL", unit: "kG", low: -4.318, high: -2.08, atol: 0.0032, rtol: 0.0, max_travel: 1.12}
-  - {name: "QUAD:IN20:371:BCTRL", unit: "kG", low: 1.272, high: 3.846, atol: 0.0032, rtol: 0.0, max_travel: 1.29}
-  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -3.707, high: -1.081, atol: 0.0065, rtol: 0.0, max_travel: 1.31}
-  - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.078, high: 3.341, atol: 0.0086, rtol: 0.0, max_travel: 2.21}
-  - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: 0.034, high: 6.944, atol: 0.0086, rtol: 0.0, max_travel: 3.46}
-  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -5.479, high: -1.08, atol: 0.0065, rtol: 0.0, max_travel: 2.2}
+  - {name: "SOLN:IN20:121:BCTRL", unit: "kG*m", low: 0.479002, high: 0.480998, atol: 0.00012, rtol: 0.0, max_travel: 0.001}
+  - {name: "QUAD:IN20:121:BCTRL", unit: "kG", low: -0.014966, high: 0.018966, atol: 4.2e-05, rtol: 0.0, max_travel: 0.017}
+  - {name: "QUAD:IN20:122:BCTRL", unit: "kG", low: -0.020973, high: 0.005973, atol: 4.2e-05, rtol: 0.0, max_travel: 0.0135}
+  - {name: "QUAD:IN20:361:BCTRL", unit: "kG", low: -4.3157, high: -2.0823, atol: 0.0032, rtol: 0.0, max_travel: 1.12}
+  - {name: "QUAD:IN20:371:BCTRL", unit: "kG", low: 1.2746, high: 3.8434, atol: 0.0032, rtol: 0.0, max_travel: 1.29}
+  - {name: "QUAD:IN20:425:BCTRL", unit: "kG", low: -3.7043, high: -1.0837, atol: 0.0065, rtol: 0.0, max_travel: 1.31}
+  - {name: "QUAD:IN20:441:BCTRL", unit: "kG", low: -1.0735, high: 3.3365, atol: 0.0086, rtol: 0.0, max_travel: 2.21}
+  - {name: "QUAD:IN20:511:BCTRL", unit: "kG", low: 0.041, high: 6.937, atol: 0.0086, rtol: 0.0, max_travel: 3.46}
+  - {name: "QUAD:IN20:525:BCTRL", unit: "kG", low: -5.4746, high: -1.0844, atol: 0.0065, rtol: 0.0, max_travel: 2.2}
 objective:
   name: total_size
   unit: um  # the OTR2 beam sizes are in µm

@@ -42,7 +42,7 @@ def lab_run(lab, **prior) -> dict:
     }
 
 
-@pytest.mark.parametrize("name", ["injector_9d", "injector_13d", "amis"])
+@pytest.mark.parametrize("name", ["injector_9d", "injector_9d_constrained", "injector_13d", "amis"])
 def test_the_example_configs_check_out(capsys, name):
     code, lines = check(capsys, str(site_files.example_config(name)))
     assert code == 0 and lines[-1].endswith("ok (no machine was contacted; its drive limits are checked at START)")

@@ -20,8 +20,8 @@ def test_init_writes_the_shipped_files_and_never_overwrites_unasked(tmp_path, ca
     site = tmp_path / "site"
     assert main(["init", str(site)]) == 0
     names = {p.relative_to(site).as_posix() for p in site.rglob("*") if p.is_file()}
-    assert names == {"configs/injector_9d.yaml", "configs/injector_13d.yaml", "configs/amis.yaml", "configs/fel73.yaml",
-                     "phoebus/heron.bob"}
+    configs = ("injector_9d", "injector_9d_constrained", "injector_13d", "amis", "fel73")
+    assert names == {*(f"configs/{c}.yaml" for c in configs), "phoebus/heron.bob"}
     assert (site / "phoebus" / "heron.bob").read_bytes() == site_files.PHOEBUS_SCREEN.read_bytes()
     assert RunConfig.from_yaml(site / "configs" / "injector_9d.yaml").prior.model == "injector"
     assert f"heron serve --configs {site / 'configs'}" in capsys.readouterr().out

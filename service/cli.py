@@ -86,9 +86,19 @@ def main(argv: list[str] | None = None) -> int:
         extra = OPTIONAL.get((err.name or "").split(".")[0])
         if extra is None:
             raise
-        print(f"heron {args.command}: needs the optional package {err.name}: pip install 'heron[{extra}]'",
-              file=sys.stderr)
+        wanted = " ".join(f"'{r}'" for r in extra_requirements(extra))
+        print(f"heron {args.command}: needs the optional package {err.name} (Heron's '{extra}' extra): "
+              f"pip install {wanted}", file=sys.stderr)
         return 2
+
+
+def extra_requirements(extra: str) -> list[str]:
+    """The requirements of one of Heron's extras, as the installed package declares them (pyproject.toml):
+    what to pip install, whether Heron came from a wheel, a checkout or an index."""
+    from importlib.metadata import requires
+
+    marker = f'extra == "{extra}"'
+    return [r.split(";")[0].strip() for r in requires("heron") or () if r.split(";")[-1].strip() == marker]
 
 
 if __name__ == "__main__":

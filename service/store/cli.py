@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     export.add_argument("run", nargs="?")
     export.add_argument("--format", choices=["csv", "parquet", "xopt"], default="csv",
                         help="xopt: columns named as in the VOCS of `heron config export`; "
-                             "parquet needs pyarrow (pip install 'heron[export]') (default csv)")
+                             "parquet needs pyarrow, Heron's 'export' extra (default csv)")
     export.add_argument("--out", help="file (default: <run id>.csv, .parquet or .xopt.csv)")
     plot = sub.add_parser("plot", parents=[store],
                           help="best seen, events, prior weight and r per evaluation; prior vs measurement (PNG)")

@@ -145,10 +145,11 @@ def test_version_and_a_missing_optional_package(tmp_path, capsys, monkeypatch):
         main(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out == f"heron {__version__}\n"
     fill(tmp_path / "runs.sqlite")
-    monkeypatch.setitem(sys.modules, "pyarrow", None)  # as if `heron[export]` were not installed
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # as if the export extra were not installed
     assert main(["runs", "--store", str(tmp_path / "runs.sqlite"), "export", "--format", "parquet"]) == 2
+    # what a wheel user can install too: the requirement itself, as pyproject.toml declares it
     assert capsys.readouterr().err == (
-        "heron runs: needs the optional package pyarrow: pip install 'heron[export]'\n")
+        "heron runs: needs the optional package pyarrow (Heron's 'export' extra): pip install 'pyarrow>=20'\n")
 
 
 # --- constraints ------------------------------------------------------------------------------

@@ -14,17 +14,23 @@ import sys
 from models.registry import PluginError
 from service import __version__
 
-# sub-command → (module, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("service.demo", "run the end-to-end demo"),
-    "train": ("models.training.cli", "train the shipped surrogates reproducibly"),
-    "sim-ioc": ("ioc_sim.cli", "serve a simulated machine over Channel Access"),
-    "serve": ("service.daemon.cli", "run the optimizer daemon"),
-    "runs": ("service.store.cli", "list, show, export and plot stored runs"),
-    "config": ("service.config_cli", "check run configs; import them from Xopt/Badger files, export them as VOCS"),
-    "models": ("models.cli", "list the shipped models, export them (lume-torch), update their channels"),
-    "init": ("service.site_files", "write the example run configs and the Phoebus screen into a folder"),
-    "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios"),
+# sub-command → (module, one-line help, one example shown under its --help)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "demo": ("service.demo", "run the end-to-end demo", "heron demo"),
+    "train": ("models.training.cli", "train the shipped surrogates reproducibly",
+              "heron train injector --quick --out ./heron-models"),
+    "sim-ioc": ("ioc_sim.cli", "serve a simulated machine over Channel Access", "heron sim-ioc --machine injector"),
+    "serve": ("service.daemon.cli", "run the optimizer daemon",
+              "heron serve --configs site/configs --store site/heron-runs.sqlite"),
+    "runs": ("service.store.cli", "list, show, export and plot stored runs", "heron runs plot --out latest.png"),
+    "config": ("service.config_cli", "check run configs; import them from Xopt/Badger files, export them as VOCS",
+               "heron config check site/configs/*.yaml"),
+    "models": ("models.cli", "list the shipped models, export them (lume-torch), update their channels",
+               "heron models list"),
+    "init": ("service.site_files", "write the example run configs and the Phoebus screen into a folder",
+             "heron init site"),
+    "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios",
+              "heron bench recovery --runs 30 --workers 2"),
 }
 # Optional packages (pyproject's extras) → the extra that installs them.
 OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench"}
@@ -51,8 +57,8 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     # Only the chosen sub-command's module is imported: the others may pull in heavy dependencies.
     chosen = next((a for a in argv if a in COMMANDS), None)
-    for name, (module_name, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, parents=[common])
+    for name, (module_name, help_text, example) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common], epilog=f"example: {example}")
         if name == chosen:
             module = importlib.import_module(module_name)
             module.add_arguments(p)

@@ -1,4 +1,4 @@
-"""The `heron` command line: where flags may go, and what `heron serve --machine` accepts."""
+"""The `heron` command line: where flags may go, what `heron serve --machine` accepts, each command's example."""
 
 import os
 import subprocess
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import build_parser, main
+from service.cli import COMMANDS, build_parser, main
 
 REPO = Path(__file__).parents[2]
 
@@ -74,3 +74,12 @@ def test_python_m_imports_no_plugin_from_the_working_directory_unless_pythonpath
     r = subprocess.run(argv, env=env | {"PYTHONPATH": str(tmp_path)}, cwd=tmp_path, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_every_commands_help_ends_with_an_example_of_it(name, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        build_parser([name]).parse_args([name, "--help"])
+    example = COMMANDS[name][2]
+    assert exit_.value.code == 0 and capsys.readouterr().out.rstrip().endswith(f"example: {example}")
+    assert example.startswith(f"heron {name}")

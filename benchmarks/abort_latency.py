@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from benchmarks.output import default
 from service.ca_server import free_port
 from service.daemon.demo import _ca_env, _Process
 
@@ -40,13 +41,13 @@ CONFIG = {
     "settle": {"timeout": 30.0, "poll": 0.02},
 }
 OPERATOR = {"QUAD:IN20:361:BCTRL": -2.5, "QUAD:IN20:371:BCTRL": 2.4, "QUAD:IN20:425:BCTRL": -1.9}  # where runs start
-RESULTS = Path(__file__).resolve().parent / "results" / "abort-latency"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--aborts", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=default("abort-latency"), help="results folder")
     args = parser.parse_args(argv)
     ioc_port, daemon_port = free_port(), free_port()
     os.environ.update(_ca_env([ioc_port, daemon_port]))
@@ -99,8 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()[0]
     summary = {"aborts": len(rows), "median_s": float(np.median(latency)), "max_s": float(np.max(latency)),
                "other_writes_after_abort": others, "load_average_1min": load}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "results.json").write_text(json.dumps({"summary": summary, "rows": rows}, indent=1))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps({"summary": summary, "rows": rows}, indent=1))
     print(f"ABORT → first restore write: median {np.median(latency) * 1e3:.0f} ms, max {np.max(latency) * 1e3:.0f} ms "
           f"over {len(latency)} aborts; writes after an ABORT other than the restore: {others}; load {load:.1f}")
     return 0

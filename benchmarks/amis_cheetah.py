@@ -7,7 +7,7 @@ quad's middle. Both run on one thread, in float64.
 
     python -m benchmarks.amis_cheetah [--batches 1 64 256 1024]
 
-Writes benchmarks/results/amis-cheetah.json and prints the table.
+Writes results.json into --out (default ./heron-results/amis-cheetah) and prints the table.
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ from typing import Any
 import cheetah
 import torch
 
+from benchmarks.output import default
 from models.amis.beamline import Aperture, Drift, track
 from models.amis.simulator import LATTICE, AmisSimulator
 from models.amis.species import ATOMIC_MASS_MEV
 
-RESULTS = Path(__file__).parent / "results" / "amis-cheetah.json"
 F64: dict[str, Any] = {"dtype": torch.float64}
 
 
@@ -84,6 +84,7 @@ def compare(batches: list[int], seed: int = 0) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 64, 256, 1024])
+    parser.add_argument("--out", type=Path, default=default("amis-cheetah"), help="results folder")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     rows = compare(args.batches)
@@ -92,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"| {r['batch']} | {r['particles']} | {r['heron_cpu_s']:.3f} | {r['cheetah_cpu_s']:.3f} | "
               f"{r['cheetah_cpu_s'] / max(r['heron_cpu_s'], 1e-9):.1f} | {r['particles_disagreeing']} |")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"rows": rows, "load_average": os.getloadavg()[0]}, indent=2))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps({"rows": rows, "load_average": os.getloadavg()[0]}, indent=2))
     return 0
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 
+from benchmarks.output import WORKING
+
 SCENARIO_NAMES = ("imperfect-priors", "prior-study", "gp-scaling", "recovery", "sim-to-machine",
                   "sim-to-machine-experiment", "amis-transfer", "constrained", "fel73")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
@@ -53,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="base seed; run i of every prior shares one seed")
     parser.add_argument("--arms", default=None, help="semicolon-separated subset of the scenario's arms")
     parser.add_argument("--sizes", type=_sizes, default=GP_SIZES, help="gp-scaling: training-set sizes n")
-    parser.add_argument("--out", default="heron-results",
+    parser.add_argument("--out", default=str(WORKING),
                         help="results folder (default ./heron-results; a checkout's committed results: "
                              "--out benchmarks/results)")
     parser.add_argument("--replot", action="store_true",
@@ -128,9 +130,10 @@ def _constrained(args: argparse.Namespace, out, started: float) -> int:
 
 def _replot(scenario_name: str, out) -> int:
 
-    from benchmarks.campaign.report import RESULTS, load_campaign, render_campaign, save_campaign
+    from benchmarks.campaign.report import load_campaign, render_campaign, save_campaign
+    from benchmarks.output import WORKING
 
-    folder = (out or RESULTS) / scenario_name
+    folder = (out or WORKING) / scenario_name
     document = load_campaign(folder)
     if scenario_name == "constrained":
         from benchmarks.constrained import render

@@ -30,8 +30,8 @@ import torch
 from tqdm import tqdm
 
 from benchmarks.campaign.spec import World, run_seed
+from benchmarks.output import default
 
-RESULTS = Path(__file__).resolve().parent / "results" / "constrained"
 NAME = "constrained"
 OUTPUT, EXPRESSION = "norm_emit_x", "ex * 1e6"  # the constraint: εn,x in µm
 BEST_FRACTION, INFEASIBLE_FRACTION = 0.05, 0.5  # the limit: half of the best 5 % of the box is infeasible
@@ -306,7 +306,7 @@ def write(results: list[dict[str, Any]], config: dict[str, Any], wall_s: float, 
           ) -> dict[str, Path]:
     from benchmarks.campaign.provenance import git_commit, machine_info, versions
 
-    folder = out or RESULTS
+    folder = out or default(NAME)
     folder.mkdir(parents=True, exist_ok=True)
     info = machine_info()
     document = {"config": config, "landscape": landscape(), "summary": summarise(results, config["steps"]),

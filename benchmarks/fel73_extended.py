@@ -24,10 +24,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from benchmarks.campaign.report import RESULTS
 from benchmarks.campaign.spec import run_seed
+from benchmarks.output import default
 
-OUT = RESULTS / "fel73"
+OUT = default("fel73")
 SCENARIO = "fel73"
 
 

@@ -32,11 +32,12 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from benchmarks.output import default
 from service.engine import Engine, EngineSettings, ObjectivePrior
 from service.engine.acquisition import OptimizerSettings
 from service.logs import configure_logging
 
-RESULTS = Path(__file__).parent / "results" / "fel73"
+RESULTS = default("fel73")
 SIZES = (5, 20, 50, 100, 200, 400, 900)
 PRIORS = ("constant", "nn", "nn-lean", "cheetah")
 LEAN = EngineSettings(optimizer=OptimizerSettings(maxiter=30, prior_raw_samples=128, prior_restarts=2))

@@ -21,6 +21,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from benchmarks.campaign.provenance import git_commit, machine_info, versions
+from benchmarks.output import default
 from models.injector.physics_fit import (
     EMITTANCE_PARAMETERS,
     EMITTANCE_TARGETS,
@@ -32,8 +33,6 @@ from models.injector.physics_fit import (
     fit,
     within,
 )
-
-RESULTS = Path(__file__).parent / "results"
 
 
 def markdown(result: FitResult, meta: dict, parameters: tuple[Parameter, ...], targets: Targets) -> str:
@@ -89,10 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1, help="of the Sobol design's scrambling")
     parser.add_argument("--emittance", action="store_true",
                         help="εn at the defaults among the targets, the MTE near 0.4 eV")
-    parser.add_argument("--out", type=Path, help="default: benchmarks/results/injector-fit[-emittance]")
+    parser.add_argument("--out", type=Path, help="default: ./heron-results/injector-fit[-emittance]")
     args = parser.parse_args(argv)
     parameters, targets = (EMITTANCE_PARAMETERS, EMITTANCE_TARGETS) if args.emittance else (PARAMETERS, TARGETS)
-    args.out = args.out or RESULTS / ("injector-fit-emittance" if args.emittance else "injector-fit")
+    args.out = args.out or default("injector-fit-emittance" if args.emittance else "injector-fit")
     commit, clock = git_commit(), time.perf_counter()
     result = fit(args.designs, args.design_samples, args.evaluations, args.samples, args.seed, args.workers,
                  parameters=parameters, targets=targets)

@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from benchmarks.output import default
 from models.injector import InjectorSimulator
 from models.injector.channels import INJECTOR_INPUTS, SOLENOID, objective_mm
 from models.injector.impact_check import (
@@ -46,7 +47,7 @@ from models.injector.physics_fit import within
 from models.injector.simulator import Gun, Lattice
 from models.training.data import simulate
 
-RESULTS = Path(__file__).parent / "results" / "injector-landscape"
+RESULTS = default("injector-landscape")
 BOX_LABELS = {9: "9 (experiment ranges)", 11: "11 (full ranges, laser at defaults)", 13: "13 (paper's ranges)"}
 # the defaults before the joint fit (models.injector.physics_fit): the public facts' MTE, cut and gun, and no pipe
 EARLIER_LATTICE = Lattice(solenoid_flat=0.085, beam_pipe_radius=None)

@@ -17,8 +17,9 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from benchmarks.campaign.report import RESULTS, load_campaign
+from benchmarks.campaign.report import load_campaign
 from benchmarks.campaign.stats import compare
+from benchmarks.output import COMMITTED
 
 
 def _curve_key(doc: dict[str, Any]) -> str:
@@ -51,7 +52,7 @@ def against(new: dict[str, Any], old: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _committed(rev: str, folder: Path) -> dict[str, Any]:
-    root = RESULTS.parent.parent
+    root = COMMITTED.parent.parent
     for name in ("results.json", "results.json.gz"):
         path = (folder / name).relative_to(root).as_posix()
         shown = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=root, capture_output=True)
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     better = worse = 0
     for name in args.scenarios:
-        for row in against(load_campaign(RESULTS / name), _committed(args.rev, RESULTS / name)):
+        for row in against(load_campaign(COMMITTED / name), _committed(args.rev, COMMITTED / name)):
             if row["tied"] == row["n"]:
                 print(f"{name:26} {row['arm']:45} unchanged ({row['n']} runs repeat)")
                 continue

@@ -17,9 +17,8 @@ from benchmarks.campaign.plotting import plot_best_seen
 from benchmarks.campaign.provenance import git_commit, machine_info, versions
 from benchmarks.campaign.spec import Arm, Scenario, World
 from benchmarks.campaign.stats import BAND, SAME_SETTING, compare, repeats, steps_to_match
+from benchmarks.output import WORKING
 from models.metrics import mae, pearson
-
-RESULTS = Path(__file__).resolve().parent.parent / "results"
 
 
 def prior_accuracy(world: World, arm: Arm, batches: int = 10, size: int = 100, seed: int = 1234) -> dict[str, float]:
@@ -217,7 +216,7 @@ def write_campaign(
 ) -> dict[str, Path]:
     """results.json, the figure and the table; `commit`: the code's (provenance.git_commit() when the
     campaign started), default: now."""
-    out = (out or RESULTS) / scenario.name
+    out = (out or WORKING) / scenario.name
     out.mkdir(parents=True, exist_ok=True)
     steps = config["steps"]
     accuracy = {a.label: prior_accuracy(world, a) for a in scenario.arms if a.label in config["arms"]}
@@ -330,7 +329,7 @@ def write_gp_scaling(
 ) -> dict[str, Path]:
     from benchmarks.campaign.plotting import plot_scaling
 
-    out = (out or RESULTS) / "gp-scaling"
+    out = (out or WORKING) / "gp-scaling"
     out.mkdir(parents=True, exist_ok=True)
     document = {
         "scenario": "gp-scaling",

@@ -22,11 +22,12 @@ from typing import Any
 
 import torch
 
+from benchmarks.output import default
 from service.config import RunConfig
 from service.site_files import example_config
 
 ROOT = Path(__file__).resolve().parents[2]
-RESULTS = ROOT / "benchmarks" / "results" / "speed"
+RESULTS = default("speed")
 PRIORS = ("constant", "shipped", "foreign")
 
 

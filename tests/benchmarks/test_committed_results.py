@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.campaign.report import RESULTS, campaign_table, load_campaign, resummarise
+from benchmarks.campaign.report import campaign_table, load_campaign, resummarise
 from benchmarks.campaign.scenarios import BO_SCENARIOS, get_scenario
+from benchmarks.output import COMMITTED as RESULTS
 
 # a BO campaign's folder is named after its scenario, its side campaigns lie in subfolders of it
 CAMPAIGNS = sorted(

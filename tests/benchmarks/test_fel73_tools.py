@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from benchmarks import fel73_extended, fel73_speed
-from benchmarks.campaign.report import RESULTS
+from benchmarks.output import COMMITTED as RESULTS
 from service.engine import EngineSettings
 
 pytestmark = pytest.mark.timeout(120)

@@ -1,6 +1,8 @@
 """Heron as a user installs it: a wheel built from this tree, installed in a fresh venv, run from an empty
 folder. The README's demo (`heron demo`, shortened to 2 steps) starts `heron sim-ioc` and `heron serve
 --configs DIR` from the installed package, and `heron init` + `heron config check` work there too.
+Training, updating a model's channels and a campaign write into the working directory, never into the
+installed package.
 
 Fast and offline: the wheel is built without build isolation (setuptools from this venv) and installed
 with --no-deps into a venv made --without-pip, whose one .pth file appends this venv's site-packages (for
@@ -12,6 +14,7 @@ under load (load average 7): wheel built and installed 5.1 s, demo 37 s, init an
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import shutil
@@ -106,3 +109,25 @@ def test_init_writes_the_example_configs_which_check_out(installed, empty):
     assert "prior: injector (SurrogateModel, 16 inputs, 5 outputs)" in out and out.rstrip().endswith("ok "
            "(no machine was contacted; its drive limits are checked at START)"), out
     assert (empty / "site" / "phoebus" / "heron.bob").stat().st_size > 1000
+
+
+def _package_files(bin_folder: Path) -> dict[str, str]:
+    """Every file of Heron's installed packages (not the bytecode caches), with its content's hash."""
+    purelib = Path(_run([str(bin_folder / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                        bin_folder, 60).strip())
+    files = (p for name in ("service", "models", "ioc_sim", "benchmarks") for p in (purelib / name).rglob("*"))
+    return {str(p.relative_to(purelib)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in files if p.is_file() and "__pycache__" not in p.parts}
+
+
+@pytest.mark.timeout(300)
+def test_train_update_channels_and_bench_write_into_the_working_directory_not_the_package(installed, empty):
+    before = _package_files(installed)
+    heron, env = str(installed / "heron"), _fresh_env()
+    _run([heron, "train", "amis", "--quick", "--no-progress"], empty, 200, env)
+    _run([heron, "models", "update-channels", "--machine", "amis", "amis_14N"], empty, 60, env)
+    _run([heron, "bench", "amis-transfer", "--runs", "1", "--steps", "1", "--workers", "0", "--arms", "constant prior"],
+         empty, 120, env)
+    assert _package_files(installed) == before
+    assert (empty / "heron-models" / "amis_14N_epochs_10" / "model.yaml").is_file()
+    assert (empty / "heron-results" / "amis-transfer" / "results.json").is_file()

@@ -15,9 +15,9 @@ class Bounded(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     name: str = Field(min_length=1)
-    unit: str = ""
-    low: float
-    high: float
+    unit: str = Field("", description="the unit, e.g. kG (shown as EGU)")
+    low: float = Field(description="lower bound")
+    high: float = Field(description="upper bound")
 
     @model_validator(mode="after")
     def _ordered(self) -> Bounded:

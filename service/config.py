@@ -33,7 +33,8 @@ class PriorConfig(_Strict):
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
     # learned: the policy that kept graded priors level with or ahead of the constant prior
     # (benchmarks/results/prior-study); the paper's fixed, linear and correlation policies stay available
-    weight: WeightPolicy = Field(default_factory=LearnedWeight)
+    weight: WeightPolicy = Field(default_factory=LearnedWeight, description="how much the prior counts: fixed, "
+                                 "linear flattening, correlation-adaptive, or learned with the GP (the default)")
     optimum_starts: bool = Field(
         True, description="start the acquisition search also from the prior's own optima (off: raw samples "
                           "only; better for a poor prior in many dimensions, see fel73.yaml)")
@@ -53,7 +54,7 @@ class ConstraintPrior(_Strict):
 
     output: str | None = Field(None, description="the model output that predicts the constraint's pv")
     outputs: dict[str, str] | None = Field(None, description="expression name → model output (pvs form)")
-    weight: WeightPolicy = Field(default_factory=FixedWeight)
+    weight: WeightPolicy = Field(default_factory=FixedWeight, description="the constraint prior's weight policy")
 
 
 class ConstraintConfig(Constraint):
@@ -84,12 +85,14 @@ class InitialConfig(_Strict):
     """Where a new run starts. `from_run`: an earlier run's evaluations on the same variables (those inside
     the current bounds) are the engine's data, written nowhere; the run measures the current point, then steps."""
 
-    kind: Literal["current", "random", "fixed", "from_run"] = "current"
+    kind: Literal["current", "random", "fixed", "from_run"] = Field(
+        "current", description="current: the machine as it stands; random: n points in box (default: the bounds); "
+                               "fixed: the points; from_run: an earlier run's evaluations as data")
     n: int = Field(1, ge=1, le=MAX_COUNT, description="random: number of points")
     box: dict[str, tuple[float, float]] | None = Field(None, description="random: per-variable (low, high)")
     points: list[dict[str, float]] = Field(default_factory=list, max_length=MAX_COUNT, description="fixed: the points")
     run: str | None = Field(None, min_length=1, description="from_run: the earlier run's id or unique prefix")
-    seed: int = 0
+    seed: int = Field(0, description="random: the points' seed")
 
     @model_validator(mode="after")
     def _run_given(self) -> InitialConfig:
@@ -100,8 +103,8 @@ class InitialConfig(_Strict):
 
 class AbortCondition(_Strict):
     channel: str = Field(description="an objective name (e.g. transmission) or a PV")
-    below: float | None = None
-    above: float | None = None
+    below: float | None = Field(None, description="abort when the value falls below this")
+    above: float | None = Field(None, description="abort when the value rises above this")
 
     @model_validator(mode="after")
     def _has_limit(self) -> AbortCondition:
@@ -112,28 +115,31 @@ class AbortCondition(_Strict):
 
 class SettleConfig(_Strict):
     timeout: float = Field(30.0, gt=0, description="seconds for every readback to settle")
-    poll: float = Field(0.05, gt=0)
+    poll: float = Field(0.05, gt=0, description="seconds between readback checks")
     delay: float = Field(0.0, ge=0, le=3600, description="extra wait after settling, before measuring")
 
 
 class RunConfig(_Strict):
-    name: str = ""
-    description: str = ""
-    variables: Annotated[list[Variable], Field(min_length=1, max_length=MAX_COUNT)]
-    objective: Objective
-    prior: PriorConfig = Field(default_factory=PriorConfig)
-    acquisition: Acquisition = Field(default_factory=LogEI)
-    initial: InitialConfig = Field(default_factory=InitialConfig)
+    name: str = Field("", description="the config's name (default: its file name)")
+    description: str = Field("", description="one line for CONFIGS listings and the store")
+    variables: Annotated[list[Variable], Field(min_length=1, max_length=MAX_COUNT, description="the setpoints tuned")]
+    objective: Objective = Field(description="what is measured, and its direction")
+    prior: PriorConfig = Field(default_factory=PriorConfig, description="the GP's prior mean and its weight")
+    acquisition: Acquisition = Field(default_factory=LogEI, description="expected improvement or UCB")
+    initial: InitialConfig = Field(default_factory=InitialConfig, description="where a new run starts")
     steps: int = Field(20, ge=0, le=MAX_COUNT, description="optimization steps after the initial points")
-    constraints: list[ConstraintConfig] = Field(default_factory=list, max_length=MAX_COUNT)
-    abort: list[AbortCondition] = Field(default_factory=list, max_length=MAX_COUNT)
-    end_action: Literal["restore", "set_best"] = "restore"
-    settle: SettleConfig = Field(default_factory=SettleConfig)
+    constraints: list[ConstraintConfig] = Field(default_factory=list, max_length=MAX_COUNT,
+                                                description="quantities that must stay below or above a limit")
+    abort: list[AbortCondition] = Field(default_factory=list, max_length=MAX_COUNT,
+                                        description="hard stops: the run faults and restores")
+    end_action: Literal["restore", "set_best"] = Field(
+        "restore", description="at DONE or STOP: write the snapshot back, or set the best evaluation")
+    settle: SettleConfig = Field(default_factory=SettleConfig, description="when a write counts as done")
     restore_timeout: float = Field(600.0, gt=0, description="seconds to keep trying to restore after a fault")
     drive_limits: Literal["refuse", "clip"] = Field(
         "refuse", description="at START, a box leaving a setpoint's drive limits is refused, or clipped to them"
     )
-    seed: int = 0
+    seed: int = Field(0, description="the engine's seed (its acquisition starts)")
 
     _source: Path | None = None  # the file it came from: relative model paths are resolved from there
     _problem: Problem  # the variables and the objective, validated together

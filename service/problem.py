@@ -37,7 +37,7 @@ class Variable(Bounded):
     readback: str | None = Field(None, description="readback PV (default: by SLAC naming from the setpoint)")
     max_travel: float | None = Field(None, gt=0, description="largest change per write (None: any)")
     atol: float = Field(0.0, ge=0, description="settled when |sp − rb| ≤ max(atol, rtol·|sp|)")
-    rtol: float = Field(1e-3, ge=0)
+    rtol: float = Field(1e-3, ge=0, description="relative settle tolerance (see atol)")
 
     @property
     def setpoint_pv(self) -> str:
@@ -89,11 +89,11 @@ class Objective(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str = Field("objective", min_length=1)
+    name: str = Field("objective", min_length=1, description="the objective's name in the store and exports")
     unit: str = Field("", description="the objective's unit, e.g. mm (shown as EGU of the OBJ PVs)")
-    direction: Literal["minimize", "maximize"] = "minimize"
+    direction: Literal["minimize", "maximize"] = Field("minimize", description="minimize or maximize")
     pvs: dict[str, str] = Field(default_factory=dict, description="expression name → PV, e.g. sx: OTRS:IN20:571:XRMS")
-    expression: str | None = None
+    expression: str | None = Field(None, description="the objective over the names in pvs (None: the one PV)")
     shots: int = Field(1, ge=1, le=MAX_COUNT, description="samples averaged per evaluation")
     shot_interval: float = Field(0.0, ge=0, le=3600, description="seconds between samples")
     max_retries: int = Field(3, ge=0, le=MAX_COUNT, description="unusable samples in a row before a fault")
@@ -128,10 +128,10 @@ class Constraint(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, description="unique, not the objective's name")
     pv: str | None = Field(None, description="the PV measured (or give pvs and expression)")
     pvs: dict[str, str] = Field(default_factory=dict, description="expression name → PV")
-    expression: str | None = None
+    expression: str | None = Field(None, description="the constraint over the names in pvs")
     below: float | None = Field(None, allow_inf_nan=False, description="holds while the value is < below")
     above: float | None = Field(None, allow_inf_nan=False, description="holds while the value is > above")
     critical: bool = Field(False, description="a violation ends the run with its end action")

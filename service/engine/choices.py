@@ -42,7 +42,7 @@ class UCB(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     kind: Literal["ucb"] = "ucb"
-    beta: float = Field(2.0, ge=0.0)
+    beta: float = Field(2.0, ge=0.0, description="exploration weight: μ + sqrt(beta)·σ")
 
     def build(self, model: Model, best_f: float) -> AcquisitionFunction:
         from botorch.acquisition import analytic

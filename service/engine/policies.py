@@ -35,10 +35,12 @@ class PriorQuality:
 
 
 class FixedWeight(BaseModel):
+    """w fixed for the whole run (the paper's plain NN prior is w = 1)."""
+
     model_config = ConfigDict(frozen=True)
 
     kind: Literal["fixed"] = "fixed"
-    w: float = Field(1.0, ge=0.0, le=1.0)
+    w: float = Field(1.0, ge=0.0, le=1.0, description="the weight, at every step (1: the prior as it is)")
 
     def weight(self, quality: PriorQuality) -> float:
         return self.w
@@ -50,7 +52,7 @@ class LinearFlattening(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     kind: Literal["linear"] = "linear"
-    n_steps: int = Field(10, gt=0, le=10_000)
+    n_steps: int = Field(10, gt=0, le=10_000, description="the step from which the prior is flat (w = 0)")
 
     def weight(self, quality: PriorQuality) -> float:
         return max(0.0, 1.0 - quality.step / self.n_steps)
@@ -62,8 +64,8 @@ class CorrelationAdaptive(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     kind: Literal["correlation"] = "correlation"
-    w0: float = Field(0.2, ge=0.0, le=1.0)
-    initial: float = Field(1.0, ge=0.0, le=1.0)
+    w0: float = Field(0.2, ge=0.0, le=1.0, description="the correlation below which the prior gets no weight")
+    initial: float = Field(1.0, ge=0.0, le=1.0, description="w until r is defined (two evaluations)")
 
     def weight(self, quality: PriorQuality) -> float:
         if quality.r is None:
@@ -81,7 +83,7 @@ class LearnedWeight(BaseModel):
 
     kind: Literal["learned"] = "learned"
     spread: float = Field(0.5, gt=0.0, description="standard deviation of w's Normal(1, spread) hyperprior")
-    initial: float = Field(1.0, ge=0.0, le=1.0)
+    initial: float = Field(1.0, ge=0.0, le=1.0, description="w until the first fit")
 
     def weight(self, quality: PriorQuality) -> float:
         return self.initial

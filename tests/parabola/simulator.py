@@ -1,4 +1,4 @@
-"""A two-input analytic machine: the README's "Adding a machine", followed for a test."""
+"""A two-input analytic machine: the physicists' guide's "Adding a machine", followed for a test."""
 
 from __future__ import annotations
 

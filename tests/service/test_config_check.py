@@ -83,7 +83,7 @@ def test_a_pickled_prior_is_checked_with_the_daemons_trust_rules(tmp_path, capsy
 
 
 def test_a_calibration_fitted_for_the_lab_model_is_loaded_with_it(tmp_path, capsys, lab):
-    """The README's recipe: fit calibration terms of the lab's model to measured pairs, save them beside the
+    """The physicists' guide's recipe: fit calibration terms of the lab's model to measured pairs, save them beside the
     config, name both in it."""
     import torch
 

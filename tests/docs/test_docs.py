@@ -68,3 +68,11 @@ def test_the_pv_reference_has_every_served_pv():
     text = _reference().pv_reference()
     for prop in RunControl._pvs_.values():
         assert f"| `$(P){prop.pvspec.name}` |" in text
+
+
+def test_the_engine_example_in_the_physicists_guide_runs(capsys):
+    """The guide's Python example, as a reader would paste it: it must run and print the engine's state."""
+    text = (ROOT / "docs" / "physicists.md").read_text()
+    code = text[text.index("```python\n") + len("```python\n"):]
+    exec(compile(code[: code.index("```")], "physicists.md", "exec"), {})
+    assert "prior_w=" in capsys.readouterr().out

@@ -33,7 +33,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
               "heron bench recovery --runs 30 --workers 2"),
 }
 # Optional packages (pyproject's extras) → the extra that installs them.
-OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench"}
+OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench", "p4p": "pva"}
 
 
 DAEMONS = ("serve", "sim-ioc")  # long-running servers: their logs are read by machines (journald, a collector)

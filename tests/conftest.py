@@ -30,6 +30,7 @@ class CAPorts:
 
 PORTS = CAPorts(ioc=free_port(), ioc_aux=free_port(), daemon=free_port(), daemon_aux=free_port())
 REPEATER_PORT = free_port()
+PVA_SEARCH_PORT = free_port()
 os.environ.update(
     {
         # This session's own repeater and beacon port: a restarted server's beacons tell the clients
@@ -46,6 +47,13 @@ os.environ.update(
         "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
         "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
         "EPICS_CA_MAX_ARRAY_BYTES": "1000000",
+        # PV Access likewise: searches on loopback, to this session's own UDP port (each server's TCP
+        # port is its own: EPICS_PVAS_SERVER_PORT in its environment)
+        "EPICS_PVA_ADDR_LIST": "127.0.0.1",
+        "EPICS_PVA_AUTO_ADDR_LIST": "NO",
+        "EPICS_PVA_BROADCAST_PORT": str(PVA_SEARCH_PORT),
+        "EPICS_PVAS_BROADCAST_PORT": str(PVA_SEARCH_PORT),
+        "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1",
     }
 )
 start_repeater()  # after the environment above and before any CA call, at which libca registers with it

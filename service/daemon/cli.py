@@ -178,8 +178,13 @@ def _machine_factory(args: argparse.Namespace) -> Callable[[], Machine]:
 
         def epics_machine() -> Machine:
             from service.machine.epics import EpicsMachine
+            from service.machine.protocols import CA, PVA, ProtocolMachine
+            from service.machine.pva import PvaMachine
 
-            return EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial)
+            return ProtocolMachine({
+                CA: lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial),
+                PVA: lambda: PvaMachine(get_timeout=args.connect_timeout),
+            })
 
         return epics_machine
 

@@ -27,6 +27,7 @@ import structlog
 from epics import ca
 
 from service.machine.base import Machine, Reading, Severity, WriteRefused
+from service.machine.confirm import WriteCheck
 
 log = structlog.get_logger(__name__)
 
@@ -129,8 +130,7 @@ class EpicsMachine(Machine):
         self.connect_timeout = connect_timeout
         self.get_timeout = get_timeout
         self.put_timeout = put_timeout
-        self.confirm_rtol = confirm_rtol
-        self.confirm_atol = confirm_atol
+        self.check = WriteCheck(confirm_rtol, confirm_atol)
         self._chids: dict[str, object] = {}
         self._seen: set[str] = set()  # channels that connected at least once
         self._thread = threading.get_ident()
@@ -202,24 +202,7 @@ class EpicsMachine(Machine):
                         raise WriteRefused(f"put to {n} did not complete within {self.put_timeout:g} s")
         except ca.ChannelAccessException as err:  # e.g. no write access: a refused write like any other
             raise WriteRefused(f"put refused: {err}") from err
-        back = self.read(list(setpoints))
-        wrong = [n for n, v in setpoints.items() if not (back[n].connected and self._same(back[n].value, v))]
-        if wrong:
-            limits = self.drive_limits(wrong)
-            raise WriteRefused("; ".join(self._not_taken(n, setpoints[n], back[n].value, limits[n]) for n in wrong))
-
-    def _same(self, a: float, b: float) -> bool:
-        return abs(a - b) <= max(self.confirm_atol, self.confirm_rtol * abs(b))
-
-    def _not_taken(self, name: str, wrote: float, found: float, limits: tuple[float, float] | None) -> str:
-        """Why a setpoint does not hold what was put: an EPICS ao record clamps a put at DRVL/DRVH
-        silently (the put still succeeds), which the limits, read again now, tell apart from a refusal."""
-        if limits is not None:
-            low, high = limits
-            for field, limit, beyond in (("DRVH", high, wrote > high), ("DRVL", low, wrote < low)):
-                if beyond and self._same(found, limit):
-                    return f"{name}: wrote {wrote:.9g}, clamped by the IOC at {field} = {limit:.9g}"
-        return f"{name}: wrote {wrote:.9g} but it reads back {found:.9g} (refused by the IOC?)"
+        self.check.confirm(setpoints, self.read(list(setpoints)), self.drive_limits)
 
     def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
         """Each channel's control limits: what the server checks a put against (an ao record's DRVL/DRVH,

@@ -37,9 +37,7 @@ RUN = {
 
 
 def _env(ca_ports, port: int) -> dict[str, str]:
-    # the IOC's PV Access server on loopback and a port of its own, as its CA server
-    return {**ca_ports.server_env(port), "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1",
-            "EPICS_PVAS_SERVER_PORT": str(free_port()), "EPICS_PVAS_BROADCAST_PORT": str(free_port())}
+    return {**ca_ports.server_env(port), "EPICS_PVAS_SERVER_PORT": str(free_port())}  # its PV Access server's own
 
 
 @pytest.fixture(scope="package")
@@ -51,6 +49,9 @@ def configs(tmp_path_factory):
     (folder / "slow.yaml").write_text(yaml.safe_dump(slow))
     wide = {**RUN, "variables": [{**RUN["variables"][0], "low": -5.0}, *RUN["variables"][1:]]}
     (folder / "alarm.yaml").write_text(yaml.safe_dump({**RUN, "initial": {"kind": "fixed", "points": [CORNER]}}))
+    mixed = {**RUN, "variables": [{**RUN["variables"][0], "setpoint": "pva://" + QUADS[0]}, *RUN["variables"][1:]],
+             "objective": {**RUN["objective"], "pvs": {"sx": "pva://OTRS:IN20:571:XRMS", "sy": "ca://OTRS:IN20:571:YRMS"}}}
+    (folder / "mixed.yaml").write_text(yaml.safe_dump(mixed))
     (folder / "wide.yaml").write_text(yaml.safe_dump(wide))
     return folder
 
@@ -102,9 +103,10 @@ def settle(timeout: float = 10.0) -> None:
 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if all(abs(epics.caget(q.replace("BCTRL", "BACT"), use_monitor=False) - epics.caget(q, use_monitor=False))
-               < 0.01 for q in QUADS):
-            return
+        pairs = [(epics.caget(q.replace("BCTRL", "BACT"), use_monitor=False), epics.caget(q, use_monitor=False))
+                 for q in QUADS]
+        if all(rb is not None and sp is not None and abs(rb - sp) < 0.01 for rb, sp in pairs):
+            return  # (None: a channel not connected again yet, after an IOC restart)
         time.sleep(0.05)
     raise AssertionError("the IOC's readbacks did not settle")
 

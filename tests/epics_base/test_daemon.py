@@ -41,8 +41,7 @@ def test_a_run_reaches_done_and_puts_the_machine_back(machine, store_path):
     assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
     settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)  # end_action restore: the snapshot, exactly
-    run = RunStore(store_path).runs()[0]
-    evaluations = RunStore(store_path).evaluations(run.id)
+    evaluations = RunStore(store_path).evaluations(get("RUN_ID", as_string=True))
     assert len(evaluations) == 4 and all(e.observed for e in evaluations)
     for e in evaluations:  # each measured where the IOC's readbacks said the magnets were
         assert all(abs(e.readbacks[q] - e.x[q]) <= 0.01 for q in QUADS), (e.readbacks, e.x)
@@ -99,9 +98,23 @@ def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_
     assert wait_state({"RESTORING", "FAULT"}, timeout=60), msg()
     machine.start()  # rebooted: its records at their defaults, not where the run or the operator left them
     assert wait_state({"FAULT"}, timeout=120) == "FAULT", msg()
-    settle()
+    settle(timeout=90)
     if get("UNRESTORED", as_string=True):  # the IOC came back after the restore gave up: restore by hand
         assert command("RESTORE") == 1, msg()
         assert wait_state({"IDLE", "DONE"}, timeout=60), msg()
         settle()
+    assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
+
+
+def test_a_run_mixing_pva_and_ca_pvs_reaches_done(machine, store_path):
+    # QUAD:IN20:361's setpoint (and so its readback) and the horizontal size over PV Access, the rest over CA
+    assert command("START", "mixed") == 1, msg()
+    assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
+    store, run_id = RunStore(store_path), get("RUN_ID", as_string=True)
+    evaluations = store.evaluations(run_id)
+    assert len(evaluations) == 4 and all(e.observed for e in evaluations)
+    assert all(abs(e.readbacks[QUADS[0]] - e.x[QUADS[0]]) <= 0.01 for e in evaluations)
+    writes = [w for w in store.writes(run_id) if w.pv == "pva://" + QUADS[0]]
+    assert writes, "no write went to the PV Access setpoint"
+    settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)

@@ -1,0 +1,66 @@
+"""PV names with a protocol: `ca://NAME` (or a bare name) over Channel Access, `pva://NAME` over PV
+Access. One run may mix both; the machine for each protocol is made when a name first needs it, so a
+site without p4p runs its CA-only configs as before."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import TypeVar
+
+from service.machine.base import Machine, Reading
+
+CA, PVA = "ca://", "pva://"
+T = TypeVar("T")
+
+
+def split(name: str) -> tuple[str, str]:
+    """(protocol, PV) of a PV name; a name without one is CA."""
+    for protocol in (PVA, CA):
+        if name.startswith(protocol):
+            return protocol, name[len(protocol):]
+    return CA, name
+
+
+class ProtocolMachine(Machine):
+    """Routes each name to the machine of its protocol, under the bare PV name."""
+
+    def __init__(self, factories: Mapping[str, Callable[[], Machine]]):
+        self._factories = dict(factories)
+        self._machines: dict[str, Machine] = {}
+
+    def _machine(self, protocol: str) -> Machine:
+        if protocol not in self._machines:
+            self._machines[protocol] = self._factories[protocol]()
+        return self._machines[protocol]
+
+    def _each(self, names: Sequence[str], call: Callable[[Machine, list[str]], Mapping[str, T]]) -> dict[str, T]:
+        groups: dict[str, dict[str, str]] = {}
+        for name in names:
+            protocol, pv = split(name)
+            groups.setdefault(protocol, {})[pv] = name
+        out: dict[str, T] = {}
+        for protocol, named in groups.items():
+            answers = call(self._machine(protocol), list(named))
+            out.update({named[pv]: answer for pv, answer in answers.items()})
+        return {name: out[name] for name in names}
+
+    def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        return self._each(names, lambda machine, pvs: machine.read(pvs))
+
+    def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        groups: dict[str, dict[str, float]] = {}
+        for name, value in setpoints.items():
+            protocol, pv = split(name)
+            groups.setdefault(protocol, {})[pv] = value
+        for protocol, values in groups.items():
+            self._machine(protocol).write(values, reason)
+
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        return self._each(names, lambda machine, pvs: machine.drive_limits(pvs))
+
+    def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        return self._each(names, lambda machine, pvs: machine.write_access(pvs))
+
+    def close(self) -> None:
+        for machine in self._machines.values():
+            machine.close()

@@ -1,0 +1,85 @@
+"""The machine over PV Access (p4p), for PVs a run config names `pva://NAME`.
+
+Does what EpicsMachine does over Channel Access: one batched get with each value's alarm severity and
+timestamp (a PV that does not answer in time is a disconnected reading, discarded and retried like
+any other), puts with completion, every write confirmed by reading it back, and the drive limits
+from an NTScalar's control limits (an ao record's DRVL/DRVH, as qsrv serves them).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import structlog
+
+from service.machine.base import Machine, MachineFault, Reading, Severity, WriteRefused
+from service.machine.confirm import WriteCheck
+
+log = structlog.get_logger(__name__)
+
+
+class PvaMachine(Machine):
+    def __init__(self, *, get_timeout: float = 2.0, put_timeout: float = 10.0, check: WriteCheck = WriteCheck()):
+        try:
+            from p4p.client.thread import Context
+        except ModuleNotFoundError:
+            raise MachineFault("pva:// PVs need p4p, Heron's 'pva' extra: pip install 'p4p>=4.3'") from None
+        self.get_timeout, self.put_timeout, self.check = get_timeout, put_timeout, check
+        self._context = Context("pva", nt=False)  # plain Values: the alarm and timeStamp fields as served
+
+    def _get(self, names: Sequence[str]) -> list[Any]:
+        return self._context.get(list(names), throw=False, timeout=self.get_timeout) if names else []
+
+    def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        out: dict[str, Reading] = {}
+        for name, value in zip(names, self._get(names)):
+            if isinstance(value, Exception):
+                log.warning("pva read failed", pv=name, error=f"{type(value).__name__}: {value}")
+                out[name] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
+                continue
+            severity = int(_field(value, "alarm.severity", 0))
+            stamp = _field(value, "timeStamp.secondsPastEpoch", 0) + 1e-9 * _field(value, "timeStamp.nanoseconds", 0)
+            out[name] = Reading(_scalar(value["value"]), Severity(min(max(severity, 0), 3)), float(stamp),
+                                status=int(_field(value, "alarm.status", 0)))
+        return out
+
+    def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        names = list(setpoints)
+        done = self._context.put(names, [float(v) for v in setpoints.values()], wait=True, throw=False,
+                                 timeout=self.put_timeout)
+        failed = {n: r for n, r in zip(names, done) if isinstance(r, Exception)}
+        if failed:
+            raise WriteRefused("; ".join(f"put to {n} failed: {type(e).__name__}: {e}" for n, e in failed.items()))
+        self.check.confirm(setpoints, self.read(names), self.drive_limits)
+
+    def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Each PV's control limits; None where it does not answer or sets none (both 0)."""
+        out: dict[str, tuple[float, float] | None] = {}
+        for name, value in zip(names, self._get(names)):
+            answered = not isinstance(value, Exception)
+            low, high = (_field(value, f"control.{f}", None) if answered else None for f in ("limitLow", "limitHigh"))
+            if low is None or high is None or (low, high) == (0, 0) or low > high:
+                out[name] = None
+            else:
+                out[name] = (float(low), float(high))
+        return out
+
+    def close(self) -> None:
+        self._context.close()
+
+
+def _field(value: Any, path: str, default: Any) -> Any:
+    try:
+        return value[path]
+    except (KeyError, AttributeError):
+        return default
+
+
+def _scalar(value: Any) -> float:
+    try:
+        return float(value[0] if hasattr(value, "__len__") and not isinstance(value, str) else value)
+    except (TypeError, ValueError, IndexError):
+        return math.nan

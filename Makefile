@@ -26,10 +26,11 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
-# ruff (the rules in pyproject.toml) and mypy on the packages; CI runs this before the tests.
+# ruff (the rules in pyproject.toml), mypy on the packages and the import contracts; CI runs this first.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports  # the layering contracts in pyproject.toml
 
 # the documentation site (MkDocs), into site/; --strict: a warning (a broken link or anchor) fails it
 docs: $(STAMP)

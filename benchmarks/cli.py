@@ -44,6 +44,10 @@ def _sizes(text: str) -> tuple[int, ...]:
     return sizes
 
 
+HELP = "run a benchmark campaign of the paper's scenarios"
+EXAMPLE = "heron bench recovery --runs 30 --workers 2"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", choices=SCENARIO_NAMES)
     parser.add_argument("--runs", type=_positive, default=None,

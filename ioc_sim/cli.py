@@ -12,6 +12,9 @@ import signal
 
 from models.registry import machines
 
+HELP = "serve a simulated machine over Channel Access"
+EXAMPLE = "heron sim-ioc --machine injector"
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--machine", choices=sorted(machines()),

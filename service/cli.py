@@ -19,7 +19,6 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "demo": ("service.demo", "run the end-to-end demo", "heron demo"),
     "train": ("models.training.cli", "train the shipped surrogates reproducibly",
               "heron train injector --quick --out ./heron-models"),
-    "sim-ioc": ("ioc_sim.cli", "serve a simulated machine over Channel Access", "heron sim-ioc --machine injector"),
     "serve": ("service.daemon.cli", "run the optimizer daemon",
               "heron serve --configs site/configs --store site/heron-runs.sqlite"),
     "runs": ("service.store.cli", "list, show, export and plot stored runs", "heron runs plot --out latest.png"),
@@ -29,9 +28,23 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "heron models list"),
     "init": ("service.site_files", "write the example run configs and the Phoebus screen into a folder",
              "heron init site"),
-    "bench": ("benchmarks.cli", "run a benchmark campaign of the paper's scenarios",
-              "heron bench recovery --runs 30 --workers 2"),
 }
+# Commands the simulated IOC and the benchmarks add, as pyproject's "heron.commands" entry points (so
+# that nothing here imports them): each module gives its HELP and EXAMPLE beside add_arguments and run.
+PLUGIN_GROUP = "heron.commands"
+
+
+def _plugin_commands() -> dict[str, tuple[str, str, str]]:
+    from importlib.metadata import entry_points
+
+    out = {}
+    for point in entry_points(group=PLUGIN_GROUP):
+        module = point.load()
+        out[point.name] = (point.value, module.HELP, module.EXAMPLE)
+    return out
+
+
+COMMANDS.update(_plugin_commands())
 # Optional packages (pyproject's extras) → the extra that installs them.
 OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench", "p4p": "pva"}
 

@@ -345,8 +345,8 @@ def _check_trust(path: Path, files: Mapping[str, Path], trust: bool, folders: Se
         return
     if not folders:
         raise UntrustedModelError(
-            "prior.trust is set, but the daemon was started without --trusted-models (HERON_TRUSTED_MODELS), "
-            f"so it unpickles no file: {path}"
+            "prior.trust is set, but no trusted model folder is given (--trusted-models DIR of `heron serve` or "
+            f"`heron config check`, or HERON_TRUSTED_MODELS), so no file is unpickled: {path}"
         )
     roots = [Path(f).resolve() for f in folders]
     outside = [f"{field} {file}" for field, file in files.items() if not any(file.is_relative_to(r) for r in roots)]

@@ -6,6 +6,9 @@ touching a machine; it prints one line per problem, by field, and exits 1 if the
 `import` asks on a terminal for what the file lacks (Enter takes the default shown); with a map
 file, flags, or no terminal, it takes the stated defaults and prints each one. The YAML goes to
 --out or stdout; assumptions go to stderr and, as comments, into the written file.
+`export` writes a VOCS, an Xopt config or a Badger routine, and with --map-out the map that imports it
+back to the same config; without the map it refuses (exit 1) when the file alone would lose a field,
+unless --lossy. Relative model paths are rewritten for the folder of the file that holds them.
 """
 
 from __future__ import annotations
@@ -43,10 +46,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     imp.add_argument("--name", help="the run config's name (default: the routine's name, else the file's stem)")
     imp.add_argument("--no-input", action="store_true", help="never prompt, even on a terminal")
-    exp = sub.add_parser("export", help="an Xopt VOCS from a run config")
+    exp = sub.add_parser("export", help="an Xopt VOCS, a whole Xopt config or a Badger routine from a run config")
     exp.add_argument("config", help="run config YAML")
-    exp.add_argument("--out", help="VOCS YAML to write (default: stdout)")
-    exp.add_argument("--map-out", help="also write the map that imports the VOCS back to this config")
+    exp.add_argument(
+        "--format",
+        choices=["vocs", "xopt", "badger"],
+        default="vocs",
+        help="vocs (default): the VOCS alone; xopt: an Xopt 3 config (generator, VOCS, stopping condition); "
+             "badger: a routine for Badger 1.x",
+    )
+    exp.add_argument("--evaluator", metavar="MODULE.FUNCTION",
+                     help="xopt: the evaluator function the Xopt config names (Heron's export has none of its own)")
+    exp.add_argument("--environment", metavar="NAME", help="badger: the Badger environment plugin the routine runs in")
+    exp.add_argument("--out", help="file to write (default: stdout)")
+    exp.add_argument("--map-out", help="also write the map that imports the file back to this very config")
+    exp.add_argument("--lossy", action="store_true",
+                     help="write the file even though, without --map-out, it cannot hold the whole config")
 
 
 def _terminal_ask(question: str, default: str | None) -> str:
@@ -76,10 +91,11 @@ def _comment(text: str) -> str:
     return "# " + "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
-def _write(text: str, out: str | None) -> None:
+def _write(text: str, out: str | None, what: str = "") -> None:
     if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text)
-        print(f"→ {out}", file=sys.stderr)
+        print(f"{what}→ {out}", file=sys.stderr)
     else:
         sys.stdout.write(text)
 
@@ -92,7 +108,14 @@ def _notes(notes: list[str]) -> None:
 def _import(args: argparse.Namespace) -> int:
     import yaml
 
-    from service.interchange import InterchangeError, badger_to_config, detect_format, load_mapping, vocs_to_config
+    from service.interchange import (
+        InterchangeError,
+        badger_to_config,
+        detect_format,
+        load_mapping,
+        rebase_paths,
+        vocs_to_config,
+    )
 
     data = _read(args.file)
     try:
@@ -106,6 +129,10 @@ def _import(args: argparse.Namespace) -> int:
         raw_map["max_travel"] = args.max_travel
     if args.name:
         raw_map["name"] = args.name
+    prior = (raw_map.get("config") or {}).get("prior")
+    if args.map and isinstance(prior, dict):  # its files: given from the map's folder, written from the config's
+        target = Path(args.out).parent if args.out else Path(".")
+        raw_map["config"] = {**raw_map["config"], "prior": rebase_paths(prior, Path(args.map).parent, target)}
     mapping = load_mapping(raw_map)
     ask = _terminal_ask if sys.stdin.isatty() and not args.no_input else None
     notes: list[str] = []
@@ -126,21 +153,52 @@ def _import(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     import yaml
 
-    from service.interchange import InterchangeError, config_to_mapping, config_to_vocs
+    from service.interchange import (
+        InterchangeError,
+        config_to_badger,
+        config_to_mapping,
+        config_to_vocs,
+        config_to_xopt,
+        rebase_paths,
+        round_trip,
+        summary,
+    )
 
+    needed = {"xopt": ("evaluator", "--evaluator MODULE.FUNCTION"), "badger": ("environment", "--environment NAME")}
+    if args.format in needed and not getattr(args, needed[args.format][0]):
+        raise InterchangeError(f"--format {args.format} needs {needed[args.format][1]}")
+    source = Path(args.config)
     config = _read(args.config)
     if isinstance(config, dict):
-        config.setdefault("name", Path(args.config).stem)
+        config.setdefault("name", source.stem)
     notes: list[str] = []
     try:
-        vocs = config_to_vocs(config, notes)
+        exported = (
+            config_to_xopt(config, args.evaluator, notes) if args.format == "xopt"
+            else config_to_badger(config, args.environment, notes) if args.format == "badger"
+            else config_to_vocs(config, notes)
+        )
+        mapping = config_to_mapping(config)
+        # the round trip with the map is the identity, or the export is refused (it would be a bug)
+        changed = round_trip(config, exported, args.format, mapping)
+        if changed:
+            raise InterchangeError("the map does not restore this config: " + "; ".join(map(str, changed)))
+        lost = round_trip(config, exported, args.format)
     except InterchangeError as err:
         raise InterchangeError(f"{args.config}: {err}") from None
+    if lost and not args.map_out and not args.lossy:
+        print(f"heron config export: {args.config}: a {args.format} file alone cannot hold {summary(lost)}; "
+              "write the map beside it (--map-out FILE), or pass --lossy", file=sys.stderr)
+        return 1
     _notes(notes)
-    _write(yaml.safe_dump(vocs, sort_keys=False, allow_unicode=True, default_flow_style=None), args.out)
+    _write(yaml.safe_dump(exported, sort_keys=False, allow_unicode=True, default_flow_style=None), args.out)
     if args.map_out:
-        Path(args.map_out).write_text(yaml.safe_dump(config_to_mapping(config), sort_keys=False, allow_unicode=True))
-        print(f"map → {args.map_out}", file=sys.stderr)
+        if "prior" in mapping["config"]:  # its files, relative to the map's folder
+            mapping["config"]["prior"] = rebase_paths(mapping["config"]["prior"], source.parent,
+                                                      Path(args.map_out).parent)
+        _write(yaml.safe_dump(mapping, sort_keys=False, allow_unicode=True), args.map_out, "map ")
+    elif lost:
+        print(f"lost (--lossy): {summary(lost)}", file=sys.stderr)
     return 0
 
 

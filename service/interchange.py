@@ -1,4 +1,4 @@
-"""Xopt VOCS and Badger routines into Heron run configs, and run configs back into VOCS.
+"""Xopt VOCS, Xopt configs and Badger routines into Heron run configs, and run configs back into each.
 
 Pure functions: no files, no prompts of their own, no Channel Access.
 
@@ -16,20 +16,26 @@ Constraints come out in the run-config shape `constraints: [{name, pv, below: X}
 constraint has exactly one bound, so Xopt's `[BOUNDS, lo, hi]` on output `t` becomes two, `t_above`
 (above lo) and `t_below` (below hi), both measured on t's PV. Badger's critical constraints become
 `critical: true` (a violation ends the run and restores, where Badger paused).
+
+The way out: `config_to_vocs`, `config_to_xopt` and `config_to_badger` write what each format holds,
+and `config_to_mapping` the rest, so that importing the file with that map gives back the same run
+config (`round_trip` says where it would not; with no map, what the file alone loses).
 """
 
 from __future__ import annotations
 
 import keyword
 import math
+import os
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from service.config import RunConfig, describe
+from service.config import RunConfig, describe, is_model_path
 from service.expression import FUNCTIONS
 from service.naming import default_readback
 from service.problem import MAX_COUNT
@@ -53,8 +59,8 @@ class _Strict(BaseModel):
 
 
 class VariableMap(_Strict):
-    setpoint: str | None = Field(None, description="setpoint PV (default: the variable's name)")
-    readback: str | None = Field(None, description="readback PV (default: Heron's naming from the setpoint)")
+    setpoint: str | None = Field(None, description="setpoint PV (default or null: the variable's name)")
+    readback: str | None = Field(None, description="readback PV (default or null: Heron's naming from the setpoint)")
     unit: str | None = None
     low: float | None = Field(None, description="overrides the file's range, or gives one it lacks")
     high: float | None = None
@@ -73,14 +79,24 @@ class ImportMapping(_Strict):
     """What an Xopt or Badger file lacks. Every field is optional; the module docstring says what fills gaps."""
 
     name: str | None = None
-    variables: dict[str, VariableMap] = Field(default_factory=dict)
+    variables: dict[str, VariableMap] = Field(
+        default_factory=dict, description="by name; when it names every variable, its order is the run's"
+    )
     outputs: dict[str, str] = Field(
         default_factory=dict, description="objective/constraint name → PV (default: the name)"
+    )
+    constraints: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="constraint name → the run-config constraint's fields a VOCS cannot hold (pv, or pvs and "
+                    "expression; critical; prior); the bound stays the file's",
     )
     objective: ObjectiveMap = Field(default_factory=ObjectiveMap)
     max_travel: float = Field(
         DEFAULT_MAX_TRAVEL, gt=0, le=1, description="largest change per write, fraction of the range"
     )
+    travel_order: Literal["check", "as_written"] = Field(
+        "check", description="check: refuse a max_travel_distances list whose pairing Xopt.yaml() may have "
+                             "scrambled; as_written: pair it with the variables in the file's order, as Xopt 3 does")
     config: dict[str, Any] = Field(default_factory=dict, description="run-config fields set as given, last")
 
 
@@ -315,7 +331,7 @@ class _Extras:
     name: str | None = None
     description: str = ""
     generator: Any = None  # a name or {name: ..., settings}
-    steps: int | None = None
+    evaluations: int | None = None  # Xopt's max_evaluations: every evaluation, the initial ones included
     initial: dict[str, Any] | None = None
     critical: list[str] = field(default_factory=list)  # constraints that abort the run when violated
     formulas: set[str] = field(default_factory=set)  # Badger's formula outputs: no PV of that name
@@ -329,6 +345,7 @@ class _Builder:
         for section, known in (
             ("variables", problem.variables),
             ("outputs", {**problem.objectives, **problem.constraints}),
+            ("constraints", problem.constraints),
         ):
             extra = sorted(set(getattr(mapping, section)) - set(known))
             if extra:
@@ -353,8 +370,9 @@ class _Builder:
         except ValueError:
             raise InterchangeError(f"{where}: expected a number, got {text!r}") from None
 
-    def variables(self, travel: list[float] | None) -> list[dict[str, Any]]:
+    def variables(self, travel: dict[str, float] | None) -> list[dict[str, Any]]:
         m = self.mapping
+        names = list(m.variables) if set(m.variables) == set(self.problem.variables) else list(self.problem.variables)
         fraction = m.max_travel
         by_fraction = travel is None and any(
             "max_travel" not in m.variables.get(n, VariableMap()).model_fields_set for n in self.problem.variables
@@ -366,8 +384,8 @@ class _Builder:
             if not 0 < fraction <= 1:
                 raise InterchangeError(f"max_travel: {fraction:g} is not a fraction in (0, 1]")
         out, defaulted = [], []
-        for i, (name, rng) in enumerate(self.problem.variables.items()):
-            vm, where = m.variables.get(name, VariableMap()), f"variables.{name}"
+        for name in names:
+            rng, vm, where = self.problem.variables[name], m.variables.get(name, VariableMap()), f"variables.{name}"
             low = vm.low if vm.low is not None else rng[0] if rng else None
             high = vm.high if vm.high is not None else rng[1] if rng else None
             if rng and (low, high) != rng:
@@ -384,19 +402,19 @@ class _Builder:
                 high = self._get_number(f"{where}.high", f"{name}: high", None, None)
             if low > high:
                 raise InterchangeError(f"{where}: low {low:g} > high {high:g}")
-            setpoint = vm.setpoint or self._get(f"{where}.setpoint", f"{name}: setpoint PV", name, None)
-            readback = vm.readback or self._get(
+            # null in the map: the run config leaves it out too (the name, Heron's naming)
+            named = {k for k in ("setpoint", "readback") if k in vm.model_fields_set}
+            setpoint = vm.setpoint or (name if "setpoint" in named else None) or self._get(
+                f"{where}.setpoint", f"{name}: setpoint PV", name, None
+            )
+            readback = vm.readback or (default_readback(setpoint) if "readback" in named else None) or self._get(
                 f"{where}.readback", f"{name}: readback PV", default_readback(setpoint), None
             )
             unit = vm.unit if vm.unit is not None else self._get(f"{where}.unit", f"{name}: unit", "", None)
-            v: dict[str, Any] = {
-                "name": name,
-                "setpoint": setpoint,
-                "readback": readback,
-                "unit": unit,
-                "low": low,
-                "high": high,
-            }
+            v: dict[str, Any] = {"name": name}
+            v |= {k: pv for k, pv in (("setpoint", setpoint), ("readback", readback))
+                  if not (k in named and getattr(vm, k) is None)}
+            v |= {"unit": unit, "low": low, "high": high}
             v.update({k: getattr(vm, k) for k in ("atol", "rtol") if getattr(vm, k) is not None})
             if "max_travel" in vm.model_fields_set:
                 if vm.max_travel is not None:
@@ -406,14 +424,14 @@ class _Builder:
                         f"{where}: no max_travel (the map says null): one write may move it across the range"
                     )
             elif travel is not None:
-                v["max_travel"] = _short(travel[i] * (high - low))
+                v["max_travel"] = _short(travel[name] * (high - low))
                 self.notes.append(
                     f"{where}: max_travel {v['max_travel']:g} = the generator's max_travel_distances "
-                    f"{travel[i]:g} × range"
+                    f"{travel[name]:g} × range"
                 )
             elif high > low:
                 v["max_travel"] = _short(fraction * (high - low))
-            if self.ask is None and not (vm.setpoint and vm.readback and vm.unit is not None):
+            if self.ask is None and not (len(named) == 2 and vm.unit is not None):
                 defaulted.append(f"{name} → sp {setpoint}, rb {readback}")
             out.append(v)
         if defaulted:
@@ -486,11 +504,18 @@ class _Builder:
     def constraints(self, critical: list[str]) -> list[dict[str, Any]]:
         out = []
         for n, bound in self.problem.constraints.items():
-            pv, flag = self.output_pv(n, "constraint"), {"critical": True} if n in critical else {}
+            given = dict(self.mapping.constraints.get(n, {}))
+            for key in ("name", "below", "above"):
+                if key in given:
+                    raise InterchangeError(f"map: constraints.{n}.{key}: the file gives the constraint's {key}")
+            if n in critical:
+                given["critical"] = True
+            if "pvs" not in given and "pv" not in given:
+                given = {"pv": self.output_pv(n, "constraint"), **given}
             if len(bound) == 1:
-                out.append({"name": n, "pv": pv, **bound, **flag})
+                out.append({"name": n, **given, **bound})
             else:  # BOUNDS: one constraint per side
-                out += [{"name": f"{n}_{side}", "pv": pv, side: bound[side], **flag} for side in ("above", "below")]
+                out += [{"name": f"{n}_{side}", **given, side: bound[side]} for side in ("above", "below")]
         return out
 
     def constants(self, prior: Mapping[str, Any]) -> dict[str, float]:
@@ -536,14 +561,34 @@ def _acquisition(generator: Any, notes: list[str]) -> dict[str, Any]:
     return {"kind": "ei"}
 
 
-def _travel(generator: Any, n: int) -> list[float] | None:
-    """Xopt BO generators' max_travel_distances: per variable, a fraction of its range."""
+def _travel(generator: Any, names: list[str], mapping: ImportMapping) -> dict[str, float] | None:
+    """Xopt BO generators' max_travel_distances: per variable a fraction of its range, paired by position
+    with the variables in the file's order, as Xopt 3 pairs them; None where the map gives every travel."""
     travel = generator.get("max_travel_distances") if isinstance(generator, Mapping) else None
-    if travel is None:
+    by_name = {n for n, vm in mapping.variables.items() if "max_travel" in vm.model_fields_set}
+    if travel is None or by_name >= set(names):
         return None
-    if not isinstance(travel, list) or len(travel) != n:
-        raise InterchangeError(f"generator.max_travel_distances: expected {n} fractions, one per variable")
-    return [_number(t, "generator.max_travel_distances") for t in travel]
+    if not isinstance(travel, list) or len(travel) != len(names):
+        raise InterchangeError(f"generator.max_travel_distances: expected {len(names)} fractions, one per variable")
+    fractions = {n: _number(t, "generator.max_travel_distances") for n, t in zip(names, travel, strict=True)}
+    # Xopt.yaml() writes the variables sorted but this list as it was: a saved file may pair them wrongly
+    ambiguous = len(names) > 1 and names == sorted(names) and len(set(fractions.values())) > 1
+    if ambiguous and mapping.travel_order == "check":
+        pairs = [f"{n} {f:g}" for n, f in fractions.items() if n not in by_name]
+        shown = ", ".join(pairs[:4]) + (f" and {len(pairs) - 4} more" if len(pairs) > 4 else "")
+        raise InterchangeError(
+            f"generator.max_travel_distances: Xopt 3 pairs these with the variables by position ({shown}), but "
+            "Xopt.yaml() sorts the variables and not this list, so a file it saved may give one magnet's travel "
+            "to another; give each travel by name in the map (variables.NAME.max_travel), or travel_order: "
+            "as_written if no Xopt or Badger has saved this file"
+        )
+    return fractions
+
+
+def _generator(data: Mapping[str, Any]) -> Any:
+    """An Xopt config's or a routine's generator (Badger 0.x: algo), without the VOCS Xopt 3 keeps in it."""
+    generator = data.get("generator", data.get("algo"))
+    return {k: v for k, v in generator.items() if k != "vocs"} if isinstance(generator, Mapping) else generator
 
 
 def _overlay(cfg: dict[str, Any], overlay: Mapping[str, Any]) -> None:
@@ -574,7 +619,7 @@ def _build(
     cfg: dict[str, Any] = {"name": mapping.name or extras.name or ""}
     if extras.description:
         cfg["description"] = extras.description
-    cfg["variables"] = b.variables(_travel(extras.generator, len(problem.variables)))
+    cfg["variables"] = b.variables(_travel(extras.generator, list(problem.variables), mapping))
     cfg["objective"] = b.objective()
     constraints = b.constraints(extras.critical)
     if constraints:
@@ -587,9 +632,15 @@ def _build(
     if extras.initial is None:
         notes.append("initial: one point, the machine's current setting (the file names none)")
     cfg["initial"] = extras.initial or {"kind": "current"}
-    if extras.steps is None and "steps" not in mapping.config:
-        notes.append("steps: 20 (Heron's default; set config.steps in the map)")
-    cfg["steps"] = extras.steps if extras.steps is not None else 20
+    if extras.evaluations is not None:
+        first = initial_evaluations(cfg["initial"])
+        cfg["steps"] = max(extras.evaluations - first, 0)
+        notes.append(f"steps: {cfg['steps']} = max_evaluations {extras.evaluations} − {first} initial "
+                     "evaluation(s) (Xopt counts every evaluation, Heron's steps follow the initial points)")
+    else:
+        if "steps" not in mapping.config:
+            notes.append("steps: 20 (Heron's default; set config.steps in the map)")
+        cfg["steps"] = 20
     if extras.critical:
         notes.append(
             f"critical constraints {extras.critical}: critical: true (a violation ends the run and restores the "
@@ -624,17 +675,27 @@ def vocs_to_config(
     mapping = mapping if isinstance(mapping, ImportMapping) else load_mapping(mapping)
     if not isinstance(vocs, Mapping):
         raise InterchangeError(f"expected a VOCS (a mapping), got {type(vocs).__name__}")
+    if detect_format(vocs) == "badger":  # as a VOCS, its critical constraints and initial points would be lost
+        raise InterchangeError("this is a Badger routine (it names an environment); import it as one "
+                               "(--format badger, or auto)")
     extras = _Extras()
     inner = _xopt_vocs(vocs)
     if inner is None:
         return _build(_parse_vocs(vocs, ""), extras, mapping, ask, notes)
     where, problem_vocs = inner  # an Xopt config: generator (holding the VOCS in Xopt 3), evaluator, ...
-    generator = vocs.get("generator")
-    extras.generator = (
-        {k: v for k, v in generator.items() if k != "vocs"} if isinstance(generator, Mapping) else generator
-    )
-    stop = vocs.get("stopping_condition") or {}
-    evals = vocs.get("max_evaluations", (vocs.get("xopt") or {}).get("max_evaluations"))
+    extras.generator = _generator(vocs)
+    extras.evaluations = _max_evaluations(vocs, notes)
+    if vocs.get("evaluator"):
+        notes.append("evaluator: not used; Heron writes the setpoint PVs and reads the objective's PVs itself")
+    if vocs.get("data"):
+        notes.append("data: the saved evaluations are not imported")
+    return _build(_parse_vocs(problem_vocs, where), extras, mapping, ask, notes)
+
+
+def _max_evaluations(data: Mapping[str, Any], notes: list[str]) -> int | None:
+    """Xopt's evaluation budget: a MaxEvaluationsCondition (Xopt 3) or max_evaluations (Xopt 2)."""
+    stop = data.get("stopping_condition") or {}
+    evals = data.get("max_evaluations", (data.get("xopt") or {}).get("max_evaluations"))
     if isinstance(stop, Mapping) and stop.get("name") == "MaxEvaluationsCondition":
         evals = stop.get("max_evaluations")
     elif stop:
@@ -642,14 +703,13 @@ def vocs_to_config(
             f"stopping_condition {stop.get('name') if isinstance(stop, Mapping) else stop!r}: not carried; "
             "Heron stops after `steps`"
         )
-    if evals is not None:
-        extras.steps = int(_number(evals, "max_evaluations"))
-        notes.append(f"steps: {extras.steps} from max_evaluations (Heron adds its initial points before these)")
-    if vocs.get("evaluator"):
-        notes.append("evaluator: not used; Heron writes the setpoint PVs and reads the objective's PVs itself")
-    if vocs.get("data"):
-        notes.append("data: the saved evaluations are not imported")
-    return _build(_parse_vocs(problem_vocs, where), extras, mapping, ask, notes)
+    return None if evals is None else int(_number(evals, "max_evaluations"))
+
+
+def initial_evaluations(initial: Mapping[str, Any]) -> int:
+    """How many evaluations a run config's `initial` makes before its steps (from_run: the current point)."""
+    kind = initial.get("kind", "current")
+    return len(initial.get("points", [])) if kind == "fixed" else int(initial.get("n", 1)) if kind == "random" else 1
 
 
 def _initial_points(points: Any, variables: list[str]) -> list[dict[str, float]]:
@@ -709,7 +769,8 @@ _BADGER_NOTES = {
 _BADGER_SILENT = set(
     "id name description vocs generator algo algo_params environment env env_params config variables objectives"
     " constraints states observables initial_points initial_point_actions critical_constraint_names"
-    " additional_variables tags badger_version xopt_version".split()
+    " additional_variables tags badger_version xopt_version creation_ts data_dump_file xopt_dump_file"
+    " stopping_condition".split()
 )
 
 
@@ -725,8 +786,9 @@ def badger_to_config(
     mapping = mapping if isinstance(mapping, ImportMapping) else load_mapping(mapping)
     if not isinstance(routine, Mapping):
         raise InterchangeError(f"expected a Badger routine (a mapping), got {type(routine).__name__}")
-    if "vocs" in routine:
-        problem = _parse_vocs(routine["vocs"], "vocs")
+    inner = _xopt_vocs(routine)  # Badger 1.x saves Xopt 3's generator.vocs; its templates, a top-level vocs
+    if inner is not None:
+        problem = _parse_vocs(inner[1], inner[0])
     elif isinstance(routine.get("config"), Mapping):  # Badger 0.x saved routine: config holds the lists
         problem = _parse_badger_lists(routine["config"], "config", notes)
     else:
@@ -748,8 +810,9 @@ def badger_to_config(
     extras = _Extras(
         name=routine.get("name"),
         description=routine.get("description") or "",
-        generator=routine.get("generator", routine.get("algo")),
+        generator=_generator(routine),
         initial=_badger_initial(routine, list(problem.variables), notes),
+        evaluations=_max_evaluations(routine, notes),
         critical=critical,
         formulas={str(n) for key in ("formulas", "constraint_formulas") for n in (routine.get(key) or {})},
     )
@@ -768,11 +831,8 @@ def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) ->
     }
     derived = [c.name for c in cfg.constraints if c.pv is None]
     if derived:
-        notes.append(f"constraints {derived}: expressions over PVs; the VOCS names them only (their PVs and "
-                     "expressions stay in the run config)")
-    critical = [c.name for c in cfg.constraints if c.critical]
-    if critical:
-        notes.append(f"constraints {critical}: critical (Badger's critical_constraint_names)")
+        notes.append(f"constraints {derived}: expressions over PVs; a VOCS names them only (the map keeps "
+                     "their pvs and expressions)")
     names = {v.name for v in cfg.variables} | {cfg.objective.name} | set(constraints)
     observables = [pv for pv in cfg.objective.pvs.values() if pv not in names]
     vocs = {
@@ -799,30 +859,156 @@ def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) ->
 
 
 def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
-    """The map that, with config_to_vocs's VOCS, imports back to this run config."""
+    """The map that, with config_to_vocs's VOCS (or the Xopt config or routine holding it), imports back to
+    this run config, field for field."""
     cfg = validate(config)
     dumped = cfg.model_dump(mode="json", exclude_unset=True)
-    variables = {}
-    for v in cfg.variables:
-        entry = {
-            "setpoint": v.setpoint_pv,
-            "readback": v.readback_pv,
+    variables = {
+        v.name: {
+            "setpoint": v.setpoint,  # None stays None: the variable's name, Heron's readback naming
+            "readback": v.readback,
             "unit": v.unit,
             "atol": v.atol,
             "rtol": v.rtol,
             "max_travel": v.max_travel,
         }
-        variables[v.name] = entry
-    rest = {k: v for k, v in dumped.items() if k not in ("name", "variables", "objective", "prior", "constraints")}
+        for v in cfg.variables
+    }
+    rest = {k: v for k, v in dumped.items() if k not in ("name", "variables", "objective", "constraints")}
     objective = {k: v for k, v in dumped["objective"].items() if k not in ("name", "pvs", "expression", "direction")}
     if objective:
         rest["objective"] = objective
-    if dumped.get("prior"):
-        rest["prior"] = dumped["prior"]
+    bound = {"name", "below", "above"}  # the VOCS holds these
+    constraints = {c["name"]: {k: v for k, v in c.items() if k not in bound} for c in dumped.get("constraints", [])}
     return {
         "name": cfg.name,
         "variables": variables,
-        "outputs": {c.name: c.pv for c in cfg.constraints if c.pv is not None},
         "objective": {"pvs": dict(cfg.objective.pvs), "expression": cfg.objective.expression},
+        "constraints": constraints,
         "config": rest,
     }
+
+
+_GENERATORS = {kind: name for name, kind in _ACQUISITION.items()}
+
+
+def config_to_xopt(config: Mapping[str, Any], evaluator: str, notes: list[str] | None = None) -> dict[str, Any]:
+    """A whole Xopt 3 config (the generator holding the VOCS, `evaluator` as the evaluator's function, a
+    MaxEvaluationsCondition) that `Xopt.from_yaml` loads.
+
+    The variables are written sorted by name, as `Xopt.yaml()` writes them, and max_travel_distances
+    (each variable's max_travel as a fraction of its range; 1 where it has none) in the same order, so
+    that saving the file again in Xopt keeps each travel with its variable."""
+    notes = [] if notes is None else notes
+    cfg = validate(config)
+    vocs = config_to_vocs(config, notes)
+    variables = sorted(cfg.variables, key=lambda v: v.name)
+    vocs["variables"] = {v.name: vocs["variables"][v.name] for v in variables}
+    generator: dict[str, Any] = {"name": _GENERATORS[cfg.acquisition.kind]}
+    if cfg.acquisition.kind == "ucb":
+        generator["beta"] = cfg.acquisition.beta
+    generator["max_travel_distances"] = [
+        1.0 if v.max_travel is None else min(v.max_travel / (v.high - v.low), 1.0) for v in variables
+    ]
+    evaluations = cfg.steps + initial_evaluations(cfg.initial.model_dump())
+    return {
+        "generator": {**generator, "vocs": vocs},
+        "evaluator": {"function": evaluator},
+        "stopping_condition": {"name": "MaxEvaluationsCondition", "max_evaluations": evaluations},
+    }
+
+
+def config_to_badger(config: Mapping[str, Any], environment: str, notes: list[str] | None = None) -> dict[str, Any]:
+    """A Badger routine that Badger's `Routine(**routine)` accepts, for the environment plugin named
+    `environment`: the Xopt config's generator and VOCS, the critical constraints, the initial points
+    (fixed points as initial_points; the current setting as Badger's add_curr action)."""
+    notes = [] if notes is None else notes
+    cfg = validate(config)
+    xopt = config_to_xopt(config, "", notes)
+    generator = dict(xopt["generator"])
+    vocs = generator.pop("vocs")
+    routine: dict[str, Any] = {
+        "name": cfg.name,
+        "description": cfg.description,
+        "environment": {"name": environment},
+        "generator": generator,
+        "vocs": vocs,  # where Badger's templates keep it; Routine hands it to the generator
+        "stopping_condition": xopt["stopping_condition"],
+        "critical_constraint_names": [c.name for c in cfg.constraints if c.critical],
+    }
+    if cfg.initial.kind == "fixed":
+        routine["initial_points"] = {v: [p[v] for p in cfg.initial.points] for v in vocs["variables"]}
+    else:
+        routine["initial_point_actions"] = [{"type": "add_curr"}]
+        if cfg.initial.kind != "current":
+            notes.append(f"initial: {cfg.initial.kind} has no Badger equivalent; the routine starts from the "
+                         "current setting (add_curr)")
+    if routine["critical_constraint_names"]:
+        notes.append(f"critical constraints {routine['critical_constraint_names']}: Badger pauses on a violation "
+                     "where Heron ends the run and restores")
+    return routine
+
+
+@dataclass(frozen=True)
+class Difference:
+    """One field that a round trip changed."""
+
+    path: tuple[str, ...]
+    was: Any
+    now: Any
+
+    def __str__(self) -> str:
+        return f"{'.'.join(self.path)}: {self.was!r} → {self.now!r}"
+
+
+def _differences(a: Any, b: Any, path: tuple[str, ...] = ()) -> list[Difference]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in dict.fromkeys([*a, *b]) for d in _differences(a.get(k), b.get(k), (*path, str(k)))]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _differences(x, y, (*path, str(i)))]
+    return [] if a == b else [Difference(path, a, b)]
+
+
+def _by_name(cfg: RunConfig) -> dict[str, Any]:
+    """A dumped run config whose variables are keyed by name (so that an order is one difference, not many)."""
+    dumped = cfg.model_dump(mode="json")
+    for v, variable in zip(dumped["variables"], cfg.variables, strict=True):  # the PVs used, spelled out or not
+        v["setpoint"], v["readback"] = variable.setpoint_pv, variable.readback_pv
+    dumped["variables"] = {v.pop("name"): v for v in dumped["variables"]}
+    dumped["variable order"] = tuple(dumped["variables"])  # a tuple: compared whole
+    return dumped
+
+
+def round_trip(
+    config: Mapping[str, Any], exported: Mapping[str, Any], fmt: str, mapping: Mapping[str, Any] | None = None
+) -> list[Difference]:
+    """What imports back differently from `exported` (the output of config_to_vocs/xopt/badger, format
+    `fmt`) with `mapping`: [] when the round trip is the identity. With no mapping, this is what the
+    exported file alone cannot hold."""
+    convert = badger_to_config if fmt == "badger" else vocs_to_config
+    original = validate(config)
+    given = {"name": original.name, "travel_order": "as_written", **(mapping or {})}
+    try:
+        back = validate(convert(exported, given, notes=[]))
+    except InterchangeError as err:
+        return [Difference(("the file alone",), "", str(err))]
+    return _differences(_by_name(original), _by_name(back))
+
+
+def summary(differences: list[Difference]) -> str:
+    """The fields the differences name; a field of many variables once, with a count."""
+    fields = [".".join(("variables", "*", *d.path[2:]) if d.path[0] == "variables" else d.path) for d in differences]
+    counts = dict.fromkeys(fields, 0)
+    for f in fields:
+        counts[f] += 1
+    return ", ".join(f if n == 1 else f"{f} ({n})" for f, n in counts.items())
+
+
+def rebase_paths(prior: Mapping[str, Any], source: Path, target: Path) -> dict[str, Any]:
+    """prior's model and calibration files, given relative to the folder `source`, relative to `target`."""
+    out = dict(prior)
+    for key in ("model", "calibration"):
+        name = out.get(key)
+        if name and (key == "calibration" or is_model_path(name)) and not Path(name).is_absolute():
+            out[key] = os.path.relpath(os.path.abspath(source / name), os.path.abspath(target))
+    return out

@@ -336,7 +336,7 @@ class Run:
         self._track(e)
         self.last_x = dict(x)
         msg = clip(f"run {self.run_id}: {self._progress(kind)}, objective {m.objective:.6g}, "
-                   f"best {nan_if_none(self.best_y):.6g}{self._violated_note(held)}")
+                   f"{self._best_text()}{self._violated_note(held)}")
         self.samples.append(Sample.of(e, [v.name for v in cfg.variables], self.best_y, self._best_list(),
                                       [self.violations[c.name] for c in cfg.constraints], self.n_infeasible, msg))
         self.report(
@@ -425,6 +425,10 @@ class Run:
                 "critical constraint " + "; ".join(c.describe(values[c.name]) for c in broken)
             )
 
+    def _best_text(self) -> str:
+        """The best seen for MSG; only feasible points count, so there may be none yet."""
+        return "no feasible point" if self.best_y is None else f"best {self.best_y:.6g}"
+
     def _violated_note(self, held: Mapping[str, bool]) -> str:
         broken = [n for n, ok in held.items() if not ok]
         return f"; violated: {listed(broken)}" if broken else ""
@@ -473,7 +477,7 @@ class Run:
         elif how == "aborted":
             head, state, status = f"run {self.run_id} aborted at step {self.step}", "IDLE", "aborted"
         else:
-            head = f"run {self.run_id} {how} after {self.step} steps: best {nan_if_none(self.best_y):.6g}"
+            head = f"run {self.run_id} {how} after {self.step} steps: {self._best_text()}"
             state, status = "DONE", how
             log.info("run finished", run_id=self.run_id, status=how, best=self.best_y)
         msg = ending(head, end)

@@ -74,7 +74,7 @@ def test_a_pickled_prior_is_checked_with_the_daemons_trust_rules(tmp_path, capsy
     assert code == 1 and "prior.model: not trusted" in lines[0] and "--trust-model" in lines[0]
     path = write(tmp_path, "trusted", lab_run(lab, trust=True))
     code, lines = check(capsys, path)
-    assert code == 1 and "started without --trusted-models" in lines[0]
+    assert code == 1 and "no trusted model folder is given" in lines[0]
     code, lines = check(capsys, path, "--trusted-models", str(lab.parent))
     assert code == 0, lines
     assert "LumeTorchModel, 3 inputs, 2 outputs" in lines[0]

@@ -261,13 +261,28 @@ def test_constants_become_prior_constants_with_a_prior_model():
 
 def test_xopt3_config_carries_generator_and_stopping_condition():
     notes: list[str] = []
-    cfg = vocs_to_config(y(XOPT3_CONFIG), notes=notes)
+    cfg = vocs_to_config(y(XOPT3_CONFIG), {"travel_order": "as_written"}, notes=notes)
     assert cfg["acquisition"] == {"kind": "ucb", "beta": 0.5}
-    assert cfg["steps"] == 12
+    assert cfg["steps"] == 11  # 12 evaluations, the first the current point
     assert [v["max_travel"] for v in cfg["variables"]] == [0.785397, 1.57079]  # 6 digits, rounded down
     assert cfg["constraints"] == [{"name": "c2", "pv": "c2", "below": 0.5}]
     assert any("evaluator: not used" in n for n in notes) and any("constants ['a']: dropped" in n for n in notes)
     assert detect_format(y(XOPT3_CONFIG)) == "vocs"
+
+
+def test_a_travel_list_that_xopt_may_have_scrambled_is_refused_naming_the_pairs():
+    # Xopt.yaml() writes the variables sorted and max_travel_distances as it was: x1, x2 may be a re-sort
+    # of x2, x1, so the pairing is not known. By name in the map it is; or the user vouches for the file.
+    with pytest.raises(InterchangeError, match=r"by position \(x1 0.25, x2 0.5\).*variables.NAME.max_travel"):
+        vocs_to_config(y(XOPT3_CONFIG))
+    by_name = {"variables": {"x1": {"max_travel": 0.5}, "x2": {"max_travel": 0.25}}}
+    assert [v["max_travel"] for v in vocs_to_config(y(XOPT3_CONFIG), by_name)["variables"]] == [0.5, 0.25]
+    unsorted = y(XOPT3_CONFIG)
+    unsorted["generator"]["vocs"]["variables"] = {"x2": [0, 3.14159], "x1": [0, 3.14159]}  # not Xopt's writing
+    assert [v["name"] for v in vocs_to_config(unsorted)["variables"]] == ["x2", "x1"]
+    equal = y(XOPT3_CONFIG)
+    equal["generator"]["max_travel_distances"] = [0.25, 0.25]  # any pairing gives the same travel
+    assert [v["max_travel"] for v in vocs_to_config(equal)["variables"]] == [0.785397, 0.785397]
 
 
 def test_longhand_vocs_reads_as_the_shorthand():

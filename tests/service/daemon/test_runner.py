@@ -341,6 +341,14 @@ def test_constraints_are_measured_stored_counted_and_best_seen_is_feasible_only(
     assert machine.read(["A:BCTRL"])["A:BCTRL"].value == 0.3  # a non-critical violation: the run went on
 
 
+def test_a_run_without_a_feasible_point_says_so(rig):
+    runner, _, configs = rig
+    (configs / "never.yaml").write_text(yaml.safe_dump({**BOWL, "constraints": [{**NEG_ABOVE, "above": 100.0}]}))
+    run, st = run_to_done(runner, "never")
+    assert run.best_objective is None
+    assert "no feasible point" in st.msg and "nan" not in st.msg, st.msg
+
+
 def test_a_critical_constraint_violation_ends_the_run_and_restores_the_snapshot(rig):
     runner, machine, configs = rig
     (configs / "crit.yaml").write_text(yaml.safe_dump({**BOWL, "constraints": [{**NEG_ABOVE, "critical": True}]}))

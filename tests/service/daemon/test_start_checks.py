@@ -140,7 +140,7 @@ def test_the_lab_model_as_machine_and_prior_named_by_a_path_beside_the_config(tm
     "trust, trusted, words",
     [
         (False, "lab", ["prior.model: ", "--trust-model", "prior.trust: true"]),
-        (True, None, ["prior.trust is set, but the daemon was started without --trusted-models"]),
+        (True, None, ["prior.trust is set, but no trusted model folder is given"]),
         (True, "elsewhere", ["prior.trust is set, but 3 of the files to unpickle lie outside the trusted model"]),
     ],
 )

@@ -82,22 +82,30 @@ class ConstraintConfig(Constraint):
 
 
 class InitialConfig(_Strict):
-    """Where a new run starts. `from_run`: an earlier run's evaluations on the same variables (those inside
-    the current bounds) are the engine's data, written nowhere; the run measures the current point, then steps."""
+    """Where a new run starts. `from_run` / `from_file`: an earlier run's evaluations on the same variables
+    (those inside the current bounds), from Heron's store or from a file Xopt or Badger saved, are the
+    engine's data, written nowhere; the run measures the current point, then steps."""
 
-    kind: Literal["current", "random", "fixed", "from_run"] = Field(
+    kind: Literal["current", "random", "fixed", "from_run", "from_file"] = Field(
         "current", description="current: the machine as it stands; random: n points in box (default: the bounds); "
-                               "fixed: the points; from_run: an earlier run's evaluations as data")
+                               "fixed: the points; from_run: an earlier run's evaluations as data; from_file: "
+                               "evaluations Xopt or Badger saved, as data")
     n: int = Field(1, ge=1, le=MAX_COUNT, description="random: number of points")
     box: dict[str, tuple[float, float]] | None = Field(None, description="random: per-variable (low, high)")
     points: list[dict[str, float]] = Field(default_factory=list, max_length=MAX_COUNT, description="fixed: the points")
     run: str | None = Field(None, min_length=1, description="from_run: the earlier run's id or unique prefix")
+    file: str | None = Field(
+        None, min_length=1, description="from_file: Xopt data (.csv; .parquet with heron[export]) or an Xopt dump / "
+                                        "Badger run archive (.yaml), relative to the config's folder; its columns "
+                                        "are named as the variables, the objective and the constraints")
     seed: int = Field(0, description="random: the points' seed")
 
     @model_validator(mode="after")
     def _run_given(self) -> InitialConfig:
         if (self.kind == "from_run") != (self.run is not None):
             raise ValueError("give run (an earlier run's id) exactly when kind is from_run")
+        if (self.kind == "from_file") != (self.file is not None):
+            raise ValueError("give file (saved Xopt or Badger evaluations) exactly when kind is from_file")
         return self
 
 
@@ -206,7 +214,7 @@ class RunConfig(_Strict):
         ramps in by max_travel, dry run too).
         """
         ini = self.initial
-        if ini.kind in ("current", "from_run"):
+        if ini.kind in ("current", "from_run", "from_file"):
             return [self.clamped(current)]
         if ini.kind == "fixed":
             return [dict(p) for p in ini.points]

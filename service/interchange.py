@@ -688,7 +688,8 @@ def vocs_to_config(
     if vocs.get("evaluator"):
         notes.append("evaluator: not used; Heron writes the setpoint PVs and reads the objective's PVs itself")
     if vocs.get("data"):
-        notes.append("data: the saved evaluations are not imported")
+        notes.append("data: the saved evaluations are not part of the config; seed a run from them with "
+                     "initial: {kind: from_file, file: THIS_FILE}")
     return _build(_parse_vocs(problem_vocs, where), extras, mapping, ask, notes)
 
 
@@ -762,7 +763,8 @@ _BADGER_NOTES = {
     "formulas": "not translated; give the objective's pvs and expression in the map",
     "constraint_formulas": "not translated",
     "observable_formulas": "not translated",
-    "data": "the saved evaluations are not imported",
+    "data": "the saved evaluations are not part of the config; seed a run from them with initial: "
+            "{kind: from_file, file: THIS_FILE}",
     "script": "not run",
 }
 # Fields a routine may hold that need no note: read above, or meaningless to Heron.

@@ -68,15 +68,16 @@ def config_names(configs: Path) -> list[str]:
 
 @dataclass(frozen=True)
 class Seed:
-    """An earlier run's evaluations as a new run's data (`initial: {kind: from_run}`): nothing is written for them."""
+    """Earlier evaluations as a new run's data (`initial: {kind: from_run | from_file}`): nothing is written
+    for them."""
 
-    run_id: str
+    source: str  # "run ID" or "file NAME"
     pairs: list[Observation]  # (x, y), or (x, y, constraint values) for a run with constraints
     dropped: int  # measured, but outside the current bounds
     unconstrained: int = 0  # measured without a value of each of this run's constraints
 
     def describe(self) -> str:
-        text = f"seeded with {len(self.pairs)} evaluations of run {self.run_id}"
+        text = f"seeded with {len(self.pairs)} evaluations of {self.source}"
         text += f" ({self.dropped} outside the bounds dropped)" if self.dropped else ""
         return text + (f" ({self.unconstrained} without the constraints' values dropped)" if self.unconstrained else "")
 
@@ -95,8 +96,10 @@ def _from_run(cfg: RunConfig, run: str) -> RunConfig:
 
 def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | None]:
     """For `initial: from_run`, the config naming the earlier run by its full id, and that run's observed
-    evaluations inside the current bounds. ConfigError if the run is unknown, tuned other variables,
-    measured another objective, or has nothing inside the bounds."""
+    evaluations inside the current bounds; for `from_file`, the file's. ConfigError if the run is unknown,
+    tuned other variables, measured another objective, or has nothing inside the bounds."""
+    if cfg.initial.kind == "from_file" and cfg.initial.file is not None:
+        return cfg, _seed_from_file(cfg, cfg.beside(cfg.initial.file))
     if cfg.initial.kind != "from_run" or cfg.initial.run is None:
         return cfg, None
     try:
@@ -110,27 +113,55 @@ def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | Non
     o = stored["objective"]
     if (o.get("expression"), o.get("pvs")) != (cfg.objective.expression, cfg.objective.pvs):
         raise ConfigError(f"initial.run: run {earlier.id} measured another objective ({o.get('expression')})")
+    measured = [(e.x, e.objective, e.constraints) for e in store.evaluations(earlier.id)
+                if e.observed and e.objective is not None]  # not a dry run's or a failed measurement
+    seed = _seed(cfg, f"run {earlier.id}", measured, "initial.run")
+    return _from_run(cfg, earlier.id), seed
+
+
+def _seed_from_file(cfg: RunConfig, path: Path) -> Seed:
+    """Xopt's or Badger's saved evaluations: columns named as the variables, the objective and the constraints."""
+    from service.seed_file import number, read_rows
+
+    rows, declared = read_rows(path)
+    names = cfg.problem.names
+    if declared is not None and sorted(declared) != sorted(names):
+        raise ConfigError(f"initial.file: {path.name} tuned other variables ({', '.join(declared)})")
+    columns = set(rows[0]) if rows else set()
+    missing = [n for n in [*names, cfg.objective.name, *(c.name for c in cfg.constraints)] if n not in columns]
+    if missing:
+        raise ConfigError(f"initial.file: {path.name} has no column {missing[0]!r} (its columns: "
+                          f"{', '.join(sorted(columns)) or 'none'})")
+    measured = []
+    for row in rows:
+        x = {n: number(row[n]) for n in names}
+        y = number(row[cfg.objective.name])
+        if y is not None and all(v is not None for v in x.values()):
+            measured.append((x, y, {c.name: number(row[c.name]) for c in cfg.constraints}))
+    return _seed(cfg, f"file {path.name}", measured, "initial.file")
+
+
+def _seed(cfg: RunConfig, source: str, measured: list[tuple[dict, float, dict]], field: str) -> Seed:
+    """The measured evaluations inside the current bounds with a value of every constraint, as engine data."""
     pairs: list[Observation] = []
     dropped = unconstrained = 0
-    for e in store.evaluations(earlier.id):
-        if not e.observed or e.objective is None:
-            continue  # a dry run's or a failed measurement: not taken at e.x
+    for x, y, constraints in measured:
         try:
-            cfg.problem.point(e.x)
+            cfg.problem.point(x)
         except ValueError:
             dropped += 1
             continue
-        values = {c.name: e.constraints.get(c.name) for c in cfg.constraints}
+        values = {c.name: constraints.get(c.name) for c in cfg.constraints}
         if any(v is None for v in values.values()):
             unconstrained += 1  # the engine models every constraint at every point
             continue
-        pairs.append((e.x, e.objective, {n: float(v) for n, v in values.items() if v is not None})
-                     if values else (e.x, e.objective))
+        pairs.append((x, y, {n: float(v) for n, v in values.items() if v is not None}) if values else (x, y))
     if not pairs:
         without = f", {unconstrained} without every constraint's value" if unconstrained else ""
-        raise ConfigError(f"initial.run: run {earlier.id} has no measured evaluation inside the bounds "
-                          f"({dropped} outside{without})")
-    return _from_run(cfg, earlier.id), Seed(earlier.id, pairs, dropped, unconstrained)
+        raise ConfigError(
+            f"{field}: {source} has no measured evaluation inside the bounds ({dropped} outside{without})"
+        )
+    return Seed(source, pairs, dropped, unconstrained)
 
 
 def resumed_config(stored: RunConfig, configs: Path, started_from: str) -> RunConfig:

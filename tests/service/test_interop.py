@@ -121,17 +121,20 @@ def xopt(tmp_path, monkeypatch):
     return xopt
 
 
-def evaluator_module(tmp_path: Path, outputs: dict[str, float | None]) -> None:
-    """An Xopt evaluator: each output a bowl in the variables (None) or the constant given."""
-    (tmp_path / "heron_toy_eval.py").write_text(f"OUTPUTS = {outputs!r}\n" + TOY_EVAL)
+def evaluator_module(tmp_path: Path, outputs: dict[str, float | None]) -> str:
+    """An Xopt evaluator, each output a bowl in the variables (None) or the constant given: its function's
+    import path, a module of the test's own (Python keeps the modules it has imported)."""
+    module = f"heron_toy_eval_{tmp_path.name.replace('-', '_')}"
+    (tmp_path / f"{module}.py").write_text(f"OUTPUTS = {outputs!r}\n" + TOY_EVAL)
+    return f"{module}.evaluate"
 
 
 def test_xopt_loads_the_export_runs_a_step_and_keeps_each_travel_with_its_variable(tmp_path, xopt):
     config = constrained()
-    exported = as_written(config_to_xopt(config, "heron_toy_eval.evaluate"))
-    vocs = exported["generator"]["vocs"]
-    evaluator_module(tmp_path, {**dict.fromkeys([*vocs["objectives"], *vocs["observables"]]),
-                                "emit_x": 0.5, "charge": 2e8})  # both constraints hold
+    vocs = config_to_vocs(config)
+    evaluate = evaluator_module(tmp_path, {**dict.fromkeys([*vocs["objectives"], *vocs["observables"]]),
+                                           "emit_x": 0.5, "charge": 2e8})  # both constraints hold
+    exported = as_written(config_to_xopt(config, evaluate))
     X = xopt.Xopt.from_yaml(yaml.safe_dump(exported, sort_keys=False))
     assert X.vocs.constant_names == [] and set(X.vocs.variable_names) == {v["name"] for v in config["variables"]}
     X.random_evaluate(2)
@@ -148,10 +151,10 @@ def test_a_file_saved_by_xopt_imports_and_its_scrambled_travel_is_refused(tmp_pa
 
     vocs = xopt.VOCS(variables={"SOLN": [0.0, 1.0], "QUAD": [0.0, 4.0]}, objectives={"size": "MINIMIZE"},
                      constraints={"emit": ["LESS_THAN", 1.0]})
-    evaluator_module(tmp_path, {"size": None, "emit": 0.5})
+    evaluate = evaluator_module(tmp_path, {"size": None, "emit": 0.5})
     for travel, name in (([0.25, 0.25], "equal"), ([0.00625, 0.0025], "distinct")):
         X = xopt.Xopt(generator=ExpectedImprovementGenerator(vocs=vocs, max_travel_distances=travel),
-                      evaluator=xopt.Evaluator(function="heron_toy_eval.evaluate"))
+                      evaluator=xopt.Evaluator(function=evaluate))
         (tmp_path / f"{name}.yaml").write_text(X.yaml())
     # Xopt itself pairs the reloaded list with the sorted variables: SOLN's travel went to QUAD
     reloaded = xopt.Xopt.from_yaml((tmp_path / "distinct.yaml").read_text())
@@ -233,3 +236,30 @@ def test_a_routine_saved_by_badger_imports_with_its_critical_constraint_and_init
     assert [(v["name"], v["max_travel"]) for v in cfg["variables"]] == [("x0", 0.15), ("x1", 0.2)]
     r = heron("config", "import", str(tmp_path / "saved.yaml"), "--format", "vocs")
     assert r.returncode == 2 and "this is a Badger routine" in r.stderr  # as a VOCS it would lose both
+
+
+def test_a_run_seeds_from_an_xopt_dump_with_the_same_variables_only(tmp_path, xopt):
+    from xopt.generators.bayesian import ExpectedImprovementGenerator
+
+    from service.config import ConfigError, RunConfig
+    from service.daemon.wiring import resolve_seed
+
+    evaluate = evaluator_module(tmp_path, {"objective": None})
+    vocs = xopt.VOCS(variables={"A:BCTRL": [-2.0, 2.0], "B:BCTRL": [-2.0, 2.0]}, objectives={"objective": "MINIMIZE"})
+    X = xopt.Xopt(generator=ExpectedImprovementGenerator(vocs=vocs), evaluator=xopt.Evaluator(function=evaluate))
+    X.random_evaluate(6)
+    X.dump(str(tmp_path / "dump.yaml"))  # also the shape of a Badger run archive: a routine with its data
+    variables = [{"name": n, "low": -2.0, "high": 2.0, "max_travel": 1.0} for n in ("A:BCTRL", "B:BCTRL")]
+    cfg = RunConfig.model_validate({"variables": [{**variables[0], "low": 0.0}, variables[1]],
+                                    "objective": {"pvs": {"y": "Y"}, "expression": "y"},
+                                    "initial": {"kind": "from_file", "file": "dump.yaml"}})
+    cfg._source = tmp_path / "run.yaml"
+    _, seed = resolve_seed(cfg, store=None)
+    inside = [(dict(zip(("A:BCTRL", "B:BCTRL"), row[:2], strict=True)), row[2])
+              for row in X.data[["A:BCTRL", "B:BCTRL", "objective"]].itertuples(index=False) if row[0] >= 0.0]
+    assert seed is not None and seed.dropped == 6 - len(inside)
+    assert seed.pairs == [(pytest.approx(x), pytest.approx(y)) for x, y in inside]
+    one = RunConfig.model_validate({**cfg.model_dump(), "variables": variables[:1]})
+    one._source = cfg.source
+    with pytest.raises(ConfigError, match=r"dump.yaml tuned other variables \(A:BCTRL, B:BCTRL\)"):
+        resolve_seed(one, store=None)

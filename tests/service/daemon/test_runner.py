@@ -1,6 +1,8 @@
 """The run loop over the in-process simulated machine: fast, no Channel Access."""
 
 import math
+import subprocess
+import sys
 import time
 
 import pytest
@@ -269,6 +271,36 @@ def test_a_run_seeded_from_an_earlier_one_starts_from_its_data_inside_the_bounds
     engine = wiring.engine_of(cfg, None, kept)
     engine.observe(evals[0].x, evals[0].objective)
     assert engine.suggest() == pytest.approx(evals[1].x, abs=1e-12)
+
+
+def test_a_run_seeded_from_xopt_data_takes_the_rows_inside_the_bounds_and_writes_nothing_for_them(rig):
+    runner, _, configs = rig
+    first, _ = run_to_done(runner, "bowl")
+    r = subprocess.run([sys.executable, "-m", "service.cli", "runs", "--store", str(runner.store.path), "export",
+                        first.id, "--format", "xopt", "--out", str(configs / "data.csv")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rows = (configs / "data.csv").read_text().splitlines()
+    assert rows[0] == "A:BCTRL,B:BCTRL,objective,Y"  # Xopt's columns: the VOCS's names
+    (configs / "data.csv").write_text("\n".join([rows[0] + ",xopt_error", *(f"{r},False" for r in rows[1:]),
+                                                  "0.1,0.1,,,False", "0.2,0.2,9.0,9.0,True"]) + "\n")
+    narrow = {**BOWL, "variables": [{**BOWL["variables"][0], "low": -1.2}, BOWL["variables"][1]],
+              "initial": {"kind": "from_file", "file": "data.csv"}, "steps": 1}
+    (configs / "from_file.yaml").write_text(yaml.safe_dump(narrow))
+    earlier = runner.store.evaluations(first.id)
+    outside = sum(e.x["A:BCTRL"] < -1.2 for e in earlier)
+    second, _ = run_to_done(runner, "from_file")
+    assert runner.store.events(second.id)[0].message == (  # the empty and the failed row are not evaluations
+        f"seeded with {len(earlier) - outside} evaluations of file data.csv ({outside} outside the bounds dropped)")
+    evals = runner.store.evaluations(second.id)
+    assert [e.kind for e in evals] == ["initial", "step"] and runner.store.writes(second.id)[0].reason == "step 1"
+    cfg = RunConfig.model_validate(yaml.safe_load(second.config_yaml))
+    engine = wiring.engine_of(cfg, None, [(e.x, e.objective) for e in earlier if e.x["A:BCTRL"] >= -1.2])
+    engine.observe(evals[0].x, evals[0].objective)
+    assert engine.suggest() == pytest.approx(evals[1].x, abs=1e-12)  # the file's data, exactly
+    (configs / "other.yaml").write_text(yaml.safe_dump({**narrow, "objective": {**BOWL["objective"], "name": "f"}}))
+    ok, msg = runner.command("START", "other")
+    assert not ok and msg.startswith("START refused: initial.file: data.csv has no column 'f' (its columns: ")
 
 
 def test_seed_run_replaces_the_configs_initial_points_and_bad_seeds_are_refused(rig):

@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt torch
-	$(PY) -m pip install -q -c constraints.txt -e '.[bench,export,pva,test,test-interop,lint,docs]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[bench,export,pva,web,test,test-interop,lint,docs]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -18,6 +18,7 @@ nav:
       - Physicists: physicists.md
       - Deployers: deployers.md
       - Coming from Badger or Xopt: interchange.md
+      - The web view: web.md
       - Development: development.md
   - Reference:
       - Run config: reference/config.md

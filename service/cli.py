@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "heron config check site/configs/*.yaml"),
     "models": ("models.cli", "list the shipped models, export them (lume-torch), update their channels",
                "heron models list"),
+    "web": ("service.web.cli", "a read-only web view of the runs, live and past (needs heron[web])",
+            "heron web --store site/heron-runs.sqlite"),
     "init": ("service.site_files", "write the example run configs and the Phoebus screen into a folder",
              "heron init site"),
 }
@@ -46,7 +48,8 @@ def _plugin_commands() -> dict[str, tuple[str, str, str]]:
 
 COMMANDS.update(_plugin_commands())
 # Optional packages (pyproject's extras) → the extra that installs them.
-OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench", "p4p": "pva"}
+OPTIONAL = {"pyarrow": "export", "dask": "bench", "distributed": "bench", "p4p": "pva", "starlette": "web",
+            "uvicorn": "web", "jinja2": "web", "markdown": "web"}
 
 
 DAEMONS = ("serve", "sim-ioc")  # long-running servers: their logs are read by machines (journald, a collector)

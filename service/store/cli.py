@@ -113,23 +113,19 @@ def _show(store: RunStore, rec: RunRecord, evals: list[Evaluation]) -> int:
 
 def _export_xopt(rec: RunRecord, evals: list[Evaluation], out: str) -> int:
     """Xopt's data: `Xopt.add_data(pandas.read_csv(out))`, or a generator's `add_data`."""
-    import csv
-
     import yaml
 
-    from service.store.db import xopt_columns, xopt_rows
+    from service.store.export import xopt_csv
 
     config = yaml.safe_load(rec.config_yaml)
-    rows = xopt_rows(evals, config)
+    text, n = xopt_csv(evals, config)
     with open(out, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=[col for col, _, _ in xopt_columns(config)])
-        writer.writeheader()
-        writer.writerows({k: "" if v is None else repr(v) for k, v in row.items()} for row in rows)
-    skipped = len(evals) - len(rows)
+        f.write(text)
+    skipped = len(evals) - n
     why = f" ({skipped} left out: not observed or no objective)" if skipped else ""
-    print(f"{len(rows)} evaluations → {out}{why}")
+    print(f"{n} evaluations → {out}{why}")
     for c in config.get("constraints", []):
-        if rows and all(row[c["name"]] is None for row in rows):
+        if n and all(e.constraints.get(c["name"]) is None for e in evals if e.observed and e.objective is not None):
             print(f"constraint {c['name']}: not recorded in this run; its column is empty")
     return 0
 
@@ -160,26 +156,18 @@ def _print_constraints(rec: RunRecord, evals: list[Evaluation]) -> None:
 
 
 def _export(rec: RunRecord, evals: list[Evaluation], fmt: str, out: str | None) -> int:
-    from service.store.db import evaluation_rows
+    from service.store.export import heron_csv, heron_parquet
 
     if fmt == "xopt":
         return _export_xopt(rec, evals, out or f"{rec.id}.xopt.csv")
     out = out or f"{rec.id}.{fmt}"
-    rows = evaluation_rows(evals)
     if fmt == "csv":
-        import csv
-
-        columns = list(dict.fromkeys(k for row in rows for k in row))  # every row's keys, first seen first
         with open(out, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=columns)
-            writer.writeheader()
-            writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
+            f.write(heron_csv(evals))
     else:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        pq.write_table(pa.Table.from_pylist(rows), out)
-    print(f"{len(rows)} evaluations → {out}")
+        with open(out, "wb") as b:
+            b.write(heron_parquet(evals))
+    print(f"{len(evals)} evaluations → {out}")
     return 0
 
 

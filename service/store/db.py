@@ -135,11 +135,21 @@ class StoreReplaced(sqlite3.OperationalError):
 
 
 class RunStore:
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, read_only: bool = False):
+        """The store at `path`, created if missing; `read_only`: opened for reading only (a viewer beside
+        the daemon), never created, migrated or written."""
         self.path = Path(path)
+        self._lock = threading.Lock()
+        if read_only:
+            if not self.path.is_file():
+                raise FileNotFoundError(f"no run store {self.path}")
+            uri = f"{self.path.resolve().as_uri()}?mode=ro"
+            self._db = sqlite3.connect(uri, uri=True, check_same_thread=False, isolation_level=None)
+            self._db.execute("PRAGMA busy_timeout=5000")  # the daemon may be writing
+            self._identity = self._file_identity()
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._lock = threading.Lock()
         with self._lock:
             self._db.execute("PRAGMA journal_mode=DELETE")  # also turns a store written in WAL mode back
             self._db.execute("PRAGMA synchronous=FULL")  # a rollback journal needs it to survive a power cut

@@ -42,11 +42,18 @@ def event_marks(events: Sequence[Event]) -> list[tuple[float, list[str]]]:
 def plot_run(
     run: RunRecord, evaluations: list[Evaluation], out: str | Path, events: Sequence[Event] = ()
 ) -> Path:
-    import matplotlib
+    """The run's figure (`run_figure`) as a PNG file at `out`."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    run_figure(run, evaluations, events).savefig(out, dpi=110)
+    return out
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def run_figure(run: RunRecord, evaluations: list[Evaluation], events: Sequence[Event] = ()) -> Any:
+    """The figure the module docstring describes (a matplotlib Figure, made without pyplot, so that a
+    server may draw one per request)."""
     import yaml
+    from matplotlib.figure import Figure
 
     obs = [e for e in evaluations if e.observed and e.objective is not None]
     if not obs:
@@ -62,7 +69,7 @@ def plot_run(
     constraints = yaml.safe_load(run.config_yaml).get("constraints") or []
 
     rows = 3 if constraints else 2
-    fig = plt.figure(figsize=(12, 10 if constraints else 7.5))
+    fig = Figure(figsize=(12, 10 if constraints else 7.5))
     grid = fig.add_gridspec(rows, 2, height_ratios=[3, 2, 2][:rows], width_ratios=[3, 2])
     ax1 = fig.add_subplot(grid[0, 0])
     ax_w = fig.add_subplot(grid[1, 0], sharex=ax1)
@@ -131,11 +138,7 @@ def plot_run(
         for x, labels in event_marks(events):
             ax_c.axvline(x, color=EVENT_COLORS[labels[-1]], ls="--", lw=1.2)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def _plot_constraints(ax: Any, obs: list[Evaluation], constraints: list[dict[str, Any]]) -> None:

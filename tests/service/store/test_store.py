@@ -58,6 +58,20 @@ def test_everything_committed_is_read_back_by_a_fresh_connection(tmp_path):
     assert other.mark_interrupted() == [run] and other.run(run[:10]).status == "interrupted"
 
 
+def test_a_read_only_store_reads_what_the_daemon_writes_and_can_write_nothing(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no run store"):
+        RunStore(tmp_path / "missing.sqlite", read_only=True)
+    assert not (tmp_path / "missing.sqlite").exists()  # not created
+    store, run = fill(tmp_path / "runs.sqlite")
+    viewer = RunStore(tmp_path / "runs.sqlite", read_only=True)
+    assert viewer.run().id == run and len(viewer.evaluations(run)) == 4
+    store.set_status(run, "done", "finished", ended=True)  # the daemon goes on writing beside it
+    assert viewer.run(run).status == "done"
+    with pytest.raises(sqlite3.OperationalError, match="readonly"):
+        viewer.set_status(run, "fault")
+    assert store.run(run).status == "done"
+
+
 def test_runs_cli_lists_exports_and_plots(tmp_path, capsys):
     store, run = fill(tmp_path / "runs.sqlite")
     db = str(tmp_path / "runs.sqlite")

@@ -165,8 +165,9 @@ def _export(rec: RunRecord, evals: list[Evaluation], fmt: str, out: str | None) 
         with open(out, "w", newline="") as f:
             f.write(heron_csv(evals))
     else:
+        data = heron_parquet(evals)  # first: without pyarrow, no empty file is left behind
         with open(out, "wb") as b:
-            b.write(heron_parquet(evals))
+            b.write(data)
     print(f"{len(evals)} evaluations → {out}")
     return 0
 

@@ -160,7 +160,9 @@ def test_version_and_a_missing_optional_package(tmp_path, capsys, monkeypatch):
     assert exit_.value.code == 0 and capsys.readouterr().out == f"heron {__version__}\n"
     fill(tmp_path / "runs.sqlite")
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # as if the export extra were not installed
+    monkeypatch.chdir(tmp_path)  # where the export would go
     assert main(["runs", "--store", str(tmp_path / "runs.sqlite"), "export", "--format", "parquet"]) == 2
+    assert not list(tmp_path.glob("*.parquet"))  # nothing half-written
     # what a wheel user can install too: the requirement itself, as pyproject.toml declares it
     assert capsys.readouterr().err == (
         "heron runs: needs the optional package pyarrow (Heron's 'export' extra): pip install 'pyarrow>=20'\n")

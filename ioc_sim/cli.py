@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--prefix", default="", help="prepended to every PV name")
     parser.add_argument("--list-pvs", action="store_true", help="print the PV names and exit")
+    parser.add_argument("--protocols", default="ca", choices=["ca", "ca,pva"],
+                        help="serve over Channel Access (default), or PV Access too (ca,pva; needs heron[pva])")
 
 
 class _RefusedPuts(logging.Filter):
@@ -84,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _interrupt)
     log.info("serving", machine=ioc.entry.name, model=args.model, pvs=len(ioc.pvdb), prefix=args.prefix)
-    serve(ioc.pvdb)
+    serve(ioc.pvdb, pva=args.protocols == "ca,pva")
     log.info("stopped")
     return 0
 

@@ -387,10 +387,20 @@ def make_ioc(
     )
 
 
-def serve(pvdb) -> None:
-    """Serve ``pvdb`` until interrupted (SIGINT, or SIGTERM made to raise KeyboardInterrupt)."""
+def serve(pvdb, pva: bool = False) -> None:
+    """Serve ``pvdb`` until interrupted (SIGINT, or SIGTERM made to raise KeyboardInterrupt); `pva`: over
+    PV Access too, on EPICS_PVAS_INTF_ADDR_LIST's interfaces (loopback when it is unset)."""
+    beside = None
+    if pva:
+        import os
 
+        from service.pva_mirror import PvaMirror, mirror_forever
+
+        interfaces = os.environ.get("EPICS_PVAS_INTF_ADDR_LIST", "").split() or ["127.0.0.1"]
+
+        def beside():
+            return mirror_forever(lambda loop: PvaMirror(pvdb, loop, interfaces))
     try:
-        serve_ca(pvdb)
+        serve_ca(pvdb, beside=beside)
     except KeyboardInterrupt:
         pass

@@ -15,7 +15,7 @@ from __future__ import annotations
 import asyncio
 import ipaddress
 import socket
-from collections.abc import Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 
 import caproto as ca
 from caproto.asyncio.server import Context, VirtualCircuit
@@ -114,10 +114,16 @@ def free_port() -> int:
             continue
 
 
-def serve(pvdb: Mapping, interfaces: Sequence[str] | None = None) -> None:
-    """Serve ``pvdb`` until the loop ends; KeyboardInterrupt reaches the caller."""
+def serve(pvdb: Mapping, interfaces: Sequence[str] | None = None,
+          beside: Callable[[], Awaitable[None]] | None = None) -> None:
+    """Serve ``pvdb`` until the loop ends; KeyboardInterrupt reaches the caller. ``beside`` runs in the
+    same loop while it serves (service.pva_mirror: the same PVs over PV Access)."""
 
     async def main() -> None:
-        await NoDelayContext(pvdb, interfaces).run()  # the Context must be made inside the running loop
+        context = NoDelayContext(pvdb, interfaces)  # the Context must be made inside the running loop
+        if beside is None:
+            await context.run()
+        else:
+            await asyncio.gather(context.run(), beside())
 
     asyncio.run(main())

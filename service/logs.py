@@ -28,7 +28,9 @@ def configure_logging(json: bool = False, level: str = "INFO") -> None:
     """Route structlog and stdlib logging to stderr, as JSON for daemons or console text for people."""
     _current.update(json=json, level=level)
     level_no = logging.getLevelName(level.upper())
-    renderer: Any = structlog.processors.JSONRenderer() if json else structlog.dev.ConsoleRenderer(colors=False)
+    # plain tracebacks: the same text whether or not rich happens to be installed (it renders one in ~1 s)
+    console = structlog.dev.ConsoleRenderer(colors=False, exception_formatter=structlog.dev.plain_traceback)
+    renderer: Any = structlog.processors.JSONRenderer() if json else console
     shared: list[Any] = [
         structlog.contextvars.merge_contextvars,
         structlog.processors.add_log_level,

@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-ca-repeater", action="store_true",
                         help="do not start a CA repeater when the host runs none (it makes reconnects to a "
                              "restarted IOC prompt)")
+    parser.add_argument("--protocols", default="ca", type=_protocols, metavar="ca[,pva]",
+                        help="serve the run-control PVs over Channel Access (default) and PV Access too "
+                             "(ca,pva; needs heron[pva]), on the same interfaces")
     parser.add_argument("--engine", choices=("process", "inline"), default="process",
                         help="where runs' engines compute: a worker process of their own (default), or in the "
                              "daemon's own process (inline)")
@@ -103,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
 
     def ready() -> None:
         notify.notify("READY=1")
-        log.info("ready", prefix=args.prefix, store=args.store)
+        log.info("ready", prefix=args.prefix, store=args.store, protocols=sorted(args.protocols))
         # Served: now start the engine's worker and build a simulated machine (torch), so that the
         # first START does not wait for them; before, they would only slow the PVs' start.
         if engines is not None:
@@ -120,8 +123,15 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     code = 0
+    beside = None
+    if "pva" in args.protocols:
+        from service.daemon.pva_server import PvaRunControl
+        from service.pva_mirror import mirror_forever
+
+        def beside():
+            return mirror_forever(lambda loop: PvaRunControl(group, loop, interfaces))
     try:
-        serve(group.pvdb, interfaces=interfaces)
+        serve(group.pvdb, interfaces=interfaces, beside=beside)
     except KeyboardInterrupt:
         pass
     except CaprotoRuntimeError as err:  # e.g. an interface this host does not have
@@ -140,6 +150,13 @@ def trusted_model_folders(given: list[Path] | None) -> tuple[Path, ...]:
     if given is not None:
         return tuple(given)
     return tuple(Path(p) for p in os.environ.get(TRUSTED_ENV, "").split(os.pathsep) if p.strip())
+
+
+def _protocols(text: str) -> frozenset[str]:
+    chosen = frozenset(p.strip().lower() for p in text.split(",") if p.strip())
+    if not chosen or not chosen <= {"ca", "pva"} or "ca" not in chosen:
+        raise argparse.ArgumentTypeError(f"{text!r}: ca, or ca,pva")
+    return chosen
 
 
 def _interfaces() -> list[str]:

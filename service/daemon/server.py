@@ -24,8 +24,8 @@ import logging
 import math
 import re
 import time
-from collections.abc import Callable
-from typing import ClassVar
+from collections.abc import Awaitable, Callable
+from typing import Any, ClassVar
 
 import structlog
 from caproto import AccessRights, AlarmSeverity, AlarmStatus, ChannelData, ChannelType, Forbidden
@@ -98,6 +98,14 @@ class _Guarded(ChannelData):
             log.info("channel without write access", pv=self.pvname, host=hostname, user=username)
 
     async def auth_write(self, hostname, username, data, data_type, metadata, **kwargs):
+        write = super().auth_write
+        return await self.write_as(hostname, username, data,
+                                   lambda: write(hostname, username, data, data_type, metadata, **kwargs))
+
+    async def write_as(self, hostname: str | None, username: str | None, data: Any,
+                       write: Callable[[], Awaitable[Any]] | None = None) -> Any:
+        """A client's write, over CA (`auth_write`) or PV Access (service.daemon.pva_server): the access
+        rules, then the PV's own write (`write`; default: its value handler with `data`)."""
         if AccessRights.WRITE not in self.check_access(hostname, username):
             log.warning("write refused", pv=self.pvname, host=hostname, user=username)
             raise WriteRefused(f"{self.pvname}: no write access for {username} on {hostname}")
@@ -105,7 +113,7 @@ class _Guarded(ChannelData):
         # The put handler runs inside: its log lines (the runner's "command") name the client too.
         with structlog.contextvars.bound_contextvars(host=hostname, user=username):
             try:
-                return await super().auth_write(hostname, username, data, data_type, metadata, **kwargs)
+                return await (write() if write is not None else self.write(data))
             except Exception as err:  # e.g. a CMD value that is no command: refused by caproto before our putter
                 why = str(err) or f"{_plain(data)!r} is not a value it takes"
                 if getattr(self, "enum_strings", None):

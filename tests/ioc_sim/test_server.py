@@ -12,7 +12,6 @@ from models.registry import MachineEntry
 from service.machine.sim import SimMachine, SimSettings
 from tests.service.machine.toy import Linear
 
-QUIET = SimSettings(output_noise=0.0, readback_noise=0.0, slew=0.5)
 
 
 class FailsOnce(Linear):
@@ -28,13 +27,17 @@ class FailsOnce(Linear):
 
 
 def test_an_exception_in_an_update_is_reported_and_the_scan_goes_on(capsys):
-    machine = SimMachine(FailsOnce(), settings=QUIET)
+    machine = SimMachine(FailsOnce(), settings=SimSettings(output_noise=0.0, readback_noise=0.0, slew=0.05))
     ioc = make_ioc(machine, MachineEntry("test", simulator="tests.service.machine.toy:Linear"), scan_period=0.01)
-    machine.put("a", 5.0)  # moving for 0.4 s: every update evaluates the model
+    machine.put("a", 5.0)  # moving for 4 s: every update evaluates the model
 
     async def run_briefly():
+        # until the scan has gone on past the failure (logging its traceback may take a while on a busy box)
         task = asyncio.create_task(ioc.run(SimpleNamespace(library=asyncio)))
-        await asyncio.sleep(0.3)
+        for _ in range(500):
+            await asyncio.sleep(0.01)
+            if FailsOnce.calls > 5 and ioc.sim.tick.value >= 3:
+                break
         task.cancel()
 
     asyncio.run(run_briefly())

@@ -305,7 +305,7 @@ def test_trusted_folders_rule_covers_every_file_unpickled(tmp_path):
     lab = path.parent
     assert isinstance(io.load_model(path, trust=True, trusted_folders=[lab]), io.LumeTorchModel)
     assert isinstance(io.load_model(path, trust=True, trusted_folders=[tmp_path]), io.LumeTorchModel)
-    with pytest.raises(io.UntrustedModelError, match=r"prior\.trust is set, but the daemon was started without"):
+    with pytest.raises(io.UntrustedModelError, match=r"prior\.trust is set, but no trusted model folder is given"):
         io.load_model(path, trust=True, trusted_folders=[])
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()

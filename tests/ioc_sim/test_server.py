@@ -13,7 +13,6 @@ from service.machine.sim import SimMachine, SimSettings
 from tests.service.machine.toy import Linear
 
 
-
 class FailsOnce(Linear):
     """Raises on its second evaluation, as a broken surrogate or a torch error would."""
 

@@ -331,40 +331,37 @@ class RunStore:
 
     # --- read by anyone ----------------------------------------------------------------------
 
-    def runs(self) -> list[RunRecord]:
-        with self._lock:
-            rows = self._db.execute(
-                "SELECT r.id, r.config_name, r.config_yaml, r.started, r.ended, r.status, r.message, r.dry_run,"
-                " r.direction, (SELECT COUNT(*) FROM evaluations e WHERE e.run_id = r.id)"
-                " FROM runs r ORDER BY r.started"
-            ).fetchall()
-        return [
-            RunRecord(rid, name, text, started, ended, status, msg, bool(dry), direction, n, self._best(rid, direction))
-            for rid, name, text, started, ended, status, msg, dry, direction, n in rows
-        ]
+    # Each run with its evaluation count and its best observed objective among the feasible evaluations
+    # (every constraint held), in one query: a store of a thousand runs is listed in milliseconds.
+    _RUNS = (
+        "SELECT r.id, r.config_name, r.config_yaml, r.started, r.ended, r.status, r.message, r.dry_run, r.direction,"
+        " (SELECT COUNT(*) FROM evaluations e WHERE e.run_id = r.id),"
+        " (SELECT CASE r.direction WHEN 'maximize' THEN MAX(e.objective) ELSE MIN(e.objective) END"
+        "  FROM evaluations e WHERE e.run_id = r.id AND e.observed = 1 AND e.objective IS NOT NULL"
+        "  AND NOT EXISTS (SELECT 1 FROM json_each(e.constraints) c WHERE json_extract(c.value, '$.held') = 0))"
+        " FROM runs r"
+    )
 
-    def _best(self, run_id: str, direction: str) -> float | None:
-        """The best observed objective among the feasible evaluations (every constraint held)."""
+    def runs(self) -> list[RunRecord]:
+        return self._records(" ORDER BY r.started")
+
+    def _records(self, where: str, params: tuple = ()) -> list[RunRecord]:
         with self._lock:
-            rows = self._db.execute(
-                "SELECT objective, constraints FROM evaluations WHERE run_id = ? AND observed = 1"
-                " AND objective IS NOT NULL",
-                (run_id,),
-            ).fetchall()
-        values = [y for y, c in rows if all(v["held"] for v in json.loads(c).values())]
-        if not values:
-            return None
-        return max(values) if direction == "maximize" else min(values)
+            rows = self._db.execute(self._RUNS + where, params).fetchall()
+        return [RunRecord(rid, name, text, started, ended, status, msg, bool(dry), direction, n, best)
+                for rid, name, text, started, ended, status, msg, dry, direction, n, best in rows]
 
     def run(self, run_id: str | None = None) -> RunRecord:
         """A run by id, or by unique id prefix; None: the latest."""
-        runs = self.runs()
-        if not runs:
-            raise KeyError("the store holds no runs")
         if run_id is None:
-            return runs[-1]
-        hits = [r for r in runs if r.id.startswith(run_id)]
+            latest = self._records(" ORDER BY r.started DESC, r.rowid DESC LIMIT 1")
+            if not latest:
+                raise KeyError("the store holds no runs")
+            return latest[0]
+        hits = self._records(" WHERE substr(r.id, 1, ?) = ? ORDER BY r.started", (len(run_id), run_id))
         if len(hits) != 1:
+            if not hits and not self._records(" LIMIT 1"):
+                raise KeyError("the store holds no runs")
             raise KeyError(f"no run {run_id!r}" if not hits else f"{run_id!r} matches {len(hits)} runs")
         return hits[0]
 

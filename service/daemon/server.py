@@ -72,7 +72,7 @@ def _string(name: str, doc: str) -> pvproperty:
                       record="stringout")
 
 
-class WriteRefused(Forbidden):
+class AccessDenied(Forbidden):
     """A write from a client the access rules do not let write this PV."""
 
 
@@ -80,7 +80,7 @@ class RefusalFilter(logging.Filter):
     """caproto logs a refused write as an error with a traceback; the daemon has logged it once already."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not (record.exc_info and isinstance(record.exc_info[1], WriteRefused))
+        return not (record.exc_info and isinstance(record.exc_info[1], AccessDenied))
 
 
 class _Guarded(ChannelData):
@@ -108,7 +108,7 @@ class _Guarded(ChannelData):
         rules, then the PV's own write (`write`; default: its value handler with `data`)."""
         if AccessRights.WRITE not in self.check_access(hostname, username):
             log.warning("write refused", pv=self.pvname, host=hostname, user=username)
-            raise WriteRefused(f"{self.pvname}: no write access for {username} on {hostname}")
+            raise AccessDenied(f"{self.pvname}: no write access for {username} on {hostname}")
         log.info("pv write", pv=self.pvname, host=hostname, user=username)
         # The put handler runs inside: its log lines (the runner's "command") name the client too.
         with structlog.contextvars.bound_contextvars(host=hostname, user=username):

@@ -171,6 +171,7 @@ class RunStore:
         return st.st_dev, st.st_ino
 
     def close(self) -> None:
+        """Close the connection (the file stays)."""
         self._db.close()
 
     @property
@@ -209,6 +210,7 @@ class RunStore:
         dry_run: bool = False,
         message: str = "",
     ) -> str:
+        """A new run, status 'running' (and, unless a dry run, its restore 'pending'); returns its id."""
         run_id = time.strftime("%Y%m%d-%H%M%S", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
         now = time.time()
         self._tx(
@@ -222,18 +224,21 @@ class RunStore:
         return run_id
 
     def save_snapshot(self, run_id: str, values: Mapping[str, float]) -> None:
+        """The setpoints as the run found them: what a restore writes back."""
         self._tx(
             "INSERT INTO snapshot (run_id, pv, value) VALUES (?,?,?)",
             [(run_id, pv, float(v)) for pv, v in values.items()],
         )
 
     def log_writes(self, run_id: str, records: Iterable[WriteRecord]) -> None:
+        """Machine writes (old value, new value, reason), before they reach the machine."""
         self._tx(
             "INSERT INTO writes (run_id, t, pv, old, new, reason, dry_run) VALUES (?,?,?,?,?,?,?)",
             [(run_id, r.timestamp, r.pv, _finite(r.old), r.new, r.reason, int(r.dry_run)) for r in records],
         )
 
     def add_evaluation(self, run_id: str, e: Evaluation) -> None:
+        """One evaluation, whole (NaN kept as NULL)."""
         self._tx(
             f"INSERT INTO evaluations ({_EVALUATION_COLUMNS}) VALUES ({', '.join('?' * 18)})",
             (
@@ -261,6 +266,7 @@ class RunStore:
         )
 
     def update_timings(self, run_id: str, idx: int, timings: Mapping[str, float]) -> None:
+        """An evaluation's timings, once the step that made it has ended."""
         self._tx(
             "UPDATE evaluations SET timings = ? WHERE run_id = ? AND idx = ?", (json.dumps(dict(timings)), run_id, idx)
         )
@@ -343,6 +349,7 @@ class RunStore:
     )
 
     def runs(self) -> list[RunRecord]:
+        """Every run, oldest first."""
         return self._records(" ORDER BY r.started")
 
     def _records(self, where: str, params: tuple = ()) -> list[RunRecord]:
@@ -366,10 +373,12 @@ class RunStore:
         return hits[0]
 
     def snapshot(self, run_id: str) -> dict[str, float]:
+        """The run's snapshot: PV → value as found."""
         with self._lock:
             return dict(self._db.execute("SELECT pv, value FROM snapshot WHERE run_id = ?", (run_id,)).fetchall())
 
     def writes(self, run_id: str) -> list[WriteRecord]:
+        """The run's machine writes, in the order made."""
         with self._lock:
             rows = self._db.execute(
                 "SELECT pv, old, new, reason, dry_run, t FROM writes WHERE run_id = ? ORDER BY id", (run_id,)
@@ -388,6 +397,7 @@ class RunStore:
         return [Event(*row) for row in rows]
 
     def evaluations(self, run_id: str) -> list[Evaluation]:
+        """The run's evaluations, in order."""
         with self._lock:
             rows = self._db.execute(
                 "SELECT idx, step, kind, x, objective, observed, readbacks, channel_values, severity, flags,"

@@ -162,7 +162,7 @@ def test_access_file_lets_its_operators_start_and_nobody_else_move_anything(mach
             time.sleep(0.05)
         assert "snapshot restored" in message() and setpoints() == OPERATOR
         log = events(daemon)
-        assert "WriteRefused" not in daemon.log_tail(10**7)  # one JSON line per refusal, no caproto traceback
+        assert "AccessDenied" not in daemon.log_tail(10**7)  # one JSON line per refusal, no caproto traceback
     refused = {(e["host"], e["user"], e["pv"]) for e in log if e["event"] == "write refused"}
     assert refused == {(h, u, P + pv) for h, u in [("opi1", "mallory"), ("opi2", "alice"), ("far-away-host", "mallory")]
                        for pv in PUTS}

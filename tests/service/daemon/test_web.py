@@ -19,9 +19,10 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+import yaml
 
 from service.store import RunStore
-from tests.service.daemon.conftest import msg, wait_state
+from tests.service.daemon.conftest import SMALL, msg, wait_state
 from tests.service.daemon.test_ca import start
 
 playwright = pytest.importorskip("playwright.sync_api")
@@ -73,9 +74,13 @@ def browser():
         b.close()
 
 
-def test_the_live_page_follows_a_run_then_history_overlay_and_download(web, browser, store_path, artifacts):
+def test_the_live_page_follows_a_run_then_history_overlay_and_download(web, browser, configs, store_path, artifacts):
+    # a second between evaluations: the page is up before the run ends, however busy the box
+    paced = {**SMALL, "settle": {**SMALL["settle"], "delay": 1.0}}
+    (configs / "paced.yaml").write_text(yaml.safe_dump(paced))
     page = browser.new_page(viewport={"width": 1400, "height": 1100}, accept_downloads=True)
-    run_id = start("small", store_path)
+    page.goto(web)  # the browser started and the page answered before the run starts
+    run_id = start("paced", store_path)
     page.goto(f"{web}/runs/{run_id}")
     store = RunStore(store_path, read_only=True)
     lags, n = [], 0
@@ -104,8 +109,10 @@ def test_the_live_page_follows_a_run_then_history_overlay_and_download(web, brow
     page.goto(web)  # the history: the newest first
     rows = page.locator("#runs tr")
     assert rows.nth(1).inner_text().strip().startswith(second) and rows.nth(2).inner_text().strip().startswith(run_id)
-    page.goto(f"{web}/?config=small&status=done")
-    assert page.locator("#runs tr").count() >= 3
+    page.goto(f"{web}/?config=paced")  # filtered by config
+    shown = page.locator("#runs").inner_text()
+    assert run_id in shown and second not in shown
+    page.goto(f"{web}/?status=done")
     page.check(f"input[value='{run_id}']")
     page.check(f"input[value='{second}']")
     page.screenshot(path=artifacts / "history.png", full_page=True)

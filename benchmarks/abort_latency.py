@@ -22,8 +22,8 @@ import numpy as np
 import yaml
 
 from benchmarks.output import default
-from service.ca_server import free_port
-from service.daemon.demo import _ca_env, _Process
+from service.ca_server import free_port, loopback_env
+from service.daemon.demo import _Process
 
 PREFIX = "AB:"
 QUAD = {"unit": "kG", "atol": 0.01, "rtol": 0.0, "max_travel": 1.5}
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=default("abort-latency"), help="results folder")
     args = parser.parse_args(argv)
     ioc_port, daemon_port = free_port(), free_port()
-    os.environ.update(_ca_env([ioc_port, daemon_port]))
+    os.environ.update(loopback_env([ioc_port, daemon_port]))
     import epics
 
     from service.store import RunStore

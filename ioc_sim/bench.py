@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from service.ca_server import free_port
+from service.ca_server import free_port, loopback_env
 
 
 def _stats(seconds: list[float]) -> dict[str, float]:
@@ -68,13 +68,7 @@ def _time_reads(epics, names: list[str], reads: int) -> dict[str, dict[str, floa
 def measure(reads: int = 200, ioc_args: tuple[str, ...] = ()) -> dict[str, dict[str, float]]:
     """Time full injector reads; returns {case: {median_ms, p95_ms, max_ms}}. Sets this process's CA env."""
     port = free_port()
-    os.environ.update(
-        EPICS_CA_ADDR_LIST=f"127.0.0.1:{port}",
-        EPICS_CA_AUTO_ADDR_LIST="NO",
-        EPICS_CAS_INTF_ADDR_LIST="127.0.0.1",
-        EPICS_CAS_BEACON_ADDR_LIST="127.255.255.255",
-        EPICS_CAS_AUTO_BEACON_ADDR_LIST="NO",
-    )
+    os.environ.update(loopback_env([port]))
     import epics  # reads the CA environment at its first call: after the lines above
 
     from models.registry import machine

@@ -114,6 +114,18 @@ def free_port() -> int:
             continue
 
 
+def loopback_env(ports: Sequence[int]) -> dict[str, str]:
+    """The Channel Access environment of servers and clients on this host alone: clients search the given
+    server ports on 127.0.0.1 only, servers listen on loopback and beacon to 127.255.255.255."""
+    return {
+        "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in ports),
+        "EPICS_CA_AUTO_ADDR_LIST": "NO",
+        "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
+        "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
+        "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
+    }
+
+
 def serve(pvdb: Mapping, interfaces: Sequence[str] | None = None,
           beside: Callable[[], Awaitable[None]] | None = None) -> None:
     """Serve ``pvdb`` until the loop ends; KeyboardInterrupt reaches the caller. ``beside`` runs in the

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.speed import common
+from service.ca_server import free_port, loopback_env
 
 OUT = common.RESULTS / "daemon.json"
 PREFIX = "HB:"
@@ -52,22 +52,8 @@ print(n)
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _ca_env(ports: list[int]) -> dict[str, str]:
-    return {
-        "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in ports),
-        "EPICS_CA_AUTO_ADDR_LIST": "NO",
-        "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
-        "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
-        "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
-        "OMP_NUM_THREADS": "1",
-        "PYTHONPATH": str(common.ROOT),
-    }
+    return {**loopback_env(ports), "OMP_NUM_THREADS": "1", "PYTHONPATH": str(common.ROOT)}
 
 
 def _cpu_s(pid: int) -> float:
@@ -199,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.replot:
         results = json.loads(args.out.read_text())
     else:
-        ioc_port, daemon_port = _free_port(), _free_port()
+        ioc_port, daemon_port = free_port(), free_port()
         os.environ.update(_ca_env([ioc_port, daemon_port]))  # before pyepics reads it
         env = {**os.environ, "EPICS_CA_SERVER_PORT": str(ioc_port)}
         ioc = subprocess.Popen([sys.executable, "-m", "ioc_sim", "--machine", "injector", "--slew", "5"], env=env,

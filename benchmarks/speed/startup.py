@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import time
 from pathlib import Path
 
 from benchmarks.speed import common
+from service.ca_server import free_port, loopback_env
 
 OUT = common.RESULTS / "startup.json"
 SERVERS = {
@@ -42,12 +42,8 @@ while True:
 
 
 def first_pv_s(server: str, root: Path) -> float:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    ca = {"EPICS_CA_SERVER_PORT": str(port), "EPICS_CA_ADDR_LIST": f"127.0.0.1:{port}", "EPICS_CA_AUTO_ADDR_LIST": "NO",
-          "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255", "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
-          "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1"}
+    port = free_port()
+    ca = {"EPICS_CA_SERVER_PORT": str(port), **loopback_env([port])}
     args, pv = SERVERS[server]
     with tempfile.TemporaryDirectory() as tmp:
         configs = root / "service" / "share" / "configs"  # the checkout's own example configs

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import random
-import socket
 import statistics
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from typing import Any
 import yaml
 
 from benchmarks.speed import common
+from service.ca_server import free_port
 from service.site_files import example_config
 from service.store import Evaluation, RunStore
 
@@ -83,9 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         print(f"store: {args.runs} runs × {args.evaluations} evaluations in {time.perf_counter() - t0:.0f} s, "
               f"{path.stat().st_size / 2**20:.1f} MiB", flush=True)
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
+        port = free_port()
         server = subprocess.Popen([sys.executable, "-m", "service.cli", "web", "--store", str(path),
                                    "--listen", f"127.0.0.1:{port}"], stdout=subprocess.DEVNULL)
         base = f"http://127.0.0.1:{port}"

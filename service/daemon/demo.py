@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-from service.ca_server import free_port
+from service.ca_server import free_port, loopback_env
 from service.site_files import example_config
 
 PREFIX = "DEMO:"
@@ -26,16 +26,6 @@ MISMATCH = {
     "input_offset": {"SOLN:IN20:121:BCTRL": 0.0001, "QUAD:IN20:525:BCTRL": 0.05},
     "output_scale": {"OTRS:IN20:571:XRMS": 1.05, "OTRS:IN20:571:YRMS": 0.97},
 }
-
-
-def _ca_env(ports: list[int]) -> dict[str, str]:
-    return {
-        "EPICS_CA_ADDR_LIST": " ".join(f"127.0.0.1:{p}" for p in ports),
-        "EPICS_CA_AUTO_ADDR_LIST": "NO",
-        "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
-        "EPICS_CAS_BEACON_ADDR_LIST": "127.255.255.255",
-        "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
-    }
 
 
 def _prior_model() -> tuple[str | None, str]:
@@ -83,7 +73,7 @@ def _interrupt(signum, frame) -> None:
 def run_demo(steps: int, keep: bool) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     ioc_port, daemon_port = free_port(), free_port()
-    os.environ.update(_ca_env([ioc_port, daemon_port]))  # before pyepics' first CA call
+    os.environ.update(loopback_env([ioc_port, daemon_port]))  # before pyepics' first CA call
     from service.machine.epics import start_repeater
 
     start_repeater()  # else libca's first context looks for a caRepeater executable, which pyepics does not ship
@@ -107,7 +97,7 @@ def run_demo(steps: int, keep: bool) -> int:
 
     print(f"Heron demo: simulated LCLS injector IOC on 127.0.0.1:{ioc_port}, daemon on 127.0.0.1:{daemon_port}")
     print(f"  prior: {prior_text}; the IOC's machine is mismatched (see {work / 'mismatch.yaml'})")
-    env = {**os.environ, **_ca_env([ioc_port, daemon_port])}
+    env = {**os.environ, **loopback_env([ioc_port, daemon_port])}
     procs: list[_Process] = []
     try:
         ioc = _Process("simulated IOC", [sys.executable, "-m", "ioc_sim", "--machine", "injector", "--slew", "2.0",

@@ -29,7 +29,7 @@ from service.cancel import check, wait
 from service.config import ConfigError, RunConfig
 from service.daemon import wiring
 from service.daemon.background import Worker
-from service.daemon.samples import Sample
+from service.daemon.samples import Sample, nan_if_none
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement, SetpointChanged
 from service.store import Evaluation, RunStore
@@ -78,10 +78,6 @@ class Signals:
     stop: threading.Event
     abort: threading.Event
     closing: threading.Event
-
-
-def nan_if_none(v: float | None) -> float:
-    return math.nan if v is None else float(v)
 
 
 class Run:

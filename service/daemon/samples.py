@@ -38,19 +38,20 @@ class Sample:
         return cls(
             eval=e.idx + 1,
             t=e.t,
-            obj=_nan(e.objective),
-            obj_best=_nan(best),
-            prior_w=_nan(e.prior_w),
-            prior_r=_nan(e.prior_r),
-            prior_mae=_nan(e.prior_mae),
+            obj=nan_if_none(e.objective),
+            obj_best=nan_if_none(best),
+            prior_w=nan_if_none(e.prior_w),
+            prior_r=nan_if_none(e.prior_r),
+            prior_mae=nan_if_none(e.prior_mae),
             var_values=tuple(e.x[n] for n in names),
             var_best=tuple(best_x),
-            con_values=tuple(_nan(v) for v in e.constraints.values()),
+            con_values=tuple(nan_if_none(v) for v in e.constraints.values()),
             con_violations=tuple(float(n) for n in con_violations),
             violations=violations,
             msg=msg,
         )
 
 
-def _nan(v: float | None) -> float:
+def nan_if_none(v: float | None) -> float:
+    """A value for a PV or a sample: NaN where there is none."""
     return math.nan if v is None else float(v)

@@ -99,10 +99,19 @@ def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_
     machine.start()  # rebooted: its records at their defaults, not where the run or the operator left them
     assert wait_state({"FAULT"}, timeout=120) == "FAULT", msg()
     settle(timeout=90)
-    if get("UNRESTORED", as_string=True):  # the IOC came back after the restore gave up: restore by hand
+    # The IOC came back after the restore gave up: restore by hand, again while the daemon's channels to
+    # the rebooted IOC have not reconnected yet (on a busy box, libca's reconnection takes a while)
+    t0 = time.monotonic()
+    while get("UNRESTORED", as_string=True) and time.monotonic() - t0 < 120:
         assert command("RESTORE") == 1, msg()
-        assert wait_state({"IDLE", "DONE"}, timeout=60), msg()
-        settle()
+        time.sleep(0.5)
+        assert _wait(lambda: get("STATE", as_string=True) != "RESTORING"), msg()
+        if get("UNRESTORED", as_string=True):
+            assert "cannot read" in msg(), msg()  # any other failure is the test's failure
+            time.sleep(2.0)
+    assert not get("UNRESTORED", as_string=True), msg()
+    assert wait_state({"IDLE", "DONE"}, timeout=60), msg()
+    settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
 
 

@@ -17,7 +17,8 @@ Q = "QUAD:IN20:361:BCTRL"
 
 @pytest.fixture(scope="module")
 def pva_ioc(ca_ports):
-    env = {**ca_ports.server_env(ca_ports.ioc_aux), "EPICS_PVAS_SERVER_PORT": str(free_port())}
+    # the daemon's spare port: this package's IOCs hold ioc and ioc_aux
+    env = {**ca_ports.server_env(ca_ports.daemon_aux), "EPICS_PVAS_SERVER_PORT": str(free_port())}
     argv = sim_ioc_argv("injector", "--prefix", "PV:", "--protocols", "ca,pva", "--slew", "50")
     with ServerProcess(argv, env, ready_pv="PV:SIM:INJECTOR:TICK") as server:
         yield server

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import shutil
 import socket
@@ -25,6 +26,7 @@ from service.store import RunStore
 from tests.service.daemon.conftest import SMALL, msg, wait_state
 from tests.service.daemon.test_ca import start
 
+RESULTS = Path(__file__).resolve().parents[3] / "benchmarks" / "results"
 playwright = pytest.importorskip("playwright.sync_api")
 CHROMIUM = shutil.which("chromium")
 pytestmark = [pytest.mark.timeout(240),
@@ -50,7 +52,8 @@ def web(machine, store_path, tmp_path):
         port = s.getsockname()[1]
     log = (tmp_path / "web.log").open("wb")
     server = subprocess.Popen([sys.executable, "-m", "service.cli", "web", "--store", str(store_path),
-                               "--listen", f"127.0.0.1:{port}"], stdout=log, stderr=subprocess.STDOUT)
+                               "--results", str(RESULTS), "--listen", f"127.0.0.1:{port}"],
+                              stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
     while True:
@@ -145,3 +148,14 @@ def test_the_view_writes_nothing_and_takes_no_command(web, store_path):
             urllib.request.urlopen(web + path, timeout=5)
         assert missing.value.code == 404
     assert store_path.read_bytes() == before
+
+
+def test_the_campaign_results_are_browsable_with_their_command_and_commit(web):
+    index = urllib.request.urlopen(f"{web}/results", timeout=10).read().decode()
+    assert 'href="/results/constrained"' in index and 'href="/results/amis-transfer"' in index
+    page = urllib.request.urlopen(f"{web}/results/constrained", timeout=10).read().decode()
+    recorded = json.loads((RESULTS / "constrained" / "results.json").read_text())
+    assert "heron bench constrained --runs 30 --steps 20" in page and recorded["commit"] in page
+    assert "<table>" in page and 'src="/results/constrained/best_feasible.png"' in page
+    with urllib.request.urlopen(f"{web}/results/constrained/best_feasible.png", timeout=10) as figure:
+        assert figure.headers["Content-Type"] == "image/png" and figure.read(8) == b"\x89PNG\r\n\x1a\n"

@@ -85,13 +85,14 @@ def machine(ioc, daemon):
         daemon.start()
     wait_state({"IDLE", "DONE", "FAULT"}, timeout=60)
     sim = SimControl("injector")
-    sim.reset()
     # This test process searched for these names on the same port when tests/ioc_sim's IOC served them;
     # a channel disconnected since then is searched for on libca's back-off, and in the whole suite the
-    # package's first test found this IOC only after more than 20 s (alone, at once): wait for them.
-    names = [*OPERATOR, *(q.replace("BCTRL", "BACT") for q in QUADS)]
+    # package's first test found this IOC only after more than 20 s (alone, at once): wait for them,
+    # the IOC's own control PV first.
+    names = [sim.pv("RESET"), *OPERATOR, *(q.replace("BCTRL", "BACT") for q in QUADS)]
     missing = [n for n in names if not wait_for_pv(n, timeout=90)]
     assert not missing, f"the IOC's PVs did not connect: {missing}"
+    sim.reset()
     for pv, v in OPERATOR.items():
         assert epics.caput(pv, v, wait=True, timeout=20) == 1, pv
     settle_readbacks()

@@ -69,12 +69,15 @@ class PvaMirror:
             write_as = getattr(data, "write_as", None)
             job = write_as(_host(op.peer()), op.account(), new) if write_as else data.write(new)
             try:
-                asyncio.run_coroutine_threadsafe(job, self.loop).result(PUT_TIMEOUT_S)
+                asyncio.run_coroutine_threadsafe(_then_sync(job), self.loop).result(PUT_TIMEOUT_S)
             except Exception as err:  # noqa: BLE001 - every refusal goes back to the client as its put's error
                 op.done(error=str(err) or f"{data.pvname}: {new!r} refused")
             else:
-                self.sync()  # a client that waits on its put reads what it did
                 op.done()
+
+        async def _then_sync(job: Any) -> None:
+            await job
+            self.sync()  # in the loop, as every sync: a client that waits on its put reads what it did
 
         return put
 

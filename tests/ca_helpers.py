@@ -38,6 +38,13 @@ def sim_ioc_argv(machine: str, *args: str) -> list[str]:
     return [sys.executable, "-m", "ioc_sim", "--machine", machine, *args]
 
 
+def serve_argv(prefix: str, configs: Path, store: Path, *args: str) -> list[str]:
+    """The command line of ``heron --log-json serve`` with its PV prefix, configs folder and store, in this
+    interpreter."""
+    return [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", prefix,
+            "--configs", str(configs), "--store", str(store), *args]
+
+
 def wait_for_pv(name: str, timeout: float = 30.0, process: subprocess.Popen | None = None) -> bool:
     """Poll until ``name`` answers a get (True), ``timeout`` passes or ``process`` exits (False)."""
     pv = epics.get_pv(name)

@@ -8,7 +8,7 @@ import sys
 import epics
 import pytest
 import yaml
-from ca_helpers import ServerProcess, wait_for_pv
+from ca_helpers import ServerProcess, serve_argv, wait_for_pv
 
 from service.ca_server import free_port
 
@@ -71,8 +71,7 @@ def store_path(tmp_path_factory):
 
 @pytest.fixture(scope="package")
 def daemon(ca_ports, ioc, configs, store_path):
-    argv = [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", PREFIX,
-            "--configs", str(configs), "--store", str(store_path)]
+    argv = serve_argv(PREFIX, configs, store_path)
     with ServerProcess(argv, ca_ports.server_env(ca_ports.daemon_aux), ready_pv=PREFIX + "HEARTBEAT") as server:
         yield server
 

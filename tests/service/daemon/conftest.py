@@ -5,13 +5,12 @@ Package scope: both stop when this folder's tests end, freeing the ports for oth
 
 from __future__ import annotations
 
-import sys
 import time
 
 import epics
 import pytest
 import yaml
-from ca_helpers import ServerProcess, sim_ioc_argv, wait_for_pv
+from ca_helpers import ServerProcess, serve_argv, sim_ioc_argv, wait_for_pv
 
 from ioc_sim.control import SimControl
 
@@ -70,8 +69,7 @@ def store_path(tmp_path_factory):
 
 @pytest.fixture(scope="package")
 def daemon(ca_ports, ioc, configs, store_path):
-    argv = [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", PREFIX,
-            "--configs", str(configs), "--store", str(store_path)]
+    argv = serve_argv(PREFIX, configs, store_path)
     with ServerProcess(argv, ca_ports.server_env(ca_ports.daemon), ready_pv=PREFIX + "HEARTBEAT") as server:
         yield server
 

@@ -8,13 +8,12 @@ The daemon tunes its own simulated injector (`--machine sim:injector`): this is 
 from __future__ import annotations
 
 import getpass
-import sys
 import time
 
 import epics
 import pytest
 import yaml
-from ca_helpers import ServerProcess
+from ca_helpers import ServerProcess, serve_argv
 
 from service.ca_server import free_port
 from tests.service.daemon.conftest import SMALL
@@ -28,9 +27,8 @@ def serve(ca_ports, tmp_path, *extra: str) -> ServerProcess:
     configs = tmp_path / "configs"
     configs.mkdir(exist_ok=True)
     (configs / "small.yaml").write_text(yaml.safe_dump({**SMALL, "steps": 2}))
-    argv = [sys.executable, "-m", "service.cli", "--log-json", "serve", "--prefix", PREFIX, "--protocols", "ca,pva",
-            "--machine", "sim:injector", "--engine", "inline", "--configs", str(configs),
-            "--store", str(tmp_path / "runs.sqlite"), *extra]
+    argv = serve_argv(PREFIX, configs, tmp_path / "runs.sqlite", "--protocols", "ca,pva", "--machine", "sim:injector",
+                      "--engine", "inline", *extra)
     env = {**ca_ports.server_env(ca_ports.daemon_aux), "EPICS_PVAS_SERVER_PORT": str(free_port())}
     return ServerProcess(argv, env, ready_pv=PREFIX + "HEARTBEAT").start()
 

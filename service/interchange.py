@@ -602,8 +602,10 @@ def _overlay(cfg: dict[str, Any], overlay: Mapping[str, Any]) -> None:
             cfg[key] = value
 
 
-def validate(config: Mapping[str, Any]) -> RunConfig:
-    """A run-config dict as the daemon would take it."""
+def validate(config: Mapping[str, Any] | RunConfig) -> RunConfig:
+    """A run-config dict as the daemon would take it (a RunConfig is one already)."""
+    if isinstance(config, RunConfig):
+        return config
     if not isinstance(config, Mapping):
         raise InterchangeError(f"expected a run config (a mapping), got {type(config).__name__}")
     try:
@@ -821,7 +823,7 @@ def badger_to_config(
     return _build(problem, extras, mapping, ask, notes)
 
 
-def config_to_vocs(config: Mapping[str, Any], notes: list[str] | None = None) -> dict[str, Any]:
+def config_to_vocs(config: Mapping[str, Any] | RunConfig, notes: list[str] | None = None) -> dict[str, Any]:
     """An Xopt VOCS (shorthand form, which Xopt 2 and 3 both read) from a run-config dict."""
     notes = [] if notes is None else notes
     cfg = validate(config)
@@ -894,7 +896,7 @@ def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
 _GENERATORS = {kind: name for name, kind in _ACQUISITION.items()}
 
 
-def config_to_xopt(config: Mapping[str, Any], evaluator: str, notes: list[str] | None = None) -> dict[str, Any]:
+def config_to_xopt(config: Mapping[str, Any] | RunConfig, evaluator: str, notes: list[str] | None = None) -> dict[str, Any]:
     """A whole Xopt 3 config (the generator holding the VOCS, `evaluator` as the evaluator's function, a
     MaxEvaluationsCondition) that `Xopt.from_yaml` loads.
 
@@ -903,7 +905,7 @@ def config_to_xopt(config: Mapping[str, Any], evaluator: str, notes: list[str] |
     that saving the file again in Xopt keeps each travel with its variable."""
     notes = [] if notes is None else notes
     cfg = validate(config)
-    vocs = config_to_vocs(config, notes)
+    vocs = config_to_vocs(cfg, notes)
     variables = sorted(cfg.variables, key=lambda v: v.name)
     vocs["variables"] = {v.name: vocs["variables"][v.name] for v in variables}
     generator: dict[str, Any] = {"name": _GENERATORS[cfg.acquisition.kind]}
@@ -926,7 +928,7 @@ def config_to_badger(config: Mapping[str, Any], environment: str, notes: list[st
     (fixed points as initial_points; the current setting as Badger's add_curr action)."""
     notes = [] if notes is None else notes
     cfg = validate(config)
-    xopt = config_to_xopt(config, "", notes)
+    xopt = config_to_xopt(cfg, "", notes)
     generator = dict(xopt["generator"])
     vocs = generator.pop("vocs")
     routine: dict[str, Any] = {

@@ -896,7 +896,9 @@ def config_to_mapping(config: Mapping[str, Any]) -> dict[str, Any]:
 _GENERATORS = {kind: name for name, kind in _ACQUISITION.items()}
 
 
-def config_to_xopt(config: Mapping[str, Any] | RunConfig, evaluator: str, notes: list[str] | None = None) -> dict[str, Any]:
+def config_to_xopt(
+    config: Mapping[str, Any] | RunConfig, evaluator: str, notes: list[str] | None = None
+) -> dict[str, Any]:
     """A whole Xopt 3 config (the generator holding the VOCS, `evaluator` as the evaluator's function, a
     MaxEvaluationsCondition) that `Xopt.from_yaml` loads.
 

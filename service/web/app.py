@@ -246,5 +246,6 @@ def _results_meta(folder: Path) -> dict[str, Any]:
         return {}
     cfg = data.get("config") or {}
     flags = " ".join(f"--{k} {v}" for k, v in cfg.items() if k in ("runs", "steps", "seed"))
-    return {"command": f"heron bench {folder.name} {flags}".strip(), "commit": data.get("commit", ""),
+    commit = data.get("commit") or data.get("git_commit", "")  # constrained's key, the campaigns' key
+    return {"command": f"heron bench {folder.name} {flags}".strip(), "commit": commit,
             "machine": data.get("machine", ""), "wall_s": data.get("wall_s")}

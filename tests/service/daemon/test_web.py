@@ -157,5 +157,8 @@ def test_the_campaign_results_are_browsable_with_their_command_and_commit(web):
     recorded = json.loads((RESULTS / "constrained" / "results.json").read_text())
     assert "heron bench constrained --runs 30 --steps 20" in page and recorded["commit"] in page
     assert "<table>" in page and 'src="/results/constrained/best_feasible.png"' in page
+    page = urllib.request.urlopen(f"{web}/results/amis-transfer", timeout=10).read().decode()  # a campaign's
+    recorded = json.loads((RESULTS / "amis-transfer" / "results.json").read_text())
+    assert "heron bench amis-transfer --runs 30 --steps 20" in page and recorded["git_commit"] in page
     with urllib.request.urlopen(f"{web}/results/constrained/best_feasible.png", timeout=10) as figure:
         assert figure.headers["Content-Type"] == "image/png" and figure.read(8) == b"\x89PNG\r\n\x1a\n"

@@ -246,6 +246,10 @@ def _results_meta(folder: Path) -> dict[str, Any]:
         return {}
     cfg = data.get("config") or {}
     flags = " ".join(f"--{k} {v}" for k, v in cfg.items() if k in ("runs", "steps", "seed"))
-    commit = data.get("commit") or data.get("git_commit", "")  # constrained's key, the campaigns' key
-    return {"command": f"heron bench {folder.name} {flags}".strip(), "commit": commit,
-            "machine": data.get("machine", ""), "wall_s": data.get("wall_s")}
+    # constrained's keys, then the campaigns' (whose machine is a record: the CPU and its cores)
+    commit = data.get("commit") or data.get("git_commit", "")
+    machine = data.get("machine", "")
+    if isinstance(machine, dict):
+        machine = f"{machine.get('cpu', '')} ({machine.get('cpu_count', '?')} cores)"
+    return {"command": f"heron bench {folder.name} {flags}".strip(), "commit": commit, "machine": machine,
+            "wall_s": data.get("wall_s")}

@@ -160,5 +160,6 @@ def test_the_campaign_results_are_browsable_with_their_command_and_commit(web):
     page = urllib.request.urlopen(f"{web}/results/amis-transfer", timeout=10).read().decode()  # a campaign's
     recorded = json.loads((RESULTS / "amis-transfer" / "results.json").read_text())
     assert "heron bench amis-transfer --runs 30 --steps 20" in page and recorded["git_commit"] in page
+    assert f"{recorded['machine']['cpu']} ({recorded['machine']['cpu_count']} cores)" in page
     with urllib.request.urlopen(f"{web}/results/constrained/best_feasible.png", timeout=10) as figure:
         assert figure.headers["Content-Type"] == "image/png" and figure.read(8) == b"\x89PNG\r\n\x1a\n"

@@ -28,7 +28,7 @@ class PvaRunControl(PvaMirror):
         self._nt = _table_type(0, 0)
         self._table = SharedPV(nt=self._nt, initial=_table(self._nt, list(FIXED), {}))
         self._columns: tuple[int, int] = (0, 0)
-        self._shown = -1
+        self._shown: tuple[str, int] = ("", -1)  # the run and how many of its evaluations the table holds
         super().__init__(group.pvdb, loop, interfaces, extra={group.prefix + "EVALUATIONS": self._table})
 
     def sync(self) -> None:
@@ -36,7 +36,7 @@ class PvaRunControl(PvaMirror):
         self._post_table(self.group.runner.status())
 
     def _post_table(self, st: RunStatus) -> None:
-        if len(st.samples) == self._shown:
+        if (st.run_id, len(st.samples)) == self._shown:
             return
         names, constraints = [n for n in st.var_names if n], [n for n in st.con_names if n]
         columns: dict[str, list] = {c: [] for c in FIXED}
@@ -56,7 +56,7 @@ class PvaRunControl(PvaMirror):
             self._columns = (len(names), len(constraints))
         else:
             self._table.post(_table(self._nt, labels, columns))
-        self._shown = len(st.samples)
+        self._shown = (st.run_id, len(st.samples))
 
 
 def _table_type(n_variables: int, n_constraints: int) -> Any:

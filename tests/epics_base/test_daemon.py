@@ -101,17 +101,19 @@ def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_
     settle(timeout=90)
     # The IOC came back after the restore gave up: restore by hand, again while the daemon's channels to
     # the rebooted IOC have not reconnected yet (on a busy box, libca's reconnection takes a while)
-    t0 = time.monotonic()
+    t0, restored_by_hand = time.monotonic(), False
     while get("UNRESTORED", as_string=True) and time.monotonic() - t0 < 120:
         assert command("RESTORE") == 1, msg()
+        restored_by_hand = True
         time.sleep(0.5)
         assert _wait(lambda: get("STATE", as_string=True) != "RESTORING"), msg()
         if get("UNRESTORED", as_string=True):
             assert "cannot read" in msg(), msg()  # any other failure is the test's failure
             time.sleep(2.0)
     assert not get("UNRESTORED", as_string=True), msg()
-    assert wait_state({"IDLE", "DONE"}, timeout=60), msg()
-    settle()
+    if restored_by_hand:  # a RESTORE ends IDLE; the run's own restore leaves it in FAULT
+        assert wait_state({"IDLE", "DONE"}, timeout=60), msg()
+        settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
 
 

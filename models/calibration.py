@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -162,7 +162,8 @@ class CalibratedModel(MachineModel):
     def terms(self) -> tuple[dict[str, Term], dict[str, Term]]:
         """The fitted terms by channel name: (inputs, outputs), only channels with a fitted term."""
 
-        def collect(channels, offset, scale, fit_offset, fit_scale) -> dict[str, Term]:
+        def collect(channels: Sequence[Channel], offset: torch.Tensor, scale: torch.Tensor, fit_offset: torch.Tensor,
+                    fit_scale: torch.Tensor) -> dict[str, Term]:
             return {
                 c.name: Term(offset=float(offset[i]), scale=float(scale[i]),
                              fit_offset=bool(fit_offset[i]), fit_scale=bool(fit_scale[i]))
@@ -270,7 +271,8 @@ class CalibratedModel(MachineModel):
         return self.report
 
     @staticmethod
-    def _optimize(params: list[nn.Parameter], loss_fn, optimizer: str, steps: int, lr: float) -> int:
+    def _optimize(params: list[nn.Parameter], loss_fn: Callable[[], torch.Tensor], optimizer: str, steps: int,
+                  lr: float) -> int:
         if optimizer == "lbfgs":
             lbfgs = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe",
                                       tolerance_grad=1e-10, tolerance_change=1e-14)

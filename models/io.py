@@ -51,8 +51,9 @@ from models.base import Channel, MachineModel
 from models.nn import EvalPath, MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
 
-if TYPE_CHECKING:  # BoTorch only to write transformers: loading a model must not need it
+if TYPE_CHECKING:  # BoTorch only to write transformers, lume-torch only to convert: loading a model needs neither
     from botorch.models.transforms.input import AffineInputTransform
+    from lume_torch.models import TorchModel
 
 log = structlog.get_logger(__name__)
 
@@ -170,7 +171,7 @@ def _frozen_net(model: SurrogateModel) -> torch.nn.Module:
     return net.eval().requires_grad_(False)
 
 
-def to_lume_torch(model: SurrogateModel):
+def to_lume_torch(model: SurrogateModel) -> TorchModel:
     """The same model as a lume-torch ``TorchModel`` (in memory), for tools built on lume-torch."""
     from lume_torch.models import TorchModel
 
@@ -437,7 +438,7 @@ class LumeTorchModel(MachineModel):
     default takes the model's value at the default inputs.
     """
 
-    def __init__(self, torch_model):
+    def __init__(self, torch_model: TorchModel) -> None:
         from lume_torch.variables import TorchScalarVariable
 
         path = Path("<in memory>")

@@ -16,6 +16,7 @@ import asyncio
 import ipaddress
 import socket
 from collections.abc import Awaitable, Callable, Mapping, Sequence
+from typing import Any
 
 import caproto as ca
 from caproto.asyncio.server import Context, VirtualCircuit
@@ -66,7 +67,7 @@ class _Circuit(VirtualCircuit):
     def client_hostname(self, asserted: str | None) -> None:
         self._asserted_host = asserted  # None until the client's HostNameRequest
 
-    async def _process_command(self, command):
+    async def _process_command(self, command: ca.Message) -> object:
         if isinstance(command, ca.CreateChanRequest):
             try:
                 entry = self.context[command.name]  # also "PV$", "PV.{...}": names with modifiers
@@ -77,14 +78,14 @@ class _Circuit(VirtualCircuit):
                 opened(self.client_hostname, self.client_username)
         return await super()._process_command(command)
 
-    async def send(self, *commands):
+    async def send(self, *commands: ca.Message) -> object:
         # caproto answers a put with callback that raised (refused, a value it cannot take) with an
         # ErrorResponse alone, not with the put's own reply, which is what a client waiting on the put
         # looks for. Reply to the put itself, with the failure status, as EPICS base does.
         return await super().send(*map(_as_put_reply, commands))
 
 
-def _as_put_reply(command):
+def _as_put_reply(command: ca.Message) -> ca.Message:
     if isinstance(command, ca.ErrorResponse):
         request = command.original_request
         if request.command == ca.WriteNotifyRequest.ID:
@@ -95,7 +96,7 @@ def _as_put_reply(command):
 class NoDelayContext(Context):
     CircuitClass = _Circuit
 
-    async def tcp_handler(self, client, addr):
+    async def tcp_handler(self, client: Any, addr: tuple[str, int]) -> None:
         client.writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         await super().tcp_handler(client, addr)
 

@@ -18,7 +18,7 @@ import json
 import math
 
 import torch
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
 from models.fel73.lattice import DESIGN_FILE, DTYPE, GIRDER, QuadSpec, build_lattice, entrance_beam
 from models.fel73.transport import Transport, bmag, quad_plane_map, twiss
@@ -100,7 +100,7 @@ STAGES = ((0, ("IN20", "L1", "MATCH1")), (1, ("BC2", "L3")), (2, ("LTU",)))
 
 
 def _match_stage(transport: Transport, targets: Targets, design: torch.Tensor, point: int, free: torch.Tensor,
-                 restarts: int, generator: torch.Generator, good_enough: float):
+                 restarts: int, generator: torch.Generator, good_enough: float) -> OptimizeResult:
     """Least squares on one target's mismatch, β over the caps up to it, and a pull to the start."""
     start = design[free].clone()
     upto = targets.points[point] + 1

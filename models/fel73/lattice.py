@@ -90,14 +90,14 @@ class _Builder:
         self.quads: list[QuadSpec] = []
         self._count = 0
 
-    def _meta(self, section: str, aperture: tuple[float, float], **extra) -> dict:
+    def _meta(self, section: str, aperture: tuple[float, float], **extra: object) -> dict:
         return {"section": section, "aperture": aperture, **extra}
 
     def _name(self, stem: str) -> str:
         self._count += 1
         return f"{stem}_{self._count}"
 
-    def drift(self, length: float, section: str, aperture=LINAC_APERTURE) -> None:
+    def drift(self, length: float, section: str, aperture: tuple[float, float] = LINAC_APERTURE) -> None:
         self.elements.append(cheetah.Drift(length=torch.tensor(length, dtype=DTYPE), name=self._name("D"),
                                            metadata=self._meta(section, aperture), dtype=DTYPE))
         self.sections.append(section)

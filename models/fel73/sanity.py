@@ -11,6 +11,7 @@ import argparse
 import copy
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -58,7 +59,7 @@ def ascend(sim: Fel73Simulator, start: torch.Tensor, steps: int, lr: float = 0.0
 
 
 def timing(sim: Fel73Simulator, x: torch.Tensor, repeats: int = 5) -> dict[str, float]:
-    def best_of(fn) -> float:
+    def best_of(fn: Callable[[], object]) -> float:
         times = []
         for _ in range(repeats):
             t = time.perf_counter()

@@ -128,7 +128,9 @@ class Moments:
         c, s = torch.cos(angle), torch.sin(angle)
         cc, ss, cs = c * c, s * s, c * s
 
-        def pair(uu, uv, vv):  # ⟨u u⟩, ⟨u v⟩, ⟨v v⟩ for u the x-like and v the y-like coordinate
+        # ⟨u u⟩, ⟨u v⟩, ⟨v v⟩ for u the x-like and v the y-like coordinate
+        def pair(uu: torch.Tensor, uv: torch.Tensor,
+                 vv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             return (cc * uu + 2 * cs * uv + ss * vv, cs * (vv - uu) + (cc - ss) * uv, ss * uu - 2 * cs * uv + cc * vv)
 
         xx, xy, yy = pair(self.xx, self.xy, self.yy)

@@ -163,7 +163,7 @@ def fit(designs: int = 400, design_samples: int = 300, evaluations: int = 150, s
     refinement: list[Trial] = []
     bar = tqdm(total=evaluations, desc="Nelder–Mead", unit="model", disable=not progress)
 
-    def score(u) -> float:
+    def score(u: Any) -> float:
         trial = _evaluate((_point(torch.as_tensor(u), parameters), samples, 0, targets))
         refinement.append(trial)
         bar.update()

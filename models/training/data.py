@@ -23,14 +23,16 @@ def input_box(
     return lo, hi
 
 
-def sobol_inputs(channels: Sequence[Channel], n: int, seed: int, ranges=None) -> torch.Tensor:
+def sobol_inputs(channels: Sequence[Channel], n: int, seed: int,
+                 ranges: Mapping[str, tuple[float, float]] | None = None) -> torch.Tensor:
     """A scrambled Sobol sequence over the box: space-filling, and the same for the same seed."""
     lo, hi = input_box(channels, ranges)
     u = torch.quasirandom.SobolEngine(len(channels), scramble=True, seed=seed).draw(n, dtype=torch.float64)
     return lo + (hi - lo) * u
 
 
-def uniform_inputs(channels: Sequence[Channel], n: int, seed: int, ranges=None) -> torch.Tensor:
+def uniform_inputs(channels: Sequence[Channel], n: int, seed: int,
+                   ranges: Mapping[str, tuple[float, float]] | None = None) -> torch.Tensor:
     lo, hi = input_box(channels, ranges)
     u = torch.rand(n, len(channels), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     return lo + (hi - lo) * u

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         from service.daemon.pva_server import PvaRunControl
         from service.pva_mirror import mirror_forever
 
-        def beside():
+        def beside() -> Awaitable[None]:
             return mirror_forever(lambda loop: PvaRunControl(group, loop, interfaces))
     try:
         serve(group.pvdb, interfaces=interfaces, beside=beside)

@@ -12,7 +12,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import yaml
 
@@ -66,7 +69,7 @@ class _Process:
                 self.p.wait()
 
 
-def _interrupt(signum, frame) -> None:
+def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # SIGTERM too: shut the children down on the way out
 
 
@@ -153,7 +156,7 @@ def run_demo(steps: int, keep: bool) -> int:
         print(f"shut down; files in {work}")
 
 
-def _follow(epics, tqdm, steps: int) -> str:
+def _follow(epics: ModuleType, tqdm: Callable[..., Any], steps: int) -> str:
     """A progress bar over STEP until the run ends; returns the final STATE."""
     get = lambda name, **kw: epics.caget(PREFIX + name, use_monitor=False, **kw)  # noqa: E731
     bar = tqdm(total=steps, desc="tuning", unit="step", leave=True)

@@ -49,7 +49,7 @@ PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", 
 UNIT_PVS = ("obj", "obj_best", "prior_mae")  # in the objective's unit
 
 
-def _ro_double(name: str, doc: str, **kw) -> pvproperty:
+def _ro_double(name: str, doc: str, **kw: Any) -> pvproperty:
     return pvproperty(name=name, value=math.nan, read_only=True, doc=doc, precision=6, record="ai", **kw)
 
 
@@ -97,7 +97,8 @@ class _Guarded(ChannelData):
         if AccessRights.WRITE not in self.check_access(hostname, username):
             log.info("channel without write access", pv=self.pvname, host=hostname, user=username)
 
-    async def auth_write(self, hostname, username, data, data_type, metadata, **kwargs):
+    async def auth_write(self, hostname: str, username: str, data: Any, data_type: ChannelType, metadata: Any,
+                         **kwargs: Any) -> Any:
         write = super().auth_write
         return await self.write_as(hostname, username, data,
                                    lambda: write(hostname, username, data, data_type, metadata, **kwargs))
@@ -176,13 +177,13 @@ class RunControl(PVGroup):
 
     def __init__(
         self,
-        *args,
+        *args: Any,
         runner: Runner,
         access: AccessRules | None = None,
         on_ready: Callable[[], None] = lambda: None,
         on_beat: Callable[[], None] = lambda: None,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         super().__init__(*args, **kwargs)
         self.runner = runner
         self.access = access or loopback_only()
@@ -195,7 +196,7 @@ class RunControl(PVGroup):
                 setattr(f, "check_access", _read_only)  # noqa: B010 - an instance's own access rule
 
     @cmd.putter
-    async def cmd(self, instance, value):
+    async def cmd(self, instance: ChannelData, value: Any) -> Any:
         if value != "NONE":
             # A START waits for its run's checks (the prior loads, the machine answers): in a thread, so
             # that the server goes on answering; the put completes once the command is decided.
@@ -207,21 +208,21 @@ class RunControl(PVGroup):
         return "NONE"
 
     @config.putter
-    async def config(self, instance, value):
+    async def config(self, instance: ChannelData, value: Any) -> Any:
         if self.runner.may_change("CONFIG"):
             return value
         await self.publish()
         return instance.value
 
     @dry_run.putter
-    async def dry_run(self, instance, value):
+    async def dry_run(self, instance: ChannelData, value: Any) -> Any:
         on = value in (True, 1, "On")
         ok, _ = self.runner.set_dry_run(on)
         await self.publish()
         return on if ok else self.runner.status().dry_run
 
     @heartbeat.startup
-    async def heartbeat(self, instance, async_lib):
+    async def heartbeat(self, instance: ChannelData, async_lib: Any) -> None:
         # No exception may escape a startup task: it would shut the whole server down.
         try:
             await self.list_configs()
@@ -242,7 +243,7 @@ class RunControl(PVGroup):
                 log.exception("publishing status failed")
             await async_lib.library.sleep(PUBLISH_PERIOD)
 
-    def access_rights(self, data, hostname: str | None, username: str | None) -> AccessRights:
+    def access_rights(self, data: ChannelData, hostname: str | None, username: str | None) -> AccessRights:
         pv = data.pvname.removeprefix(self.prefix)
         if self.access.may_write(pv, hostname, username):
             return AccessRights.READ | AccessRights.WRITE

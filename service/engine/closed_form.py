@@ -15,6 +15,8 @@ noise, Normalize and Standardize, no batch dimensions; `supports(gp)` says wheth
 
 from __future__ import annotations
 
+from typing import Any
+
 import gpytorch
 import torch
 from botorch.models import SingleTaskGP
@@ -109,7 +111,8 @@ class ClosedFormGP(Model):
     def num_outputs(self) -> int:
         return 1
 
-    def posterior(self, X: Tensor, output_indices=None, observation_noise=False, posterior_transform=None, **kwargs):
+    def posterior(self, X: Tensor, output_indices: list[int] | None = None, observation_noise: bool | Tensor = False,
+                  posterior_transform: object = None, **kwargs: Any) -> NormalPosterior:
         """The latent f's posterior at `X` `[..., q, d]` (physical units): mean and variance `[..., q, 1]`."""
         if output_indices not in (None, [0]) or observation_noise is not False or posterior_transform is not None:
             raise NotImplementedError("ClosedFormGP: the latent posterior of the single output only")
@@ -151,7 +154,8 @@ class Stacked(Model):
     def num_outputs(self) -> int:
         return len(self._members)
 
-    def posterior(self, X: Tensor, output_indices=None, observation_noise=False, posterior_transform=None, **kwargs):
+    def posterior(self, X: Tensor, output_indices: list[int] | None = None, observation_noise: bool | Tensor = False,
+                  posterior_transform: object = None, **kwargs: Any) -> NormalPosterior:
         """Means and variances `[..., q, m]` of the members' latent posteriors at `X` (physical units)."""
         if output_indices is not None or observation_noise is not False or posterior_transform is not None:
             raise NotImplementedError("Stacked: the latent posteriors of all outputs only")

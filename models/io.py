@@ -48,6 +48,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from models.base import Channel, MachineModel
+from models.errors import ModelError
 from models.nn import EvalPath, MLPSpec, build_mlp
 from models.surrogate import SurrogateModel
 
@@ -65,11 +66,11 @@ _PRECISION = {torch.float32: "single", torch.float64: "double"}
 _DTYPE = {v: k for k, v in _PRECISION.items()}
 
 
-class UntrustedModelError(PermissionError):
+class UntrustedModelError(ModelError, PermissionError):
     """A model file would have to be unpickled, and a trust rule refuses it (the message says which)."""
 
 
-class ModelFileError(ValueError):
+class ModelFileError(ModelError, ValueError):
     """A model file that cannot be loaded; the message names the file and what is wrong."""
 
 

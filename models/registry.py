@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import structlog
 
+from models.errors import ModelError
+
 if TYPE_CHECKING:  # torch comes with the models: `heron --help` stays fast
     from models.base import MachineModel
 
@@ -123,7 +125,7 @@ _BUILT_IN = (
 )
 
 
-class PluginError(RuntimeError):
+class PluginError(ModelError, RuntimeError):
     """A module named in $HERON_MACHINES that cannot be used; the message is one line naming it."""
 
 

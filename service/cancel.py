@@ -10,7 +10,7 @@ CancelCheck = Callable[[], bool]  # True once the work under way should stop, e.
 
 
 class Cancelled(Exception):
-    """An operator command (STOP/ABORT) interrupted a wait or a computation."""
+    """An operator command (STOP/ABORT) interrupted a wait or a computation (a signal, not an error)."""
 
 
 def check(cancelled: CancelCheck | None, what: str) -> None:

@@ -11,7 +11,7 @@ import importlib
 import os
 import sys
 
-from models.registry import PluginError
+from models.errors import HeronError
 from service import __version__
 
 # sub-command → (module, one-line help, one example shown under its --help)
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = build_parser(argv).parse_args(argv)  # `sim-ioc --machine` lists the machines: plugins load here
-    except PluginError as err:
+    except HeronError as err:
         print(f"heron: {err}", file=sys.stderr)
         return 2
     from service.logs import configure_logging
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         code = int(args._run(args) or 0)
         sys.stdout.flush()  # here, not at exit: a closed pipe is then this function's to handle
         return code
-    except PluginError as err:
+    except HeronError as err:  # an error Heron raised on purpose says what to fix in one line
         print(f"heron {args.command}: {err}", file=sys.stderr)
         return 2
     except BrokenPipeError:

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from service.engine.choices import Acquisition, LogEI
 from service.engine.policies import FixedWeight, LearnedWeight, WeightPolicy
+from service.errors import ConfigError
 from service.problem import MAX_COUNT, Constraint, Objective, Problem, Variable
 
 
@@ -288,15 +289,6 @@ def read_yaml(path: Path) -> Any:
         raise ConfigError("not a UTF-8 text file") from None
     except RecursionError:
         raise ConfigError("nested too deeply") from None
-
-
-class ConfigError(ValueError):
-    """A run config that cannot be used; the message names the file and the fields. `brief`: the same
-    for a status line (the first few of many items and how many more), where the message is long."""
-
-    def __init__(self, message: str, brief: str | None = None):
-        super().__init__(message)
-        self.brief = brief or message
 
 
 def describe(err: ValidationError) -> str:

@@ -77,7 +77,8 @@ def _terminal_ask(question: str, default: str | None) -> str:
 
 
 def _read(path: str) -> Any:
-    from service.config import ConfigError, read_yaml
+    from service.config import read_yaml
+    from service.errors import ConfigError
     from service.interchange import InterchangeError
 
     try:
@@ -213,7 +214,8 @@ def _check(args: argparse.Namespace) -> int:
 def _check_file(path: Path, trusted: Sequence[Path]) -> int:
     from pydantic import ValidationError
 
-    from service.config import ConfigError, RunConfig, read_yaml
+    from service.config import RunConfig, read_yaml
+    from service.errors import ConfigError
 
     problems: list[str] = []
     try:
@@ -244,8 +246,8 @@ def _check_prior(cfg: RunConfig, trusted: Sequence[Path]) -> list[str]:
 
     import torch
 
-    from service.config import ConfigError
     from service.daemon import wiring
+    from service.errors import ConfigError
 
     model = wiring.load_prior_model(cfg, trusted)
     if model is None:

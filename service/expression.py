@@ -22,6 +22,8 @@ import sys
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, NamedTuple
 
+from service.errors import ConfigError
+
 MAX_LENGTH = 2000  # characters: ~60x the LCLS objective, far below what strains Python's parser
 MAX_NODES = 500  # numbers, names, operators and calls
 MAX_DEPTH = 100  # nesting of those; a sum of n terms nests n deep
@@ -90,7 +92,7 @@ FUNCTIONS: dict[str, _Function] = {
 _Compiled = float | Callable[[Mapping[str, Any]], Any]
 
 
-class ExpressionError(ValueError):
+class ExpressionError(ConfigError):
     """An objective expression that cannot be parsed or uses something not allowed."""
 
 

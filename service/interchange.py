@@ -36,6 +36,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from service.config import RunConfig, describe, is_model_path
+from service.errors import ConfigError
 from service.expression import FUNCTIONS
 from service.naming import default_readback
 from service.problem import MAX_COUNT
@@ -50,7 +51,7 @@ _LONGHAND_OBJECTIVES = {"MinimizeObjective": "MINIMIZE", "MaximizeObjective": "M
 _ACQUISITION = {"expected_improvement": "ei", "upper_confidence_bound": "ucb"}
 
 
-class InterchangeError(ValueError):
+class InterchangeError(ConfigError):
     """A file that cannot be translated; the message names the field."""
 
 

@@ -15,7 +15,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from service.config import ConfigError, read_yaml
+from service.config import read_yaml
+from service.errors import ConfigError
 from service.problem import MAX_COUNT
 
 Row = dict[str, Any]

@@ -25,12 +25,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from service.ca_server import this_host_names
+from service.errors import ConfigError
 
 COMMAND_PVS = ("CMD", "CONFIG", "TARGET_RUN", "SEED_RUN", "DRY_RUN")
 ACCESS_LEVELS = ("NONE", "READ", "WRITE")
 
 
-class AccessFileError(ValueError):
+class AccessFileError(ConfigError):
     """An access file that cannot be used; the message names the file and the line."""
 
 

@@ -25,11 +25,13 @@ from typing import TYPE_CHECKING
 
 import structlog
 
+from models.errors import HeronError
 from service.cancel import check, wait
-from service.config import ConfigError, RunConfig
+from service.config import RunConfig
 from service.daemon import wiring
 from service.daemon.background import Worker
 from service.daemon.samples import Sample, nan_if_none
+from service.errors import ConfigError
 from service.expression import Expression
 from service.machine import Cancelled, Guard, MachineFault, Measurement, SetpointChanged
 from service.store import Evaluation, RunStore
@@ -54,7 +56,7 @@ class CriticalConstraintViolated(AbortConditionMet):
     """A critical constraint did not hold: the run ends as for an abort condition (fault, end action restore)."""
 
 
-class StartRefused(Exception):
+class StartRefused(HeronError):
     """Something a run needs before its first write is missing; nothing was written. `brief`: the
     reason for a status line."""
 
@@ -68,7 +70,7 @@ _REFUSALS = (ConfigError, MachineFault, Cancelled)
 
 
 class Stopped(Exception):
-    """STOP: finish the evaluation under way, then the end action."""
+    """STOP: finish the evaluation under way, then the end action (a signal, not an error)."""
 
 
 @dataclass(frozen=True)

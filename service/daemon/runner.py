@@ -29,12 +29,13 @@ import structlog
 import yaml
 from pydantic import ValidationError
 
-from service.config import ConfigError, RunConfig, describe
+from service.config import RunConfig, describe
 from service.daemon import wiring
 from service.daemon.background import Worker
 from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.daemon.samples import Sample
+from service.errors import ConfigError
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
 from service.text import ending

@@ -31,6 +31,7 @@ import structlog
 from caproto import AccessRights, AlarmSeverity, AlarmStatus, ChannelData, ChannelType, Forbidden
 from caproto.server import PVGroup, pvproperty
 
+from models.errors import HeronError
 from service.daemon import wiring
 from service.daemon.access import AccessRules, loopback_only
 from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
@@ -72,7 +73,7 @@ def _string(name: str, doc: str) -> pvproperty:
                       record="stringout")
 
 
-class AccessDenied(Forbidden):
+class AccessDenied(HeronError, Forbidden):
     """A write from a client the access rules do not let write this PV."""
 
 

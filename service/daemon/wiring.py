@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 import structlog
 import yaml
 
-from service.config import ConfigError, RunConfig, is_model_path
+from service.config import RunConfig, is_model_path
+from service.errors import ConfigError
 
 log = structlog.get_logger(__name__)
 

@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from models.errors import HeronError
 from service.cancel import Cancelled, wait
 from service.expression import Expression
 from service.problem import Variable
@@ -54,7 +55,7 @@ class Reading:
         return self.connected and self.severity < Severity.INVALID and math.isfinite(self.value)
 
 
-class MachineFault(RuntimeError):
+class MachineFault(HeronError, RuntimeError):
     """The machine cannot be used safely any more; the run must stop and restore."""
 
 
@@ -63,7 +64,7 @@ class WriteRefused(MachineFault):
 
 
 class SettleTimeout(MachineFault):
-    pass
+    """A readback did not reach its setpoint within the settle timeout."""
 
 
 class MeasurementFault(MachineFault):

@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from models.errors import HeronError
 from service.machine.guard import WriteRecord
 
 _SCHEMA = """
@@ -130,7 +131,11 @@ def _finite(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-class StoreReplaced(sqlite3.OperationalError):
+class StoreError(HeronError):
+    """The run store cannot be used: it was replaced, or SQLite refused it."""
+
+
+class StoreReplaced(StoreError, sqlite3.OperationalError):
     """The store's file is not the one the store opened: removed, or another put in its place."""
 
 

@@ -2,7 +2,8 @@ import pytest
 import yaml
 
 from service import site_files
-from service.config import ConfigError, RunConfig
+from service.config import RunConfig
+from service.errors import ConfigError
 
 CONFIGS = site_files.CONFIGS
 

@@ -241,8 +241,9 @@ def test_a_routine_saved_by_badger_imports_with_its_critical_constraint_and_init
 def test_a_run_seeds_from_an_xopt_dump_with_the_same_variables_only(tmp_path, xopt):
     from xopt.generators.bayesian import ExpectedImprovementGenerator
 
-    from service.config import ConfigError, RunConfig
+    from service.config import RunConfig
     from service.daemon.wiring import resolve_seed
+    from service.errors import ConfigError
 
     evaluate = evaluator_module(tmp_path, {"objective": None})
     vocs = xopt.VOCS(variables={"A:BCTRL": [-2.0, 2.0], "B:BCTRL": [-2.0, 2.0]}, objectives={"objective": "MINIMIZE"})

@@ -50,7 +50,7 @@ ENDING_WAIT_S = 10.0  # how long a START, RESUME or RESTORE waits for an ending 
 Decision = concurrent.futures.Future  # resolves to (accepted, message)
 
 
-@dataclass
+@dataclass(slots=True)  # slots: a status update naming no field fails (AttributeError), not in silence
 class RunStatus:
     """What the run-control PVs show."""
 

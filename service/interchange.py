@@ -384,57 +384,10 @@ class _Builder:
             )
             if not 0 < fraction <= 1:
                 raise InterchangeError(f"max_travel: {fraction:g} is not a fraction in (0, 1]")
-        out, defaulted = [], []
+        out: list[dict[str, Any]] = []
+        defaulted: list[str] = []  # the variables whose PVs and unit the map does not give: how they were named
         for name in names:
-            rng, vm, where = self.problem.variables[name], m.variables.get(name, VariableMap()), f"variables.{name}"
-            low = vm.low if vm.low is not None else rng[0] if rng else None
-            high = vm.high if vm.high is not None else rng[1] if rng else None
-            if rng and (low, high) != rng:
-                self.notes.append(
-                    f"{where}: range [{low:g}, {high:g}] from the map (the file says [{rng[0]:g}, {rng[1]:g}])"
-                )
-            if (low is None or high is None) and self.ask is None:
-                raise InterchangeError(
-                    f"{where}: the file gives no range; give {where}.low and {where}.high in the map"
-                )
-            if low is None:
-                low = self._get_number(f"{where}.low", f"{name}: low (the file gives no range)", None, None)
-            if high is None:
-                high = self._get_number(f"{where}.high", f"{name}: high", None, None)
-            if low > high:
-                raise InterchangeError(f"{where}: low {low:g} > high {high:g}")
-            # null in the map: the run config leaves it out too (the name, Heron's naming)
-            named = {k for k in ("setpoint", "readback") if k in vm.model_fields_set}
-            setpoint = vm.setpoint or (name if "setpoint" in named else None) or self._get(
-                f"{where}.setpoint", f"{name}: setpoint PV", name, None
-            )
-            readback = vm.readback or (default_readback(setpoint) if "readback" in named else None) or self._get(
-                f"{where}.readback", f"{name}: readback PV", default_readback(setpoint), None
-            )
-            unit = vm.unit if vm.unit is not None else self._get(f"{where}.unit", f"{name}: unit", "", None)
-            v: dict[str, Any] = {"name": name}
-            v |= {k: pv for k, pv in (("setpoint", setpoint), ("readback", readback))
-                  if not (k in named and getattr(vm, k) is None)}
-            v |= {"unit": unit, "low": low, "high": high}
-            v.update({k: getattr(vm, k) for k in ("atol", "rtol") if getattr(vm, k) is not None})
-            if "max_travel" in vm.model_fields_set:
-                if vm.max_travel is not None:
-                    v["max_travel"] = vm.max_travel
-                else:
-                    self.notes.append(
-                        f"{where}: no max_travel (the map says null): one write may move it across the range"
-                    )
-            elif travel is not None:
-                v["max_travel"] = _short(travel[name] * (high - low))
-                self.notes.append(
-                    f"{where}: max_travel {v['max_travel']:g} = the generator's max_travel_distances "
-                    f"{travel[name]:g} × range"
-                )
-            elif high > low:
-                v["max_travel"] = _short(fraction * (high - low))
-            if self.ask is None and not (len(named) == 2 and vm.unit is not None):
-                defaulted.append(f"{name} → sp {setpoint}, rb {readback}")
-            out.append(v)
+            out.append(self._variable(name, fraction, travel, defaulted))
         if defaulted:
             self.notes.append(
                 "PVs not in the map: setpoint = the variable's name, readback by Heron's naming "
@@ -453,6 +406,63 @@ class _Builder:
             )
         return out
 
+
+    def _range(self, name: str) -> tuple[float, float]:
+        """The variable's range: the map's, else the file's, else asked (an error when nobody can be asked)."""
+        rng, where = self.problem.variables[name], f"variables.{name}"
+        vm = self.mapping.variables.get(name, VariableMap())
+        low = vm.low if vm.low is not None else rng[0] if rng else None
+        high = vm.high if vm.high is not None else rng[1] if rng else None
+        if rng and (low, high) != rng:
+            self.notes.append(
+                f"{where}: range [{low:g}, {high:g}] from the map (the file says [{rng[0]:g}, {rng[1]:g}])"
+            )
+        if (low is None or high is None) and self.ask is None:
+            raise InterchangeError(f"{where}: the file gives no range; give {where}.low and {where}.high in the map")
+        if low is None:
+            low = self._get_number(f"{where}.low", f"{name}: low (the file gives no range)", None, None)
+        if high is None:
+            high = self._get_number(f"{where}.high", f"{name}: high", None, None)
+        if low > high:
+            raise InterchangeError(f"{where}: low {low:g} > high {high:g}")
+        return low, high
+
+    def _variable(self, name: str, fraction: float, travel: dict[str, float] | None,
+                  defaulted: list[str]) -> dict[str, Any]:
+        """One variable of the run config: its PVs, unit, range, tolerances and max travel; how its PVs
+        were named goes to `defaulted` when the map does not give them all and nobody was asked."""
+        vm, where = self.mapping.variables.get(name, VariableMap()), f"variables.{name}"
+        low, high = self._range(name)
+        # null in the map: the run config leaves it out too (the name, Heron's naming)
+        named = {k for k in ("setpoint", "readback") if k in vm.model_fields_set}
+        setpoint = vm.setpoint or (name if "setpoint" in named else None) or self._get(
+            f"{where}.setpoint", f"{name}: setpoint PV", name, None
+        )
+        readback = vm.readback or (default_readback(setpoint) if "readback" in named else None) or self._get(
+            f"{where}.readback", f"{name}: readback PV", default_readback(setpoint), None
+        )
+        unit = vm.unit if vm.unit is not None else self._get(f"{where}.unit", f"{name}: unit", "", None)
+        v: dict[str, Any] = {"name": name}
+        v |= {k: pv for k, pv in (("setpoint", setpoint), ("readback", readback))
+              if not (k in named and getattr(vm, k) is None)}
+        v |= {"unit": unit, "low": low, "high": high}
+        v.update({k: getattr(vm, k) for k in ("atol", "rtol") if getattr(vm, k) is not None})
+        if "max_travel" in vm.model_fields_set:
+            if vm.max_travel is not None:
+                v["max_travel"] = vm.max_travel
+            else:
+                self.notes.append(f"{where}: no max_travel (the map says null): one write may move it across the range")
+        elif travel is not None:
+            v["max_travel"] = _short(travel[name] * (high - low))
+            self.notes.append(
+                f"{where}: max_travel {v['max_travel']:g} = the generator's max_travel_distances "
+                f"{travel[name]:g} × range"
+            )
+        elif high > low:
+            v["max_travel"] = _short(fraction * (high - low))
+        if self.ask is None and not (len(named) == 2 and vm.unit is not None):
+            defaulted.append(f"{name} → sp {setpoint}, rb {readback}")
+        return v
     def output_pv(self, name: str, what: str) -> str:
         if name in self.mapping.outputs:
             return self.mapping.outputs[name]

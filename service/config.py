@@ -171,6 +171,12 @@ class RunConfig(_Strict):
         if not self.objective.pvs:
             raise ValueError("objective.pvs: name at least one PV")
         bounds = {v.name: (v.low, v.high) for v in self.variables}
+        self._check_initial(bounds)
+        self._check_prior_and_constraints(bounds)
+        return self
+
+    def _check_initial(self, bounds: dict[str, tuple[float, float]]) -> None:
+        """The initial points and the random box lie within the variables' bounds."""
         if self.initial.kind == "fixed":
             if not self.initial.points:
                 raise ValueError("initial.points: give at least one point for kind 'fixed'")
@@ -182,6 +188,10 @@ class RunConfig(_Strict):
                 _inside("initial.box", {name: hi}, bounds)
                 if lo > hi:
                     raise ValueError(f"initial.box: {name} low {lo} > high {hi}")
+
+    def _check_prior_and_constraints(self, bounds: dict[str, tuple[float, float]]) -> None:
+        """The prior's outputs are the objective's and its constants no variable; a constraint is not named
+        as the objective, and its prior reads a model."""
         if self.prior.outputs is not None and set(self.prior.outputs) != set(self.objective.pvs):
             raise ValueError(f"prior.outputs must name the objective's names {sorted(self.objective.pvs)}")
         for i, c in enumerate(self.constraints):
@@ -192,7 +202,6 @@ class RunConfig(_Strict):
         overlap = set(self.prior.constants) & set(bounds)
         if overlap:
             raise ValueError(f"prior.constants: {sorted(overlap)} are variables")
-        return self
 
     def beside(self, name: str) -> Path:
         """A file the config names: a relative path is relative to the config file's folder (else to the

@@ -200,26 +200,9 @@ class CalibratedModel(MachineModel):
         different units weigh alike. ``steps`` counts L-BFGS iterations or Adam steps.
         """
         names = list(output_names or self.output_names)
-        unknown = sorted(set(names) - set(self.output_names))
-        if unknown:
-            raise ValueError(f"output_names: unknown outputs {unknown}; the model has {self.output_names}")
-        x, y = torch.as_tensor(x, dtype=torch.float64), torch.as_tensor(y, dtype=torch.float64)
-        if x.ndim != 2 or x.shape[1] != len(self.inputs):
-            raise ValueError(f"x has shape {tuple(x.shape)}, expected [n, {len(self.inputs)}]")
-        if y.shape != (x.shape[0], len(names)):
-            raise ValueError(f"y has shape {tuple(y.shape)}, expected [{x.shape[0]}, {len(names)}]")
-        if not torch.isfinite(x).all():
-            raise ValueError("x contains NaN or inf")
+        x, y = self._fit_data(x, y, names, loss, l2)
         columns = [self.output_names.index(n) for n in names]
         measured = torch.isfinite(y)
-        if measured.sum(0).min() < 2:
-            raise ValueError("every fitted output needs at least 2 finite measurements")
-        if l2 < 0:
-            raise ValueError(f"l2 must be >= 0, got {l2}")
-        if loss not in ("mse", "log"):
-            raise ValueError(f"loss {loss!r}: choose 'mse' or 'log'")
-        if loss == "log" and (y[measured] <= 0).any():
-            raise ValueError("loss='log' needs positive measurements")
         y_filled = torch.where(measured, y, 1.0)
         target = y_filled.log() if loss == "log" else y_filled
         std = torch.stack([target[measured[:, j], j].std() for j in range(len(names))]).clamp_min(1e-12)
@@ -269,6 +252,30 @@ class CalibratedModel(MachineModel):
         log.info("calibration fitted", loss_before=self.report.loss_before, loss_after=self.report.loss_after,
                  iterations=iterations, seconds=round(self.report.seconds, 3))
         return self.report
+
+    def _fit_data(self, x: torch.Tensor, y: torch.Tensor, names: list[str], loss: str,
+                  l2: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """`x` and `y` as float64, once every argument of `fit` is found usable (ValueError naming it if not)."""
+        unknown = sorted(set(names) - set(self.output_names))
+        if unknown:
+            raise ValueError(f"output_names: unknown outputs {unknown}; the model has {self.output_names}")
+        x, y = torch.as_tensor(x, dtype=torch.float64), torch.as_tensor(y, dtype=torch.float64)
+        if x.ndim != 2 or x.shape[1] != len(self.inputs):
+            raise ValueError(f"x has shape {tuple(x.shape)}, expected [n, {len(self.inputs)}]")
+        if y.shape != (x.shape[0], len(names)):
+            raise ValueError(f"y has shape {tuple(y.shape)}, expected [{x.shape[0]}, {len(names)}]")
+        if not torch.isfinite(x).all():
+            raise ValueError("x contains NaN or inf")
+        measured = torch.isfinite(y)
+        if measured.sum(0).min() < 2:
+            raise ValueError("every fitted output needs at least 2 finite measurements")
+        if l2 < 0:
+            raise ValueError(f"l2 must be >= 0, got {l2}")
+        if loss not in ("mse", "log"):
+            raise ValueError(f"loss {loss!r}: choose 'mse' or 'log'")
+        if loss == "log" and (y[measured] <= 0).any():
+            raise ValueError("loss='log' needs positive measurements")
+        return x, y
 
     @staticmethod
     def _optimize(params: list[nn.Parameter], loss_fn: Callable[[], torch.Tensor], optimizer: str, steps: int,

@@ -53,6 +53,7 @@ def _is_ip(text: str) -> bool:
 
 
 def is_loopback(address: str) -> bool:
+    """Whether ``address`` is a loopback IP address (a host name never is)."""
     return _is_ip(address) and ipaddress.ip_address(address).is_loopback
 
 
@@ -94,9 +95,12 @@ def _as_put_reply(command: ca.Message) -> ca.Message:
 
 
 class NoDelayContext(Context):
+    """A caproto Context with Nagle's algorithm off on every client's socket, and :class:`_Circuit` circuits."""
+
     CircuitClass = _Circuit
 
     async def tcp_handler(self, client: Any, addr: tuple[str, int]) -> None:
+        """Turn Nagle's algorithm off on the client's socket (TCP_NODELAY), then serve it as caproto does."""
         client.writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         await super().tcp_handler(client, addr)
 

@@ -56,6 +56,7 @@ DAEMONS = ("serve", "sim-ioc")  # long-running servers: their logs are read by m
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The `heron` parser; only the module of the sub-command named in `argv` is imported (the others may be heavy)."""
     parser = argparse.ArgumentParser(
         prog="heron", description="Heron: NN-prior Bayesian optimization for accelerators."
     )
@@ -83,6 +84,10 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `heron` on `argv` (default: sys.argv[1:]); the exit status.
+
+    A HeronError, or a missing optional package, is one line on stderr and status 2; a closed stdout ends it
+    quietly (141)."""
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = build_parser(argv).parse_args(argv)  # `sim-ioc --machine` lists the machines: plugins load here

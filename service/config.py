@@ -27,6 +27,8 @@ CalibrationTerm = Literal["input_offsets", "input_scales", "output_offsets", "ou
 
 
 class PriorConfig(_Strict):
+    """The prior mean: a model of the machine, how its inputs and outputs map to the run, and its weight."""
+
     model: str | None = Field(None, description="shipped model name or model YAML path; None: constant prior")
     trust: bool = Field(False, description="allow a pickled lume-torch model (runs code from the file)")
     calibration: str | None = Field(None, description="calibration file fitted for this model")
@@ -111,6 +113,8 @@ class InitialConfig(_Strict):
 
 
 class AbortCondition(_Strict):
+    """A reading that ends the run at once (fault, snapshot restored), e.g. the beam lost."""
+
     channel: str = Field(description="an objective name (e.g. transmission) or a PV")
     below: float | None = Field(None, description="abort when the value falls below this")
     above: float | None = Field(None, description="abort when the value rises above this")
@@ -123,12 +127,16 @@ class AbortCondition(_Strict):
 
 
 class SettleConfig(_Strict):
+    """How long to wait for the readbacks after a write, and how often to look."""
+
     timeout: float = Field(30.0, gt=0, description="seconds for every readback to settle")
     poll: float = Field(0.05, gt=0, description="seconds between readback checks")
     delay: float = Field(0.0, ge=0, le=3600, description="extra wait after settling, before measuring")
 
 
 class RunConfig(_Strict):
+    """One run: the variables, the objective and constraints, the prior, the engine, and the machine's handling."""
+
     name: str = Field("", description="the config's name (default: its file name)")
     description: str = Field("", description="one line for CONFIGS listings and the store")
     variables: Annotated[list[Variable], Field(min_length=1, max_length=MAX_COUNT, description="the setpoints tuned")]
@@ -155,10 +163,12 @@ class RunConfig(_Strict):
 
     @property
     def source(self) -> Path | None:
+        """The file the config was read from; None for one made in memory."""
         return self._source
 
     @property
     def problem(self) -> Problem:
+        """The optimization problem the engine sees: variables, objective, constraints."""
         return self._problem
 
     @model_validator(mode="after")
@@ -211,6 +221,7 @@ class RunConfig(_Strict):
 
     @property
     def setpoints(self) -> list[str]:
+        """The variables' setpoint PVs, in config order."""
         return [v.setpoint_pv for v in self.variables]
 
     def clamped(self, point: Mapping[str, float]) -> dict[str, float]:
@@ -249,6 +260,7 @@ class RunConfig(_Strict):
         return cfg
 
     def to_yaml(self) -> str:
+        """The config as YAML, every field written (the defaults too), as the store keeps it."""
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
 
     def with_variables(self, variables: list[Variable]) -> RunConfig:

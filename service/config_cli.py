@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `check`, `import` and `export` actions and their flags."""
     sub = parser.add_subparsers(dest="action", required=True)
     chk = sub.add_parser("check", help="validate a run config and its prior model; touches no machine")
     chk.add_argument("files", nargs="+", metavar="FILE", help="run config YAML files")
@@ -289,6 +290,7 @@ ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {"check": _check, "imp
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the chosen action; an InterchangeError is one line on stderr and exit status 2."""
     from service.interchange import InterchangeError
 
     try:

@@ -17,6 +17,7 @@ import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of `heron demo`; --initial, --seed and --constant apply to --engine-only alone."""
     parser.add_argument("--engine-only", action="store_true", help="the engine alone, in-process, no Channel Access")
     parser.add_argument("--steps", type=int, help="BO steps after the initial points (default 8; engine-only 10)")
     parser.add_argument("--keep-logs", action="store_true", help="keep the IOC's and the daemon's logs")
@@ -27,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """The demo over Channel Access (8 steps by default), or --engine-only in this process (10); the exit status."""
     if not args.engine_only:
         from service.daemon.demo import run_demo
 

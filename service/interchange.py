@@ -60,6 +60,8 @@ class _Strict(BaseModel):
 
 
 class VariableMap(_Strict):
+    """What the map says of one variable: its PVs, unit, range, tolerances and max travel."""
+
     setpoint: str | None = Field(None, description="setpoint PV (default or null: the variable's name)")
     readback: str | None = Field(None, description="readback PV (default or null: Heron's naming from the setpoint)")
     unit: str | None = None
@@ -71,6 +73,8 @@ class VariableMap(_Strict):
 
 
 class ObjectiveMap(_Strict):
+    """What the map says of the objective: which of the file's, and its PVs and expression."""
+
     name: str | None = Field(None, description="which of the file's objectives, when it has several")
     pvs: dict[str, str] | None = Field(None, description="expression name → PV (default: {name: outputs[name]})")
     expression: str | None = None

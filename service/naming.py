@@ -16,6 +16,7 @@ _READBACK_SUFFIX = {":BCTRL": ":BACT", "_PDES": "_S_PV", "_ADES": "_S_AV"}
 
 
 def default_readback(setpoint: str) -> str:
+    """The readback PV of ``setpoint`` by the rules above."""
     for suffix, readback in _READBACK_SUFFIX.items():
         if setpoint.endswith(suffix):
             return setpoint[: -len(suffix)] + readback

@@ -41,13 +41,16 @@ class Variable(Bounded):
 
     @property
     def setpoint_pv(self) -> str:
+        """The PV written: `setpoint`, else the variable's name."""
         return self.setpoint or self.name
 
     @property
     def readback_pv(self) -> str:
+        """The PV read back: `readback`, else the setpoint's by SLAC naming (service.naming)."""
         return self.readback or default_readback(self.setpoint_pv)
 
     def settled(self, setpoint: float, readback: float) -> bool:
+        """Whether `readback` has reached `setpoint`: |sp − rb| ≤ max(atol, rtol·|sp|)."""
         return abs(setpoint - readback) <= max(self.atol, self.rtol * abs(setpoint))
 
     def within_travel(self, old: float, new: float) -> bool:
@@ -153,6 +156,7 @@ class Constraint(BaseModel):
 
     @property
     def limit(self) -> float:
+        """The bound: `below`, else `above`."""
         return self.below if self.below is not None else self.above  # type: ignore[return-value]
 
     @property
@@ -162,6 +166,7 @@ class Constraint(BaseModel):
 
     @property
     def source(self) -> str:
+        """The expression evaluated over `aliases` (`value` for the single-PV form)."""
         return self.expression if self.pv is None else "value"  # type: ignore[return-value]
 
     def held(self, value: float | None) -> bool:
@@ -175,6 +180,7 @@ class Constraint(BaseModel):
         return value - self.limit if self.below is not None else self.limit - value
 
     def describe(self, value: float | None) -> str:
+        """The constraint at `value` in words, e.g. `sx = 12.3 (must stay below 15)` (None: not measured)."""
         side = f"below {self.below:g}" if self.below is not None else f"above {self.above:g}"
         shown = "not measured" if value is None else f"{value:.6g}"
         return f"{self.name} = {shown} (must stay {side})"
@@ -209,6 +215,7 @@ class Problem(BaseModel):
 
     @property
     def names(self) -> list[str]:
+        """The variables' names, in problem order."""
         return [v.name for v in self.variables]
 
     @property
@@ -251,6 +258,7 @@ class Problem(BaseModel):
         return [_finite(values, self.variables[i], what) for i in self.free]
 
     def as_dict(self, x: Sequence[float]) -> dict[str, float]:
+        """A point given in problem order (every variable, fixed ones too) as {name: value}."""
         return {v.name: float(value) for v, value in zip(self.variables, x, strict=True)}
 
     def random_points(

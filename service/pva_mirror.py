@@ -51,6 +51,7 @@ class PvaMirror:
         log.info("serving over PV Access", pvs=len(providers), interfaces=list(interfaces))
 
     def close(self) -> None:
+        """Stop the p4p server."""
         self.server.stop()
 
     def sync(self) -> None:

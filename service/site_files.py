@@ -41,11 +41,13 @@ def init(directory: Path, force: bool = False) -> list[Path]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of `heron init`."""
     parser.add_argument("directory", type=Path, help="where to write configs/ and phoebus/ (created if missing)")
     parser.add_argument("--force", action="store_true", help="overwrite files that exist")
 
 
 def run(args: argparse.Namespace) -> int:
+    """Copy the site files and say what to do next; 2 if one exists (without --force) or cannot be written."""
     try:
         written = init(args.directory, force=args.force)
     except (FileExistsError, OSError) as err:

@@ -15,12 +15,14 @@ from collections.abc import Mapping
 
 
 def daemon_address(environ: Mapping[str, str]) -> str:
+    """host:port of the daemon's CA server, from its environment (see the module docstring)."""
     interfaces = environ.get("EPICS_CAS_INTF_ADDR_LIST", "").split()
     host = interfaces[0] if interfaces and interfaces[0] != "0.0.0.0" else "127.0.0.1"
     return f"{host}:{environ.get('EPICS_CA_SERVER_PORT') or 5064}"
 
 
 def main() -> int:
+    """0 if HEARTBEAT advanced within a few seconds, else 1."""
     # libca reads these when pyepics first talks CA: set them before.
     os.environ.update(EPICS_CA_ADDR_LIST=daemon_address(os.environ), EPICS_CA_AUTO_ADDR_LIST="NO")
     os.environ.pop("EPICS_CA_NAME_SERVERS", None)

@@ -37,11 +37,14 @@ class AccessFileError(ConfigError):
 
 @dataclass(frozen=True)
 class Rule:
+    """One RULE of an ASG: whether it grants WRITE, and to which users on which hosts."""
+
     write: bool
     users: frozenset[str] | None  # None: the rule names no UAG, any user
     hosts: frozenset[str] | None  # lower case; None: the rule names no HAG, any host
 
     def grants_write(self, host: str | None, user: str | None) -> bool:
+        """Whether this rule lets ``user`` on ``host`` write (host names compare without case)."""
         return (
             self.write
             and (self.users is None or user in self.users)
@@ -82,10 +85,12 @@ def loopback_only() -> AccessRules:
 
 
 def read_only() -> AccessRules:
+    """Rules that refuse every write, from any client (``heron serve --read-only``)."""
     return AccessRules({}, "read-only: every PV refuses writes")
 
 
 def load(path: str | Path) -> AccessRules:
+    """The rules of the access file at ``path``; AccessFileError if it cannot be read or parsed."""
     path = Path(path)
     try:
         text = path.read_text()

@@ -25,6 +25,7 @@ TRUSTED_ENV = "HERON_TRUSTED_MODELS"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of `heron serve`."""
     parser.add_argument("--prefix", default="HERON:", help="prefix of the run-control PVs (default HERON:)")
     parser.add_argument("--configs", default=os.environ.get("HERON_CONFIGS") or "configs",
                         help="folder of run config YAML files (default $HERON_CONFIGS, else ./configs; "
@@ -59,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Serve the run-control PVs until SIGINT or SIGTERM; then abort any run, restore its snapshot, close the store.
+
+    The exit status is 2 when the daemon cannot start (configs, trusted models, access file) or serve."""
     import logging
     import signal
     import threading

@@ -74,6 +74,10 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def run_demo(steps: int, keep: bool) -> int:
+    """Run the demo: the IOC and the daemon as subprocesses, one run of `steps` steps started and followed over CA.
+
+    The exit status: 0 when the run is done (its best point printed, its plot written), 1 if it was refused or
+    ended otherwise, 130 on Ctrl-C or SIGTERM (after an ABORT). `keep`: keep the IOC's and the daemon's logs."""
     signal.signal(signal.SIGTERM, _interrupt)
     ioc_port, daemon_port = free_port(), free_port()
     os.environ.update(loopback_env([ioc_port, daemon_port]))  # before pyepics' first CA call

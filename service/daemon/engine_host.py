@@ -51,16 +51,21 @@ class Tuner(Protocol):
 
     def suggest(
         self, current: Mapping[str, float] | None = None, cancelled: CancelCheck | None = None
-    ) -> dict[str, float]: ...
+    ) -> dict[str, float]:
+        """The next setpoints, {name: value} of every variable; Cancelled soon after `cancelled` turns true."""
 
-    def observe(self, x: Mapping[str, float], y: float, constraints: Mapping[str, float] | None = None) -> None: ...
+    def observe(self, x: Mapping[str, float], y: float, constraints: Mapping[str, float] | None = None) -> None:
+        """Add one evaluation: the objective `y` at `x`, with each constraint's measured value."""
 
-    def prior_prediction(self, x: Mapping[str, float]) -> float | None: ...
+    def prior_prediction(self, x: Mapping[str, float]) -> float | None:
+        """The prior's objective at `x`, or None with the constant prior."""
 
-    def set_prior(self, module: Any, constraint_priors: Mapping[str, Any] | None = None) -> None: ...
+    def set_prior(self, module: Any, constraint_priors: Mapping[str, Any] | None = None) -> None:
+        """Use `module` as the prior mean from now on (None: constant prior), `constraint_priors` for theirs."""
 
     @property
-    def state(self) -> Any: ...
+    def state(self) -> Any:
+        """Where the engine stands (service.engine.EngineState)."""
 
 
 EngineFactory = Callable[[RunConfig, Any, Sequence[Observation]], Tuner]
@@ -100,6 +105,7 @@ class EngineHost:
         threading.Thread(target=self.start, name="heron-engine-spawn", daemon=True).start()
 
     def close(self) -> None:
+        """Stop the worker (killed if it has not ended within 5 s); a later engine_of() spawns a new one."""
         with self._lock:
             if self._worker is not None:
                 self._worker.stop()
@@ -115,22 +121,31 @@ class RemoteEngine:
     def suggest(
         self, current: Mapping[str, float] | None = None, cancelled: CancelCheck | None = None
     ) -> dict[str, float]:
+        """The worker engine's suggest(); `cancelled` is polled every POLL_S and passed on through the shared flag."""
         return self.call("suggest", None if current is None else dict(current), cancelled=cancelled)
 
     def observe(self, x: Mapping[str, float], y: float, constraints: Mapping[str, float] | None = None) -> None:
+        """The worker engine's observe()."""
         self.call("observe", dict(x), y, None if constraints is None else dict(constraints))
 
     def prior_prediction(self, x: Mapping[str, float]) -> float | None:
+        """The worker engine's prior_prediction()."""
         return self.call("prior_prediction", dict(x))
 
     def set_prior(self, module: Any, constraint_priors: Mapping[str, Any] | None = None) -> None:
+        """The worker engine's set_prior(); `module` is pickled to the worker."""
         self.call("set_prior", module, None if constraint_priors is None else dict(constraint_priors))
 
     @property
     def state(self) -> Any:
+        """The worker engine's state (an EngineState)."""
         return self.call("state")
 
     def call(self, method: str, *args: Any, cancelled: CancelCheck | None = None) -> Any:
+        """Call `method` on the worker's engine and wait for the answer; the engine's exception is raised here.
+
+        One call at a time per worker; a new worker's imports are waited for first, outside call_timeout.
+        Cancelled or RuntimeError (the worker killed) as the module docstring says."""
         worker = self._worker
         if not worker.alive:
             raise RuntimeError("the engine's worker process was stopped; rebuild the engine (RESUME)")

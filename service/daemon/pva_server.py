@@ -23,6 +23,8 @@ FIXED = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae")
 
 
 class PvaRunControl(PvaMirror):
+    """The run-control PVs over PV Access: the caproto PVs mirrored, and the EVALUATIONS table."""
+
     def __init__(self, group: RunControl, loop: asyncio.AbstractEventLoop, interfaces: Sequence[str]):
         self.group = group
         self._nt = _table_type(0, 0)
@@ -32,6 +34,7 @@ class PvaRunControl(PvaMirror):
         super().__init__(group.pvdb, loop, interfaces, extra={group.prefix + "EVALUATIONS": self._table})
 
     def sync(self) -> None:
+        """Post what changed: the mirrored PVs, and the table when the run or its number of evaluations changed."""
         super().sync()
         self._post_table(self.group.runner.status())
 

@@ -89,6 +89,8 @@ class RunStatus:
 
 
 class Runner:
+    """The daemon's state machine (see the module docstring): commands in, the status out, runs on one thread."""
+
     def __init__(
         self,
         store: RunStore,
@@ -131,9 +133,11 @@ class Runner:
     # --- called from the event loop (START and RESUME through an executor: they wait) ------------
 
     def start(self) -> None:
+        """Start the worker thread, which runs each accepted START, RESUME and RESTORE."""
         self._thread.start()
 
     def status(self) -> RunStatus:
+        """A copy of the status the PVs show, taken under the lock."""
         with self._lock:
             return dataclasses.replace(self._status)
 
@@ -210,6 +214,7 @@ class Runner:
             return True
 
     def set_dry_run(self, on: bool) -> tuple[bool, str]:
+        """Turn dry run on or off, unless a run is active (then refused: MSG and LAST_REFUSAL say so)."""
         with self._lock:
             if self._busy:
                 return self._refuse("DRY_RUN", "it can only change while no run is active", self._status.state)

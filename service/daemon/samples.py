@@ -16,6 +16,8 @@ from service.store import Evaluation
 
 @dataclass(frozen=True)
 class Sample:
+    """One evaluation's values for the per-evaluation PVs (NaN where there is none), stamped with its time `t`."""
+
     eval: int  # evaluations of the run so far, this one included
     t: float  # when it was stored (seconds since the epoch)
     obj: float
@@ -35,6 +37,7 @@ class Sample:
         cls, e: Evaluation, names: Sequence[str], best: float | None, best_x: Sequence[float],
         con_violations: Sequence[int] = (), violations: int = 0, msg: str = "",
     ) -> Sample:
+        """The sample of evaluation `e`: `names` orders its variables; `best`, `best_x` are the run's best so far."""
         return cls(
             eval=e.idx + 1,
             t=e.t,

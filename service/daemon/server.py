@@ -81,6 +81,7 @@ class RefusalFilter(logging.Filter):
     """caproto logs a refused write as an error with a traceback; the daemon has logged it once already."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        """Drop caproto's record of a write refused as AccessDenied; pass every other."""
         return not (record.exc_info and isinstance(record.exc_info[1], AccessDenied))
 
 
@@ -126,6 +127,8 @@ class _Guarded(ChannelData):
 
 
 class RunControl(PVGroup):
+    """The run-control PVs: a put asks the Runner, and `publish` copies the Runner's status into the PVs."""
+
     # Every writable PV's data class asks access_rights(); read-only ones stay read-only for everyone.
     type_map: ClassVar[dict] = {
         dtype: type(f"Guarded{cls.__name__}", (_Guarded, cls), {}) for dtype, cls in PVGroup.type_map.items()
@@ -198,6 +201,7 @@ class RunControl(PVGroup):
 
     @cmd.putter
     async def cmd(self, instance: ChannelData, value: Any) -> Any:
+        """Hand the command to the Runner and wait, in a thread, for its decision; CMD then reads NONE again."""
         if value != "NONE":
             # A START waits for its run's checks (the prior loads, the machine answers): in a thread, so
             # that the server goes on answering; the put completes once the command is decided.
@@ -210,6 +214,7 @@ class RunControl(PVGroup):
 
     @config.putter
     async def config(self, instance: ChannelData, value: Any) -> Any:
+        """Take the run config's name, unless a run is active: then the old name stays and MSG says why."""
         if self.runner.may_change("CONFIG"):
             return value
         await self.publish()
@@ -217,6 +222,7 @@ class RunControl(PVGroup):
 
     @dry_run.putter
     async def dry_run(self, instance: ChannelData, value: Any) -> Any:
+        """Turn dry run on or off through the Runner; while a run is active the value stays and MSG says why."""
         on = value in (True, 1, "On")
         ok, _ = self.runner.set_dry_run(on)
         await self.publish()
@@ -224,6 +230,9 @@ class RunControl(PVGroup):
 
     @heartbeat.startup
     async def heartbeat(self, instance: ChannelData, async_lib: Any) -> None:
+        """At server start: list the configs, call on_ready, then publish every PUBLISH_PERIOD and beat once a second.
+
+        Each beat adds 1 to HEARTBEAT, lists the configs again and calls on_beat (the systemd watchdog)."""
         # No exception may escape a startup task: it would shut the whole server down.
         try:
             await self.list_configs()
@@ -245,12 +254,14 @@ class RunControl(PVGroup):
             await async_lib.library.sleep(PUBLISH_PERIOD)
 
     def access_rights(self, data: ChannelData, hostname: str | None, username: str | None) -> AccessRights:
+        """READ and WRITE where the access rules let this client write `data`'s PV, else READ alone."""
         pv = data.pvname.removeprefix(self.prefix)
         if self.access.may_write(pv, hostname, username):
             return AccessRights.READ | AccessRights.WRITE
         return AccessRights.READ
 
     async def list_configs(self) -> None:
+        """Write CONFIGS when the configs folder's run configs changed (the first MAX_CONFIGS of them)."""
         names = wiring.config_names(self.runner.configs)[:MAX_CONFIGS] or [""]
         if names != self._shown.get("configs"):
             await self.configs.write(names, verify_value=False)

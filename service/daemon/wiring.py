@@ -78,6 +78,7 @@ class Seed:
     unconstrained: int = 0  # measured without a value of each of this run's constraints
 
     def describe(self) -> str:
+        """The seed in words, for the run's message: how many evaluations of what, and how many were dropped."""
         text = f"seeded with {len(self.pairs)} evaluations of {self.source}"
         text += f" ({self.dropped} outside the bounds dropped)" if self.dropped else ""
         return text + (f" ({self.unconstrained} without the constraints' values dropped)" if self.unconstrained else "")

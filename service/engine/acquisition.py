@@ -67,9 +67,11 @@ class UnitCube:
         self.lower, self.span = bounds[0], bounds[1] - bounds[0]
 
     def to_unit(self, x: Tensor) -> Tensor:
+        """Physical `x` `[..., d]` mapped to the unit cube."""
         return (x - self.lower) / self.span
 
     def from_unit(self, u: Tensor) -> Tensor:
+        """Unit-cube `u` `[..., d]` mapped to physical units."""
         return self.lower + u * self.span
 
 

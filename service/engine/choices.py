@@ -23,6 +23,8 @@ class LogEI(BaseModel):
     kind: Literal["ei"] = "ei"
 
     def build(self, model: Model, best_f: float) -> AcquisitionFunction:
+        """Log EI over `best_f` (the best observation, sign applied), with the closed-form gradient
+        (service.engine.log_ei)."""
         from service.engine.log_ei import AnalyticLogEI
 
         return AnalyticLogEI(model, best_f=best_f)
@@ -45,6 +47,7 @@ class UCB(BaseModel):
     beta: float = Field(2.0, ge=0.0, description="exploration weight: μ + sqrt(beta)·σ")
 
     def build(self, model: Model, best_f: float) -> AcquisitionFunction:
+        """BoTorch's analytic UpperConfidenceBound; `best_f` is not used."""
         from botorch.acquisition import analytic
 
         return analytic.UpperConfidenceBound(model, beta=self.beta)

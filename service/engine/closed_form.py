@@ -54,21 +54,26 @@ class NormalPosterior(Posterior):
 
     @property
     def mean(self) -> Tensor:
+        """The mean of each point and output."""
         return self._mean
 
     @property
     def variance(self) -> Tensor:
+        """The variance of each point and output."""
         return self._variance
 
     @property
     def device(self) -> torch.device:
+        """The mean's device."""
         return self._mean.device
 
     @property
     def dtype(self) -> torch.dtype:
+        """The mean's dtype."""
         return self._mean.dtype
 
     def rsample(self, sample_shape: torch.Size | None = None) -> Tensor:
+        """Independent normal draws `[*sample_shape, *mean.shape]`; None or an empty shape draws one, as `[1]`."""
         shape = torch.Size(sample_shape or [1])
         noise = torch.randn(shape + self._mean.shape, dtype=self.dtype, device=self.device)
         return self._mean + self._variance.sqrt() * noise
@@ -109,6 +114,7 @@ class ClosedFormGP(Model):
 
     @property
     def num_outputs(self) -> int:
+        """1: the GP's single output."""
         return 1
 
     def posterior(self, X: Tensor, output_indices: list[int] | None = None, observation_noise: bool | Tensor = False,
@@ -152,6 +158,7 @@ class Stacked(Model):
 
     @property
     def num_outputs(self) -> int:
+        """One output per member."""
         return len(self._members)
 
     def posterior(self, X: Tensor, output_indices: list[int] | None = None, observation_noise: bool | Tensor = False,

@@ -51,6 +51,7 @@ class LogFeasibleUCB(AnalyticAcquisitionFunction, ConstrainedAnalyticAcquisition
 
     @t_batch_mode_transform(expected_q=1)  # type: ignore[arg-type]
     def forward(self, X: Tensor) -> Tensor:
+        """The acquisition at each point of `X` `[b, 1, d]` (physical units): `[b]`."""
         means, sigmas = self._mean_and_sigma(X)
         assert sigmas is not None
         z = (means[..., 0] + self.root_beta * sigmas[..., 0] - self.y_min) / self.y_scale

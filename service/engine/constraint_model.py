@@ -50,6 +50,9 @@ class ConstraintState(BaseModel):
 
 
 class ConstraintModel:
+    """One constraint's GP beside the objective's: its values, its prior's predictions at them, and the
+    hyperparameters adopted from its last fit (`fit`, then `adopt`)."""
+
     def __init__(self, constraint: Constraint, problem: Problem, weight: WeightPolicy = FixedWeight()):
         self.constraint, self.problem, self.weight = constraint, problem, weight
         self.values: list[float] = []
@@ -61,6 +64,7 @@ class ConstraintModel:
 
     @property
     def name(self) -> str:
+        """The constraint's name."""
         return self.constraint.name
 
     def bound(self) -> tuple[float | None, float | None]:
@@ -68,11 +72,14 @@ class ConstraintModel:
         return (self.constraint.above, None) if self.constraint.above is not None else (None, self.constraint.below)
 
     def set_prior(self, module: nn.Module | None, x: list[Tensor]) -> None:
+        """Use `module` as the prior (None: constant prior), its predictions redone at `x`, the points
+        observed so far (every variable, physical units)."""
         self.prior = PriorFunction(module, self.problem, sign=1.0) if module is not None else None
         self.predictions = self.predict_prior(torch.stack(x)).tolist() if x and self.prior else [math.nan] * len(x)
         self.invalidate()
 
     def add(self, point: Tensor, value: float) -> None:
+        """Record `value` at `point` (every variable, physical units) and the prior's prediction there."""
         self.values.append(value)
         self.predictions.append(float(self.predict_prior(point.unsqueeze(0))[0]) if self.prior else math.nan)
         self.invalidate()
@@ -82,24 +89,29 @@ class ConstraintModel:
         self._model = None
 
     def predict_prior(self, x: Tensor) -> Tensor:
+        """The prior's values at `x` `[..., n_variables]` (physical units), without gradient."""
         assert self.prior is not None
         with torch.no_grad():
             return self.prior(x)
 
     @property
     def quality(self) -> PriorQuality:
+        """The prior's track record on every value so far."""
         return self.quality_of_first(len(self.values))
 
     def quality_of_first(self, k: int) -> PriorQuality:
+        """The prior's track record on the first `k` values (no r or MAE without a prior)."""
         if self.prior is None:
             return PriorQuality(step=k, r=None, mae=None)
         return PriorQuality.of(self.predictions[:k], self.values[:k])
 
     @property
     def prior_weight(self) -> float:
+        """w in the mean of the GP on every value so far; 0 without a prior."""
         return self.weight_of_first(len(self.values))
 
     def weight_of_first(self, k: int) -> float:
+        """w in the mean of a GP on the first `k` values; 0 without a prior."""
         return weight_in_mean(self.weight, self.quality_of_first(k), self._hyper) if self.prior is not None else 0.0
 
     def fit(
@@ -130,13 +142,16 @@ class ConstraintModel:
 
     @property
     def hyperparameters(self) -> Hyperparameters | None:
+        """A copy of the adopted hyperparameters; None until a fit succeeds or `load` gives some."""
         return {k: v.clone() for k, v in self._hyper.items()} if self._hyper is not None else None
 
     def load(self, values: Hyperparameters) -> None:
+        """Adopt `values` (e.g. another engine's `constraint_hyperparameters`) without fitting."""
         self._hyper = {k: v.detach().clone() for k, v in values.items()}
         self.invalidate()
 
     def state(self) -> ConstraintState:
+        """The model's state on every value so far, for EngineState."""
         q = self.quality
         return ConstraintState(
             name=self.name, below=self.constraint.below, above=self.constraint.above,

@@ -46,6 +46,9 @@ _log = structlog.get_logger(__name__)
 
 
 class EngineSettings(BaseModel):
+    """The engine's budgets and speed trade-offs: fit and optimizer settings, threads, prior-optimum
+    starts, and from when the hyperparameters may lag one evaluation behind."""
+
     model_config = ConfigDict(frozen=True)
 
     fit: FitSettings = FitSettings()
@@ -351,16 +354,19 @@ class Engine:
 
     @property
     def prior(self) -> nn.Module | None:
+        """The objective's prior module as given; None with the constant prior."""
         return self._prior.module if self._prior else None
 
     @property
     def quality(self) -> PriorQuality:
+        """The prior's track record on every evaluation so far (no r or MAE with the constant prior)."""
         if self._prior is None:
             return PriorQuality(step=len(self._y), r=None, mae=None)
         return PriorQuality.of(self._m, self._y)
 
     @property
     def prior_weight(self) -> float:
+        """w in the mean of the GP on every evaluation so far (the next suggestion's); 0 with the constant prior."""
         return self._weight_of_first(len(self._y))
 
     def _weight_of_first(self, k: int) -> float:
@@ -385,6 +391,7 @@ class Engine:
 
     @property
     def evaluations(self) -> list[tuple[dict[str, float], float]]:
+        """(x, y) per evaluation: every variable by name, the objective as measured; no constraint values."""
         return [(self.problem.as_dict(x.tolist()), y) for x, y in zip(self._x, self._y)]
 
     def feasible(self) -> list[bool]:
@@ -393,6 +400,7 @@ class Engine:
 
     @property
     def state(self) -> EngineState:
+        """Where the engine stands now (see EngineState); the best observation is the best feasible one."""
         quality = self.quality
         feasible = self.feasible()
         internal = [y if ok else -math.inf for y, ok in zip(self._internal_y(), feasible)]

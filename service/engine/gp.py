@@ -39,6 +39,8 @@ class FitSettings(BaseModel):
 
 @dataclass(frozen=True)
 class FitResult:
+    """A hyperparameter fit's outcome: whether it succeeded, what happened (or what was kept), its wall time in s."""
+
     ok: bool
     message: str
     seconds: float
@@ -89,10 +91,12 @@ def weight_in_mean(policy: WeightPolicy, quality: PriorQuality, fitted: Hyperpar
 
 
 def hyperparameters(model: SingleTaskGP) -> Hyperparameters:
+    """Detached copies of `model`'s parameters, by name."""
     return {name: p.detach().clone() for name, p in model.named_parameters()}
 
 
 def load_hyperparameters(model: SingleTaskGP, values: Mapping[str, Tensor]) -> None:
+    """Copy `values` into `model`'s parameters of the same name and shape; the others keep theirs."""
     with torch.no_grad():
         for name, p in model.named_parameters():
             if name in values and values[name].shape == p.shape:

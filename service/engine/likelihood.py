@@ -92,6 +92,7 @@ class MarginalLikelihood:
         self._order = [owners[id(p)] for p in parameters.values()]
 
     def __call__(self) -> tuple[Tensor, tuple[Tensor, ...]]:
+        """The value and the gradients of `parameters`, in their order, without autograd."""
         with torch.no_grad():
             value, grads = self._value_and_gradient()
         return value, tuple(grads[name] for name in self._order)

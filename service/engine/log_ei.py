@@ -32,6 +32,7 @@ class AnalyticLogEI(LogExpectedImprovement):
 
     @t_batch_mode_transform(expected_q=1)  # type: ignore[arg-type]
     def forward(self, X: Tensor) -> Tensor:
+        """log EI at each point of `X` `[b, 1, d]`: `[b]`, its gradient from `_LogEI`'s closed form."""
         mean, sigma = self._mean_and_sigma(X)
         return _LogEI.apply(mean, sigma, self.best_f).squeeze(-1)
 

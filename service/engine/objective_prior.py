@@ -54,6 +54,7 @@ class ObjectivePrior(nn.Module):
         self.training = model.training
 
     def forward(self, x: Tensor) -> Tensor:
+        """The objective `[...]` at `x` `[..., n_variables]` (physical units)."""
         return self.objective_of(self.model(self.full_inputs(x)))
 
     def full_inputs(self, x: Tensor) -> Tensor:

@@ -31,6 +31,7 @@ class PriorQuality:
 
     @classmethod
     def of(cls, predictions: Sequence[float], observations: Sequence[float]) -> PriorQuality:
+        """The quality of `predictions` against `observations` (equally long); the step is their number."""
         return cls(step=len(observations), r=pearson(predictions, observations), mae=mae(predictions, observations))
 
 
@@ -43,6 +44,7 @@ class FixedWeight(BaseModel):
     w: float = Field(1.0, ge=0.0, le=1.0, description="the weight, at every step (1: the prior as it is)")
 
     def weight(self, quality: PriorQuality) -> float:
+        """`w`, whatever the track record."""
         return self.w
 
 
@@ -55,6 +57,7 @@ class LinearFlattening(BaseModel):
     n_steps: int = Field(10, gt=0, le=10_000, description="the step from which the prior is flat (w = 0)")
 
     def weight(self, quality: PriorQuality) -> float:
+        """1 − step / n_steps, floored at 0."""
         return max(0.0, 1.0 - quality.step / self.n_steps)
 
 
@@ -68,6 +71,7 @@ class CorrelationAdaptive(BaseModel):
     initial: float = Field(1.0, ge=0.0, le=1.0, description="w until r is defined (two evaluations)")
 
     def weight(self, quality: PriorQuality) -> float:
+        """r − w0 clipped to [0, 1]; `initial` while r is undefined."""
         if quality.r is None:
             return self.initial
         return min(1.0, max(0.0, quality.r - self.w0))
@@ -86,6 +90,7 @@ class LearnedWeight(BaseModel):
     initial: float = Field(1.0, ge=0.0, le=1.0, description="w until the first fit")
 
     def weight(self, quality: PriorQuality) -> float:
+        """`initial`: once fitted, the learned w replaces it (see gp.weight_in_mean)."""
         return self.initial
 
 

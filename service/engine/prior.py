@@ -67,6 +67,7 @@ class PriorFunction:
         return self.sign * self(self.fill(x_free))
 
     def fill(self, x_free: Tensor) -> Tensor:
+        """Free variables `[..., n_free]` to every variable `[..., n_variables]`, the fixed ones at their values."""
         if self._all_free:
             return x_free
         x = self._held.to(x_free).expand(*x_free.shape[:-1], -1).clone()
@@ -120,6 +121,7 @@ class PriorMean(ConstantMean):
         return torch.ones_like(self.weight) if self.learned else 1 - self.weight
 
     def forward(self, x: Tensor) -> Tensor:
+        """m'(x) at normalized inputs `x` `[..., n, d]`: `[..., n]`."""
         return self.weight * self.standardized_prior(x) + self.constant_share * super().forward(x)
 
     def at_physical(self, x: Tensor) -> Tensor:
@@ -128,6 +130,8 @@ class PriorMean(ConstantMean):
         return self.weight * self._standardized(self._prior(x)) + self.constant_share * self.constant
 
     def standardized_prior(self, x: Tensor) -> Tensor:
+        """T(m(x)) at normalized inputs `x` `[..., n, d]`: `[..., n]`, from the memo where `x` starts
+        with the remembered training inputs."""
         return self._standardized(self._prior_at(x))
 
     def _standardized(self, prior_values: Tensor) -> Tensor:

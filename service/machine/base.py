@@ -77,6 +77,9 @@ class AlarmFault(MachineFault):
 
 @dataclass
 class Measurement:
+    """The objective averaged over `shots` usable samples, each channel's mean over them and its worst
+    severity (discarded samples included), and what was flagged."""
+
     objective: float
     values: dict[str, float]  # mean of the usable shots, per channel
     severity: dict[str, int]  # worst severity seen, per channel

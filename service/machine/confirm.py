@@ -17,10 +17,13 @@ Limits = Callable[[Sequence[str]], Mapping[str, tuple[float, float] | None]]
 
 @dataclass(frozen=True)
 class WriteCheck:
+    """How close a read-back setpoint must be to the value written: within `atol`, or `rtol` of that value."""
+
     rtol: float = 1e-9
     atol: float = 1e-12
 
     def same(self, a: float, b: float) -> bool:
+        """Whether `a` equals `b` within `atol`, or `rtol` of `b`."""
         return abs(a - b) <= max(self.atol, self.rtol * abs(b))
 
     def confirm(self, setpoints: Mapping[str, float], back: Mapping[str, Reading], drive_limits: Limits) -> None:

@@ -116,6 +116,8 @@ def _scalar(value: object) -> float:
 
 
 class EpicsMachine(Machine):
+    """A Machine over Channel Access, used from the thread that made it; channels are made on first use."""
+
     def __init__(
         self,
         *,
@@ -159,6 +161,8 @@ class EpicsMachine(Machine):
         return {n: self._chids[n] for n in names if ca.isConnected(self._chids[n])}
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        """One get per channel (batched unless `batch=False`) with its severity and timestamp, not its alarm
+        status; a channel that does not connect or fails under the get reads as disconnected."""
         self._check_thread()
         chids = self._connected(names)
         types = {n: ca.promote_type(c, use_time=True) for n, c in chids.items()}
@@ -188,6 +192,7 @@ class EpicsMachine(Machine):
         return out
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        """Puts with completion (batched unless `batch=False`), each confirmed by reading it back."""
         self._check_thread()
         chids = self._connected(list(setpoints))
         missing = [n for n in setpoints if n not in chids]
@@ -235,11 +240,13 @@ class EpicsMachine(Machine):
             ca.poll(evt=1e-4, iot=0.01)
 
     def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        """CA's write access of each channel; False where it does not connect."""
         self._check_thread()
         chids = self._connected(names)
         return {n: n in chids and bool(ca.write_access(chids[n])) for n in names}
 
     def close(self) -> None:
+        """Forget the channels, not clearing them: pyepics caches them by name, and a cleared one never reconnects."""
         # Channels are not cleared: pyepics caches them per name and hands a cleared one back to
         # the next create_channel, which then never connects. Keeping them is cheap and reconnects.
         self._chids.clear()

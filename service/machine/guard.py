@@ -26,6 +26,9 @@ log = structlog.get_logger(__name__)
 
 @dataclass(frozen=True)
 class WriteRecord:
+    """One setpoint write as journalled: the value before, the value written, why, whether in dry run,
+    and when (time.time())."""
+
     pv: str
     old: float
     new: float
@@ -88,15 +91,19 @@ class Guard(Machine):
         return MappingProxyType(self._limits)
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        """The wrapped machine's reading, unchanged: dry-run values do not show here (see `current`)."""
         return self.__machine.read(names)
 
     def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        """The wrapped machine's write access."""
         return self.__machine.write_access(names)
 
     def close(self) -> None:
+        """Close the wrapped machine."""
         self.__machine.close()
 
     def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """The wrapped machine's drive limits."""
         return self.__machine.drive_limits(names)
 
     def narrow(self, variables: Sequence[Variable]) -> None:
@@ -159,6 +166,8 @@ class Guard(Machine):
                 )
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        """One write, checked (travel from the present setpoints) and journalled before it reaches the machine
+        (which in dry run it does not); raises Cancelled once aborted."""
         self._write(setpoints, reason, None)
 
     def _write(

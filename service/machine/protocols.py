@@ -45,9 +45,11 @@ class ProtocolMachine(Machine):
         return {name: out[name] for name in names}
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        """Each name read by its protocol's machine."""
         return self._each(names, lambda machine, pvs: machine.read(pvs))
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        """One write per protocol, in the order they first appear; if one is refused, those before it stay written."""
         groups: dict[str, dict[str, float]] = {}
         for name, value in setpoints.items():
             protocol, pv = split(name)
@@ -56,11 +58,14 @@ class ProtocolMachine(Machine):
             self._machine(protocol).write(values, reason)
 
     def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:
+        """Each name's drive limits from its protocol's machine."""
         return self._each(names, lambda machine, pvs: machine.drive_limits(pvs))
 
     def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        """Each name's write access from its protocol's machine."""
         return self._each(names, lambda machine, pvs: machine.write_access(pvs))
 
     def close(self) -> None:
+        """Close the machines made so far."""
         for machine in self._machines.values():
             machine.close()

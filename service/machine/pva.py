@@ -22,6 +22,8 @@ log = structlog.get_logger(__name__)
 
 
 class PvaMachine(Machine):
+    """A Machine over PV Access (p4p); making one raises MachineFault where p4p is not installed."""
+
     def __init__(self, *, get_timeout: float = 2.0, put_timeout: float = 10.0, check: WriteCheck = WriteCheck()):
         try:
             from p4p.client.thread import Context
@@ -34,6 +36,8 @@ class PvaMachine(Machine):
         return self._context.get(list(names), throw=False, timeout=self.get_timeout) if names else []
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        """One batched get with alarm severity, status and timestamp; a PV that fails or does not answer in
+        time reads as disconnected."""
         out: dict[str, Reading] = {}
         for name, value in zip(names, self._get(names)):
             if isinstance(value, Exception):
@@ -47,6 +51,7 @@ class PvaMachine(Machine):
         return out
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
+        """Puts with completion, each confirmed by reading it back; WriteRefused names every put that failed."""
         names = list(setpoints)
         done = self._context.put(names, [float(v) for v in setpoints.values()], wait=True, throw=False,
                                  timeout=self.put_timeout)
@@ -68,6 +73,7 @@ class PvaMachine(Machine):
         return out
 
     def close(self) -> None:
+        """Close the p4p context."""
         self._context.close()
 
 

@@ -86,6 +86,9 @@ def _span(c: Channel) -> float:
 
 
 class SimMachine(Machine):
+    """A MachineModel under `mismatch`, served as the channels of a machine (see the module doc); faults
+    are injected through `faults` and `stick`."""
+
     def __init__(
         self,
         model: MachineModel,
@@ -207,6 +210,8 @@ class SimMachine(Machine):
     # --- the Machine interface -----------------------------------------------------------------
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
+        """Step to the clock's time (`advance`), then read: `faults.forced`, setpoints, readbacks, trim status
+        (1 while moving) or outputs (one measurement per read); an unknown name reads as disconnected."""
         self.advance()
         now = time.time()
         outputs: dict[str, Reading] | None = None
@@ -245,6 +250,7 @@ class SimMachine(Machine):
         self.writes += 1
 
     def write_access(self, names: Sequence[str]) -> dict[str, bool]:
+        """True for the setpoints of writable inputs; False for fixed and read-only ones and other names."""
         return {n: n in self._index and self.inputs[self._index[n]].writable for n in names}
 
     def drive_limits(self, names: Sequence[str]) -> dict[str, tuple[float, float] | None]:

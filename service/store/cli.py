@@ -14,6 +14,7 @@ if TYPE_CHECKING:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The actions of `heron runs`; --store may come before the action or after it."""
     # --store before or after the action: on `heron runs` itself and on each action (SUPPRESS: an action's
     # own default does not overwrite a --store given before it).
     store = argparse.ArgumentParser(add_help=False)
@@ -184,6 +185,7 @@ def _plot(store: RunStore, rec: RunRecord, evals: list[Evaluation], out: str | N
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the action on the store; 1 if there is no store, no such run, or nothing to plot."""
     from service.store.db import RunStore
 
     if not os.path.exists(args.store):

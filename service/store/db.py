@@ -74,6 +74,8 @@ _EVENT = (
 
 @dataclass
 class Evaluation:
+    """One evaluation of a run as stored: the point written, what was measured, the prior's quality, timings."""
+
     idx: int
     step: int  # optimization step; 0 for initial points
     kind: str  # "initial" | "step"
@@ -114,6 +116,8 @@ class Event:
 
 @dataclass(frozen=True)
 class RunRecord:
+    """A stored run, with its count of evaluations and its best feasible observed objective (None: none yet)."""
+
     id: str
     config_name: str
     config_yaml: str
@@ -140,6 +144,8 @@ class StoreReplaced(StoreError, sqlite3.OperationalError):
 
 
 class RunStore:
+    """The run store (see the module docstring): one SQLite connection, which threads share under a lock."""
+
     def __init__(self, path: str | os.PathLike, read_only: bool = False):
         """The store at `path`, created if missing; `read_only`: opened for reading only (a viewer beside
         the daemon), never created, migrated or written."""

@@ -93,45 +93,8 @@ def run_figure(run: RunRecord, evaluations: list[Evaluation], events: Sequence[E
                      textcoords="offset points", color=color, fontsize=8, rotation=90, va="top")
     ax1.legend(loc="best", fontsize=8)
 
-    every = np.array([e.idx for e in evaluations])
-    drawn = False
-    traces = (("prior_w", "w (prior weight)", "C4"), ("prior_r", "r (Pearson, prior vs measured)", "C2"))
-    for key, name, color in traces:
-        values = np.array([np.nan if getattr(e, key) is None else getattr(e, key) for e in evaluations], dtype=float)
-        if np.isfinite(values).any():
-            ax_w.step(every, values, where="post", color=color, lw=1.8, label=name)
-            drawn = True
-    ax_w.set_ylim(-1.05, 1.05)
-    ax_w.axhline(0, color="k", lw=0.6)
-    ax_w.set_xlabel("evaluation")
-    ax_w.set_ylabel("w, r")
-    ax_w.grid(alpha=0.3)
-    if drawn:
-        ax_w.legend(loc="lower right", fontsize=8)
-    else:
-        ax_w.text(0.5, 0.5, "no prior weight or correlation recorded", ha="center", va="center",
-                  transform=ax_w.transAxes)
-
-    pred = [(e.prior_prediction, e.objective, e.idx) for e in obs if e.prior_prediction is not None]
-    if pred:
-        p, m, i = map(np.array, zip(*pred))
-        sc = ax2.scatter(p, m, c=i, cmap="viridis", s=18)
-        fig.colorbar(sc, ax=ax2, label="evaluation")
-        lo, hi = float(min(p.min(), m.min())), float(max(p.max(), m.max()))
-        ax2.plot([lo, hi], [lo, hi], "k--", lw=1, label="prediction = measurement")
-        last = obs[-1]
-        r = f"{last.prior_r:.2f}" if last.prior_r is not None else "n/a"
-        mae = f"{last.prior_mae:.3g}" if last.prior_mae is not None else "n/a"
-        ax2.set_title(f"prior vs machine: r = {r}, MAE = {mae}")
-        ax2.legend(loc="best", fontsize=8)
-        if _spans_decades(np.concatenate([p, m])):
-            ax2.set_xscale("log")
-            ax2.set_yscale("log")
-    else:
-        ax2.text(0.5, 0.5, "constant prior: no predictions", ha="center", va="center", transform=ax2.transAxes)
-    ax2.set_xlabel("prior prediction")
-    ax2.set_ylabel("measured objective")
-    ax2.grid(alpha=0.3)
+    _plot_weight(ax_w, evaluations)
+    _plot_prior_vs_machine(fig, ax2, obs)
     if constraints:
         ax_c = fig.add_subplot(grid[2, 0], sharex=ax1)
         _plot_constraints(ax_c, obs, constraints)
@@ -139,6 +102,51 @@ def run_figure(run: RunRecord, evaluations: list[Evaluation], events: Sequence[E
             ax_c.axvline(x, color=EVENT_COLORS[labels[-1]], ls="--", lw=1.2)
     fig.tight_layout()
     return fig
+
+
+def _plot_weight(ax: Any, evaluations: list[Evaluation]) -> None:
+    """The prior's weight w and correlation r per evaluation."""
+    every = np.array([e.idx for e in evaluations])
+    drawn = False
+    traces = (("prior_w", "w (prior weight)", "C4"), ("prior_r", "r (Pearson, prior vs measured)", "C2"))
+    for key, name, color in traces:
+        values = np.array([np.nan if getattr(e, key) is None else getattr(e, key) for e in evaluations], dtype=float)
+        if np.isfinite(values).any():
+            ax.step(every, values, where="post", color=color, lw=1.8, label=name)
+            drawn = True
+    ax.set_ylim(-1.05, 1.05)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("w, r")
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(loc="lower right", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no prior weight or correlation recorded", ha="center", va="center", transform=ax.transAxes)
+
+
+def _plot_prior_vs_machine(fig: Any, ax: Any, obs: list[Evaluation]) -> None:
+    """The prior's prediction against the measurement at each measured evaluation, coloured by its index."""
+    pred = [(e.prior_prediction, e.objective, e.idx) for e in obs if e.prior_prediction is not None]
+    if pred:
+        p, m, i = map(np.array, zip(*pred))
+        sc = ax.scatter(p, m, c=i, cmap="viridis", s=18)
+        fig.colorbar(sc, ax=ax, label="evaluation")
+        lo, hi = float(min(p.min(), m.min())), float(max(p.max(), m.max()))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="prediction = measurement")
+        last = obs[-1]
+        r = f"{last.prior_r:.2f}" if last.prior_r is not None else "n/a"
+        mae = f"{last.prior_mae:.3g}" if last.prior_mae is not None else "n/a"
+        ax.set_title(f"prior vs machine: r = {r}, MAE = {mae}")
+        ax.legend(loc="best", fontsize=8)
+        if _spans_decades(np.concatenate([p, m])):
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+    else:
+        ax.text(0.5, 0.5, "constant prior: no predictions", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xlabel("prior prediction")
+    ax.set_ylabel("measured objective")
+    ax.grid(alpha=0.3)
 
 
 def _plot_constraints(ax: Any, obs: list[Evaluation], constraints: list[dict[str, Any]]) -> None:

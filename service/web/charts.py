@@ -16,6 +16,7 @@ _DRAWING = threading.RLock()  # matplotlib's font and text caches are shared: on
 
 
 def png(fig: Any) -> bytes:
+    """The figure as PNG bytes, drawn under the module's lock (matplotlib's caches are shared)."""
     out = io.BytesIO()
     with _DRAWING:
         fig.savefig(out, format="png", dpi=90)
@@ -23,6 +24,7 @@ def png(fig: Any) -> bytes:
 
 
 def run_png(run: RunRecord, evaluations: list[Evaluation], events: Sequence[Event]) -> bytes:
+    """A run at a glance (service.store.plot.run_figure) as PNG bytes."""
     from service.store.plot import run_figure
 
     with _DRAWING:

@@ -12,6 +12,7 @@ LOOPBACK = "127.0.0.1:8080"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of `heron web`."""
     parser.add_argument("--store", default=default_store(), help=STORE_HELP + "; opened read-only")
     parser.add_argument("--results", type=Path, metavar="DIR",
                         help="campaign results to browse (default: ./benchmarks/results in a checkout, else none)")
@@ -21,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Serve the web view with uvicorn until stopped; SystemExit for a bad --listen or a missing store."""
     import uvicorn
 
     from service.web.app import create_app

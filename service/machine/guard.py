@@ -240,12 +240,12 @@ class Guard(Machine):
         if not restoring and not self.dry_run:
             self._check_unchanged(old)
         n = self.ramp_length(old, targets)
+        while n <= self.max_ramp and not self._within_travel(old, path := self._ramp(old, targets, n)):
+            n += 1  # rounding put one step a hair over the limit
         if n > self.max_ramp:
             raise GuardViolation(
                 f"move needs {n} writes at the allowed max travel (more than {self.max_ramp}); refusing"
             )
-        while not self._within_travel(old, path := self._ramp(old, targets, n)):
-            n += 1  # rounding put one step a hair over the limit
         for k, point in enumerate(path, start=1):
             # the first step's travel is checked against the values read just above; later steps
             # (after `between`, which may take seconds) read the machine again

@@ -29,14 +29,30 @@ class Severity(IntEnum):
 
 
 class Status(IntEnum):
-    """The EPICS alarm statuses Heron sets or reads (the same numbers as caproto's AlarmStatus)."""
+    """The EPICS alarm statuses (menuAlarmStat; the same numbers as caproto's AlarmStatus)."""
 
     NO_ALARM = 0
+    READ = 1
+    WRITE = 2
+    HIHI = 3
     HIGH = 4
     LOLO = 5
     LOW = 6
+    STATE = 7
+    COS = 8
     COMM = 9
+    TIMEOUT = 10
+    HWLIMIT = 11
     CALC = 12
+    SCAN = 13
+    LINK = 14
+    SOFT = 15
+    BAD_SUB = 16
+    UDF = 17
+    DISABLE = 18
+    SIMM = 19
+    READ_ACCESS = 20
+    WRITE_ACCESS = 21
 
 
 @dataclass(frozen=True)
@@ -47,7 +63,12 @@ class Reading:
     severity: Severity = Severity.NO_ALARM
     timestamp: float = 0.0
     connected: bool = True
-    status: int = Status.NO_ALARM  # the EPICS alarm status (any code, not only those of `Status`)
+    status: int = Status.NO_ALARM  # the EPICS alarm status (a code beyond `Status` is kept as a number)
+
+    @property
+    def status_name(self) -> str:
+        """The alarm status in words, as an operator screen shows it (e.g. HIHI); a code beyond `Status` as a number."""
+        return Status(self.status).name if self.status in Status._value2member_map_ else str(self.status)
 
     @property
     def usable(self) -> bool:
@@ -186,7 +207,7 @@ class Machine(ABC):
             bad = [n for n in names if not r[n].usable]
             major = [n for n in names if r[n].usable and r[n].severity >= Severity.MAJOR]
             if major:
-                raise AlarmFault(f"MAJOR alarm on {', '.join(major)}")
+                raise AlarmFault(f"MAJOR alarm on {', '.join(f'{n} ({r[n].status_name})' for n in major)}")
             y = math.nan if bad else _evaluate(expression, {a: r[pv].value for a, pv in aliases.items()})
             if bad or not math.isfinite(y):
                 discarded += 1
@@ -204,7 +225,7 @@ class Machine(ABC):
                     sums[n] += r[n].value
                 minor = [n for n in names if r[n].severity == Severity.MINOR]
                 if minor:
-                    flags.append(f"MINOR alarm on {', '.join(minor)}")
+                    flags.append(f"MINOR alarm on {', '.join(f'{n} ({r[n].status_name})' for n in minor)}")
             if len(objectives) < shots and shot_interval > 0:
                 wait(shot_interval, cancelled, "waiting between shots")
         return Measurement(

@@ -161,8 +161,8 @@ class EpicsMachine(Machine):
         return {n: self._chids[n] for n in names if ca.isConnected(self._chids[n])}
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
-        """One get per channel (batched unless `batch=False`) with its severity and timestamp, not its alarm
-        status; a channel that does not connect or fails under the get reads as disconnected."""
+        """One get per channel (batched unless `batch=False`) with its alarm and timestamp; a channel that
+        does not connect or fails under the get reads as disconnected."""
         self._check_thread()
         chids = self._connected(names)
         types = {n: ca.promote_type(c, use_time=True) for n, c in chids.items()}
@@ -186,9 +186,8 @@ class EpicsMachine(Machine):
                 out[n] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
             else:
                 sev = int(data.get("severity", 0) or 0)
-                out[n] = Reading(
-                    _scalar(data["value"]), Severity(min(max(sev, 0), 3)), float(data.get("timestamp", 0.0) or 0.0)
-                )
+                out[n] = Reading(_scalar(data["value"]), Severity(min(max(sev, 0), 3)),
+                                 float(data.get("timestamp", 0.0) or 0.0), status=int(data.get("status", 0) or 0))
         return out
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:

@@ -67,7 +67,7 @@ def test_an_objective_in_major_alarm_faults_the_run_and_restores(machine):
     # the config's first point sends the horizontal size past the IOC's HIHI (2361 µm on its model)
     assert command("START", "alarm") == 1, msg()
     assert wait_state({"FAULT", "DONE"}, timeout=120) == "FAULT", msg()
-    assert "MAJOR alarm on OTRS:IN20:571:XRMS" in msg(), msg()
+    assert "MAJOR alarm on OTRS:IN20:571:XRMS (HIHI)" in msg(), msg()  # the record's own alarm status
     settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9) and not get("UNRESTORED", as_string=True)
 

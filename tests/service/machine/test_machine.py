@@ -12,6 +12,7 @@ from service.machine import (
     Severity,
     SimMachine,
     SimSettings,
+    Status,
     WriteRefused,
 )
 from service.problem import Variable
@@ -67,8 +68,8 @@ def test_tolerance_is_max_of_atol_and_rtol():
     assert a.settled(1.0, 1.09) and not a.settled(1.0, 1.11) and a.settled(0.0, 0.01) and not a.settled(0.0, 0.011)
 
 
-def ok(v, sev=Severity.NO_ALARM):
-    return {"Y": Reading(v, sev)}
+def ok(v, sev=Severity.NO_ALARM, status=Status.NO_ALARM):
+    return {"Y": Reading(v, sev, status=status)}
 
 
 def test_nan_and_invalid_samples_are_discarded_and_retried():
@@ -87,10 +88,11 @@ def test_too_many_unusable_samples_fault():
 
 
 def test_major_faults_and_minor_is_flagged():
-    with pytest.raises(AlarmFault, match="MAJOR alarm on Y"):
-        Scripted([ok(1.0, Severity.MAJOR)]).measure_objective(EXPR, {"y": "Y"})
-    meas = Scripted([ok(1.0, Severity.MINOR)]).measure_objective(EXPR, {"y": "Y"})
-    assert meas.objective == 1.0 and meas.flags == ["MINOR alarm on Y"] and meas.severity["Y"] == 1
+    with pytest.raises(AlarmFault, match=r"MAJOR alarm on Y \(HIHI\)"):  # the record's status, as a screen shows it
+        Scripted([ok(1.0, Severity.MAJOR, Status.HIHI)]).measure_objective(EXPR, {"y": "Y"})
+    meas = Scripted([ok(1.0, Severity.MINOR, Status.HIGH)]).measure_objective(EXPR, {"y": "Y"})
+    assert meas.objective == 1.0 and meas.flags == ["MINOR alarm on Y (HIGH)"] and meas.severity["Y"] == 1
+    assert Reading(1.0, Severity.MAJOR, status=99).status_name == "99"  # a code of a newer EPICS, kept
 
 
 def test_objective_expression_of_a_non_finite_result_is_discarded():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -177,7 +178,8 @@ def _plot(store: RunStore, rec: RunRecord, evals: list[Evaluation], out: str | N
     from service.store.plot import plot_run
 
     if not any(e.observed and e.objective is not None for e in evals):
-        print(f"run {rec.id} has no measured evaluations to plot ({len(evals)} stored, status {rec.status})")
+        print(f"run {rec.id} has no measured evaluations to plot ({len(evals)} stored, status {rec.status})",
+              file=sys.stderr)
         return 1
     path = plot_run(rec, evals, out or f"{rec.id}.png", events=store.events(rec.id))
     print(f"plot → {path}")
@@ -189,16 +191,16 @@ def run(args: argparse.Namespace) -> int:
     from service.store.db import RunStore
 
     if not os.path.exists(args.store):
-        print(f"no run store at {args.store}")
+        print(f"no run store at {args.store}", file=sys.stderr)
         return 1
-    store = RunStore(args.store)
+    store = RunStore(args.store, read_only=True)  # every action reads: a store the daemon writes is left as it is
     try:
         if args.action == "list":
             return _list(store)
         try:
             rec = store.run(args.run)
         except KeyError as err:
-            print(err.args[0])
+            print(err.args[0], file=sys.stderr)
             return 1
         evals = store.evaluations(rec.id)
         if args.action == "show":

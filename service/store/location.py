@@ -9,5 +9,5 @@ HELP = f"run store (SQLite; default ${ENV}, else ./{FILE} in the working directo
 
 
 def default_store() -> str:
-    """$HERON_STORE, else ./heron-runs.sqlite."""
-    return os.environ.get(ENV, FILE)
+    """$HERON_STORE, else (unset or empty) ./heron-runs.sqlite."""
+    return os.environ.get(ENV) or FILE

@@ -101,7 +101,7 @@ def test_flags_are_taken_before_or_after_the_action(tmp_path, capsys):
     assert main(["runs", "export", "--store", db, "--out", str(tmp_path / "r.csv")]) == 0
     assert main(["runs", "--store", str(tmp_path / "none.sqlite"), "list", "--store", db]) == 0  # the last one given
     assert run in capsys.readouterr().out
-    assert main(["runs", "list"]) == 1 and "no run store at heron-runs.sqlite" in capsys.readouterr().out
+    assert main(["runs", "list"]) == 1 and "no run store at heron-runs.sqlite" in capsys.readouterr().err
 
 
 def test_show_lists_x_y_units_prior_r_mae_and_w_per_evaluation(tmp_path, capsys):
@@ -136,7 +136,7 @@ def test_plot_marks_the_runs_events_and_an_empty_run_is_refused_plainly(tmp_path
     empty = store.create_run("toy", yaml.safe_dump(CONFIG))
     capsys.readouterr()
     assert main(["runs", "--store", db, "plot", empty, "--out", str(tmp_path / "e.png")]) == 1
-    assert capsys.readouterr().out == f"run {empty} has no measured evaluations to plot (0 stored, status running)\n"
+    assert capsys.readouterr().err == f"run {empty} has no measured evaluations to plot (0 stored, status running)\n"
     assert not (tmp_path / "e.png").exists()
     assert main(["runs", "--store", db, "show", empty]) == 0 and "evaluations (0):" in capsys.readouterr().out
 

@@ -71,6 +71,8 @@ class PvaMirror:
             job = write_as(_host(op.peer()), op.account(), new) if write_as else data.write(new)
             try:
                 asyncio.run_coroutine_threadsafe(_then_sync(job), self.loop).result(PUT_TIMEOUT_S)
+            except TimeoutError:  # the put may still take effect: say so rather than "refused"
+                op.done(error=f"{data.pvname}: no answer within {PUT_TIMEOUT_S:.0f} s; read the PV for the outcome")
             except Exception as err:  # noqa: BLE001 - every refusal goes back to the client as its put's error
                 op.done(error=str(err) or f"{data.pvname}: {new!r} refused")
             else:

@@ -150,14 +150,14 @@ class RemoteEngine:
         if not worker.alive:
             raise RuntimeError("the engine's worker process was stopped; rebuild the engine (RESUME)")
         with worker.lock:
-            if not worker.ready:  # its imports, not counted against call_timeout
-                self._wait(worker, "starting", self._host.start_timeout, cancelled)
-                worker.conn.recv()
-                worker.ready = True
-            worker.cancel.value = False
-            worker.conn.send((method, args))
-            self._wait(worker, method, self._host.call_timeout, cancelled)
-            try:
+            try:  # a worker that dies at any point of the exchange is one error, naming how it ended
+                if not worker.ready:  # its imports, not counted against call_timeout
+                    self._wait(worker, "starting", self._host.start_timeout, cancelled)
+                    worker.conn.recv()
+                    worker.ready = True
+                worker.cancel.value = False
+                worker.conn.send((method, args))
+                self._wait(worker, method, self._host.call_timeout, cancelled)
                 ok, value = worker.conn.recv()
             except (EOFError, OSError):
                 raise self._died(worker) from None

@@ -47,7 +47,7 @@ def supports(gp: Model) -> bool:
 
 
 class NormalPosterior(Posterior):
-    """Independent normals at `batch x q x 1` points: the mean and variance of each."""
+    """Independent normals `[..., q, m]` (m outputs at q points): the mean and variance of each."""
 
     def __init__(self, mean: Tensor, variance: Tensor):
         self._mean, self._variance = mean, variance

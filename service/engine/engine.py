@@ -262,7 +262,7 @@ class Engine:
         while the machine measures the point just suggested, so that the fit leaves the step (where the
         fit lags, see EngineSettings.lagged_fit_from, that suggest() then has them; else it refits with
         the new point).
-        Returns False, nothing changed, if `cancelled` said so first."""
+        Returns False, nothing changed, with no evaluation yet or if `cancelled` said so first."""
         if not self._y or self._fitted_on >= len(self._y):
             return bool(self._y)
         try:

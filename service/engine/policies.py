@@ -26,7 +26,7 @@ class PriorQuality:
     """The prior's accuracy on the evaluations so far (the paper's Pearson r and MAE)."""
 
     step: int
-    r: float | None  # None while undefined: fewer than 3 points, or zero variance
+    r: float | None  # None while undefined: fewer than 3 distinct predictions, or constant measurements
     mae: float | None  # None without data
 
     @classmethod
@@ -68,7 +68,7 @@ class CorrelationAdaptive(BaseModel):
 
     kind: Literal["correlation"] = "correlation"
     w0: float = Field(0.2, ge=0.0, le=1.0, description="the correlation below which the prior gets no weight")
-    initial: float = Field(1.0, ge=0.0, le=1.0, description="w until r is defined (two evaluations)")
+    initial: float = Field(1.0, ge=0.0, le=1.0, description="w until r is defined (3 distinct predictions)")
 
     def weight(self, quality: PriorQuality) -> float:
         """r − w0 clipped to [0, 1]; `initial` while r is undefined."""

@@ -16,7 +16,7 @@ import argparse
 from benchmarks.output import WORKING
 
 SCENARIO_NAMES = ("imperfect-priors", "prior-study", "gp-scaling", "recovery", "sim-to-machine",
-                  "sim-to-machine-experiment", "amis-transfer", "constrained", "fel73")
+                  "sim-to-machine-experiment", "amis-transfer", "constrained", "fel73", "fel73-nominal")
 GP_SIZES = (50, 100, 200, 500, 1000, 2000, 3000, 4000)
 
 

@@ -188,29 +188,41 @@ def _fel73_prior(name: str):
 
 
 def _fel73() -> World:
-    from models.fel73 import PULSE_ENERGY
+    """The fel73 study on the miscalibrated machine (per-quad calibration errors): Heron's extension."""
     from models.fel73.mismatch import SEED, SIGMA, calibration_errors
     from models.mismatch import MismatchedModel
 
     nominal = _fel73_nominal()
-    mismatch = calibration_errors()
-    machine = MismatchedModel(nominal, mismatch).eval()
+    machine = MismatchedModel(nominal, calibration_errors()).eval()
+    world = _fel73_world(machine, f"MismatchedModel(Fel73Simulator(), calibration_errors(sigma={SIGMA}, seed={SEED}))")
+    # what a run can recalibrate from pulse energies alone: a scale per quad (the error's own form),
+    # fitted on log E (it spans ten decades), pulled towards no change since a run has few points
+    ranges = [c.name for c in nominal.inputs]
+    world.calibration = {"terms": {"input_offsets": [], "input_scales": ranges},
+                         "fit": {"output_names": [world.aliases["E"]], "loss": "log", "l2": FEL73_L2, "steps": 50}}
+    world.notes.update(calibration=world.calibration)
+    return world
+
+
+def _fel73_on_nominal() -> World:
+    """The fel73 study as the paper ran it: the machine is the nominal tracking itself."""
+    return _fel73_world(_fel73_nominal(), "Fel73Simulator() (the nominal tracking)")
+
+
+def _fel73_world(machine: Any, truth: str) -> World:
+    from models.fel73 import PULSE_ENERGY
+
+    nominal = _fel73_nominal()
     ranges = {c.name: (c.low, c.high) for c in nominal.inputs}
     problem, constants, bounds = _problem(nominal, ranges, "maximize")
     world = World(problem, machine, constants, {"E": PULSE_ENERGY}, "E", _fel73_prior,
                   initial_points=lambda seed: _uniform(bounds, 3, seed))
-    # what a run can recalibrate from pulse energies alone: a scale per quad (the error's own form),
-    # fitted on log E (it spans ten decades), pulled towards no change since a run has few points
-    world.calibration = {"terms": {"input_offsets": [], "input_scales": list(ranges)},
-                         "fit": {"output_names": [PULSE_ENERGY], "loss": "log", "l2": FEL73_L2, "steps": 50}}
-    design = nominal.defaults()
     with torch.no_grad():
-        on_machine = float(machine(design)[0])
-    world.notes.update(truth=f"MismatchedModel(Fel73Simulator(), calibration_errors(sigma={SIGMA}, seed={SEED}))",
-                       priors="shipped fel73 surrogates and the nominal Fel73Simulator ('sim')",
+        on_machine = float(machine(nominal.defaults())[0])
+    world.notes.update(truth=truth, priors="shipped fel73 surrogates and the nominal Fel73Simulator ('sim')",
                        design_on_machine_mJ=on_machine, design_on_nominal_mJ=float(nominal.outputs[0].default),
-                       calibration=world.calibration, initial="3 uniform random points per run seed",
-                       noise=FEL73_NOISE, free_variables=len(problem.variables))
+                       initial="3 uniform random points per run seed", noise=FEL73_NOISE,
+                       free_variables=len(problem.variables))
     return world
 
 
@@ -303,12 +315,17 @@ SCENARIOS: dict[str, Scenario] = {
                          *((f"NN prior, {n} samples, no prior-optimum starts", f"NN prior, {n} samples")
                            for n in FEL73_VARIANTS)),
         ),
+        Scenario(
+            "fel73-nominal", "fel73: FEL pulse energy, 73 quads, the nominal machine (as the paper), EI: NN prior",
+            "Fig. 'High-dimensional BO' (5a)",
+            (_CONST, Arm("NN prior", "fel73"), Arm("NN prior, no prior-optimum starts", "fel73", settings=_NO_STARTS)),
+            {"kind": "ei"}, True, "FEL pulse energy (mJ)", FEL73_NOISE, _fel73_on_nominal, 30, 50,
+            comparisons=(("NN prior, no prior-optimum starts", "NN prior"),),
+        ),
     )
 }
 
 BO_SCENARIOS = tuple(SCENARIOS)
-ALL_SCENARIOS = ("imperfect-priors", "gp-scaling", "recovery", "sim-to-machine", "sim-to-machine-experiment",
-                 "amis-transfer", "fel73")
 
 
 def get_scenario(name: str) -> Scenario:

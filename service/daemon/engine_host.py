@@ -39,6 +39,7 @@ import structlog
 
 from service.cancel import CancelCheck, Cancelled
 from service.config import RunConfig
+from service.engine.state import EngineState
 from service.problem import Observation
 
 log = structlog.get_logger(__name__)
@@ -64,8 +65,8 @@ class Tuner(Protocol):
         """Use `module` as the prior mean from now on (None: constant prior), `constraint_priors` for theirs."""
 
     @property
-    def state(self) -> Any:
-        """Where the engine stands (service.engine.EngineState)."""
+    def state(self) -> EngineState:
+        """Where the engine stands."""
 
 
 EngineFactory = Callable[[RunConfig, Any, Sequence[Observation]], Tuner]
@@ -137,8 +138,8 @@ class RemoteEngine:
         self.call("set_prior", module, None if constraint_priors is None else dict(constraint_priors))
 
     @property
-    def state(self) -> Any:
-        """The worker engine's state (an EngineState)."""
+    def state(self) -> EngineState:
+        """The worker engine's state."""
         return self.call("state")
 
     def call(self, method: str, *args: Any, cancelled: CancelCheck | None = None) -> Any:

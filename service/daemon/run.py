@@ -319,7 +319,7 @@ class Run:
                      "measure": t_measured - t_moved, "observe": t_observed - t_measured},
             constraints=values, held=held,
             constraint_priors={c.name: {"prior_w": c.prior_w, "prior_r": c.prior_r, "prior_mae": c.prior_mae}
-                               for c in getattr(st, "constraints", [])},
+                               for c in st.constraints},
         )
         # logged whole first (the log keeps it if the store cannot), committed before the next write; an ABORT
         # does not wait for a slow store
@@ -346,7 +346,7 @@ class Run:
             samples=tuple(self.samples),
             msg=msg,
             con_values=[nan_if_none(values[c.name]) for c in cfg.constraints],
-            con_prior_w=[c.prior_w for c in getattr(st, "constraints", [])],
+            con_prior_w=[c.prior_w for c in st.constraints],
             con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,
         )
         log.debug("evaluation timings", run_id=self.run_id, idx=e.idx, timings=e.timings)

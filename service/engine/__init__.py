@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING, Any
 _WHERE = {
     **dict.fromkeys(("UCB", "Acquisition", "LogEI"), "service.engine.choices"),
     "OptimizerSettings": "service.engine.acquisition",
-    **dict.fromkeys(("Engine", "EngineSettings", "EngineState"), "service.engine.engine"),
+    **dict.fromkeys(("Engine", "EngineSettings"), "service.engine.engine"),
+    **dict.fromkeys(("ConstraintState", "EngineState"), "service.engine.state"),
     **dict.fromkeys(("FitSettings", "build_gp"), "service.engine.gp"),
     "ObjectivePrior": "service.engine.objective_prior",
     **dict.fromkeys(
@@ -32,7 +33,7 @@ _WHERE = {
 if TYPE_CHECKING:
     from service.engine.acquisition import OptimizerSettings
     from service.engine.choices import UCB, Acquisition, LogEI
-    from service.engine.engine import Engine, EngineSettings, EngineState
+    from service.engine.engine import Engine, EngineSettings
     from service.engine.gp import FitSettings, build_gp
     from service.engine.objective_prior import ObjectivePrior
     from service.engine.policies import (
@@ -44,6 +45,7 @@ if TYPE_CHECKING:
         WeightPolicy,
     )
     from service.engine.prior import PriorFunction, PriorMean
+    from service.engine.state import ConstraintState, EngineState
     from service.problem import Objective, Problem, Variable
 
 
@@ -56,6 +58,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "UCB",
     "Acquisition",
+    "ConstraintState",
     "CorrelationAdaptive",
     "Engine",
     "EngineSettings",

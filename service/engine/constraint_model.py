@@ -11,7 +11,6 @@ import math
 import structlog
 import torch
 from botorch.models import SingleTaskGP
-from pydantic import BaseModel, ConfigDict
 from torch import Tensor, nn
 
 from service.cancel import CancelCheck
@@ -27,26 +26,10 @@ from service.engine.gp import (
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
+from service.engine.state import ConstraintState
 from service.problem import Constraint, Problem
 
 _log = structlog.get_logger(__name__)
-
-
-class ConstraintState(BaseModel):
-    """A constraint model after the latest observe() / suggest()."""
-
-    model_config = ConfigDict(frozen=True)
-
-    name: str
-    below: float | None
-    above: float | None
-    n_violations: int  # observations on which it did not hold
-    last: float | None  # the latest observed value
-    prior_r: float | None
-    prior_mae: float | None
-    prior_w: float
-    fit_ok: bool
-    fit_message: str
 
 
 class ConstraintModel:

@@ -27,7 +27,7 @@ from service.engine.acquisition import (
     maximize,
     prior_optima,
 )
-from service.engine.constraint_model import ConstraintModel, ConstraintState
+from service.engine.constraint_model import ConstraintModel
 from service.engine.gp import (
     FitResult,
     FitSettings,
@@ -40,6 +40,7 @@ from service.engine.gp import (
 )
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
+from service.engine.state import EngineState
 from service.problem import Observation, Problem
 
 _log = structlog.get_logger(__name__)
@@ -78,25 +79,6 @@ class EngineSettings(BaseModel):
     # one more moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.86 -> 2.6 and 2.0
     # from n = 2 to 3, and the lagged step there went astray).
     lagged_fit_with_prior_from: int | None = Field(10, ge=1)
-
-
-class EngineState(BaseModel):
-    """Where the engine stands after the latest observe() / suggest()."""
-
-    step: int  # the policy step: observations so far, initial points included (see policies.py)
-    n_observations: int
-    prior_r: float | None  # Pearson r of prior predictions vs observations; None until defined
-    prior_mae: float | None  # mean |y - m(x)|, objective units
-    prior_w: float  # weight of the prior in the next suggestion; 0 without a prior
-    fit_ok: bool  # False if the latest hyperparameter fit failed (fit_message says what was kept)
-    fit_message: str
-    fit_s: float  # seconds of the latest fit (fit_ahead()'s too, which ran outside suggest())
-    fitted_on: int = 0  # evaluations the hyperparameters were fitted on (see EngineSettings.lagged_fit_*)
-    acq_s: float  # seconds of the latest acquisition optimization (prior seeding included)
-    best_x: dict[str, float] | None  # the best feasible observation (every constraint held)
-    best_y: float | None
-    n_feasible: int = 0  # observations on which every constraint held (all of them without constraints)
-    constraints: list[ConstraintState] = []  # per constraint: its model's r, MAE, w, fit and violations
 
 
 class Engine:

@@ -3,6 +3,8 @@ suggest() under way stopped within a second of ABORT, whether it cooperates or i
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 
@@ -138,3 +140,9 @@ def test_the_run_config_can_turn_the_prior_optimum_starts_off():
     assert on.suggest() == pytest.approx({"A:BCTRL": 1.0, "B:BCTRL": 1.0}, abs=1e-3)
     x = off.suggest()
     assert abs(x["A:BCTRL"] - 1.0) + abs(x["B:BCTRL"] - 1.0) > 0.05
+
+
+def test_the_daemons_side_of_the_engine_boundary_imports_no_torch():
+    code = ("import sys, service.daemon.engine_host, service.engine.state; "
+            "sys.exit(sorted(m for m in ('torch', 'botorch', 'gpytorch') if m in sys.modules) or 0)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).returncode == 0

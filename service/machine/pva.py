@@ -15,7 +15,7 @@ from typing import Any
 
 import structlog
 
-from service.machine.base import Machine, MachineFault, Reading, Severity, WriteRefused
+from service.machine.base import Machine, MachineFault, Reading, Severity, Status, WriteRefused
 from service.machine.confirm import WriteCheck
 
 log = structlog.get_logger(__name__)
@@ -47,7 +47,7 @@ class PvaMachine(Machine):
             severity = int(_field(value, "alarm.severity", 0))
             stamp = _field(value, "timeStamp.secondsPastEpoch", 0) + 1e-9 * _field(value, "timeStamp.nanoseconds", 0)
             out[name] = Reading(_scalar(value["value"]), Severity(min(max(severity, 0), 3)), float(stamp),
-                                status=int(_field(value, "alarm.status", 0)))
+                                status=_status(str(_field(value, "alarm.message", ""))))
         return out
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
@@ -75,6 +75,12 @@ class PvaMachine(Machine):
     def close(self) -> None:
         """Close the p4p context."""
         self._context.close()
+
+
+def _status(message: str) -> int:
+    """The EPICS alarm status a PVA alarm names: qsrv serves a record's (HIHI, LOLO, ...) as the alarm's
+    message, its `status` being PV Access's coarser source (DEVICE, RECORD, ...); other text reads as none."""
+    return Status[message] if message in Status.__members__ else Status.NO_ALARM
 
 
 def _field(value: Any, path: str, default: Any) -> Any:

@@ -4,6 +4,7 @@ session's second pair of ports. Package scope: both stop when this folder's test
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
 import epics
 import pytest
@@ -40,20 +41,34 @@ def _env(ca_ports, port: int) -> dict[str, str]:
     return {**ca_ports.server_env(port), "EPICS_PVAS_SERVER_PORT": str(free_port())}  # its PV Access server's own
 
 
+def over_pva(config: dict) -> dict:
+    """The same run with every PV named pva:// (the readbacks follow their setpoints by Heron's naming)."""
+    return {**config, "variables": [{**v, "setpoint": "pva://" + v["name"]} for v in config["variables"]],
+            "objective": {**config["objective"],
+                          "pvs": {k: "pva://" + pv for k, pv in config["objective"]["pvs"].items()}}}
+
+
 @pytest.fixture(scope="package")
 def configs(tmp_path_factory):
+    """Each run config twice: over Channel Access (NAME) and over PV Access (NAME-pva)."""
     folder = tmp_path_factory.mktemp("configs")
-    (folder / "run.yaml").write_text(yaml.safe_dump(RUN))
-    (folder / "long.yaml").write_text(yaml.safe_dump({**RUN, "steps": 200}))
     slow = {**RUN, "settle": {**RUN["settle"], "delay": 1.5}}  # a window after each write
-    (folder / "slow.yaml").write_text(yaml.safe_dump(slow))
     wide = {**RUN, "variables": [{**RUN["variables"][0], "low": -5.0}, *RUN["variables"][1:]]}
-    (folder / "alarm.yaml").write_text(yaml.safe_dump({**RUN, "initial": {"kind": "fixed", "points": [CORNER]}}))
+    runs = {"run": RUN, "long": {**RUN, "steps": 200}, "slow": slow, "wide": wide,
+            "alarm": {**RUN, "initial": {"kind": "fixed", "points": [CORNER]}}}
+    for name, config in runs.items():
+        (folder / f"{name}.yaml").write_text(yaml.safe_dump(config))
+        (folder / f"{name}-pva.yaml").write_text(yaml.safe_dump(over_pva(config)))
     mixed = {**RUN, "variables": [{**RUN["variables"][0], "setpoint": "pva://" + QUADS[0]}, *RUN["variables"][1:]],
              "objective": {**RUN["objective"], "pvs": {"sx": "pva://OTRS:IN20:571:XRMS", "sy": "ca://OTRS:IN20:571:YRMS"}}}
     (folder / "mixed.yaml").write_text(yaml.safe_dump(mixed))
-    (folder / "wide.yaml").write_text(yaml.safe_dump(wide))
     return folder
+
+
+@pytest.fixture(params=["ca", "pva"])
+def over(request) -> Callable[[str], str]:
+    """The name of a run config over the protocol of this test's parameter."""
+    return (lambda name: name) if request.param == "ca" else (lambda name: f"{name}-pva")
 
 
 @pytest.fixture(scope="package")

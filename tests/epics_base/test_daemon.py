@@ -1,6 +1,6 @@
-"""`heron serve` tuning a real EPICS base IOC over Channel Access: a run to DONE, drive limits read at
-START, ABORT, an alarm on the objective, a setpoint clamped by the IOC under a run, and an IOC that
-goes away and comes back."""
+"""`heron serve` tuning a real EPICS base IOC over Channel Access and, every test again, over PV Access (its
+qsrv): a run to DONE, drive limits read at START, ABORT, an alarm on the objective, a setpoint clamped by
+the IOC under a run, and an IOC that goes away and comes back."""
 
 from __future__ import annotations
 
@@ -36,8 +36,8 @@ def _wait(predicate, timeout: float = 60.0) -> bool:
     return False
 
 
-def test_a_run_reaches_done_and_puts_the_machine_back(machine, store_path):
-    assert command("START", "run") == 1, msg()
+def test_a_run_reaches_done_and_puts_the_machine_back(machine, over, store_path):
+    assert command("START", over("run")) == 1, msg()
     assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
     settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)  # end_action restore: the snapshot, exactly
@@ -47,15 +47,15 @@ def test_a_run_reaches_done_and_puts_the_machine_back(machine, store_path):
         assert all(abs(e.readbacks[q] - e.x[q]) <= 0.01 for q in QUADS), (e.readbacks, e.x)
 
 
-def test_a_box_outside_the_iocs_drive_limits_is_refused_at_start_and_nothing_is_written(machine):
+def test_a_box_outside_the_iocs_drive_limits_is_refused_at_start_and_nothing_is_written(machine, over):
     before = _setpoints()
-    assert command("START", "wide") == 0
+    assert command("START", over("wide")) == 0
     assert "QUAD:IN20:361:BCTRL" in msg() and "drive limits" in msg() and "nothing was written" in msg(), msg()
     assert _setpoints() == before
 
 
-def test_abort_restores_the_snapshot_at_once(machine):
-    assert command("START", "long") == 1, msg()
+def test_abort_restores_the_snapshot_at_once(machine, over):
+    assert command("START", over("long")) == 1, msg()
     assert _wait(lambda: get("EVAL") >= 3), msg()
     assert command("ABORT") == 1
     assert wait_state({"IDLE"}, timeout=30) == "IDLE", msg()
@@ -63,19 +63,19 @@ def test_abort_restores_the_snapshot_at_once(machine):
     assert not get("UNRESTORED")
 
 
-def test_an_objective_in_major_alarm_faults_the_run_and_restores(machine):
+def test_an_objective_in_major_alarm_faults_the_run_and_restores(machine, over):
     # the config's first point sends the horizontal size past the IOC's HIHI (2361 µm on its model)
-    assert command("START", "alarm") == 1, msg()
+    assert command("START", over("alarm")) == 1, msg()
     assert wait_state({"FAULT", "DONE"}, timeout=120) == "FAULT", msg()
-    assert "MAJOR alarm on OTRS:IN20:571:XRMS (HIHI)" in msg(), msg()  # the record's own alarm status
+    assert "MAJOR alarm on " in msg() and "OTRS:IN20:571:XRMS (HIHI)" in msg(), msg()  # the record's own status
     settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9) and not get("UNRESTORED", as_string=True)
 
 
-def test_a_put_clamped_by_the_ioc_faults_the_run_and_a_restore_it_clamps_too_raises_unrestored(machine):
+def test_a_put_clamped_by_the_ioc_faults_the_run_and_a_restore_it_clamps_too_raises_unrestored(machine, over):
     # an operator lowers QUAD:IN20:371's DRVH under the run, below the second initial point (3.4) and
     # below the snapshot (2.4): EPICS clamps both the run's write and its restore
-    assert command("START", "slow") == 1, msg()
+    assert command("START", over("slow")) == 1, msg()
     assert _wait(lambda: get("STATE", as_string=True) == "RUNNING")
     assert epics.caput(QUADS[1] + ".DRVH", 2.0, wait=True) == 1
     assert wait_state({"FAULT"}, timeout=60) == "FAULT", msg()
@@ -91,8 +91,8 @@ def test_a_put_clamped_by_the_ioc_faults_the_run_and_a_restore_it_clamps_too_rai
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
 
 
-def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_it_is_back(machine):
-    assert command("START", "long") == 1, msg()
+def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_it_is_back(machine, over):
+    assert command("START", over("long")) == 1, msg()
     assert _wait(lambda: get("EVAL") >= 2), msg()
     machine.stop(sig=9)  # the IOC crashes
     assert wait_state({"RESTORING", "FAULT"}, timeout=60), msg()

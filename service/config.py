@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from service.engine.choices import Acquisition, LogEI
 from service.engine.policies import FixedWeight, LearnedWeight, WeightPolicy
 from service.errors import ConfigError
+from service.naming import split_protocol
 from service.problem import MAX_COUNT, Constraint, Objective, Problem, Variable
 
 
@@ -32,7 +33,7 @@ class PriorConfig(_Strict):
     model: str | None = Field(None, description="shipped model name or model YAML path; None: constant prior")
     trust: bool = Field(False, description="allow a pickled lume-torch model (runs code from the file)")
     calibration: str | None = Field(None, description="calibration file fitted for this model")
-    outputs: dict[str, str] | None = Field(None, description="expression name → model output (default: objective.pvs)")
+    outputs: dict[str, str] | None = Field(None, description="expression name → model output (default: objective.pvs, each without its protocol)")
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
     # learned: the policy that kept graded priors level with or ahead of the constant prior
     # (benchmarks/results/prior-study); the paper's fixed, linear and correlation policies stay available
@@ -218,6 +219,12 @@ class RunConfig(_Strict):
         working directory)."""
         path = Path(name)
         return path if path.is_absolute() or self._source is None else self._source.parent / path
+
+    @property
+    def prior_outputs(self) -> dict[str, str]:
+        """Expression name → model output: prior.outputs, else each objective PV by its name without its
+        protocol (a model knows `X`, whether the run reads it as `X` or `pva://X`)."""
+        return dict(self.prior.outputs or {k: split_protocol(pv)[1] for k, pv in self.objective.pvs.items()})
 
     @property
     def setpoints(self) -> list[str]:

@@ -7,10 +7,21 @@
 - any other name → ``<name>_RBV`` (the areaDetector/motor convention).
 
 The run config's default readbacks and the simulated IOC's PV names both follow these rules; a run
-config can always name the readback itself.
+config can always name the readback itself. A name may carry its protocol, ``ca://NAME`` (as a bare
+name) or ``pva://NAME``; a readback keeps its setpoint's.
 """
 
 from __future__ import annotations
+
+CA, PVA = "ca://", "pva://"
+
+
+def split_protocol(name: str) -> tuple[str, str]:
+    """(protocol, PV) of a PV name; a name without one is CA."""
+    for protocol in (PVA, CA):
+        if name.startswith(protocol):
+            return protocol, name[len(protocol):]
+    return CA, name
 
 _READBACK_SUFFIX = {":BCTRL": ":BACT", "_PDES": "_S_PV", "_ADES": "_S_AV"}
 

@@ -199,8 +199,9 @@ def _machine_factory(args: argparse.Namespace) -> Callable[[], Machine]:
 
         def epics_machine() -> Machine:
             from service.machine.epics import EpicsMachine
-            from service.machine.protocols import CA, PVA, ProtocolMachine
+            from service.machine.protocols import ProtocolMachine
             from service.machine.pva import PvaMachine
+            from service.naming import CA, PVA
 
             return ProtocolMachine({
                 CA: lambda: EpicsMachine(connect_timeout=args.connect_timeout, batch=not args.ca_serial),

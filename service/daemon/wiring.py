@@ -266,7 +266,7 @@ def objective_prior(cfg: RunConfig, model: MachineModel) -> nn.Module:
         model,
         variable_names=[v.name for v in cfg.variables],
         constants=cfg.prior.constants,
-        aliases=cfg.prior.outputs or cfg.objective.pvs,
+        aliases=cfg.prior_outputs,
         expression=cfg.objective.expression,
     )
 
@@ -304,7 +304,7 @@ def recalibrate(
     from models.calibration import CalibratedModel, refit
 
     base = model.base if isinstance(model, CalibratedModel) else model
-    aliases = cfg.prior.outputs or cfg.objective.pvs
+    aliases = cfg.prior_outputs
     defaults = {c.name: c.default for c in base.inputs}
     used = [e for e in evaluations if e.observed]
     x = torch.tensor(

@@ -8,17 +8,9 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import TypeVar
 
 from service.machine.base import Machine, Reading
+from service.naming import split_protocol
 
-CA, PVA = "ca://", "pva://"
 T = TypeVar("T")
-
-
-def split(name: str) -> tuple[str, str]:
-    """(protocol, PV) of a PV name; a name without one is CA."""
-    for protocol in (PVA, CA):
-        if name.startswith(protocol):
-            return protocol, name[len(protocol):]
-    return CA, name
 
 
 class ProtocolMachine(Machine):
@@ -36,7 +28,7 @@ class ProtocolMachine(Machine):
     def _each(self, names: Sequence[str], call: Callable[[Machine, list[str]], Mapping[str, T]]) -> dict[str, T]:
         groups: dict[str, dict[str, str]] = {}
         for name in names:
-            protocol, pv = split(name)
+            protocol, pv = split_protocol(name)
             groups.setdefault(protocol, {})[pv] = name
         out: dict[str, T] = {}
         for protocol, named in groups.items():
@@ -52,7 +44,7 @@ class ProtocolMachine(Machine):
         """One write per protocol, in the order they first appear; if one is refused, those before it stay written."""
         groups: dict[str, dict[str, float]] = {}
         for name, value in setpoints.items():
-            protocol, pv = split(name)
+            protocol, pv = split_protocol(name)
             groups.setdefault(protocol, {})[pv] = value
         for protocol, values in groups.items():
             self._machine(protocol).write(values, reason)

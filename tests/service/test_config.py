@@ -53,6 +53,14 @@ def test_defaults_and_derived_names(tmp_path):
     assert seeded.initial_points({"Q1:BCTRL": 0.25}) == [{"Q1:BCTRL": 0.25}]  # the current point, measured in place
 
 
+def test_a_model_knows_an_objective_pv_by_its_name_whatever_its_protocol():
+    objective = {"pvs": {"sx": "pva://OTRS:XRMS", "sy": "ca://OTRS:YRMS", "q": "Q"}, "expression": "sx + sy + q"}
+    assert RunConfig.model_validate({**GOOD, "objective": objective}).prior_outputs == {
+        "sx": "OTRS:XRMS", "sy": "OTRS:YRMS", "q": "Q"}
+    given = {"prior": {"outputs": {"sx": "A", "sy": "B", "q": "C"}}}
+    assert RunConfig.model_validate({**GOOD, "objective": objective, **given}).prior_outputs == given["prior"]["outputs"]
+
+
 @pytest.mark.parametrize(
     "change, words",
     [

@@ -62,26 +62,33 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def bench_config(steps: int) -> str:
+    """The shipped injector_9d config, `steps` steps."""
+    return common.example_config("injector_9d").read_text().replace("steps: 20", f"steps: {steps}")
+
+
 def one_run(
-    mode: str, readers: int, rate: float, steps: int, ports: tuple[int, int], workdir: Path
+    mode: str, readers: int, rate: float, steps: int, ports: tuple[int, int], workdir: Path,
+    config: str | None = None, label: str = "",
 ) -> dict[str, Any]:
+    """One daemon run of `config` (default: bench_config(steps)); `label` keeps its files apart from others'."""
     import epics
 
     from service.store import RunStore
 
     ioc_port, daemon_port = ports
     env = {**os.environ, **_ca_env([ioc_port, daemon_port])}
-    configs = workdir / f"configs-{mode}-{readers}"
+    name = f"{mode}-{readers}{label}"
+    configs = workdir / f"configs-{name}"
     configs.mkdir()
-    text = common.example_config("injector_9d").read_text().replace("steps: 20", f"steps: {steps}")
-    (configs / "bench.yaml").write_text(text)
-    store = workdir / f"runs-{mode}-{readers}.sqlite"
+    (configs / "bench.yaml").write_text(config or bench_config(steps))
+    store = workdir / f"runs-{name}.sqlite"
     daemon = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "--log-level", "WARNING", "serve", "--prefix", PREFIX,
          "--configs", str(configs), "--store", str(store), "--engine", mode],
         env={**env, "EPICS_CA_SERVER_PORT": str(daemon_port)}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
-    stop = workdir / f"stop-{mode}-{readers}"
+    stop = workdir / f"stop-{name}"
     beats: list[tuple[float, int]] = []
     procs: list[subprocess.Popen] = []
     try:
@@ -124,6 +131,7 @@ def one_run(
     row = {
         "engine": mode, "readers": readers, "state": final_state, "steps": len(timings),
         "suggest_s": [t["suggest"] for t in timings],
+        "machine_s": {k: [t[k] for t in timings] for k in ("write", "settle", "measure")},
         "overhead_s": [t["total"] - t["suggest"] - t["settle"] - t["measure"] - t["write"] for t in timings],
         "median_suggest_s": statistics.median(t["suggest"] for t in timings),
         "median_overhead_s": statistics.median(t["total"] - t["suggest"] - t["settle"] - t["measure"] - t["write"]

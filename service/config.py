@@ -33,7 +33,8 @@ class PriorConfig(_Strict):
     model: str | None = Field(None, description="shipped model name or model YAML path; None: constant prior")
     trust: bool = Field(False, description="allow a pickled lume-torch model (runs code from the file)")
     calibration: str | None = Field(None, description="calibration file fitted for this model")
-    outputs: dict[str, str] | None = Field(None, description="expression name → model output (default: objective.pvs, each without its protocol)")
+    outputs: dict[str, str] | None = Field(
+        None, description="expression name → model output (default: objective.pvs, without their protocol)")
     constants: dict[str, float] = Field(default_factory=dict, description="model inputs that are not variables")
     # learned: the policy that kept graded priors level with or ahead of the constant prior
     # (benchmarks/results/prior-study); the paper's fixed, linear and correlation policies stay available

@@ -16,7 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from service.engine.choices import Acquisition, LogEI
 from service.engine.policies import FixedWeight, LearnedWeight, WeightPolicy
 from service.errors import ConfigError
-from service.naming import split_protocol
+from service.machine import image
+from service.naming import PVA, split_protocol
 from service.problem import MAX_COUNT, Constraint, Objective, Problem, Variable
 
 
@@ -185,7 +186,24 @@ class RunConfig(_Strict):
         bounds = {v.name: (v.low, v.high) for v in self.variables}
         self._check_initial(bounds)
         self._check_prior_and_constraints(bounds)
+        self._check_images()
         return self
+
+    def _check_images(self) -> None:
+        """Each image moment named (service.machine.image) parses, and is read over PV Access."""
+        named = {"objective.pvs": self.objective.pvs.values(), "abort": (a.channel for a in self.abort),
+                 **{f"constraints[{i}]": c.aliases.values() for i, c in enumerate(self.constraints)}}
+        for where, channels in named.items():
+            for name in channels:
+                if not image.is_image(name):
+                    continue
+                protocol, pv = split_protocol(name)
+                if protocol != PVA:
+                    raise ValueError(f"{where}: {name}: an image moment is read over PV Access (pva://{pv})")
+                try:
+                    image.parse(pv)
+                except image.ImageNameError as err:
+                    raise ValueError(f"{where}: {err}") from None
 
     def _check_initial(self, bounds: dict[str, tuple[float, float]]) -> None:
         """The initial points and the random box lie within the variables' bounds."""

@@ -13,8 +13,10 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 import structlog
 
+from service.machine import image
 from service.machine.base import Machine, MachineFault, Reading, Severity, Status, WriteRefused
 from service.machine.confirm import WriteCheck
 
@@ -37,16 +39,25 @@ class PvaMachine(Machine):
 
     def read(self, names: Sequence[str]) -> dict[str, Reading]:
         """One batched get with alarm severity, status and timestamp; a PV that fails or does not answer in
-        time reads as disconnected."""
+        time reads as disconnected. An image moment (service.machine.image) is reduced from its image's get,
+        one get per image however many of its moments are read."""
+        images = {n: image.parse(n) for n in names if image.is_image(n)}
+        pvs = list(dict.fromkeys([*(n for n in names if n not in images), *(m.pv for m in images.values())]))
+        values = dict(zip(pvs, self._get(pvs)))
+        reduced = {m.reduction: _moments(values[m.pv], m) for m in images.values()}
         out: dict[str, Reading] = {}
-        for name, value in zip(names, self._get(names)):
+        for name in names:
+            value = values[images[name].pv if name in images else name]
             if isinstance(value, Exception):
                 log.warning("pva read failed", pv=name, error=f"{type(value).__name__}: {value}")
                 out[name] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
                 continue
+            number = reduced[images[name].reduction][images[name].moment] if name in images else _scalar(value["value"])
             severity = int(_field(value, "alarm.severity", 0))
+            if not math.isfinite(number) and name in images:
+                severity = Severity.INVALID  # nothing on the screen: no beam to measure
             stamp = _field(value, "timeStamp.secondsPastEpoch", 0) + 1e-9 * _field(value, "timeStamp.nanoseconds", 0)
-            out[name] = Reading(_scalar(value["value"]), Severity(min(max(severity, 0), 3)), float(stamp),
+            out[name] = Reading(number, Severity(min(max(severity, 0), 3)), float(stamp),
                                 status=_status(str(_field(value, "alarm.message", ""))))
         return out
 
@@ -75,6 +86,17 @@ class PvaMachine(Machine):
     def close(self) -> None:
         """Close the p4p context."""
         self._context.close()
+
+
+def _moments(value: Any, m: image.ImageMoment) -> dict[str, float]:
+    """The moments of an NTNDArray as got (its `dimension` sizes: x first); NaN for a failed get or a
+    value that is no image."""
+    try:
+        sizes = [int(d["size"]) for d in value["dimension"]]
+        pixels = np.asarray(value["value"], dtype=np.float64).reshape(sizes[1], sizes[0])
+    except (TypeError, KeyError, ValueError, IndexError):
+        return dict.fromkeys(image.MOMENTS, math.nan)
+    return image.moments(pixels, m.background, m.threshold, m.pixel_size)
 
 
 def _status(message: str) -> int:

@@ -80,6 +80,10 @@ def test_a_model_knows_an_objective_pv_by_its_name_whatever_its_protocol():
         ({"initial": {"kind": "current", "run": "x"}}, "initial: give run (an earlier run's id) exactly when"),
         ({"abort": [{"channel": "SIZE"}]}, "abort.0: give below and/or above"),
         ({"end_action": "explode"}, "end_action"),
+        ({"objective": {"pvs": {"s": "CAM:IMG#sigma_x"}, "expression": "s"}},
+         "objective.pvs: CAM:IMG#sigma_x: an image moment is read over PV Access (pva://CAM:IMG#sigma_x)"),
+        ({"objective": {"pvs": {"s": "pva://CAM:IMG?bg=1#sigma_x"}, "expression": "s"}},
+         "objective.pvs: CAM:IMG?bg=1#sigma_x: image setting 'bg'"),
     ],
 )
 def test_errors_name_the_field(tmp_path, change, words):

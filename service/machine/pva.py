@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -42,23 +43,23 @@ class PvaMachine(Machine):
         time reads as disconnected. An image moment (service.machine.image) is reduced from its image's get,
         one get per image however many of its moments are read."""
         images = {n: image.parse(n) for n in names if image.is_image(n)}
-        pvs = list(dict.fromkeys([*(n for n in names if n not in images), *(m.pv for m in images.values())]))
-        values = dict(zip(pvs, self._get(pvs)))
-        reduced = {m.reduction: _moments(values[m.pv], m) for m in images.values()}
+        pvs = list(dict.fromkeys(images[n].pv if n in images else n for n in names))
+        got = dict(zip(pvs, self._get(pvs)))
+        reduced = {m.reduction: _moments(got[m.pv], m) for m in images.values()}
         out: dict[str, Reading] = {}
         for name in names:
-            value = values[images[name].pv if name in images else name]
+            m = images.get(name)
+            value = got[name if m is None else m.pv]
             if isinstance(value, Exception):
                 log.warning("pva read failed", pv=name, error=f"{type(value).__name__}: {value}")
                 out[name] = Reading(math.nan, Severity.INVALID, time.time(), connected=False)
-                continue
-            number = reduced[images[name].reduction][images[name].moment] if name in images else _scalar(value["value"])
-            severity = int(_field(value, "alarm.severity", 0))
-            if not math.isfinite(number) and name in images:
-                severity = Severity.INVALID  # nothing on the screen: no beam to measure
-            stamp = _field(value, "timeStamp.secondsPastEpoch", 0) + 1e-9 * _field(value, "timeStamp.nanoseconds", 0)
-            out[name] = Reading(number, Severity(min(max(severity, 0), 3)), float(stamp),
-                                status=_status(str(_field(value, "alarm.message", ""))))
+            elif m is None:
+                out[name] = _reading(value, _scalar(value["value"]))
+            else:
+                reading = _reading(value, reduced[m.reduction][m.moment])
+                if not math.isfinite(reading.value):  # nothing on the screen: no beam to measure
+                    reading = replace(reading, severity=Severity.INVALID)
+                out[name] = reading
         return out
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
@@ -86,6 +87,14 @@ class PvaMachine(Machine):
     def close(self) -> None:
         """Close the p4p context."""
         self._context.close()
+
+
+def _reading(value: Any, number: float) -> Reading:
+    """`number` with the alarm and timestamp of the Value it came from."""
+    severity = int(_field(value, "alarm.severity", 0))
+    stamp = _field(value, "timeStamp.secondsPastEpoch", 0) + 1e-9 * _field(value, "timeStamp.nanoseconds", 0)
+    return Reading(number, Severity(min(max(severity, 0), 3)), float(stamp),
+                   status=_status(str(_field(value, "alarm.message", ""))))
 
 
 def _moments(value: Any, m: image.ImageMoment) -> dict[str, float]:

@@ -39,6 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--list-pvs", action="store_true", help="print the PV names and exit")
     parser.add_argument("--protocols", default="ca", choices=["ca", "ca,pva"],
                         help="serve over Channel Access (default), or PV Access too (ca,pva; needs heron[pva])")
+    parser.add_argument("--screen", action="append", default=[], metavar="NAME=SIZE_X,SIZE_Y",
+                        help="with --protocols ca,pva: a screen camera NAME (an NTNDArray) showing a Gaussian spot "
+                             "of the rms sizes the output PVs SIZE_X, SIZE_Y show; repeatable")
+    parser.add_argument("--screen-pixel", type=float, default=25.0,
+                        help="a screen pixel, in the sizes' unit (default 25, e.g. µm)")
 
 
 class _RefusedPuts(logging.Filter):
@@ -73,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         ioc = ioc_from_args(args)
+        screens = _screens(args, ioc.pvdb)
     except (ValueError, KeyError, OSError) as e:  # bad flags, mismatch file or model file
         log.error("cannot start the IOC", error=str(e))
         return 2
@@ -86,9 +92,26 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _interrupt)
     log.info("serving", machine=ioc.entry.name, model=args.model, pvs=len(ioc.pvdb), prefix=args.prefix)
-    serve(ioc.pvdb, pva=args.protocols == "ca,pva")
+    serve(ioc.pvdb, pva=args.protocols == "ca,pva", screens=screens, screen_pixel=args.screen_pixel)
     log.info("stopped")
     return 0
+
+
+def _screens(args: argparse.Namespace, pvdb: dict) -> dict[str, tuple[str, str]]:
+    """The --screen cameras, their names and size PVs prefixed as every PV; ValueError for a bad one."""
+    from ioc_sim.screen import parse_screen
+
+    if args.screen and args.protocols != "ca,pva":
+        raise ValueError("--screen serves an image over PV Access: add --protocols ca,pva")
+    screens = {}
+    for text in args.screen:
+        name, sizes = parse_screen(text)
+        sizes = (args.prefix + sizes[0], args.prefix + sizes[1])
+        unknown = [pv for pv in sizes if pv not in pvdb]
+        if unknown:
+            raise ValueError(f"--screen {text!r}: no PV {', '.join(unknown)} on this IOC")
+        screens[args.prefix + name] = sizes
+    return screens
 
 
 def _interrupt(signum, frame):

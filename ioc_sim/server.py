@@ -387,19 +387,22 @@ def make_ioc(
     )
 
 
-def serve(pvdb, pva: bool = False) -> None:
+def serve(pvdb, pva: bool = False, screens: Mapping[str, tuple[str, str]] | None = None,
+          screen_pixel: float = 25.0) -> None:
     """Serve ``pvdb`` until interrupted (SIGINT, or SIGTERM made to raise KeyboardInterrupt); `pva`: over
-    PV Access too, on EPICS_PVAS_INTF_ADDR_LIST's interfaces (loopback when it is unset)."""
+    PV Access too, on EPICS_PVAS_INTF_ADDR_LIST's interfaces (loopback when it is unset), with a simulated
+    screen camera per `screens` entry (ioc_sim.screen)."""
     beside = None
     if pva:
         import os
 
-        from service.pva_mirror import PvaMirror, mirror_forever
+        from ioc_sim.screen import ScreenMirror
+        from service.pva_mirror import mirror_forever
 
         interfaces = os.environ.get("EPICS_PVAS_INTF_ADDR_LIST", "").split() or ["127.0.0.1"]
 
         def beside():
-            return mirror_forever(lambda loop: PvaMirror(pvdb, loop, interfaces))
+            return mirror_forever(lambda loop: ScreenMirror(pvdb, loop, interfaces, screens or {}, screen_pixel))
     try:
         serve_ca(pvdb, beside=beside)
     except KeyboardInterrupt:

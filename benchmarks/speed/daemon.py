@@ -22,6 +22,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +56,26 @@ print(n)
 
 def _ca_env(ports: list[int]) -> dict[str, str]:
     return {**loopback_env(ports), "OMP_NUM_THREADS": "1", "PYTHONPATH": str(common.ROOT)}
+
+
+@contextmanager
+def injector_ioc(*flags: str, env: Mapping[str, str] | None = None) -> Iterator[tuple[int, int]]:
+    """The simulated injector IOC (`--slew 5` and `flags`) on a free port while the block runs: (its port,
+    a free port for the daemon). `env` joins this process's environment first, for every client here."""
+    ioc_port, daemon_port = free_port(), free_port()
+    os.environ.update({**_ca_env([ioc_port, daemon_port]), **(env or {})})  # before pyepics reads it
+    ioc_env = {**os.environ, "EPICS_CA_SERVER_PORT": str(ioc_port), "EPICS_PVAS_SERVER_PORT": str(free_port())}
+    ioc = subprocess.Popen([sys.executable, "-m", "ioc_sim", "--machine", "injector", "--slew", "5", *flags],
+                           env=ioc_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        import epics
+
+        if not epics.PV("SIM:INJECTOR:TICK").wait_for_connection(120):
+            raise RuntimeError("the simulated IOC did not answer within 120 s")
+        yield ioc_port, daemon_port
+    finally:
+        ioc.terminate()
+        ioc.wait(30)
 
 
 def _cpu_s(pid: int) -> float:
@@ -193,22 +215,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.replot:
         results = json.loads(args.out.read_text())
     else:
-        ioc_port, daemon_port = free_port(), free_port()
-        os.environ.update(_ca_env([ioc_port, daemon_port]))  # before pyepics reads it
-        env = {**os.environ, "EPICS_CA_SERVER_PORT": str(ioc_port)}
-        ioc = subprocess.Popen([sys.executable, "-m", "ioc_sim", "--machine", "injector", "--slew", "5"], env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            import epics
-
-            if not epics.PV("SIM:INJECTOR:TICK").wait_for_connection(120):
-                raise RuntimeError("the simulated IOC did not answer within 120 s")
-            with tempfile.TemporaryDirectory() as workdir:
-                rows = [one_run(mode, readers, args.rate, args.steps, (ioc_port, daemon_port), Path(workdir))
-                        for mode in args.modes for readers in (0, args.readers)]
-        finally:
-            ioc.terminate()
-            ioc.wait(30)
+        with injector_ioc() as ports, tempfile.TemporaryDirectory() as workdir:
+            rows = [one_run(mode, readers, args.rate, args.steps, ports, Path(workdir))
+                    for mode in args.modes for readers in (0, args.readers)]
         results = {"meta": {**common.machine(), "steps": args.steps}, "rows": rows}
         common.save(results, args.out)
     common.report(results, args.out, plot, table)

@@ -16,10 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -27,7 +24,7 @@ from typing import Any
 import yaml
 
 from benchmarks.speed import common
-from benchmarks.speed.daemon import _ca_env, bench_config, one_run
+from benchmarks.speed.daemon import bench_config, injector_ioc, one_run
 from service.ca_server import free_port
 
 OUT = common.RESULTS / "protocols.json"
@@ -98,28 +95,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.replot:
         results = json.loads(args.out.read_text())
     else:
-        ioc_port, daemon_port = free_port(), free_port()
-        os.environ.update({**_ca_env([ioc_port, daemon_port]), **_pva_env(free_port())})  # before any client
-        env = {**os.environ, "EPICS_CA_SERVER_PORT": str(ioc_port), "EPICS_PVAS_SERVER_PORT": str(free_port())}
-        ioc = subprocess.Popen([sys.executable, "-m", "ioc_sim", "--machine", "injector", "--slew", "5",
-                                "--protocols", "ca,pva"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         load_before = common.load()
-        try:
-            import epics
-
-            if not epics.PV("SIM:INJECTOR:TICK").wait_for_connection(120):
-                raise RuntimeError("the simulated IOC did not answer within 120 s")
-            configs = {"ca": bench_config(args.steps), "pva": over_pva(bench_config(args.steps))}
-            with tempfile.TemporaryDirectory() as workdir:
-                rows = []
-                for k in range(args.repeats):
-                    for protocol, config in configs.items():
-                        row = one_run("process", 0, 0.0, args.steps, (ioc_port, daemon_port), Path(workdir),
-                                      config=config, label=f"-{protocol}-{k}")
-                        rows.append({**row, "protocol": protocol})
-        finally:
-            ioc.terminate()
-            ioc.wait(30)
+        configs = {"ca": bench_config(args.steps), "pva": over_pva(bench_config(args.steps))}
+        rows = []
+        with (injector_ioc("--protocols", "ca,pva", env=_pva_env(free_port())) as ports,
+              tempfile.TemporaryDirectory() as workdir):
+            for k in range(args.repeats):
+                for protocol, config in configs.items():
+                    row = one_run("process", 0, 0.0, args.steps, ports, Path(workdir), config=config,
+                                  label=f"-{protocol}-{k}")
+                    rows.append({**row, "protocol": protocol})
         results = {"meta": {**common.machine(), "steps": args.steps, "repeats": args.repeats,
                             "load_before": load_before, "load_after": common.load()}, "rows": rows}
         common.save(results, args.out)

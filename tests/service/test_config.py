@@ -57,8 +57,9 @@ def test_a_model_knows_an_objective_pv_by_its_name_whatever_its_protocol():
     objective = {"pvs": {"sx": "pva://OTRS:XRMS", "sy": "ca://OTRS:YRMS", "q": "Q"}, "expression": "sx + sy + q"}
     assert RunConfig.model_validate({**GOOD, "objective": objective}).prior_outputs == {
         "sx": "OTRS:XRMS", "sy": "OTRS:YRMS", "q": "Q"}
-    given = {"prior": {"outputs": {"sx": "A", "sy": "B", "q": "C"}}}
-    assert RunConfig.model_validate({**GOOD, "objective": objective, **given}).prior_outputs == given["prior"]["outputs"]
+    outputs = {"sx": "A", "sy": "B", "q": "C"}
+    mapped = RunConfig.model_validate({**GOOD, "objective": objective, "prior": {"outputs": outputs}})
+    assert mapped.prior_outputs == outputs
 
 
 @pytest.mark.parametrize(

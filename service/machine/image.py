@@ -61,8 +61,12 @@ def parse(name: str) -> ImageMoment:
     pv, _, query = head.partition("?")
     if moment not in MOMENTS:
         raise ImageNameError(f"{name}: image moment {moment!r}: choose one of {', '.join(MOMENTS)}")
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError:
+        raise ImageNameError(f"{name}: image settings are KEY=VALUE pairs joined by &") from None
     settings: dict[str, float] = {}
-    for key, text in parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)):
+    for key, text in pairs:
         if key not in SETTINGS:
             raise ImageNameError(f"{name}: image setting {key!r}: choose from {', '.join(SETTINGS)}")
         try:

@@ -55,6 +55,7 @@ def test_a_channel_name_names_an_image_moment(name, expected):
     ("CAM:IMG?threshold=1#x", "threshold is a fraction"),
     ("CAM:IMG?pixel_size=0#x", "pixel_size must be positive"),
     ("#x", "no image PV"),
+    ("CAM:IMG?threshold#x", "KEY=VALUE pairs"),
 ])
 def test_a_bad_image_name_is_refused_naming_what(name, says):
     with pytest.raises(ImageNameError, match=says):

@@ -15,8 +15,8 @@ from p4p import Value
 from p4p.nt import NTTable
 from p4p.server.thread import SharedPV
 
-from service.daemon.runner import RunStatus
 from service.daemon.server import RunControl
+from service.daemon.status import RunStatus
 from service.pva_mirror import PvaMirror
 
 FIXED = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae")

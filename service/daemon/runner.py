@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import math
 import queue
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +32,7 @@ from service.daemon import wiring
 from service.daemon.background import Worker
 from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
-from service.daemon.samples import Sample
+from service.daemon.status import RunStatus
 from service.errors import ConfigError
 from service.machine import Guard, Machine, WriteRecord
 from service.store import RunStore
@@ -48,44 +46,6 @@ DECISION_WAIT_S = 30.0  # how long `command` waits for a START to be accepted or
 ENDING_WAIT_S = 10.0  # how long a START, RESUME or RESTORE waits for an ending run to let go of the machine
 
 Decision = concurrent.futures.Future  # resolves to (accepted, message)
-
-
-@dataclass(slots=True)  # slots: a status update naming no field fails (AttributeError), not in silence
-class RunStatus:
-    """What the run-control PVs show."""
-
-    state: str = "IDLE"
-    msg: str = "idle"
-    last_refusal: str = ""  # the latest refused command and why; until the next command
-    unrestored: str = ""  # a run that may have left the machine away from its snapshot, until an operator acts
-    cmd_seq: int = 0
-    step: int = 0
-    max_steps: int = 0
-    eval: int = 0  # evaluations so far, initial points included
-    n_eval: int = 0  # initial points + steps
-    obj: float = math.nan
-    obj_best: float = math.nan
-    obj_unit: str = ""
-    var_names: list[str] = field(default_factory=list)
-    var_units: list[str] = field(default_factory=list)
-    var_low: list[float] = field(default_factory=list)
-    var_high: list[float] = field(default_factory=list)
-    var_values: list[float] = field(default_factory=list)
-    var_best: list[float] = field(default_factory=list)
-    var_initial: list[float] = field(default_factory=list)
-    prior_w: float = math.nan
-    prior_r: float = math.nan
-    prior_mae: float = math.nan
-    step_time: float = math.nan
-    con_names: list[str] = field(default_factory=list)  # the run's constraints, in config order
-    con_values: list[float] = field(default_factory=list)  # each at the last evaluation (NaN: not finite)
-    con_limits: list[float] = field(default_factory=list)  # each one's limit (below or above: see the config)
-    con_violations: list[float] = field(default_factory=list)  # evaluations on which each did not hold
-    con_prior_w: list[float] = field(default_factory=list)  # each constraint model's prior weight
-    violations: int = 0  # evaluations on which any constraint did not hold
-    run_id: str = ""
-    dry_run: bool = False
-    samples: tuple[Sample, ...] = ()  # this run's evaluations since it (re)started, oldest first
 
 
 class Runner:

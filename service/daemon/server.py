@@ -25,17 +25,19 @@ import math
 import re
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import structlog
 from caproto import AccessRights, AlarmSeverity, AlarmStatus, ChannelData, ChannelType, Forbidden
 from caproto.server import PVGroup, pvproperty
+from caproto.server.server import PVGroupMeta
 
 from models.errors import HeronError
 from service.daemon import wiring
 from service.daemon.access import AccessRules, loopback_only
-from service.daemon.runner import COMMANDS, STATES, Runner, RunStatus
+from service.daemon.runner import COMMANDS, STATES, Runner
 from service.daemon.samples import Sample
+from service.daemon.status import PER_EVALUATION, SHOWN, RunStatus
 from service.text import MSG_SIZE, clip
 
 log = structlog.get_logger(__name__)
@@ -44,10 +46,7 @@ MAX_VARS = 128  # length of the VAR_* waveforms: fel73 tunes 73 quads
 MAX_CONFIGS = 256
 REFUSAL_SIZE = 4095  # LAST_REFUSAL holds a refusal whole
 PUBLISH_PERIOD = 0.1
-# Written once per evaluation from the run's samples (the status field of the same name otherwise).
-PER_EVALUATION = ("eval", "obj", "obj_best", "prior_w", "prior_r", "prior_mae", "var_values", "var_best",
-                  "con_values", "con_violations", "violations")
-UNIT_PVS = ("obj", "obj_best", "prior_mae")  # in the objective's unit
+UNIT_PVS = tuple(name for name, pv in SHOWN.items() if pv.objective_unit)  # in the objective's unit
 
 
 def _ro_double(name: str, doc: str, **kw: Any) -> pvproperty:
@@ -66,6 +65,21 @@ def _ro_wave(name: str, doc: str) -> pvproperty:
 def _ro_strings(name: str, doc: str, max_length: int = MAX_VARS) -> pvproperty:
     return pvproperty(name=name, value=[""], dtype=ChannelType.STRING, max_length=max_length, read_only=True,
                       doc=doc, record="waveform")
+
+
+def _ro_string(name: str, doc: str) -> pvproperty:
+    return pvproperty(name=name, value="", dtype=ChannelType.STRING, read_only=True, record="stringin", doc=doc)
+
+
+_READ_ONLY = {"double": _ro_double, "long": _ro_long, "doubles": _ro_wave, "strings": _ro_strings,
+              "string": _ro_string}
+
+
+def _served(value: Any, kind: str) -> Any:
+    """A status value as its PV takes it: an empty string waveform as one empty string, a string within DBR's 40."""
+    if kind == "strings":
+        return value or [""]
+    return value[:39] if kind == "string" else value
 
 
 def _string(name: str, doc: str) -> pvproperty:
@@ -126,7 +140,18 @@ class _Guarded(ChannelData):
                 raise
 
 
-class RunControl(PVGroup):
+# The read-only PVs that show a RunStatus field as it is, made from its declaration (service.daemon.status)
+if TYPE_CHECKING:  # to a type checker, a PVGroup (its PVs are reached by name)
+    class StatusPVs(PVGroup):
+        """The status PVs."""
+else:
+    StatusPVs = PVGroupMeta("StatusPVs", (PVGroup,), {
+        name: _READ_ONLY[pv.kind](pv.name, pv.doc, **({"units": pv.units} if pv.units else {}))
+        for name, pv in SHOWN.items()
+    })
+
+
+class RunControl(StatusPVs):
     """The run-control PVs: a put asks the Runner, and `publish` copies the Runner's status into the PVs."""
 
     # Every writable PV's data class asks access_rights(); read-only ones stay read-only for everyone.
@@ -137,7 +162,6 @@ class RunControl(PVGroup):
     # Each doc is the PV's .DESC: at most 40 characters (caproto serves a longer one as empty).
     cmd = pvproperty(name="CMD", value="NONE", enum_strings=COMMANDS, dtype=ChannelType.ENUM, record="mbbo",
                      doc="command; CMD_SEQ +1 when accepted")
-    cmd_seq = _ro_long("CMD_SEQ", "accepted commands")
     config = _string("CONFIG", "run config to START (one of CONFIGS)")
     target_run = _string("TARGET_RUN", "run for RESUME/RESTORE (empty: latest)")
     seed_run = _string("SEED_RUN", "run whose data seeds START (empty: none)")
@@ -151,33 +175,8 @@ class RunControl(PVGroup):
                               doc="last refusal, until the next command")
     unrestored = pvproperty(name="UNRESTORED", value="", dtype=ChannelType.STRING, read_only=True,
                             alarm_group="unrestored", record="stringin", doc="run maybe off its snapshot (MINOR)")
-    step = _ro_long("STEP", "optimization steps done")
-    max_steps = _ro_long("MAX_STEPS", "optimization steps of the run")
-    eval = _ro_long("EVAL", "evaluations done (initial points too)")
-    n_eval = _ro_long("N_EVAL", "evaluations of the run (initial + steps)")
-    obj = _ro_double("OBJ", "objective at the last evaluation")
-    obj_best = _ro_double("OBJ_BEST", "best objective so far")
-    var_names = _ro_strings("VAR_NAMES", "names of the variables")
-    var_units = _ro_strings("VAR_UNITS", "units of the variables")
-    var_values = _ro_wave("VAR_VALUES", "variables at the last evaluation")
-    var_best = _ro_wave("VAR_BEST", "variables at the best evaluation")
-    var_initial = _ro_wave("VAR_INITIAL", "variables at the start (the snapshot)")
-    var_low = _ro_wave("VAR_LOW", "lower bounds of the variables")
-    var_high = _ro_wave("VAR_HIGH", "upper bounds of the variables")
-    prior_w = _ro_double("PRIOR_W", "prior weight of the next suggestion")
-    prior_r = _ro_double("PRIOR_R", "Pearson r, prior vs measurements")
-    prior_mae = _ro_double("PRIOR_MAE", "mean abs(measurement - prior)")
-    step_time = _ro_double("STEP_TIME", "engine time of the last suggestion", units="s")
-    run_id = pvproperty(name="RUN_ID", value="", dtype=ChannelType.STRING, read_only=True, record="stringin",
-                        doc="the run's id in the store")
     heartbeat = _ro_long("HEARTBEAT", "+1 per second")
     dry_run = pvproperty(name="DRY_RUN", value=False, record="bo", doc="On: compute, log, never write")
-    con_names = _ro_strings("CON_NAMES", "the run's constraints")
-    con_values = _ro_wave("CON_VALUES", "constraints at the last evaluation")
-    con_limits = _ro_wave("CON_LIMITS", "each constraint's limit")
-    con_violations = _ro_wave("CON_VIOLATIONS", "evaluations violating each constraint")
-    con_prior_w = _ro_wave("CON_PRIOR_W", "each constraint model's prior weight")
-    violations = _ro_long("VIOLATIONS", "evaluations violating any constraint")
 
     def __init__(
         self,
@@ -286,17 +285,9 @@ class RunControl(PVGroup):
                 await self.msg.write(msg, timestamp=sample.t, verify_value=False)
                 self._shown["msg"] = msg
             self._last_sample = sample
-        values = {
-            "cmd_seq": st.cmd_seq, "msg": clip(hide_paths(st.msg)), "step": st.step,
-            "max_steps": st.max_steps, "eval": st.eval, "n_eval": st.n_eval, "obj": st.obj, "obj_best": st.obj_best,
-            "var_names": st.var_names or [""], "var_units": st.var_units or [""], "var_values": st.var_values,
-            "var_best": st.var_best, "var_initial": st.var_initial, "var_low": st.var_low, "var_high": st.var_high,
-            "prior_w": st.prior_w, "prior_r": st.prior_r, "prior_mae": st.prior_mae, "step_time": st.step_time,
-            "run_id": st.run_id[:39], "dry_run": st.dry_run, "con_names": st.con_names or [""],
-            "con_values": st.con_values, "con_limits": st.con_limits, "con_violations": st.con_violations,
-            "con_prior_w": st.con_prior_w, "violations": st.violations,
-            "last_refusal": clip(hide_paths(st.last_refusal), REFUSAL_SIZE),
-        }
+        values = {name: _served(getattr(st, name), pv.kind) for name, pv in SHOWN.items()}
+        values |= {"msg": clip(hide_paths(st.msg)), "dry_run": st.dry_run,
+                   "last_refusal": clip(hide_paths(st.last_refusal), REFUSAL_SIZE)}
         for name, value in values.items():
             if _changed(self._shown.get(name), value):
                 await getattr(self, name).write(value, verify_value=False)

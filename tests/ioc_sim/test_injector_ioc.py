@@ -143,14 +143,19 @@ def test_out_of_limit_put_is_refused_and_leaves_the_value_unchanged(injector):
 
 
 def test_narrowing_drvh_narrows_what_a_put_may_do(injector):
+    screen = epics.PV(QE02 + ".DRVH", auto_monitor=True)  # as an operator screen follows it: by monitor
+    assert screen.get(timeout=5) == 7.56
     epics.caput(QE02 + ".DRVH", 3.0, wait=True)
     assert get(QE02 + ".DRVH") == 3.0
     epics.caput(QE02, 4.0, wait=True)
     assert get(QE02) == pytest.approx(-0.1794)
     epics.caput(QE02, 2.9, wait=True)
     assert get(QE02) == 2.9
+    assert wait_until(lambda: screen.get() == 3.0) < 5.0
     injector.reset()
     assert get(QE02 + ".DRVH") == 7.56
+    assert wait_until(lambda: screen.get() == 7.56) < 5.0
+    screen.disconnect()
 
 
 def test_fixed_and_measured_inputs_refuse_puts(injector):

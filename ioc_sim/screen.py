@@ -50,22 +50,23 @@ class ScreenMirror(PvaMirror):
     def __init__(self, pvdb: Mapping[str, Any], loop: asyncio.AbstractEventLoop, interfaces: Sequence[str],
                  screens: Mapping[str, tuple[str, str]], pixel: float, seed: int = 0):
         self._pvdb, self._pixel, self._rng = pvdb, pixel, np.random.default_rng(seed)
-        self._screens = {name: (SharedPV(initial=self._frame(sizes)), sizes) for name, sizes in screens.items()}
-        self._shown = {name: self._sizes(sizes) for name, sizes in screens.items()}
+        self._shown = {name: self._sizes(pvs) for name, pvs in screens.items()}  # the sizes each frame shows
+        self._screens = {name: (SharedPV(initial=self._frame(pvs, self._shown[name])), pvs)
+                         for name, pvs in screens.items()}
         super().__init__(pvdb, loop, interfaces, extra={name: pv for name, (pv, _) in self._screens.items()})
 
-    def _sizes(self, sizes: tuple[str, str]) -> tuple[float, float]:
-        return float(self._pvdb[sizes[0]].value), float(self._pvdb[sizes[1]].value)
+    def _sizes(self, pvs: tuple[str, str]) -> tuple[float, float]:
+        return float(self._pvdb[pvs[0]].value), float(self._pvdb[pvs[1]].value)
 
-    def _frame(self, sizes: tuple[str, str]) -> Any:
-        sx, sy = self._sizes(sizes)
-        pixels = frame(sx / self._pixel, sy / self._pixel, self._rng)
-        return NTNDArray().wrap(pixels, timestamp=self._pvdb[sizes[0]].timestamp)
+    def _frame(self, pvs: tuple[str, str], sizes: tuple[float, float]) -> Any:
+        pixels = frame(sizes[0] / self._pixel, sizes[1] / self._pixel, self._rng)
+        return NTNDArray().wrap(pixels, timestamp=self._pvdb[pvs[0]].timestamp)
 
     def sync(self) -> None:
         """Post what changed: the mirrored PVs, and a new frame of each screen whose sizes changed."""
         super().sync()
-        for name, (pv, sizes) in self._screens.items():
-            if self._sizes(sizes) != self._shown[name]:
-                self._shown[name] = self._sizes(sizes)
-                pv.post(self._frame(sizes))
+        for name, (pv, pvs) in self._screens.items():
+            sizes = self._sizes(pvs)
+            if sizes != self._shown[name]:
+                self._shown[name] = sizes
+                pv.post(self._frame(pvs, sizes))

@@ -18,6 +18,7 @@ the same settings, are reduced from one get.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from urllib.parse import parse_qsl
@@ -55,6 +56,7 @@ def is_image(name: str) -> bool:
     return "#" in name
 
 
+@functools.cache  # a machine reads the same few names at every shot
 def parse(name: str) -> ImageMoment:
     """The image moment a channel name (without its protocol) names; ImageNameError if it names none."""
     head, _, moment = name.partition("#")

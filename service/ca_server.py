@@ -131,6 +131,18 @@ def loopback_env(ports: Sequence[int]) -> dict[str, str]:
     }
 
 
+def loopback_pva_env(search_port: int) -> dict[str, str]:
+    """PV Access likewise: clients search 127.0.0.1 only, on `search_port` (UDP), where servers listening on
+    loopback answer; each server's TCP port is its own (EPICS_PVAS_SERVER_PORT)."""
+    return {
+        "EPICS_PVA_ADDR_LIST": "127.0.0.1",
+        "EPICS_PVA_AUTO_ADDR_LIST": "NO",
+        "EPICS_PVA_BROADCAST_PORT": str(search_port),
+        "EPICS_PVAS_BROADCAST_PORT": str(search_port),
+        "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1",
+    }
+
+
 def serve(pvdb: Mapping, interfaces: Sequence[str] | None = None,
           beside: Callable[[], Awaitable[None]] | None = None) -> None:
     """Serve ``pvdb`` until the loop ends; KeyboardInterrupt reaches the caller. ``beside`` runs in the

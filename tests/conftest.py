@@ -12,7 +12,7 @@ from dataclasses import astuple, dataclass
 
 import pytest
 
-from service.ca_server import free_port
+from service.ca_server import free_port, loopback_pva_env
 from service.machine.epics import start_repeater
 
 
@@ -47,13 +47,7 @@ os.environ.update(
         "EPICS_CAS_AUTO_BEACON_ADDR_LIST": "NO",
         "EPICS_CAS_INTF_ADDR_LIST": "127.0.0.1",
         "EPICS_CA_MAX_ARRAY_BYTES": "1000000",
-        # PV Access likewise: searches on loopback, to this session's own UDP port (each server's TCP
-        # port is its own: EPICS_PVAS_SERVER_PORT in its environment)
-        "EPICS_PVA_ADDR_LIST": "127.0.0.1",
-        "EPICS_PVA_AUTO_ADDR_LIST": "NO",
-        "EPICS_PVA_BROADCAST_PORT": str(PVA_SEARCH_PORT),
-        "EPICS_PVAS_BROADCAST_PORT": str(PVA_SEARCH_PORT),
-        "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1",
+        **loopback_pva_env(PVA_SEARCH_PORT),  # PV Access likewise, searched on this session's own UDP port
     }
 )
 start_repeater()  # after the environment above and before any CA call, at which libca registers with it

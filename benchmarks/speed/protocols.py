@@ -25,7 +25,7 @@ import yaml
 
 from benchmarks.speed import common
 from benchmarks.speed.daemon import bench_config, injector_ioc, one_run
-from service.ca_server import free_port
+from service.ca_server import free_port, loopback_pva_env
 
 OUT = common.RESULTS / "protocols.json"
 PARTS = ("write", "settle", "measure")
@@ -38,13 +38,6 @@ def over_pva(config_text: str) -> str:
         v["setpoint"] = "pva://" + v.get("setpoint", v["name"])
     config["objective"]["pvs"] = {k: "pva://" + pv for k, pv in config["objective"]["pvs"].items()}
     return yaml.safe_dump(config, sort_keys=False)
-
-
-def _pva_env(search_port: int) -> dict[str, str]:
-    """PV Access on loopback alone, its searches on this benchmark's own UDP port."""
-    return {"EPICS_PVA_ADDR_LIST": "127.0.0.1", "EPICS_PVA_AUTO_ADDR_LIST": "NO",
-            "EPICS_PVA_BROADCAST_PORT": str(search_port), "EPICS_PVAS_BROADCAST_PORT": str(search_port),
-            "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1"}
 
 
 def summary(rows: list[dict[str, Any]], protocol: str) -> dict[str, float]:
@@ -98,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         load_before = common.load()
         configs = {"ca": bench_config(args.steps), "pva": over_pva(bench_config(args.steps))}
         rows = []
-        with (injector_ioc("--protocols", "ca,pva", env=_pva_env(free_port())) as ports,
+        with (injector_ioc("--protocols", "ca,pva", env=loopback_pva_env(free_port())) as ports,
               tempfile.TemporaryDirectory() as workdir):
             for k in range(args.repeats):
                 for protocol, config in configs.items():

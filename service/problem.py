@@ -22,6 +22,10 @@ from service.naming import default_readback
 # so that no config can make the daemon allocate or loop without end.
 MAX_COUNT = 10_000
 
+# Two setpoints of a variable are one setting when they differ by no more than its settle tolerance or
+# this fraction of its range, whichever is larger: the machine cannot tell them apart.
+SAME_SETTING = 1e-3
+
 
 class Variable(Bounded):
     """One setpoint a run may move: inside [low, high] (finite), at most `max_travel` per write.
@@ -52,6 +56,10 @@ class Variable(Bounded):
     def settled(self, setpoint: float, readback: float) -> bool:
         """Whether `readback` has reached `setpoint`: |sp − rb| ≤ max(atol, rtol·|sp|)."""
         return abs(setpoint - readback) <= max(self.atol, self.rtol * abs(setpoint))
+
+    def setting_tolerance(self, value: float) -> float:
+        """How far from `value` a setpoint is still the same setting (see SAME_SETTING)."""
+        return max(self.atol, self.rtol * abs(value), SAME_SETTING * (self.high - self.low))
 
     def within_travel(self, old: float, new: float) -> bool:
         """Whether one write may go from `old` to `new` (the guard's check, in floating point)."""

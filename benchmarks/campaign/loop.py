@@ -68,9 +68,6 @@ def _calibrated_prior(world: World, base: Any, history: list[Sample]) -> Any:
     return world.objective_prior(calibrated)
 
 
-NOISE, LENGTHSCALES = "likelihood.noise_covar.raw_noise", "covar_module.raw_lengthscale"
-
-
 def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, base_seed: int = 0) -> dict[str, Any]:
     """Initial points, then ``steps`` suggest → measure → observe cycles.
 
@@ -78,6 +75,7 @@ def run_one(scenario: Scenario, world: World, arm: Arm, run: int, steps: int, ba
     the run seed, which does not depend on the arm.
     """
     from service.engine import Engine, EngineSettings
+    from service.engine.likelihood import LENGTHSCALES, NOISE
 
     torch.set_num_threads(1)  # one core per worker; the cluster provides the parallelism
     seed = run_seed(scenario.name, run, base_seed)

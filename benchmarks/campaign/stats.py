@@ -7,6 +7,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from service.problem import SAME_SETTING  # here of the range alone: a campaign's points carry no tolerances
+
 BAND = (5.0, 95.0)  # percentiles of the paper's 90 % band
 
 
@@ -55,7 +57,6 @@ def steps_to_match(arm_median: npt.ArrayLike, constant_median: npt.ArrayLike, ma
     return out
 
 
-SAME_SETTING = 1e-3  # two settings are one where every variable differs by at most this fraction of its range
 
 
 def repeats(points: Sequence[Sequence[float]], ranges: Sequence[float]) -> tuple[int, int]:

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 _WHERE = {
     **dict.fromkeys(("UCB", "Acquisition", "LogEI"), "service.engine.choices"),
     "OptimizerSettings": "service.engine.acquisition",
-    **dict.fromkeys(("Engine", "EngineSettings"), "service.engine.engine"),
+    **dict.fromkeys(("Engine", "EngineSettings", "RepeatSettings"), "service.engine.engine"),
     **dict.fromkeys(("ConstraintState", "EngineState"), "service.engine.state"),
     **dict.fromkeys(("FitSettings", "build_gp"), "service.engine.gp"),
     "ObjectivePrior": "service.engine.objective_prior",
@@ -33,7 +33,7 @@ _WHERE = {
 if TYPE_CHECKING:
     from service.engine.acquisition import OptimizerSettings
     from service.engine.choices import UCB, Acquisition, LogEI
-    from service.engine.engine import Engine, EngineSettings
+    from service.engine.engine import Engine, EngineSettings, RepeatSettings
     from service.engine.gp import FitSettings, build_gp
     from service.engine.objective_prior import ObjectivePrior
     from service.engine.policies import (
@@ -75,6 +75,7 @@ __all__ = [
     "PriorMean",
     "PriorQuality",
     "Problem",
+    "RepeatSettings",
     "Variable",
     "WeightPolicy",
     "build_gp",

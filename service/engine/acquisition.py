@@ -125,8 +125,14 @@ def maximize(
     settings: OptimizerSettings,
     seed: int,
     cancelled: CancelCheck | None = None,
+    allowed: Callable[[Tensor], Tensor] | None = None,
 ) -> Tensor:
-    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw samples."""
+    """The acquisition's maximizer within `box` (physical), searching from `seeds` and from the best raw samples.
+
+    With `allowed` (physical `k x d` -> bool `k`), the best local search's end that it allows; if it
+    allows none, the best of their starts that it allows (the starts are drawn where the acquisition is
+    high); if none of those either, the best end regardless.
+    """
     on_cube = _OnUnitCube(acq, cube, cancelled)
     unit_box = cube.to_unit(box)
     factr = settings.ftol / torch.finfo(torch.float64).eps  # scipy's unit
@@ -140,7 +146,7 @@ def maximize(
     )
     if len(seeds):
         starts = torch.cat([starts, cube.to_unit(seeds).unsqueeze(-2)])
-    candidate, _ = optimize_acqf(
+    ends, values = optimize_acqf(
         on_cube,
         bounds=unit_box,
         q=1,
@@ -150,8 +156,24 @@ def maximize(
         # A line search that ends abnormally (usual on a float32 network's surface) still returns its
         # best point, and the best start wins anyway: no retry, no warning to the operator.
         retry_on_optimization_warning=False,
+        return_best_only=False,
     )
-    return inside(cube.from_unit(candidate.squeeze(-2)), box)
+    assert values is not None  # return_best_only=False: one value per start
+    x = inside(cube.from_unit(ends.squeeze(-2)), box)
+    best = x[values.argmax()]  # what optimize_acqf returns as its best
+    if allowed is None:
+        return best
+    order = values.sort(descending=True, stable=True).indices  # ties: the first, as argmax
+    ok = allowed(x[order])
+    if ok.any():
+        return x[order][ok][0]
+    x0 = inside(cube.from_unit(starts.squeeze(-2)), box)
+    ok = allowed(x0)
+    if not ok.any():
+        return best
+    with torch.no_grad():
+        start_values = on_cube(cube.to_unit(x0[ok]).unsqueeze(-2))
+    return x0[ok][start_values.argmax()]
 
 
 def inside(x: Tensor, box: Tensor) -> Tensor:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -38,12 +38,28 @@ from service.engine.gp import (
     weight_spread,
     with_hyperparameters,
 )
+from service.engine.likelihood import NOISE
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
 from service.engine.state import EngineState
 from service.problem import Observation, Problem
 
 _log = structlog.get_logger(__name__)
+
+
+class RepeatSettings(BaseModel):
+    """When a suggestion may be a setting already measured: once a setting has `most` evaluations
+    (see Engine._new_enough), the acquisition's best end elsewhere is taken instead, unless the fitted
+    noise variance (standardized outcome units) is at least `noise`: noise std a tenth of the
+    outcomes' spread, where another measurement of one setting still tells something. Without it, a
+    run whose GP is sure of its incumbent measures it again and again: the ideal prior's runs up to 17
+    times in 33 evaluations (imperfect-priors), 4 of 30 constant-prior runs on fel73 up to 45 times
+    on a flat non-lasing region, at fitted noise variances of 1e-4 and 0.006."""
+
+    model_config = ConfigDict(frozen=True)
+
+    most: int = Field(2, ge=1, description="evaluations of a setting after which noise must allow another")
+    noise: float = Field(0.01, ge=0, description="fitted noise variance (standardized) from which repeats are allowed")
 
 
 class EngineSettings(BaseModel):
@@ -79,6 +95,7 @@ class EngineSettings(BaseModel):
     # one more moves the hyperparameters most (a 2-D perfect prior: lengthscales 0.86 -> 2.6 and 2.0
     # from n = 2 to 3, and the lagged step there went astray).
     lagged_fit_with_prior_from: int | None = Field(10, ge=1)
+    repeats: RepeatSettings = RepeatSettings()
 
 
 class Engine:
@@ -269,12 +286,37 @@ class Engine:
                 acq = self.acquisition.build_constrained(stacked, self._best_feasible(), self._internal_y(), bounds)
             else:
                 acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
-            return maximize(acq, box, self._cube, seeds, self._optimizer(w), seed, cancelled)
+            return maximize(acq, box, self._cube, seeds, self._optimizer(w), seed, cancelled, self._new_enough())
         if self._prior is not None and len(seeds):  # no data: the posterior is the prior, its optimum the best guess
             with torch.no_grad():
                 return seeds[self._seed_score(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
         return inside(box[0] + u * (box[1] - box[0]), box)
+
+    def _new_enough(self) -> Callable[[Tensor], Tensor] | None:
+        """Which candidates (free variables, physical `k x d_free`) have fewer than `settings.repeats.most`
+        evaluations within twice their `setting_tolerance`; None while the fitted noise allows repeats (see
+        RepeatSettings). Twice: settings within tolerance of one setting lie within twice of each other,
+        so however a run's evaluations are grouped into settings, none has more than `most`."""
+        repeats = self.settings.repeats
+        noise = (self._hyper or {}).get(NOISE)
+        if noise is not None and float(noise.reshape(-1)[0]) >= repeats.noise:
+            return None
+        measured = torch.stack(self._x)[:, self._free]
+        free = [self.problem.variables[i] for i in self._free]
+
+        def allowed(candidates: Tensor) -> Tensor:
+            tolerance = torch.tensor(
+                [[v.setting_tolerance(float(c)) for v, c in zip(free, row)] for row in candidates], dtype=torch.float64
+            )
+            near = (measured.unsqueeze(0) - candidates.unsqueeze(1)).abs() <= 2 * tolerance.unsqueeze(1)
+            evaluations = near.all(-1).sum(-1)
+            ok = evaluations < repeats.most
+            if not ok[0]:
+                _log.info("repeat refused", n=len(self._y), evaluations=int(evaluations[0]), elsewhere=bool(ok.any()))
+            return ok
+
+        return allowed
 
     def _optimizer(self, w: float) -> OptimizerSettings:
         """The acquisition's budget: its tolerance no finer than the prior's arithmetic while it carries weight."""

@@ -30,7 +30,10 @@ from torch import Tensor
 from service.engine import closed_form
 from service.engine.prior import LEARNED_WEIGHT, PriorMean
 
-_PARAMETERS = ["likelihood.noise_covar.raw_noise", "mean_module.raw_constant", "covar_module.raw_lengthscale"]
+# The GP's hyperparameters by name (raw values are the values: no constraint transforms, see supports);
+# the noise variance in standardized outcome units.
+NOISE, LENGTHSCALES = "likelihood.noise_covar.raw_noise", "covar_module.raw_lengthscale"
+_PARAMETERS = [NOISE, "mean_module.raw_constant", LENGTHSCALES]
 
 
 def supports(mll: ExactMarginalLogLikelihood) -> bool:

@@ -283,16 +283,23 @@ class Problem(BaseModel):
             raise ValueError(f"{what}: unknown variables {unknown}; the problem has {self.names}")
 
 
+def finite(value: object, label: str) -> float:
+    """`value` as a finite float, else ValueError "`label` = value is not a number" (or "is not finite")."""
+    if isinstance(value, bool):
+        raise ValueError(f"{label} = {value!r} is not a number")
+    try:
+        number = float(value)  # type: ignore[arg-type]  # anything float() takes; what it refuses is the error
+    except (TypeError, ValueError):
+        raise ValueError(f"{label} = {value!r} is not a number") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{label} = {number} is not finite")
+    return number
+
+
 def _finite(values: Mapping[str, float], v: Variable, what: str) -> float:
     if v.name not in values:
         raise ValueError(f"{what}: variable {v.name} is missing")
-    try:
-        value = float(values[v.name])
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: variable {v.name} = {values[v.name]!r} is not a number") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{what}: variable {v.name} = {value} is not finite")
-    return value
+    return finite(values[v.name], f"{what}: variable {v.name}")
 
 
 def _same(value: float, held: float) -> bool:

@@ -42,7 +42,7 @@ from service.engine.likelihood import NOISE
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
 from service.engine.prior import PriorFunction
 from service.engine.state import EngineState
-from service.problem import Observation, Problem
+from service.problem import Observation, Problem, finite
 
 _log = structlog.get_logger(__name__)
 
@@ -189,14 +189,14 @@ class Engine:
         missing, or x is outside the bounds.
         """
         point = torch.tensor(self.problem.point(x, what="x"), dtype=torch.float64)
-        value = _finite(y, self.problem.objective.name)
+        value = finite(y, f"objective {self.problem.objective.name}")
         given = dict(constraints or {})
         unknown = sorted(set(given) - {c.name for c in self._constraints})
         missing = [c.name for c in self._constraints if c.name not in given]
         if unknown or missing:
             raise ValueError(f"constraints: {f'unknown {unknown}' if unknown else f'missing {missing}'}; "
                              f"the problem has {[c.name for c in self._constraints]}")
-        values = {c.name: _finite(given[c.name], c.name, "constraint") for c in self._constraints}
+        values = {c.name: finite(given[c.name], f"constraint {c.name}") for c in self._constraints}
         prediction = float(self._predict_prior(point.unsqueeze(0))[0]) if self._prior else math.nan
         self._x.append(point)
         self._y.append(value)
@@ -561,18 +561,6 @@ def _threads(n: int | None) -> Iterator[None]:
 
 def _fast(model: SingleTaskGP) -> Any:
     return closed_form.ClosedFormGP(model) if closed_form.supports(model) else model
-
-
-def _finite(y: Any, name: str, what: str = "objective") -> float:
-    if isinstance(y, bool):
-        raise ValueError(f"{what} {name}: {y!r} is not a number")
-    try:
-        value = float(y)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} {name}: {y!r} is not a number") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{what} {name}: {value} is not finite; nothing was added")
-    return value
 
 
 def _step_seed(seed: int, step: int) -> int:

@@ -138,11 +138,7 @@ class Guard(Machine):
         A machine may start a run outside the optimization box; the place it was is known to be safe.
         """
         for pv, v in values.items():
-            lim = self._limits.get(pv)
-            if lim is None:
-                raise GuardViolation(f"{pv} is not a setpoint of this run")
-            if not math.isfinite(v):
-                raise GuardViolation(f"{pv}: cannot allow non-finite value {v}")
+            lim = self._limit(pv, v, "allow")
             if not lim.low <= v <= lim.high:
                 log.info("bounds widened to the snapshot", pv=pv, value=v, low=lim.low, high=lim.high)
                 self._limits[pv] = lim.model_copy(update={"low": min(lim.low, v), "high": max(lim.high, v)})
@@ -153,17 +149,22 @@ class Guard(Machine):
         With `old` None only the targets are checked, not the travel to them.
         """
         for pv, new in setpoints.items():
-            limit = self._limits.get(pv)
-            if limit is None:
-                raise GuardViolation(f"{pv} is not a setpoint of this run; refusing to write it")
-            if not math.isfinite(new):
-                raise GuardViolation(f"{pv}: refusing to write non-finite value {new}")
+            limit = self._limit(pv, new, "write")
             if not limit.low <= new <= limit.high:
                 raise GuardViolation(f"{pv}: {new:.9g} is outside its bounds [{limit.low:.9g}, {limit.high:.9g}]")
             if old is not None and not limit.within_travel(old[pv], new):
                 raise GuardViolation(
                     f"{pv}: move {old[pv]:.9g} → {new:.9g} exceeds max travel {limit.max_travel:.9g} per write"
                 )
+
+    def _limit(self, pv: str, value: float, action: str) -> Variable:
+        """`pv`'s limits, once `value` is known finite and `pv` a setpoint of this run (`action`: what was asked)."""
+        limit = self._limits.get(pv)
+        if limit is None:
+            raise GuardViolation(f"{pv} is not a setpoint of this run; refusing to {action} it")
+        if not math.isfinite(value):
+            raise GuardViolation(f"{pv}: refusing to {action} non-finite value {value}")
+        return limit
 
     def write(self, setpoints: Mapping[str, float], reason: str) -> None:
         """One write, checked (travel from the present setpoints) and journalled before it reaches the machine

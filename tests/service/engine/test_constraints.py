@@ -67,7 +67,7 @@ def test_observe_refuses_missing_unknown_or_non_finite_constraint_values_and_add
         engine.observe({"a": 0.0, "b": 0.0}, 1.0)
     with pytest.raises(ValueError, match=r"constraints: unknown \['h'\]"):
         engine.observe({"a": 0.0, "b": 0.0}, 1.0, {"g": 0.0, "h": 1.0})
-    with pytest.raises(ValueError, match="constraint g: nan is not finite"):
+    with pytest.raises(ValueError, match="constraint g = nan is not finite"):
         engine.observe({"a": 0.0, "b": 0.0}, 1.0, {"g": math.nan})
     assert engine.state.n_observations == 0
     with pytest.raises(ValueError, match=r"constraint_priors: \['h'\] are not constraints"):

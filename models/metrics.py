@@ -42,6 +42,11 @@ def mae(prediction: ArrayLike, truth: ArrayLike) -> float | None:
     return float(np.mean(np.abs(t - p))) if p.size else None
 
 
+def agreement(prediction: ArrayLike, truth: ArrayLike) -> dict[str, float | None]:
+    """{"r": Pearson's r, "mae": the MAE}: a prediction against the truth, as the paper's tables give it."""
+    return {"r": pearson(prediction, truth), "mae": mae(prediction, truth)}
+
+
 def spread(values: Sequence[float]) -> tuple[float, float]:
     """Mean and sample standard deviation (0 for a single value), as the paper's "± spread"."""
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0

@@ -25,9 +25,11 @@ from tqdm.auto import tqdm
 
 from models.amis.simulator import AMIS_INPUTS, AMIS_OUTPUTS, AmisSimulator
 from models.io import save_model
-from models.metrics import mae, pearson, spread
+from models.metrics import agreement, spread
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
+from models.training.data import centred_scaling
+from models.training.plots import parity_plot
 
 log = structlog.get_logger(__name__)
 
@@ -96,17 +98,8 @@ def tuning_log(
 def new_surrogate(seed: int) -> SurrogateModel:
     """An untrained surrogate whose network sees currents scaled to [-1, 1]."""
     torch.manual_seed(seed)
-    low = torch.tensor([c.low for c in AMIS_INPUTS], dtype=torch.float64)
-    high = torch.tensor([c.high for c in AMIS_INPUTS], dtype=torch.float64)
-    return SurrogateModel(
-        AMIS_INPUTS,
-        [TRANSMISSION],
-        SPEC,
-        input_offset=(low + high) / 2,
-        input_scale=(high - low) / 2,
-        output_offset=torch.zeros(1),
-        output_scale=torch.ones(1),
-    )
+    offset, scale = centred_scaling(AMIS_INPUTS)
+    return SurrogateModel(AMIS_INPUTS, [TRANSMISSION], SPEC, offset, scale, torch.zeros(1), torch.ones(1))
 
 
 def fit(
@@ -140,8 +133,8 @@ def fit(
 def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> Accuracy:
     """r and MAE of the model's transmission against ``y``."""
     with torch.no_grad():
-        p = model(x).reshape(-1)
-    return Accuracy(r=pearson(p, y), mae=float(mae(p, y) or 0.0))
+        quality = agreement(model(x).reshape(-1), y)
+    return Accuracy(r=quality["r"], mae=quality["mae"] or 0.0)
 
 
 def train_amis(out_dir: str | Path, seed: int = 0, quick: bool = False, progress: bool = True) -> dict:
@@ -221,19 +214,7 @@ def format_table(results: dict) -> str:
 
 def plot_accuracy(models: dict[str, SurrogateModel], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
     """Predicted against simulated 16O transmission, one panel per shipped model."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.4), sharey=True)
-    for ax, (name, model) in zip(axes, models.items()):
-        acc = accuracy(model, x, y)
-        with torch.no_grad():
-            ax.scatter(y.reshape(-1), model(x).reshape(-1), s=3, alpha=0.4)
-        ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-        ax.set(title=f"{name}\nr = {acc.r:.2f}, MAE = {acc.mae:.3f}", xlabel="16O simulator", xlim=(0, 1), ylim=(0, 1))
-    axes[0].set_ylabel("14N-trained surrogate")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    with torch.no_grad():
+        panels = {name: (y.reshape(-1), model(x).reshape(-1)) for name, model in models.items()}
+    parity_plot(panels, path, truth_label="16O simulator", model_label="14N-trained surrogate", limits=(0, 1),
+                mae_digits=3)

@@ -36,17 +36,18 @@ from pathlib import Path
 
 import structlog
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from models.base import Channel
 from models.fel73.channels import FEL73_INPUTS, PULSE_ENERGY
 from models.fel73.simulator import Fel73Simulator
 from models.io import save_model
-from models.metrics import mae, pearson
+from models.metrics import agreement
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
-from models.training.data import input_box, simulate
-from models.training.fit import FitConfig, fit
+from models.training.data import centred_scaling, input_box, simulate
+from models.training.fit import FitConfig, TrainingRun, fit
+from models.training.plots import parity_plot
 
 log = structlog.get_logger(__name__)
 
@@ -54,17 +55,12 @@ MAX_ENERGY_MJ = 3.0  # the sigmoid output's top: above the design (2.30) and gra
 SIMULATE_BATCH = 1000  # the tracking's fastest batch per setting on one core
 
 
-class Fel73Training(BaseModel):
-    """Everything that determines the shipped fel73 models; the same values give the same weights."""
+class Fel73Training(TrainingRun):
+    """Everything that determines the shipped fel73 models."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    seed: int = 0
     n_train: int = Field(300_000, gt=0)
     n_test: int = Field(10_000, gt=2)
     epochs: int = Field(15, ge=0)
-    batch_size: int = Field(256, gt=0)
-    lr: float = Field(2e-3, gt=0)
     hidden: tuple[int, ...] = (256, 256, 128, 64)
     mining_rounds: int = Field(6, ge=0)
     mining_starts: int = Field(2000, gt=1)
@@ -103,12 +99,11 @@ def uniform_settings(n: int, seed: int) -> torch.Tensor:
 def new_surrogate(config: Fel73Training, energy: Channel, seed: int) -> SurrogateModel:
     """An untrained surrogate (weights from ``seed``) of the output ``energy``, whose network sees the
     settings scaled to [-1, 1]."""
-    low, high = input_box(FEL73_INPUTS)
     spec = MLPSpec(n_inputs=len(FEL73_INPUTS), n_outputs=1, hidden=config.hidden, activation="elu",
                    output_activation="sigmoid")
     torch.manual_seed(seed)
-    return SurrogateModel(FEL73_INPUTS, [energy], spec, (high + low) / 2, (high - low) / 2,
-                          torch.zeros(1), torch.full((1,), MAX_ENERGY_MJ))
+    offset, scale = centred_scaling(FEL73_INPUTS)
+    return SurrogateModel(FEL73_INPUTS, [energy], spec, offset, scale, torch.zeros(1), torch.full((1,), MAX_ENERGY_MJ))
 
 
 def ascend(model: torch.nn.Module, starts: torch.Tensor, steps: int, lr: float = 0.02) -> torch.Tensor:
@@ -163,8 +158,7 @@ def optima_quality(model: torch.nn.Module, sim: Fel73Simulator, config: Fel73Tra
 def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[str, float | None]:
     """Pearson r and MAE (mJ) of the model's pulse energy against ``y`` ``[n]``."""
     with torch.no_grad():
-        p = model(x)[:, 0]
-    return {"r": pearson(p, y), "mae": mae(p, y)}
+        return agreement(model(x)[:, 0], y)
 
 
 class ModelRow(BaseModel):
@@ -247,7 +241,7 @@ def train_fel73(config: Fel73Training, out: str | Path, progress: bool = True) -
     rows, models, paths = [], {}, {}
     for i, (name, n, epochs) in enumerate(runs):
         model = new_surrogate(config, energy, seed=config.seed * 1000 + i)
-        fit_config = FitConfig(epochs=epochs, batch_size=config.batch_size, lr=config.lr, seed=config.seed + i)
+        fit_config = config.full_fit(config.seed + i).model_copy(update={"epochs": epochs})
         fit(model, x[:n], y[:n], fit_config, progress=progress, desc=f"train {name}")
         mined = mine_optima(model, sim, x, y, config, progress)[0] if name == "fel73" else x[:0]
         model.eval()
@@ -281,20 +275,7 @@ def train_fel73(config: Fel73Training, out: str | Path, progress: bool = True) -
 
 def plot_accuracy(models: dict[str, SurrogateModel], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
     """Predicted against tracked pulse energy on the box's held-out settings, one panel per model."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.4), sharey=True, squeeze=False)
-    for ax, (name, model) in zip(axes[0], models.items()):
-        acc = accuracy(model, x, y)
-        with torch.no_grad():
-            ax.scatter(y, model(x)[:, 0], s=2, alpha=0.3)
-        ax.plot([0, MAX_ENERGY_MJ], [0, MAX_ENERGY_MJ], "k--", lw=0.8)
-        ax.set(title=f"{name}\nr = {_fmt(acc['r'])}, MAE = {_fmt(acc['mae'])} mJ", xlabel="tracking (mJ)",
-               xlim=(0, MAX_ENERGY_MJ), ylim=(0, MAX_ENERGY_MJ))
-    axes[0][0].set_ylabel("surrogate (mJ)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    with torch.no_grad():
+        panels = {name: (y, model(x)[:, 0]) for name, model in models.items()}
+    parity_plot(panels, path, truth_label="tracking (mJ)", model_label="surrogate (mJ)", limits=(0, MAX_ENERGY_MJ),
+                unit="mJ", mae_digits=3)

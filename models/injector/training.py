@@ -30,18 +30,19 @@ from pathlib import Path
 
 import structlog
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 from tqdm.auto import tqdm
 
 from models.injector.channels import INJECTOR_INPUTS, INJECTOR_OUTPUTS, THIRTEEN_D_RANGES, objective_mm
 from models.injector.landscape import box_inputs
 from models.injector.simulator import InjectorSimulator
 from models.io import save_model
-from models.metrics import mae, pearson, spread
+from models.metrics import agreement, spread
 from models.nn import MLPSpec
 from models.surrogate import SurrogateModel
-from models.training.data import input_box, simulate, sobol_inputs, uniform_inputs
-from models.training.fit import FitConfig, fit
+from models.training.data import centred_scaling, simulate, sobol_inputs, uniform_inputs
+from models.training.fit import FitConfig, TrainingRun, fit
+from models.training.plots import parity_plot
 
 log = structlog.get_logger(__name__)
 
@@ -56,17 +57,12 @@ INJECTOR_SPEC = MLPSpec(
 )
 
 
-class InjectorTraining(BaseModel):
-    """Everything that determines the shipped injector models; the same values give the same weights."""
+class InjectorTraining(TrainingRun):
+    """Everything that determines the shipped injector models."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    seed: int = 0
     n_train: int = Field(100_000, gt=0)
-    n_test: int = Field(10_000, gt=1)
+    n_test: int = Field(10_000, gt=2)
     epochs: int = Field(30, ge=0)
-    batch_size: int = Field(256, gt=0)
-    lr: float = Field(2e-3, gt=0)
     # grade → the paper's r of the model it stands in for (1, 2 and 10 epochs); shipped as injector_<grade>
     variant_grades: dict[str, float] = {"poor": -0.13, "fair": 0.35, "good": 0.69}
     variant_epoch_grid: tuple[int, ...] = (0, 1, 2, 5, 10, 20, 40, 80)  # checkpoints of every restart
@@ -104,13 +100,11 @@ class InjectorTraining(BaseModel):
 def new_surrogate(y_train: torch.Tensor, seed: int) -> SurrogateModel:
     """An untrained surrogate (weights from ``seed``): inputs normalized to [−1, 1], outputs in units of
     their geometric mean (no offset, so the exp output keeps them positive)."""
-    lo, hi = input_box(INJECTOR_INPUTS)
-    half = torch.where(hi > lo, (hi - lo) / 2, torch.ones_like(hi))  # fixed inputs: any non-zero scale
+    offset, half = centred_scaling(INJECTOR_INPUTS)
     torch.manual_seed(seed)
     scale = torch.exp(torch.log(y_train).mean(0))
-    return SurrogateModel(
-        INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, (hi + lo) / 2, half, torch.zeros_like(scale), scale
-    )
+    output_offset = torch.zeros_like(scale)
+    return SurrogateModel(INJECTOR_INPUTS, INJECTOR_OUTPUTS, INJECTOR_SPEC, offset, half, output_offset, scale)
 
 
 def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[str, dict[str, float | None]]:
@@ -118,10 +112,8 @@ def accuracy(model: torch.nn.Module, x: torch.Tensor, y: torch.Tensor) -> dict[s
     model.eval()
     with torch.no_grad():
         p = model(x)
-    table = {
-        c.name: {"r": pearson(p[:, i], y[:, i]), "mae": mae(p[:, i], y[:, i])} for i, c in enumerate(INJECTOR_OUTPUTS)
-    }
-    table["f"] = {"r": pearson(objective_mm(p), objective_mm(y)), "mae": mae(objective_mm(p), objective_mm(y))}
+    table = {c.name: agreement(p[:, i], y[:, i]) for i, c in enumerate(INJECTOR_OUTPUTS)}
+    table["f"] = agreement(objective_mm(p), objective_mm(y))
     return table
 
 
@@ -261,7 +253,7 @@ def train_injector(
     clock["simulate"] = time.perf_counter()
 
     full = new_surrogate(y, seed=config.seed)
-    fit_config = FitConfig(epochs=config.epochs, batch_size=config.batch_size, lr=config.lr, seed=config.seed)
+    fit_config = config.full_fit(config.seed)
     fit(full, x, y, fit_config, progress=progress, desc="train injector")
     full_accuracy = accuracy(full, x_test, y_test)
     clock["train full"] = time.perf_counter()
@@ -370,7 +362,8 @@ def _score(
     f = accuracy(model, *held_out)["f"]
     with torch.no_grad():
         f_box = objective_mm(model(box[0]))  # in eval mode: accuracy() set it
-    scores = {"r": f["r"], "mae": f["mae"], "box_r": pearson(f_box, box[1]), "box_mae": mae(f_box, box[1])}
+    on_box = agreement(f_box, box[1])
+    scores = {"r": f["r"], "mae": f["mae"], "box_r": on_box["r"], "box_mae": on_box["mae"]}
     if any(v is None for v in scores.values()):
         raise FloatingPointError(f"restart {restart} after {epochs} epochs predicts a constant f")
     return Checkpoint(restart=restart, epochs=epochs, **scores)
@@ -378,29 +371,11 @@ def _score(
 
 def plot_accuracy(models: Mapping[str, torch.nn.Module], x: torch.Tensor, y: torch.Tensor, path: Path) -> None:
     """Predicted against simulated f on the held-out set, one panel per shipped model."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     truth = objective_mm(y)
-    fig, axes = plt.subplots(1, len(models), figsize=(3.2 * len(models), 3.4), sharey=True, squeeze=False)
-    for ax, (name, model) in zip(axes[0], models.items()):
-        with torch.no_grad():
-            predicted = objective_mm(model(x))
-        ax.scatter(truth, predicted, s=2, alpha=0.3)
-        top = float(truth.quantile(0.99))
-        ax.plot([0, top], [0, top], "k--", lw=0.8)
-        ax.set(
-            title=f"{name}\nr = {pearson(predicted, truth):.2f}, MAE = {mae(predicted, truth):.2f} mm",
-            xlabel="simulator f (mm)",
-            xlim=(0, top),
-            ylim=(min(0.0, float(predicted.min())), top),
-        )
-    axes[0][0].set_ylabel("surrogate f (mm)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    with torch.no_grad():
+        panels = {name: (truth, objective_mm(model(x))) for name, model in models.items()}
+    parity_plot(panels, path, truth_label="simulator f (mm)", model_label="surrogate f (mm)",
+                limits=(0.0, float(truth.quantile(0.99))), unit="mm")
 
 
 def _metadata(config: InjectorTraining, training: dict, acc: dict) -> dict:

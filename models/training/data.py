@@ -23,6 +23,13 @@ def input_box(
     return lo, hi
 
 
+def centred_scaling(channels: Sequence[Channel]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Offset and scale that map each channel's range onto [−1, 1], what a surrogate's network sees (a
+    fixed channel, low == high: any non-zero scale, 1)."""
+    lo, hi = input_box(channels)
+    return (hi + lo) / 2, torch.where(hi > lo, (hi - lo) / 2, torch.ones_like(hi))
+
+
 def sobol_inputs(channels: Sequence[Channel], n: int, seed: int,
                  ranges: Mapping[str, tuple[float, float]] | None = None) -> torch.Tensor:
     """A scrambled Sobol sequence over the box: space-filling, and the same for the same seed."""

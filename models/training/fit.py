@@ -28,6 +28,24 @@ class FitConfig(BaseModel):
     seed: int = 0
 
 
+class TrainingRun(BaseModel):
+    """What every trainer's config sets: the seed, the data's size and the full model's Adam budget
+    (each trainer's own defaults; the same values give the same weights)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    seed: int = 0
+    n_train: int = Field(gt=0)
+    n_test: int = Field(gt=2)  # r needs 3 distinct predictions
+    epochs: int = Field(ge=0)
+    batch_size: int = Field(256, gt=0)
+    lr: float = Field(2e-3, gt=0)
+
+    def full_fit(self, seed: int) -> FitConfig:
+        """The full model's fit, its batches drawn from `seed`."""
+        return FitConfig(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, seed=seed)
+
+
 def _lr_factor(step: int, total: int, config: FitConfig) -> float:
     """Learning rate of optimizer step ``step + 1`` relative to ``config.lr``."""
     if step < config.warmup_steps:

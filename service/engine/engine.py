@@ -27,20 +27,14 @@ from service.engine.acquisition import (
     maximize,
     prior_optima,
 )
-from service.engine.constraint_model import ConstraintModel
 from service.engine.gp import (
     FitResult,
     FitSettings,
     Hyperparameters,
-    build_gp,
-    fit_warm,
-    weight_in_mean,
-    weight_spread,
-    with_hyperparameters,
 )
 from service.engine.likelihood import NOISE
+from service.engine.outcome import ConstraintModel, OutcomeModel
 from service.engine.policies import FixedWeight, PriorQuality, WeightPolicy
-from service.engine.prior import PriorFunction
 from service.engine.state import EngineState
 from service.problem import Observation, Problem, finite
 
@@ -129,7 +123,8 @@ class Engine:
             ConstraintModel(c, self.problem, policy.validate_python(weights.get(c.name, FixedWeight())))
             for c in self.problem.constraints
         ]
-        self.weight: WeightPolicy = TypeAdapter(WeightPolicy).validate_python(weight)
+        objective = self.problem.objective
+        self._objective = OutcomeModel(objective.name, self.problem, policy.validate_python(weight), objective.sign)
         self.acquisition: Acquisition = TypeAdapter(Acquisition).validate_python(acquisition)
         self.seed = seed
         self.settings = settings
@@ -137,15 +132,9 @@ class Engine:
         self._bounds = torch.tensor(self.problem.free_bounds(), dtype=torch.float64)
         self._cube = UnitCube(self._bounds)
         self._x: list[Tensor] = []  # every variable, physical units
-        self._y: list[float] = []
-        self._m: list[float] = []  # the prior's prediction at each x
-        self._prior: PriorFunction | None = None
         self._prior_optima: Tensor | None = None  # the prior's own maxima within the bounds: found once per prior
         self._prior_optima_key: tuple[str, ...] = ()  # the constraint priors they were made feasible for
         self._spreads: list[float] | None = None  # the priors' spreads, the units of `_seed_score`
-        self._model: SingleTaskGP | None = None  # the GP on every evaluation; None when stale: rebuilt on demand
-        self._hyper: Hyperparameters | None = None  # last good fit, the next fit's warm start
-        self._fit = FitResult(True, "not fitted yet", 0.0)
         self._fitted_on = 0  # evaluations the hyperparameters were fitted on (0: never; see _fit_target)
         self._acq_s = 0.0
         self.set_prior(prior, constraint_priors or {})
@@ -166,13 +155,13 @@ class Engine:
         for e in evaluations:
             engine.observe(e[0], e[1], e[2] if len(e) > 2 else None)
         if hyperparameters is not None:
-            engine._hyper = {name: t.detach().clone() for name, t in hyperparameters.items()}
+            engine._objective.load(dict(hyperparameters))
         for c in engine._constraints:
             if constraint_hyperparameters and c.name in constraint_hyperparameters:
                 c.load(dict(constraint_hyperparameters[c.name]))
         if hyperparameters is not None and all(c.hyperparameters is not None for c in engine._constraints):
-            engine._fitted_on = len(engine._y)  # every GP has its hyperparameters: nothing to fit
-        if engine._y:
+            engine._fitted_on = len(engine._x)  # every GP has its hyperparameters: nothing to fit
+        if engine._x:
             with _threads(engine.settings.threads):
                 engine._fitted()
                 engine._constraint_models()
@@ -197,26 +186,21 @@ class Engine:
             raise ValueError(f"constraints: {f'unknown {unknown}' if unknown else f'missing {missing}'}; "
                              f"the problem has {[c.name for c in self._constraints]}")
         values = {c.name: finite(given[c.name], f"constraint {c.name}") for c in self._constraints}
-        prediction = float(self._predict_prior(point.unsqueeze(0))[0]) if self._prior else math.nan
         self._x.append(point)
-        self._y.append(value)
-        self._m.append(prediction)
+        self._objective.add(point, value)
         for c in self._constraints:
             c.add(point, values[c.name])
-        self._model = None
-        _log.debug("observe", n=len(self._y), y=value, prior=prediction if self._prior else None)
+        prediction = self._objective.predictions[-1] if self._objective.prior else None
+        _log.debug("observe", n=len(self._x), y=value, prior=prediction)
 
     def set_prior(
         self, module: nn.Module | None, constraint_priors: Mapping[str, nn.Module | None] | None = None
     ) -> None:
         """Use `module` as the prior mean from now on (None: constant prior), e.g. after a recalibration;
         `constraint_priors` (name → module or None) replace those constraints' priors too."""
-        self._prior = PriorFunction(module, self.problem) if module is not None else None
+        self._objective.set_prior(module, self._x)
         self._prior_optima, self._spreads = None, None
         self._fitted_on = 0  # a new mean: the next fit is on every evaluation
-        if self._x:
-            self._m = self._predict_prior(torch.stack(self._x)).tolist() if self._prior else [math.nan] * len(self._x)
-        self._model = None
         for c in self._constraints:
             if constraint_priors is not None and c.name in constraint_priors:
                 c.set_prior(constraint_priors[c.name], self._x)
@@ -240,20 +224,20 @@ class Engine:
         within milliseconds, and the engine is as it was before the call (ready for the next one).
         """
         box = self._box(current)
-        seed = _step_seed(self.seed, len(self._y))
+        seed = _step_seed(self.seed, len(self._x))
         w = self.prior_weight
         with _threads(self.settings.threads):
-            if not self._y:
-                self._fit = FitResult(True, "no data to fit", 0.0)
-            model = self._fitted(cancelled=cancelled) if self._y else None
-            constraint_models = self._constraint_models(cancelled=cancelled) if self._y else []
+            if not self._x:
+                self._objective.fit_result = FitResult(True, "no data to fit", 0.0)
+            model = self._fitted(cancelled=cancelled) if self._x else None
+            constraint_models = self._constraint_models(cancelled=cancelled) if self._x else []
             t0 = time.perf_counter()
             # BoTorch draws restart points from the global RNG: seed it per step, and leave the caller's alone.
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed)
                 x_free = self._maximize(model, constraint_models, box, w, seed, cancelled)
             self._acq_s = time.perf_counter() - t0
-        _log.debug("suggest", n=len(self._y), w=w, fit_s=self._fit.seconds, acq_s=self._acq_s)
+        _log.debug("suggest", n=len(self._x), w=w, fit_s=self._objective.fit_result.seconds, acq_s=self._acq_s)
         return self.problem.as_dict(self._fill(x_free).tolist())
 
     def fit_ahead(self, cancelled: CancelCheck | None = None) -> bool:
@@ -262,11 +246,11 @@ class Engine:
         fit lags, see EngineSettings.lagged_fit_from, that suggest() then has them; else it refits with
         the new point).
         Returns False, nothing changed, with no evaluation yet or if `cancelled` said so first."""
-        if not self._y or self._fitted_on >= len(self._y):
-            return bool(self._y)
+        if not self._x or self._fitted_on >= len(self._x):
+            return bool(self._x)
         try:
             with _threads(self.settings.threads):
-                self._fit_first(len(self._y), cancelled)
+                self._fit_first(len(self._x), cancelled)
         except Cancelled:
             return False
         return True
@@ -276,7 +260,7 @@ class Engine:
         cancelled: CancelCheck | None,
     ) -> Tensor:
         seeds = torch.empty(0, len(self._free), dtype=torch.float64)
-        if self._prior is not None and w > 0 and self.settings.prior_optimum_starts:
+        if self._objective.prior is not None and w > 0 and self.settings.prior_optimum_starts:
             seeds = inside(self._optima_of_prior(cancelled), box)  # projected into this step's max-travel box
         if model is not None:
             gp = _fast(model)
@@ -287,7 +271,8 @@ class Engine:
             else:
                 acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
             return maximize(acq, box, self._cube, seeds, self._optimizer(w), seed, cancelled, self._new_enough())
-        if self._prior is not None and len(seeds):  # no data: the posterior is the prior, its optimum the best guess
+        if self._objective.prior is not None and len(seeds):
+            # no data: the posterior is the prior, its optimum the best guess
             with torch.no_grad():
                 return seeds[self._seed_score(seeds).argmax()]
         u = SobolEngine(len(self._free), scramble=True, seed=seed).draw(1, dtype=torch.float64)[0]
@@ -299,7 +284,7 @@ class Engine:
         RepeatSettings). Twice: settings within tolerance of one setting lie within twice of each other,
         so however a run's evaluations are grouped into settings, none has more than `most`."""
         repeats = self.settings.repeats
-        noise = (self._hyper or {}).get(NOISE)
+        noise = (self._objective.hyperparameters or {}).get(NOISE)
         if noise is not None and float(noise.reshape(-1)[0]) >= repeats.noise:
             return None
         measured = torch.stack(self._x)[:, self._free]
@@ -313,15 +298,15 @@ class Engine:
             evaluations = near.all(-1).sum(-1)
             ok = evaluations < repeats.most
             if not ok[0]:
-                _log.info("repeat refused", n=len(self._y), evaluations=int(evaluations[0]), elsewhere=bool(ok.any()))
+                _log.info("repeat refused", n=len(self._x), evaluations=int(evaluations[0]), elsewhere=bool(ok.any()))
             return ok
 
         return allowed
 
     def _optimizer(self, w: float) -> OptimizerSettings:
         """The acquisition's budget: its tolerance no finer than the prior's arithmetic while it carries weight."""
-        optimizer = self.settings.optimizer
-        if self._prior is not None and w > 0 and self._prior.resolution >= torch.finfo(torch.float32).eps:
+        optimizer, prior = self.settings.optimizer, self._objective.prior
+        if prior is not None and w > 0 and prior.resolution >= torch.finfo(torch.float32).eps:
             return optimizer.model_copy(update={"ftol": max(optimizer.ftol, optimizer.float32_prior_ftol)})
         return optimizer
 
@@ -329,7 +314,7 @@ class Engine:
         """The prior's local maxima within the bounds. They depend on the prior and the bounds alone
         (not on the data, the weight or the box), so they are searched once per prior, seeded by the
         engine's seed: an engine rebuilt from the same evaluations finds the same ones."""
-        assert self._prior is not None
+        assert self._objective.prior is not None
         key = tuple(c.name for c in self._weighted_constraint_priors())
         if self._prior_optima is None or key != self._prior_optima_key:
             self._prior_optima_key, self._spreads = key, None
@@ -345,8 +330,8 @@ class Engine:
         where a constraint prior (of weight > 0) predicts a violation, so that they are the prior's
         *feasible* optima. Units: the objective's spread over the bounds; the penalty starts a twentieth
         of a constraint's spread inside its limit, so that the optima keep a margin."""
-        assert self._prior is not None
-        score = self._prior.maximand(x_free)
+        assert self._objective.prior is not None
+        score = self._objective.prior.maximand(x_free)
         priors = self._weighted_constraint_priors()
         if not priors:
             return score
@@ -366,11 +351,11 @@ class Engine:
 
     def _prior_spreads(self, priors: list[ConstraintModel]) -> list[float]:
         """The objective prior's and each constraint prior's std over fixed Sobol points in the bounds."""
-        assert self._prior is not None
+        assert self._objective.prior is not None
         u = SobolEngine(len(self._free), scramble=True, seed=self.seed).draw(512, dtype=torch.float64)
         x = self._cube.from_unit(u)
         with torch.no_grad():
-            stds = [float(self._prior.maximand(x).std())]
+            stds = [float(self._objective.prior.maximand(x).std())]
             stds += [float(c.prior.maximand(x).std()) for c in priors if c.prior is not None]
         return [s if s > 0 and math.isfinite(s) else 1.0 for s in stds]
 
@@ -379,34 +364,32 @@ class Engine:
     @property
     def prior(self) -> nn.Module | None:
         """The objective's prior module as given; None with the constant prior."""
-        return self._prior.module if self._prior else None
+        return self._objective.prior.module if self._objective.prior else None
 
     @property
     def quality(self) -> PriorQuality:
         """The prior's track record on every evaluation so far (no r or MAE with the constant prior)."""
-        if self._prior is None:
-            return PriorQuality(step=len(self._y), r=None, mae=None)
-        return PriorQuality.of(self._m, self._y)
+        return self._objective.quality
 
     @property
     def prior_weight(self) -> float:
         """w in the mean of the GP on every evaluation so far (the next suggestion's); 0 with the constant prior."""
-        return self._weight_of_first(len(self._y))
+        return self._objective.prior_weight
 
-    def _weight_of_first(self, k: int) -> float:
-        if self._prior is None:
-            return 0.0
-        return weight_in_mean(self.weight, PriorQuality.of(self._m[:k], self._y[:k]), self._hyper)
+    @property
+    def weight(self) -> WeightPolicy:
+        """The objective prior's weight policy."""
+        return self._objective.weight
 
     @property
     def model(self) -> SingleTaskGP | None:
         """The GP on the evaluations so far (fitted now if they changed); None without data."""
-        return self._fitted() if self._y else None
+        return self._fitted() if self._x else None
 
     @property
     def hyperparameters(self) -> Hyperparameters | None:
         """The last successfully fitted hyperparameters (what the next fit starts from)."""
-        return {k: v.clone() for k, v in self._hyper.items()} if self._hyper is not None else None
+        return self._objective.hyperparameters
 
     @property
     def constraint_hyperparameters(self) -> dict[str, Hyperparameters]:
@@ -416,11 +399,11 @@ class Engine:
     @property
     def evaluations(self) -> list[tuple[dict[str, float], float]]:
         """(x, y) per evaluation: every variable by name, the objective as measured; no constraint values."""
-        return [(self.problem.as_dict(x.tolist()), y) for x, y in zip(self._x, self._y)]
+        return [(self.problem.as_dict(x.tolist()), y) for x, y in zip(self._x, self._objective.values)]
 
     def feasible(self) -> list[bool]:
         """Per observation: whether every constraint held."""
-        return [all(c.constraint.held(c.values[i]) for c in self._constraints) for i in range(len(self._y))]
+        return [all(c.constraint.held(c.values[i]) for c in self._constraints) for i in range(len(self._x))]
 
     @property
     def state(self) -> EngineState:
@@ -431,27 +414,27 @@ class Engine:
         best = int(np.argmax(internal)) if any(feasible) else None
         return EngineState(
             step=quality.step,
-            n_observations=len(self._y),
+            n_observations=len(self._x),
             prior_r=quality.r,
             prior_mae=quality.mae,
             prior_w=self.prior_weight,
-            fit_ok=self._fit.ok,
-            fit_message=self._fit.message,
-            fit_s=self._fit.seconds,
+            fit_ok=self._objective.fit_result.ok,
+            fit_message=self._objective.fit_result.message,
+            fit_s=self._objective.fit_result.seconds,
             fitted_on=self._fitted_on,
             acq_s=self._acq_s,
             best_x=self.problem.as_dict(self._x[best].tolist()) if best is not None else None,
-            best_y=self._y[best] if best is not None else None,
+            best_y=self._objective.values[best] if best is not None else None,
             n_feasible=sum(feasible),
             constraints=[c.state() for c in self._constraints],
         )
 
     def prior_prediction(self, x: Mapping[str, float]) -> float | None:
         """The prior's objective at x (bounds checked), or None with the constant prior."""
-        if self._prior is None:
+        if self._objective.prior is None:
             return None
         point = torch.tensor(self.problem.point(x, what="x"), dtype=torch.float64)
-        return float(self._predict_prior(point.unsqueeze(0))[0])
+        return float(self._objective.predict_prior(point.unsqueeze(0))[0])
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Posterior mean and standard deviation, objective units, at `x` `[..., n_variables]` (physical)."""
@@ -467,25 +450,21 @@ class Engine:
 
     def _fitted(self, cancelled: CancelCheck | None = None) -> SingleTaskGP:
         """The GP on every evaluation, its hyperparameters fitted first if they are behind (`_fit_target`)."""
-        if self._model is None:
+        if not self._objective.built:
             self._catch_up(cancelled)
-            prior = self._prior.maximand if self._prior else None
-            model = build_gp(*self._data(len(self._y)), self._bounds, prior, self.prior_weight,
-                             weight_spread(self.weight))
-            self._model = with_hyperparameters(model, self._hyper)
-        return self._model
+        return self._objective.fitted(self._free_x(len(self._x)), self._bounds)
 
     def _constraint_models(self, cancelled: CancelCheck | None = None) -> list[SingleTaskGP]:
         if not self._constraints:
             return []
         self._catch_up(cancelled)
-        x, _ = self._data(len(self._y))
+        x = self._free_x(len(self._x))
         return [c.fitted(x, self._bounds) for c in self._constraints]
 
     def _fit_target(self) -> int:
         """How many evaluations the hyperparameters should be fitted on: all, or with a lagged fit all
         but the latest, once there was a first fit."""
-        n, settings = len(self._y), self.settings
+        n, settings = len(self._x), self.settings
         lag_from = settings.lagged_fit_with_prior_from if self.prior_weight > 0 else None
         lagged = any(k is not None and n >= k for k in (settings.lagged_fit_from, lag_from))
         return max(self._fitted_on, n - 1) if lagged and self._fitted_on > 0 else n
@@ -498,22 +477,17 @@ class Engine:
     def _fit_first(self, k: int, cancelled: CancelCheck | None) -> None:
         """Fit the objective's and every constraint's hyperparameters on the first k evaluations, all
         or none: a cancelled fit adopts nothing, so the next one starts from the same place."""
-        x, y = self._data(k)
-        prior = self._prior.maximand if self._prior else None
-        model = build_gp(x, y, self._bounds, prior, self._weight_of_first(k), weight_spread(self.weight))
-        fit, hyper = fit_warm(model, self.settings.fit, self._hyper, cancelled)
-        constraint_fits = [c.fit(x, self._bounds, self.settings.fit, cancelled) for c in self._constraints]
-        on_all = k == len(self._y)  # then the fitted GPs are the GPs on every evaluation: kept, not rebuilt
-        self._fit, self._hyper, self._fitted_on, self._model = fit, hyper, k, model if on_all else None
-        if not fit.ok:
-            _log.warning("fit failed", n=k, message=fit.message)
-        for c, (c_fit, c_hyper, c_model) in zip(self._constraints, constraint_fits):
-            c.adopt(c_fit, c_hyper, c_model if on_all else None)
+        x = self._free_x(k)
+        outcomes = [self._objective, *self._constraints]
+        fits = [o.fit(x, self._bounds, self.settings.fit, cancelled) for o in outcomes]
+        on_all = k == len(self._x)  # then the fitted GPs are the GPs on every evaluation: kept, not rebuilt
+        self._fitted_on = k
+        for o, (fit, hyper, model) in zip(outcomes, fits):
+            o.adopt(fit, hyper, model if on_all else None)
 
-    def _data(self, k: int) -> tuple[Tensor, Tensor]:
-        """The first k evaluations: free variables `k x d_free` and the objective to maximize `k`."""
-        x = torch.stack(self._x[:k])[:, self._free]
-        return x, torch.tensor(self._internal_y()[:k], dtype=torch.float64)
+    def _free_x(self, k: int) -> Tensor:
+        """The first k evaluations' free variables, `k x d_free`."""
+        return torch.stack(self._x[:k])[:, self._free]
 
     def _best_feasible(self) -> float | None:
         """The best feasible observation, to be maximized (sign applied); None while none is feasible."""
@@ -521,13 +495,8 @@ class Engine:
         return max(ys) if ys else None
 
     def _internal_y(self) -> list[float]:
-        sign = self.problem.objective.sign
-        return [sign * y for y in self._y]
-
-    def _predict_prior(self, x: Tensor) -> Tensor:
-        assert self._prior is not None
-        with torch.no_grad():
-            return self._prior(x)
+        sign = self._objective.sign
+        return [sign * y for y in self._objective.values]
 
     def _fill(self, x_free: Tensor) -> Tensor:
         x = torch.tensor(self.problem.held(), dtype=torch.float64)

@@ -155,12 +155,13 @@ class Run:
         aborted = signals.abort.is_set  # ABORT while STARTING: refused between any two of the checks
         try:
             prior_model = wiring.load_prior_model(cfg, trusted_models)  # first: a bad model reads no PV
+            cfg, seed_source = wiring.find_seed(cfg, store)  # first too: nor does an unknown or unlike seed
             check(aborted, "starting")
             _check_connected(cfg, guard)
             if not dry_run:
                 _check_write_access(cfg, guard)
             cfg, clipped = _fit_drive_limits(cfg, guard)
-            cfg, seed = wiring.resolve_seed(cfg, store)  # the seed's points inside the bounds as they now are
+            seed = seed_source.inside(cfg) if seed_source else None  # inside the bounds as they now are
             check(aborted, "starting")
             current_sp = guard.snapshot(cfg.setpoints)
             current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}

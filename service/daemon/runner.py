@@ -224,8 +224,7 @@ class Runner:
         if cmd == "START":
             try:
                 path = wiring.config_path(self.configs, config)
-                cfg = RunConfig.from_yaml(path)
-                cfg, _ = wiring.resolve_seed(wiring.with_seed_run(cfg, seed_run), self.store)  # SEED_RUN
+                cfg = wiring.with_seed_run(RunConfig.from_yaml(path), seed_run)  # the seed is found at the start
             except ConfigError as err:
                 return str(err), None
             return None, lambda: self._with_guard(

@@ -96,10 +96,44 @@ def _from_run(cfg: RunConfig, run: str) -> RunConfig:
     return seeded
 
 
-def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | None]:
+@dataclass(frozen=True)
+class SeedSource:
+    """An earlier run's or a file's measured evaluations, (x, y, constraint values), before the bounds
+    choose among them: a START finds them first and keeps those inside the bounds as they are once the
+    drive limits have clipped them (`inside`)."""
+
+    source: str  # "run ID" or "file NAME"
+    field: str  # the config field that named it, for messages
+    measured: list[tuple[dict, float, dict]]
+
+    def inside(self, cfg: RunConfig) -> Seed:
+        """The measured evaluations inside `cfg`'s bounds with a value of every constraint, as engine data;
+        ConfigError if there is none."""
+        pairs: list[Observation] = []
+        dropped = unconstrained = 0
+        for x, y, constraints in self.measured:
+            try:
+                cfg.problem.point(x)
+            except ValueError:
+                dropped += 1
+                continue
+            values = {c.name: constraints.get(c.name) for c in cfg.constraints}
+            if any(v is None for v in values.values()):
+                unconstrained += 1  # the engine models every constraint at every point
+                continue
+            pairs.append((x, y, {n: float(v) for n, v in values.items() if v is not None}) if values else (x, y))
+        if not pairs:
+            without = f", {unconstrained} without every constraint's value" if unconstrained else ""
+            raise ConfigError(
+                f"{self.field}: {self.source} has no measured evaluation inside the bounds ({dropped} outside{without})"
+            )
+        return Seed(self.source, pairs, dropped, unconstrained)
+
+
+def find_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, SeedSource | None]:
     """For `initial: from_run`, the config naming the earlier run by its full id, and that run's observed
-    evaluations inside the current bounds; for `from_file`, the file's. ConfigError if the run is unknown,
-    tuned other variables, measured another objective, or has nothing inside the bounds."""
+    evaluations; for `from_file`, the file's. ConfigError if the run is unknown, tuned other variables or
+    measured another objective (the bounds choose among them later: `SeedSource.inside`)."""
     if cfg.initial.kind == "from_file" and cfg.initial.file is not None:
         return cfg, _seed_from_file(cfg, cfg.beside(cfg.initial.file))
     if cfg.initial.kind != "from_run" or cfg.initial.run is None:
@@ -117,11 +151,10 @@ def resolve_seed(cfg: RunConfig, store: RunStore) -> tuple[RunConfig, Seed | Non
         raise ConfigError(f"initial.run: run {earlier.id} measured another objective ({o.get('expression')})")
     measured = [(e.x, e.objective, e.constraints) for e in store.evaluations(earlier.id)
                 if e.observed and e.objective is not None]  # not a dry run's or a failed measurement
-    seed = _seed(cfg, f"run {earlier.id}", measured, "initial.run")
-    return _from_run(cfg, earlier.id), seed
+    return _from_run(cfg, earlier.id), SeedSource(f"run {earlier.id}", "initial.run", measured)
 
 
-def _seed_from_file(cfg: RunConfig, path: Path) -> Seed:
+def _seed_from_file(cfg: RunConfig, path: Path) -> SeedSource:
     """Xopt's or Badger's saved evaluations: columns named as the variables, the objective and the constraints."""
     from service.seed_file import number, read_rows
 
@@ -140,30 +173,7 @@ def _seed_from_file(cfg: RunConfig, path: Path) -> Seed:
         y = number(row[cfg.objective.name])
         if y is not None and all(v is not None for v in x.values()):
             measured.append((x, y, {c.name: number(row[c.name]) for c in cfg.constraints}))
-    return _seed(cfg, f"file {path.name}", measured, "initial.file")
-
-
-def _seed(cfg: RunConfig, source: str, measured: list[tuple[dict, float, dict]], field: str) -> Seed:
-    """The measured evaluations inside the current bounds with a value of every constraint, as engine data."""
-    pairs: list[Observation] = []
-    dropped = unconstrained = 0
-    for x, y, constraints in measured:
-        try:
-            cfg.problem.point(x)
-        except ValueError:
-            dropped += 1
-            continue
-        values = {c.name: constraints.get(c.name) for c in cfg.constraints}
-        if any(v is None for v in values.values()):
-            unconstrained += 1  # the engine models every constraint at every point
-            continue
-        pairs.append((x, y, {n: float(v) for n, v in values.items() if v is not None}) if values else (x, y))
-    if not pairs:
-        without = f", {unconstrained} without every constraint's value" if unconstrained else ""
-        raise ConfigError(
-            f"{field}: {source} has no measured evaluation inside the bounds ({dropped} outside{without})"
-        )
-    return Seed(source, pairs, dropped, unconstrained)
+    return SeedSource(f"file {path.name}", "initial.file", measured)
 
 
 def resumed_config(stored: RunConfig, configs: Path, started_from: str) -> RunConfig:

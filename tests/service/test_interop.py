@@ -242,7 +242,7 @@ def test_a_run_seeds_from_an_xopt_dump_with_the_same_variables_only(tmp_path, xo
     from xopt.generators.bayesian import ExpectedImprovementGenerator
 
     from service.config import RunConfig
-    from service.daemon.wiring import resolve_seed
+    from service.daemon.wiring import find_seed
     from service.errors import ConfigError
 
     evaluate = evaluator_module(tmp_path, {"objective": None})
@@ -255,12 +255,14 @@ def test_a_run_seeds_from_an_xopt_dump_with_the_same_variables_only(tmp_path, xo
                                     "objective": {"pvs": {"y": "Y"}, "expression": "y"},
                                     "initial": {"kind": "from_file", "file": "dump.yaml"}})
     cfg._source = tmp_path / "run.yaml"
-    _, seed = resolve_seed(cfg, store=None)
+    _, source = find_seed(cfg, store=None)
+    assert source is not None
+    seed = source.inside(cfg)
     inside = [(dict(zip(("A:BCTRL", "B:BCTRL"), row[:2], strict=True)), row[2])
               for row in X.data[["A:BCTRL", "B:BCTRL", "objective"]].itertuples(index=False) if row[0] >= 0.0]
-    assert seed is not None and seed.dropped == 6 - len(inside)
+    assert seed.dropped == 6 - len(inside)
     assert seed.pairs == [(pytest.approx(x), pytest.approx(y)) for x, y in inside]
     one = RunConfig.model_validate({**cfg.model_dump(), "variables": variables[:1]})
     one._source = cfg.source
     with pytest.raises(ConfigError, match=r"dump.yaml tuned other variables \(A:BCTRL, B:BCTRL\)"):
-        resolve_seed(one, store=None)
+        find_seed(one, store=None)

@@ -313,9 +313,11 @@ def test_seed_run_replaces_the_configs_initial_points_and_bad_seeds_are_refused(
     other = {**BOWL, "variables": [BOWL["variables"][0]], "initial": {"kind": "current"}}
     (configs / "other.yaml").write_text(yaml.safe_dump(other))
     ok, msg = runner.command("START", "other", seed_run=first.id)
-    assert not ok and msg == f"START refused: initial.run: run {first.id} tuned other variables (A:BCTRL, B:BCTRL)"
+    # refused when the run starts, before it reads or writes a PV
+    tuned_other = f"initial.run: run {first.id} tuned other variables (A:BCTRL, B:BCTRL)"
+    assert not ok and msg == f"START refused: {tuned_other}; nothing was written"
     ok, msg = runner.command("START", "bowl", seed_run="nope")
-    assert not ok and msg == "START refused: initial.run: no run 'nope'"
+    assert not ok and msg == "START refused: initial.run: no run 'nope'; nothing was written"
     away = {**BOWL, "variables": [{**v, "low": 1.9} for v in BOWL["variables"]]}
     (configs / "away.yaml").write_text(yaml.safe_dump({**away, "initial": {"kind": "current"}}))
     ok, msg = runner.command("START", "away", seed_run=first.id)

@@ -28,7 +28,7 @@ import structlog
 from models.errors import HeronError
 from service.cancel import check, wait
 from service.config import RunConfig
-from service.daemon import wiring
+from service.daemon import seeding, wiring
 from service.daemon.background import Worker
 from service.daemon.samples import Sample, nan_if_none
 from service.errors import ConfigError
@@ -101,7 +101,7 @@ class Run:
         signals: Signals,
         report: Report,
         note: str = "",
-        seed: wiring.Seed | None = None,
+        seed: seeding.Seed | None = None,
     ):
         self.note = note  # said when the run starts (e.g. which bounds were clipped)
         self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
@@ -155,7 +155,7 @@ class Run:
         aborted = signals.abort.is_set  # ABORT while STARTING: refused between any two of the checks
         try:
             prior_model = wiring.load_prior_model(cfg, trusted_models)  # first: a bad model reads no PV
-            cfg, seed_source = wiring.find_seed(cfg, store)  # first too: nor does an unknown or unlike seed
+            cfg, seed_source = seeding.find_seed(cfg, store)  # first too: nor does an unknown or unlike seed
             check(aborted, "starting")
             _check_connected(cfg, guard)
             if not dry_run:

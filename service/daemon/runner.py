@@ -28,8 +28,9 @@ import yaml
 from pydantic import ValidationError
 
 from service.config import RunConfig, describe
-from service.daemon import wiring
+from service.daemon import seeding, wiring
 from service.daemon.background import Worker
+from service.daemon.configs import config_path
 from service.daemon.engine_host import EngineHost
 from service.daemon.run import Run, Signals, StartRefused, restore_stored_run
 from service.daemon.status import RunStatus
@@ -223,8 +224,8 @@ class Runner:
         dry = self._status.dry_run
         if cmd == "START":
             try:
-                path = wiring.config_path(self.configs, config)
-                cfg = wiring.with_seed_run(RunConfig.from_yaml(path), seed_run)  # the seed is found at the start
+                path = config_path(self.configs, config)
+                cfg = seeding.with_seed_run(RunConfig.from_yaml(path), seed_run)  # the seed is found at the start
             except ConfigError as err:
                 return str(err), None
             return None, lambda: self._with_guard(
@@ -239,7 +240,7 @@ class Runner:
         if record.status == "done":
             return f"run {record.id} is complete; START a new one", None
         try:
-            cfg = wiring.resumed_config(stored, self.configs, record.config_name)
+            cfg = seeding.resumed_config(stored, self.configs, record.config_name)
         except ConfigError as err:
             return str(err), None
         return None, lambda: self._with_guard(

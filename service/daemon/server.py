@@ -33,8 +33,8 @@ from caproto.server import PVGroup, pvproperty
 from caproto.server.server import PVGroupMeta
 
 from models.errors import HeronError
-from service.daemon import wiring
 from service.daemon.access import AccessRules, loopback_only
+from service.daemon.configs import config_names
 from service.daemon.runner import COMMANDS, STATES, Runner
 from service.daemon.samples import Sample
 from service.daemon.status import PER_EVALUATION, SHOWN, RunStatus
@@ -261,7 +261,7 @@ class RunControl(StatusPVs):
 
     async def list_configs(self) -> None:
         """Write CONFIGS when the configs folder's run configs changed (the first MAX_CONFIGS of them)."""
-        names = wiring.config_names(self.runner.configs)[:MAX_CONFIGS] or [""]
+        names = config_names(self.runner.configs)[:MAX_CONFIGS] or [""]
         if names != self._shown.get("configs"):
             await self.configs.write(names, verify_value=False)
             self._shown["configs"] = names

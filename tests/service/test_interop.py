@@ -242,7 +242,7 @@ def test_a_run_seeds_from_an_xopt_dump_with_the_same_variables_only(tmp_path, xo
     from xopt.generators.bayesian import ExpectedImprovementGenerator
 
     from service.config import RunConfig
-    from service.daemon.wiring import find_seed
+    from service.daemon.seeding import find_seed
     from service.errors import ConfigError
 
     evaluate = evaluator_module(tmp_path, {"objective": None})

@@ -252,6 +252,9 @@ SCENARIOS: dict[str, Scenario] = {
             (_CONST, *(Arm(f"NN {g}", f"injector_{g}", DEFAULT_WEIGHT) for g in GRADES),
              Arm("ideal prior", "ideal", DEFAULT_WEIGHT)),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 10, 30, log_y=True,
+            # ordering by accuracy: each prior against every less accurate one
+            comparisons=(("NN fair", "NN poor"), ("NN good", "NN fair"), ("NN good", "NN poor"),
+                         ("ideal prior", "NN good")),
         ),
         Scenario(
             "prior-study",

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from botorch.test_functions import Hartmann
 
 from service.engine import Engine, RepeatSettings
-from tests.service.engine.test_optimization import F_MIN, PROBLEM, RANGE, SETTINGS
+from tests.service.engine.test_optimization import F_MIN, HARTMANN, PROBLEM, RANGE, SETTINGS
 
-HARTMANN = Hartmann(dim=6)
 STEPS = 12
 
 

@@ -55,11 +55,15 @@ class Variable(Bounded):
 
     def settled(self, setpoint: float, readback: float) -> bool:
         """Whether `readback` has reached `setpoint`: |sp − rb| ≤ max(atol, rtol·|sp|)."""
-        return abs(setpoint - readback) <= max(self.atol, self.rtol * abs(setpoint))
+        return abs(setpoint - readback) <= self.settle_tolerance(setpoint)
+
+    def settle_tolerance(self, setpoint: float) -> float:
+        """How far a readback may lie from `setpoint` and be settled: max(atol, rtol·|sp|)."""
+        return max(self.atol, self.rtol * abs(setpoint))
 
     def setting_tolerance(self, value: float) -> float:
         """How far from `value` a setpoint is still the same setting (see SAME_SETTING)."""
-        return max(self.atol, self.rtol * abs(value), SAME_SETTING * (self.high - self.low))
+        return max(self.settle_tolerance(value), SAME_SETTING * (self.high - self.low))
 
     def within_travel(self, old: float, new: float) -> bool:
         """Whether one write may go from `old` to `new` (the guard's check, in floating point)."""

@@ -241,7 +241,7 @@ def train_fel73(config: Fel73Training, out: str | Path, progress: bool = True) -
     rows, models, paths = [], {}, {}
     for i, (name, n, epochs) in enumerate(runs):
         model = new_surrogate(config, energy, seed=config.seed * 1000 + i)
-        fit_config = config.full_fit(config.seed + i).model_copy(update={"epochs": epochs})
+        fit_config = config.full_fit(config.seed + i, epochs)
         fit(model, x[:n], y[:n], fit_config, progress=progress, desc=f"train {name}")
         mined = mine_optima(model, sim, x, y, config, progress)[0] if name == "fel73" else x[:0]
         model.eval()

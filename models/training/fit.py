@@ -41,9 +41,10 @@ class TrainingRun(BaseModel):
     batch_size: int = Field(256, gt=0)
     lr: float = Field(2e-3, gt=0)
 
-    def full_fit(self, seed: int) -> FitConfig:
-        """The full model's fit, its batches drawn from `seed`."""
-        return FitConfig(epochs=self.epochs, batch_size=self.batch_size, lr=self.lr, seed=seed)
+    def full_fit(self, seed: int, epochs: int | None = None) -> FitConfig:
+        """The full model's fit (`epochs` instead of its own, if given), its batches drawn from `seed`."""
+        return FitConfig(epochs=self.epochs if epochs is None else epochs, batch_size=self.batch_size, lr=self.lr,
+                         seed=seed)
 
 
 def _lr_factor(step: int, total: int, config: FitConfig) -> float:

@@ -263,13 +263,13 @@ class Engine:
         if self._objective.prior is not None and w > 0 and self.settings.prior_optimum_starts:
             seeds = inside(self._optima_of_prior(cancelled), box)  # projected into this step's max-travel box
         if model is not None:
-            gp = _fast(model)
+            gp, ys = _fast(model), self._objective.signed()
             if constraint_models:
                 stacked = closed_form.Stacked((gp, *(_fast(m) for m in constraint_models)))
                 bounds = {i + 1: c.bound() for i, c in enumerate(self._constraints)}
-                acq = self.acquisition.build_constrained(stacked, self._best_feasible(), self._internal_y(), bounds)
+                acq = self.acquisition.build_constrained(stacked, self._best_feasible(), ys, bounds)
             else:
-                acq = self.acquisition.build(gp, best_f=max(self._internal_y()))
+                acq = self.acquisition.build(gp, best_f=max(ys))
             return maximize(acq, box, self._cube, seeds, self._optimizer(w), seed, cancelled, self._new_enough())
         if self._objective.prior is not None and len(seeds):
             # no data: the posterior is the prior, its optimum the best guess
@@ -295,10 +295,9 @@ class Engine:
                 [[v.setting_tolerance(float(c)) for v, c in zip(free, row)] for row in candidates], dtype=torch.float64
             )
             near = (measured.unsqueeze(0) - candidates.unsqueeze(1)).abs() <= 2 * tolerance.unsqueeze(1)
-            evaluations = near.all(-1).sum(-1)
-            ok = evaluations < repeats.most
-            if not ok[0]:
-                _log.info("repeat refused", n=len(self._x), evaluations=int(evaluations[0]), elsewhere=bool(ok.any()))
+            ok = near.all(-1).sum(-1) < repeats.most
+            if not ok.all():
+                _log.info("repeats refused", n=len(self._x), refused=int((~ok).sum()), of=len(ok))
             return ok
 
         return allowed
@@ -410,7 +409,7 @@ class Engine:
         """Where the engine stands now (see EngineState); the best observation is the best feasible one."""
         quality = self.quality
         feasible = self.feasible()
-        internal = [y if ok else -math.inf for y, ok in zip(self._internal_y(), feasible)]
+        internal = [y if ok else -math.inf for y, ok in zip(self._objective.signed(), feasible)]
         best = int(np.argmax(internal)) if any(feasible) else None
         return EngineState(
             step=quality.step,
@@ -491,12 +490,8 @@ class Engine:
 
     def _best_feasible(self) -> float | None:
         """The best feasible observation, to be maximized (sign applied); None while none is feasible."""
-        ys = [y for y, ok in zip(self._internal_y(), self.feasible()) if ok]
+        ys = [y for y, ok in zip(self._objective.signed(), self.feasible()) if ok]
         return max(ys) if ys else None
-
-    def _internal_y(self) -> list[float]:
-        sign = self._objective.sign
-        return [sign * y for y in self._objective.values]
 
     def _fill(self, x_free: Tensor) -> Tensor:
         x = torch.tensor(self.problem.held(), dtype=torch.float64)

@@ -77,9 +77,13 @@ class OutcomeModel:
         with torch.no_grad():
             return self.prior(x)
 
+    def signed(self) -> list[float]:
+        """Every value as the GP models it, to be maximized: `sign` · value."""
+        return [self.sign * v for v in self.values]
+
     def targets(self, k: int) -> Tensor:
-        """The first `k` values as the GP models them: `sign` · value."""
-        return torch.tensor([self.sign * v for v in self.values[:k]], dtype=torch.float64)
+        """The first `k` signed values, the GP's training targets."""
+        return torch.tensor(self.signed()[:k], dtype=torch.float64)
 
     @property
     def quality(self) -> PriorQuality:

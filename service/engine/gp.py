@@ -77,15 +77,15 @@ def build_gp(
     return model
 
 
-def weight_spread(policy: WeightPolicy) -> float | None:
-    """The hyperprior spread of a learned weight (`build_gp`'s `weight_spread`); None for the others."""
-    return policy.spread if isinstance(policy, LearnedWeight) else None
+def weight_spread(policy: WeightPolicy, quality: PriorQuality) -> float | None:
+    """The hyperprior spread of a learned weight not dropped (`build_gp`'s `weight_spread`); None otherwise."""
+    return policy.spread if isinstance(policy, LearnedWeight) and not policy.dropped(quality) else None
 
 
 def weight_in_mean(policy: WeightPolicy, quality: PriorQuality, fitted: Hyperparameters | None) -> float:
-    """w as the GP's mean uses it: a learned weight's last fit (its initial value before one), else the
-    policy's from the prior's track record."""
-    if isinstance(policy, LearnedWeight) and fitted is not None and LEARNED_WEIGHT in fitted:
+    """w as the GP's mean uses it: a learned weight's last fit (its initial value before one, 0 while
+    dropped), else the policy's from the prior's track record."""
+    if weight_spread(policy, quality) is not None and fitted is not None and LEARNED_WEIGHT in fitted:
         return float(fitted[LEARNED_WEIGHT].reshape(-1)[0])
     return policy.weight(quality)
 

@@ -81,17 +81,35 @@ class LearnedWeight(BaseModel):
     """w fitted with the GP's other hyperparameters by marginal likelihood: m′(x) = w·m(x) + c, w in
     [0, 1] and the constant c free (not (1 − w)·c), so a prior's scale and its offset are learned
     apart. A Normal(1, `spread`) hyperprior on w trusts the prior's own scale until the data say
-    otherwise; w is `initial` until the first fit."""
+    otherwise; w is `initial` until the first fit.
+
+    The marginal likelihood alone does not recognize an anti-correlated prior: in the imperfect-priors
+    campaign the learned w stayed at 1 for a prior whose in-run r was −0.18. So while the prior's
+    in-run r is at or below `drop_at`, it is dropped (w = 0: the constant prior's GP, no prior-optimum
+    starts), the paper's correlation-adaptive rule with w0 = `drop_at` as a gate."""
 
     model_config = ConfigDict(frozen=True)
 
     kind: Literal["learned"] = "learned"
     spread: float = Field(0.5, gt=0.0, description="standard deviation of w's Normal(1, spread) hyperprior")
     initial: float = Field(1.0, ge=0.0, le=1.0, description="w until the first fit")
+    drop_at: float | None = Field(
+        0.0, ge=-1.0, lt=1.0,
+        description="the in-run correlation r at or below which the prior is dropped (w = 0); null: never",
+    )
+    drop_from: int = Field(
+        10, ge=3, description="the number of observations from which a low r drops the prior: on fewer, r is too "
+        "noisy (on 3 or 4 points a prior of in-run r 0.4 reads r <= 0 in 1 run of 7)",
+    )
+
+    def dropped(self, quality: PriorQuality) -> bool:
+        """Whether the prior's track record drops it: `drop_from` observations or more, r at or below `drop_at`."""
+        return (self.drop_at is not None and quality.step >= self.drop_from
+                and quality.r is not None and quality.r <= self.drop_at)
 
     def weight(self, quality: PriorQuality) -> float:
-        """`initial`: once fitted, the learned w replaces it (see gp.weight_in_mean)."""
-        return self.initial
+        """0 while dropped, else `initial`: once fitted, the learned w replaces it (see gp.weight_in_mean)."""
+        return 0.0 if self.dropped(quality) else self.initial
 
 
 WeightPolicy = Annotated[

@@ -13,6 +13,7 @@ from service.engine import (
     PriorQuality,
     WeightPolicy,
 )
+from service.engine.prior import PriorMean
 from tests.service.engine.conftest import FAST, Quadratic, box_problem
 
 
@@ -85,3 +86,36 @@ def test_the_learned_weight_stays_in_bounds_trusts_a_true_prior_and_lowers_a_mis
     assert 0.0 <= misleading <= 1.0 and 0.0 <= exact <= 1.0
     assert exact > 0.9  # measured: 1.0 and 0.035
     assert misleading < exact - 0.2
+
+
+class _Inverted(torch.nn.Module):
+    """The bowl upside down: a prior anti-correlated with the truth (r = −1 on any points)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return -Quadratic(torch.tensor([0.3, -0.2]))(x)
+
+
+def _observed(weight: LearnedWeight | None, prior: torch.nn.Module | None, n: int = 10) -> Engine:
+    truth = Quadratic(torch.tensor([0.3, -0.2]))
+    engine = Engine(box_problem(2), prior=prior, weight=weight or LearnedWeight(), settings=FAST)
+    g = torch.Generator().manual_seed(5)
+    for x in 2 * torch.rand(n, 2, generator=g, dtype=torch.float64) - 1:
+        engine.observe(engine.problem.as_dict(x), float(truth(x)))
+    return engine
+
+
+def test_the_learned_weight_drops_an_anti_correlated_prior_to_the_constant_prior():
+    assert LearnedWeight().dropped(PriorQuality(step=10, r=0.0, mae=1.0))
+    assert not LearnedWeight().dropped(PriorQuality(step=10, r=0.01, mae=1.0))
+    assert not LearnedWeight().dropped(PriorQuality(step=9, r=-1.0, mae=1.0))  # too few points to judge
+    assert LearnedWeight(drop_from=3).dropped(PriorQuality(step=3, r=-0.5, mae=1.0))
+    assert not LearnedWeight(drop_at=None).dropped(PriorQuality(step=20, r=-1.0, mae=1.0))
+
+    kept = _observed(LearnedWeight(drop_at=None), _Inverted())
+    kept.suggest()
+    assert kept.state.prior_r == pytest.approx(-1.0) and isinstance(kept.model.mean_module, PriorMean)
+
+    dropped, constant = _observed(None, _Inverted()), _observed(None, None)
+    x_dropped, x_constant = dropped.suggest(), constant.suggest()
+    assert dropped.state.prior_w == 0.0 and not isinstance(dropped.model.mean_module, PriorMean)
+    assert x_dropped == x_constant  # the constant prior's GP and search, to the digit

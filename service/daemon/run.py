@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 import structlog
@@ -82,34 +83,32 @@ class Signals:
     closing: threading.Event
 
 
+@dataclass(frozen=True)
+class StartPlan:
+    """What a START or RESUME settled before the first write; the run executes it and changes none of it."""
+
+    cfg: RunConfig  # the config as run: bounds inside the drive limits
+    run_id: str
+    snapshot: Mapping[str, float]  # the setpoints to restore, by PV (a RESUME: its first start's)
+    start: Mapping[str, float]  # where the machine was at this start, by variable
+    done: tuple[Evaluation, ...]  # a RESUME's stored evaluations
+    dry_run: bool
+    prior_model: MachineModel | None  # the machine model behind the prior, for online recalibration
+    seed: seeding.Seed | None  # an earlier run's evaluations, the engine's data before this run's first
+    note: str = ""  # said when the run starts (e.g. which bounds were clipped)
+
+
 class Run:
-    """One run's state; `execute` drives it to the end."""
+    """One run's state as it goes; `execute` drives its plan to the end."""
 
     def __init__(
-        self,
-        cfg: RunConfig,
-        run_id: str,
-        guard: Guard,
-        store: RunStore,
-        store_writer: Worker,
-        engine: Tuner,
-        prior_model: MachineModel | None,
-        snapshot: Mapping[str, float],
-        start: Mapping[str, float],
-        done: list[Evaluation],
-        dry_run: bool,
-        signals: Signals,
+        self, plan: StartPlan, engine: Tuner, guard: Guard, store: RunStore, store_writer: Worker, signals: Signals,
         report: Report,
-        note: str = "",
-        seed: seeding.Seed | None = None,
     ):
-        self.note = note  # said when the run starts (e.g. which bounds were clipped)
-        self.cfg, self.run_id, self.guard, self.store, self.engine = cfg, run_id, guard, store, engine
+        self.plan, self.engine, self.guard, self.store = plan, engine, guard, store
         self.store_writer, self.recalibrator = store_writer, Worker("recalibration")
-        self.prior_model = prior_model  # the machine model behind the prior, for online recalibration
-        self.snapshot, self.start, self.dry_run = dict(snapshot), dict(start), dry_run
         self.signals, self.report = signals, report
-        self.seed = seed  # an earlier run's evaluations, the engine's data before this run's first
+        cfg = plan.cfg
         self.samples: list[Sample] = []  # this session's evaluations, for the PVs' per-evaluation updates
         self.n_initial = 0
         self.expression = Expression(cfg.objective.expression or "", cfg.objective.pvs)
@@ -124,11 +123,21 @@ class Run:
         self.n_observed = 0
         self.violations = {c.name: 0 for c in cfg.constraints}  # evaluations on which each did not hold
         self.n_infeasible = 0
-        for e in done:
+        for e in plan.done:
             self._track(e)
-        self.step = max((e.step for e in done), default=0)
-        self.last_x = dict(done[-1].x) if done else dict(start)  # where the last evaluation put the machine
+        self.step = max((e.step for e in plan.done), default=0)
+        self.last_x = dict(plan.done[-1].x) if plan.done else dict(plan.start)  # where the last evaluation put it
         self.t_end = time.perf_counter()  # when the last evaluation was done
+
+    @property
+    def cfg(self) -> RunConfig:
+        """The plan's config."""
+        return self.plan.cfg
+
+    @property
+    def run_id(self) -> str:
+        """The plan's run."""
+        return self.plan.run_id
 
     @classmethod
     def begin(
@@ -167,7 +176,7 @@ class Run:
             current = {v.name: current_sp[v.setpoint_pv] for v in cfg.variables}
             if resume is None:
                 _check_ramps(cfg, guard, current_sp, cfg.initial_points(current))
-            done = store.evaluations(resume) if resume else []
+            done = tuple(store.evaluations(resume)) if resume else ()
             pairs = [] if seed is None else list(seed.pairs)
             check(aborted, "starting")
             # in-process, or EngineHost.engine_of: a worker process of its own
@@ -193,8 +202,9 @@ class Run:
             log.exception("start refused")
             raise StartRefused(str(err), getattr(err, "brief", None)) from err
         note = f"; bounds clipped to the drive limits: {', '.join(clipped)}" if clipped else ""
-        return cls(cfg, run_id, guard, store, store_writer, engine, prior_model, snapshot, current, done, dry_run,
-                   signals, report, note, seed)
+        plan = StartPlan(cfg, run_id, MappingProxyType(dict(snapshot)), MappingProxyType(current), done, dry_run,
+                         prior_model, seed, note)
+        return cls(plan, engine, guard, store, store_writer, signals, report)
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -208,13 +218,15 @@ class Run:
         cfg = self.cfg
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
-        points = [] if resumed else cfg.initial_points(self.start)
+        start = self.plan.start
+        points = [] if resumed else cfg.initial_points(start)
         self.n_initial = sum(e.kind == "initial" for e in self.evaluations) if resumed else len(points)
-        seeded = "" if self.seed is None else f"; {self.seed.describe()}"
+        plan, seed = self.plan, self.plan.seed
+        seeded = "" if seed is None else f"; {seed.describe()}"
         self.report(
             state="STOPPING" if self.signals.stop.is_set() else "RUNNING", run_id=self.run_id, step=self.step,
-            max_steps=cfg.steps, var_names=names, var_initial=[self.snapshot[v.setpoint_pv] for v in cfg.variables],
-            var_values=[self.start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
+            max_steps=cfg.steps, var_names=names, var_initial=[plan.snapshot[v.setpoint_pv] for v in cfg.variables],
+            var_values=[start[n] for n in names], obj=math.nan, obj_best=nan_if_none(self.best_y),
             var_best=self._best_list(), prior_w=math.nan, prior_r=math.nan, prior_mae=math.nan, step_time=math.nan,
             var_units=[v.unit for v in cfg.variables], var_low=[v.low for v in cfg.variables],
             var_high=[v.high for v in cfg.variables], obj_unit=cfg.objective.unit, eval=len(self.evaluations),
@@ -223,15 +235,15 @@ class Run:
             con_values=[math.nan] * len(cfg.constraints), con_prior_w=[math.nan] * len(cfg.constraints),
             con_violations=[float(self.violations[c.name]) for c in cfg.constraints], violations=self.n_infeasible,
             msg=f"run {self.run_id}: {'resumed' if resumed else 'started'} "
-            f"({cfg.name}{', dry run' if self.dry_run else ''}){self.note}{seeded}",
+            f"({cfg.name}{', dry run' if plan.dry_run else ''}){plan.note}{seeded}",
         )
-        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=self.dry_run, seeded=seeded)
+        log.info("run", run_id=self.run_id, config=cfg.name, resumed=resumed, dry_run=plan.dry_run, seeded=seeded)
         try:
             try:
                 if not resumed:
                     for point in points:
                         self._between_steps()
-                        self._evaluate(point, "initial", move=point != self.start)
+                        self._evaluate(point, "initial", move=point != start)
                 while self.step < cfg.steps:
                     self._between_steps()
                     t0 = time.perf_counter()
@@ -296,7 +308,7 @@ class Run:
             prediction = self.engine.prior_prediction(x)
         except ValueError:  # x outside the problem (a start outside the bounds)
             prediction = None
-        observed, flags = not self.dry_run and moved is None, list(m.flags)
+        observed, flags = not self.plan.dry_run and moved is None, list(m.flags)
         flags += [f"constraint violated: {c.describe(values[c.name])}" for c in cfg.constraints if not held[c.name]]
         if moved is not None:
             flags.append(f"not observed: {moved}")
@@ -355,7 +367,7 @@ class Run:
             raise moved
         self._check_critical(values, held)  # shown and stored first; no recalibration on a violated machine
         every = cfg.prior.recalibrate_every
-        if every and self.prior_model is not None and observed and self.n_observed % every == 0:
+        if every and self.plan.prior_model is not None and observed and self.n_observed % every == 0:
             self._recalibrate()
         self.t_end = time.perf_counter()
 
@@ -390,10 +402,10 @@ class Run:
 
     def _recalibrate(self) -> None:
         """Online recalibration: refit the prior's calibration on this run's data, swap the prior."""
-        assert self.prior_model is not None
+        assert self.plan.prior_model is not None
         try:
             prior, constraint_priors, report = self.recalibrator.wait(
-                self.signals.abort.is_set, wiring.recalibrate, self.cfg, self.prior_model, self.evaluations
+                self.signals.abort.is_set, wiring.recalibrate, self.cfg, self.plan.prior_model, self.evaluations
             )
         except (ValueError, RuntimeError) as err:  # too few points, a failed fit: keep the prior as it was
             log.warning("recalibration failed; prior unchanged", run_id=self.run_id, error=str(err))
@@ -480,7 +492,8 @@ class Run:
             state, status = "DONE", how
             log.info("run finished", run_id=self.run_id, status=how, best=self.best_y)
         msg = ending(head, end)
-        recorded = self._record(state, status, (head, end), None if self.dry_run else ("failed" if failed else "done"))
+        restore = None if self.plan.dry_run else ("failed" if failed else "done")
+        recorded = self._record(state, status, (head, end), restore)
         # The final state once the store holds the outcome (a client reading the store then finds it), but
         # never held up for long by a slow store: the machine is already back.
         concurrent.futures.wait([recorded], timeout=RECORD_WAIT_S)
@@ -516,7 +529,7 @@ class Run:
         deadline = time.monotonic() + self.cfg.restore_timeout
         while True:
             try:
-                self.guard.restore(self.snapshot, reason, lambda: self._settle(cancellable=False))
+                self.guard.restore(self.plan.snapshot, reason, lambda: self._settle(cancellable=False))
                 log.info("snapshot restored", run_id=self.run_id)
                 return None
             except Exception as err:  # noqa: BLE001 - whatever failed, try again while there is time
@@ -618,7 +631,7 @@ def _check_ramps(cfg: RunConfig, guard: Guard, current: Mapping[str, float], poi
         here = target
 
 
-def _observed_inside(cfg: RunConfig, done: list[Evaluation]) -> list[Observation]:
+def _observed_inside(cfg: RunConfig, done: Sequence[Evaluation]) -> list[Observation]:
     """The stored observations the engine may use: those inside the (maybe tightened) bounds, with every
     constraint's value (x, y, constraint values)."""
     out: list[Observation] = []

@@ -20,6 +20,7 @@ import dataclasses
 import queue
 import threading
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -228,23 +229,22 @@ class Runner:
                 cfg = seeding.with_seed_run(RunConfig.from_yaml(path), seed_run)  # the seed is found at the start
             except ConfigError as err:
                 return str(err), None
-            return None, lambda: self._with_guard(
-                cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision, path.stem))
+            return None, partial(self._with_guard, cfg, dry, partial(self._run, cmd, cfg, dry, decision, path.stem))
         try:
             record = self.store.run(target_run.strip() or None)
             stored = _stored_config(record.config_yaml)
         except (KeyError, ConfigError) as err:
             return str(err.args[0]), None
         if cmd == "RESTORE":
-            return None, lambda: self._with_guard(stored, dry, lambda g, j: self._restore(stored, record.id, g, j))
+            return None, partial(self._with_guard, stored, dry, partial(self._restore, stored, record.id))
         if record.status == "done":
             return f"run {record.id} is complete; START a new one", None
         try:
             cfg = seeding.resumed_config(stored, self.configs, record.config_name)
         except ConfigError as err:
             return str(err), None
-        return None, lambda: self._with_guard(
-            cfg, dry, lambda g, j: self._run(cmd, cfg, g, j, dry, decision, record.config_name, resume=record.id))
+        return None, partial(self._with_guard, cfg, dry,
+                             partial(self._run, cmd, cfg, dry, decision, record.config_name, resume=record.id))
 
     # --- the worker ----------------------------------------------------------------------------
 
@@ -280,8 +280,8 @@ class Runner:
             guard.close()
 
     def _run(
-        self, cmd: str, cfg: RunConfig, guard: Guard, journal: _Journal, dry_run: bool, decision: Decision,
-        config_file: str, resume: str | None = None,
+        self, cmd: str, cfg: RunConfig, dry_run: bool, decision: Decision, config_file: str, guard: Guard,
+        journal: _Journal, resume: str | None = None,
     ) -> None:
         try:
             engine_of = self._engines.engine_of if self._engines is not None else wiring.engine_of

@@ -106,9 +106,10 @@ class Run:
         report: Report,
     ):
         self.plan, self.engine, self.guard, self.store = plan, engine, guard, store
+        self.cfg, self.run_id = plan.cfg, plan.run_id  # read often; the plan is frozen, so they cannot drift
         self.store_writer, self.recalibrator = store_writer, Worker("recalibration")
         self.signals, self.report = signals, report
-        cfg = plan.cfg
+        cfg = self.cfg
         self.samples: list[Sample] = []  # this session's evaluations, for the PVs' per-evaluation updates
         self.n_initial = 0
         self.expression = Expression(cfg.objective.expression or "", cfg.objective.pvs)
@@ -128,16 +129,6 @@ class Run:
         self.step = max((e.step for e in plan.done), default=0)
         self.last_x = dict(plan.done[-1].x) if plan.done else dict(plan.start)  # where the last evaluation put it
         self.t_end = time.perf_counter()  # when the last evaluation was done
-
-    @property
-    def cfg(self) -> RunConfig:
-        """The plan's config."""
-        return self.plan.cfg
-
-    @property
-    def run_id(self) -> str:
-        """The plan's run."""
-        return self.plan.run_id
 
     @classmethod
     def begin(

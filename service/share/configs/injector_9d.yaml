@@ -27,7 +27,7 @@ objective:
   shots: 3
 prior:
   model: injector
-  weight: {kind: learned, spread: 0.5}  # m' = w·m + c, w in [0, 1] fitted with the lengthscales
+  weight: {kind: learned, spread: 0.5}  # m' = w·m + c, w in [0, 1] fitted; w = 0 while r <= 0 (from 10 points)
 acquisition: {kind: ei}
 initial:
   kind: random   # the paper's experiment: three random points

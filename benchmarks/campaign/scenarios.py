@@ -234,11 +234,14 @@ _LEARNED: Mapping[str, Any] = {"kind": "learned"}
 DEFAULT_WEIGHT: Mapping[str, Any] = PriorConfig().weight.model_dump()
 
 
-def _study_arms(grade: str, weights: tuple[str, ...] = ("w = 1", "correlation w0=0.2", "learned w")) -> tuple[Arm, ...]:
-    """One imperfect prior under each candidate remedy: the weight (fixed, correlation-adaptive, learned)
-    crossed with the prior-optimum starts."""
+def _study_arms(
+    grade: str, weights: tuple[str, ...] = ("w = 1", "correlation w0=0.2", "learned w", "learned w, never dropped")
+) -> tuple[Arm, ...]:
+    """One imperfect prior under each candidate remedy: the weight (fixed, correlation-adaptive, learned
+    with and without its drop at r <= 0) crossed with the prior-optimum starts."""
     policies: dict[str, Mapping[str, Any]] = {"w = 1": {"kind": "fixed", "w": 1.0}, "correlation w0=0.2": _CORR,
-                                              "learned w": _LEARNED}
+                                              "learned w": _LEARNED,
+                                              "learned w, never dropped": {**_LEARNED, "drop_at": None}}
     return tuple(Arm(f"NN {grade}, {w}{starts_label}", f"injector_{grade}", policies[w], settings=settings)
                  for w in weights for starts_label, settings in (("", {}), (", no starts", _NO_STARTS)))
 
@@ -262,6 +265,8 @@ SCENARIOS: dict[str, Scenario] = {
             "Fig. 'LCLS BO with imperfect models' (causes)",
             (_CONST, *_study_arms("fair"), *_study_arms("poor"), *_study_arms("good", ("w = 1", "learned w"))),
             {"kind": "ei"}, False, "f = √(σx²+σy²) + |σx−σy| (mm)", 0.0, _simulation_study, 12, 30, log_y=True,
+            # what the learned weight's drop at r <= 0 contributes
+            comparisons=tuple((f"NN {g}, learned w", f"NN {g}, learned w, never dropped") for g in ("fair", "poor")),
         ),
         Scenario(
             "recovery", "Recovery from the least correlated prior (injector, 13 free, EI)",

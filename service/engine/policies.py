@@ -83,10 +83,12 @@ class LearnedWeight(BaseModel):
     apart. A Normal(1, `spread`) hyperprior on w trusts the prior's own scale until the data say
     otherwise; w is `initial` until the first fit.
 
-    The marginal likelihood alone does not recognize an anti-correlated prior: in the imperfect-priors
-    campaign the learned w stayed at 1 for a prior whose in-run r was −0.18. So while the prior's
-    in-run r is at or below `drop_at`, it is dropped (w = 0: the constant prior's GP, no prior-optimum
-    starts), the paper's correlation-adaptive rule with w0 = `drop_at` as a gate."""
+    The marginal likelihood alone cannot recognize a prior that is nearly flat where the run measures:
+    w then changes the fit by almost nothing and the hyperprior holds it at 1, while the prior's wrong
+    optima still seed the acquisition (imperfect-priors: the poor variant, in-run r −0.18, kept w = 1).
+    So from `drop_from` observations on, a prior whose in-run r is at or below `drop_at` is dropped
+    (w = 0: the constant prior's GP, no prior-optimum starts) until r rises above it: the paper's
+    correlation-adaptive rule as a gate."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -99,7 +101,7 @@ class LearnedWeight(BaseModel):
     )
     drop_from: int = Field(
         10, ge=3, description="the number of observations from which a low r drops the prior: on fewer, r is too "
-        "noisy (on 3 or 4 points a prior of in-run r 0.4 reads r <= 0 in 1 run of 7)",
+        "noisy (on its first 3 points the fair variant, in-run r 0.35-0.48, read r <= 0 in 16 runs of 100)",
     )
 
     def dropped(self, quality: PriorQuality) -> bool:

@@ -16,7 +16,7 @@ import torch
 from benchmarks.campaign.plotting import plot_best_seen
 from benchmarks.campaign.provenance import git_commit, machine_info, versions
 from benchmarks.campaign.spec import Arm, Scenario, World
-from benchmarks.campaign.stats import BAND, SAME_SETTING, compare, repeats, steps_to_match
+from benchmarks.campaign.stats import BAND, SAME_SETTING, compare, repeats, significant_steps, steps_to_match
 from benchmarks.output import WORKING
 from models.metrics import mae, pearson
 
@@ -85,6 +85,7 @@ def summarise(
                                   for s in table_steps(steps)}
             matched = steps_to_match(np.median(best, axis=0), np.median(constant_best, axis=0), scenario.maximize)
             row["constant_matches_at"] = {str(s): matched[s] for s in table_steps(steps)}
+            row["significant_steps"] = significant_steps(best, constant_best, scenario.maximize)
         if ranges is not None:
             row["search"] = search_diagnostics(mine, ranges)
         against = [other for arm, other in scenario.comparisons if arm == label and other in by_arm]
@@ -133,6 +134,17 @@ def _p(v: float | None) -> str:
     return "–" if v is None else (f"{v:.2g}" if v >= 1e-3 else f"{v:.0e}")
 
 
+def runs_of_steps(steps: Sequence[int]) -> str:
+    """Steps as runs of consecutive ones: [1, 2, 3, 7] → "1–3, 7"; none → "none"."""
+    runs: list[list[int]] = []
+    for s in steps:
+        if runs and s == runs[-1][-1] + 1:
+            runs[-1].append(s)
+        else:
+            runs.append([s])
+    return ", ".join(f"{r[0]}–{r[-1]}" if len(r) > 1 else str(r[0]) for r in runs) or "none"
+
+
 def _compared(c: Mapping[str, Any]) -> str:
     return f"{c['better']}/{c['n']} ({c['tied']} tied) / {_p(c['p_wilcoxon'])} / {_p(c['p_mann_whitney'])}"
 
@@ -163,11 +175,13 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
         lines.append("| " + " | ".join(cells) + " |")
     compared = [row for row in rows if "vs_constant" in row]
     if compared:
-        head = ["prior"] + [f"@ {s}: better / p Wilcoxon / p M–W" for s in cols] + ["constant matches at (steps)"]
+        head = ["prior"] + [f"@ {s}: better / p Wilcoxon / p M–W" for s in cols]
+        head += ["constant matches at (steps)", "ahead at (steps)", "behind at (steps)"]
         lines += ["", "Against the constant prior, run i against run i (the same initial points and noise): how "
                   "many runs the prior beats its twin in (ties apart), the two-sided paired Wilcoxon and "
-                  "Mann–Whitney p-values, and the step at which the constant prior's median reaches the "
-                  "prior's median at each table step (– : not within the campaign).", "",
+                  "Mann–Whitney p-values, the step at which the constant prior's median reaches the "
+                  "prior's median at each table step (– : not within the campaign), and every step from 1 "
+                  "at which the prior's median is ahead or behind with paired Wilcoxon p < 0.05.", "",
                   "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for row in compared:
             cells = [row["arm"]]
@@ -175,6 +189,7 @@ def markdown_table(scenario: Scenario, rows: list[dict], steps: int, extra: str 
                 cells.append(_compared(row["vs_constant"][str(s)]))
             match = [row["constant_matches_at"][str(s)] for s in cols]
             cells.append(", ".join(f"{s}→{'–' if m is None else m}" for s, m in zip(cols, match)))
+            cells += [runs_of_steps(row["significant_steps"][side]) for side in ("ahead", "behind")]
             lines.append("| " + " | ".join(cells) + " |")
     others = [(row["arm"], other, c) for row in rows for other, c in row.get("vs", {}).items()]
     if others:

@@ -46,6 +46,23 @@ def compare(arm: npt.ArrayLike, constant: npt.ArrayLike, maximize: bool) -> dict
             "p_mann_whitney": mann_whitney}
 
 
+def significant_steps(
+    arm: npt.ArrayLike, constant: npt.ArrayLike, maximize: bool, alpha: float = 0.05
+) -> dict[str, list[int]]:
+    """The steps (every one from 1, not only a table's) at which an arm's median best-seen is better
+    ("ahead") or worse ("behind") than the constant prior's with a paired Wilcoxon p below `alpha`.
+    `arm`, `constant`: best-seen curves, one row per run, run i against run i."""
+    a, c = np.asarray(arm, dtype=float), np.asarray(constant, dtype=float)
+    out: dict[str, list[int]] = {"ahead": [], "behind": []}
+    for s in range(1, a.shape[1]):
+        p = compare(a[:, s], c[:, s], maximize)["p_wilcoxon"]
+        lead = np.median(a[:, s]) - np.median(c[:, s])
+        if p is None or p >= alpha or lead == 0:
+            continue
+        out["ahead" if (lead > 0) == maximize else "behind"].append(s)
+    return out
+
+
 def steps_to_match(arm_median: npt.ArrayLike, constant_median: npt.ArrayLike, maximize: bool) -> list[int | None]:
     """Per step s: the first step at which the constant prior's median best-seen reaches the arm's at s
     (None: not within the campaign). The paper's "steps the constant prior needs to match"."""

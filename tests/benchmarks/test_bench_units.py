@@ -10,8 +10,9 @@ import torch
 
 from benchmarks import cli
 from benchmarks.campaign.loop import Measure
+from benchmarks.campaign.report import runs_of_steps
 from benchmarks.campaign.spec import run_seed
-from benchmarks.campaign.stats import band, best_seen
+from benchmarks.campaign.stats import band, best_seen, significant_steps
 from models.base import Channel, MachineModel
 
 
@@ -41,6 +42,18 @@ def test_band_is_median_and_90_percent():
     runs = np.arange(101, dtype=float)[:, None] * np.ones((1, 3))
     b = band(runs)
     assert b["median"] == [50.0] * 3 and b["low"] == [5.0] * 3 and b["high"] == [95.0] * 3
+
+
+def test_significant_steps_are_every_step_where_the_paired_median_differs():
+    rng = np.random.default_rng(0)
+    constant = rng.uniform(1, 2, size=(40, 6))
+    arm = constant.copy()
+    arm[:, 2] -= 0.5  # ahead at step 2 (minimized), in every run
+    arm[:, 4] += 0.5 + rng.uniform(0, 0.1, size=40)  # behind at step 4
+    arm[:3, 5] -= 0.01  # 3 runs of 40 a little better at step 5: not significant
+    assert significant_steps(arm, constant, maximize=False) == {"ahead": [2], "behind": [4]}
+    assert significant_steps(arm, constant, maximize=True) == {"ahead": [4], "behind": [2]}
+    assert runs_of_steps([1, 2, 3, 7, 9, 10]) == "1–3, 7, 9–10" and runs_of_steps([]) == "none"
 
 
 def test_run_seed_is_shared_by_arms_and_differs_by_run_and_scenario():

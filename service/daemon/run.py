@@ -206,14 +206,13 @@ class Run:
             self._execute()
 
     def _execute(self) -> None:
-        cfg = self.cfg
+        cfg, plan = self.cfg, self.plan
         names = [v.name for v in cfg.variables]
         resumed = bool(self.evaluations)
-        start = self.plan.start
+        start = plan.start
         points = [] if resumed else cfg.initial_points(start)
         self.n_initial = sum(e.kind == "initial" for e in self.evaluations) if resumed else len(points)
-        plan, seed = self.plan, self.plan.seed
-        seeded = "" if seed is None else f"; {seed.describe()}"
+        seeded = "" if plan.seed is None else f"; {plan.seed.describe()}"
         self.report(
             state="STOPPING" if self.signals.stop.is_set() else "RUNNING", run_id=self.run_id, step=self.step,
             max_steps=cfg.steps, var_names=names, var_initial=[plan.snapshot[v.setpoint_pv] for v in cfg.variables],

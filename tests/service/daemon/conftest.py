@@ -86,8 +86,8 @@ def machine(ioc, daemon):
     # This test process searched for these names on the same port when tests/ioc_sim's IOC served them;
     # a channel disconnected since then is searched for on libca's back-off, and in the whole suite the
     # package's first test found this IOC only after more than 20 s (alone, at once): wait for them,
-    # the IOC's own control PV first.
-    names = [sim.pv("RESET"), *OPERATOR, *(q.replace("BCTRL", "BACT") for q in QUADS)]
+    # the IOC's controls first (every one: a fault put on a channel not yet found again read None).
+    names = [*sim.controls(), *OPERATOR, *(q.replace("BCTRL", "BACT") for q in QUADS)]
     missing = [n for n in names if not wait_for_pv(n, timeout=90)]
     assert not missing, f"the IOC's PVs did not connect: {missing}"
     sim.reset()

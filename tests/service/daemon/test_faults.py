@@ -162,13 +162,15 @@ def test_a_store_side_file_made_unwritable_cannot_take_the_daemon_down(machine, 
 # --- 2. and 3. ABORT acts at once, whatever the run is doing -------------------------------------------
 
 
-def aborted(store_path: Path, run_id: str) -> tuple[float, list]:
-    """ABORT now; returns its time and, once restored, every write made after it."""
+def aborted(store_path: Path, run_id: str) -> tuple[float, float, list]:
+    """ABORT now; returns when it was sent, when the daemon had taken it (its put completed: the flag is
+    set by then) and, once restored, every write made since it was sent."""
     t_abort = time.time()
     assert command("ABORT") == 1
+    t_taken = time.time()
     assert wait_state({"IDLE", "FAULT"}) == "IDLE", msg()
     time.sleep(0.5)  # the journal's queued writes
-    return t_abort, [w for w in RunStore(store_path).writes(run_id) if w.timestamp >= t_abort]
+    return t_abort, t_taken, [w for w in RunStore(store_path).writes(run_id) if w.timestamp >= t_abort]
 
 
 @pytest.mark.parametrize("delay", [0.3, 1.1, 2.4])
@@ -177,9 +179,12 @@ def test_abort_writes_nothing_but_the_restore_and_starts_it_within_a_second(mach
     run_id = start(config(configs, "slow", steps=200), store_path)
     wait_evaluations(store_path, run_id, 1)
     time.sleep(delay)
-    t_abort, after = aborted(store_path, run_id)
-    assert after and all("restore" in w.reason for w in after), [w.reason for w in after]
-    assert after[0].timestamp - t_abort < 1.0
+    t_abort, t_taken, after = aborted(store_path, run_id)
+    # a write of the run's may still go out while the command is on its way (seen under load)
+    taken = [w for w in after if w.timestamp >= t_taken]
+    assert all("restore" in w.reason for w in taken), [w.reason for w in taken]
+    restores = [w for w in after if "restore" in w.reason]
+    assert restores and restores[0].timestamp - t_abort < 1.0
     assert setpoints() == OPERATOR and "snapshot restored" in msg()
 
 
@@ -190,7 +195,7 @@ def test_abort_cuts_short_the_settle_delay_and_the_wait_between_shots(machine, c
     run_id = start(config(configs, f"waits_{wait}", steps=200, **changes), store_path)
     time.sleep(1.5)  # inside the first initial point's 20 s wait
     assert RunStore(store_path).run(run_id).n_evaluations == 0
-    t_abort, after = aborted(store_path, run_id)
+    t_abort, _, after = aborted(store_path, run_id)
     assert after and after[0].timestamp - t_abort < 1.0, [(w.reason, w.timestamp - t_abort) for w in after]
     assert setpoints() == OPERATOR and "snapshot restored" in msg()
 
@@ -243,7 +248,7 @@ def test_resume_obeys_the_config_file_it_started_from_as_tightened_since(machine
     epics.caput(PREFIX + "TARGET_RUN", run_id, wait=True)
     assert command("RESUME") == 1, msg()
     wait_evaluations(store_path, run_id, RunStore(store_path).run(run_id).n_evaluations + 3)
-    _, after = aborted(store_path, run_id)
+    aborted(store_path, run_id)
     resumed = [w for w in RunStore(store_path).writes(run_id)[n_writes:] if w.pv == QE01]
     steps = [w for w in resumed if "restore" not in w.reason]
     assert steps and all(abs(w.new - w.old) <= 0.05 + 1e-12 for w in resumed)

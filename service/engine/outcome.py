@@ -130,7 +130,7 @@ class OutcomeModel:
 
     def _build(self, x_free: Tensor, bounds: Tensor, k: int) -> SingleTaskGP:
         prior = self.prior.maximand if self.prior else None
-        spread = weight_spread(self.weight, self.quality_of_first(k)) if self.prior else None
+        spread = weight_spread(self.weight, self.quality_of_first(k))  # build_gp ignores it without a prior
         return build_gp(x_free, self.targets(k), bounds, prior, self.weight_of_first(k), spread)
 
     @property

@@ -91,6 +91,23 @@ def test_a_put_clamped_by_the_ioc_faults_the_run_and_a_restore_it_clamps_too_rai
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
 
 
+def test_a_run_mixing_pva_and_ca_pvs_reaches_done(machine, store_path):
+    # QUAD:IN20:361's setpoint (and so its readback) and the horizontal size over PV Access, the rest over CA
+    assert command("START", "mixed") == 1, msg()
+    assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
+    store, run_id = RunStore(store_path), get("RUN_ID", as_string=True)
+    evaluations = store.evaluations(run_id)
+    assert len(evaluations) == 4 and all(e.observed for e in evaluations)
+    assert all(abs(e.readbacks[QUADS[0]] - e.x[QUADS[0]]) <= 0.01 for e in evaluations)
+    writes = [w for w in store.writes(run_id) if w.pv == "pva://" + QUADS[0]]
+    assert writes, "no write went to the PV Access setpoint"
+    settle()
+    assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
+
+
+# Last in the file: the daemon's channels to the rebooted IOC reconnect on libca's schedule, which on a busy
+# box can outlast a later test's connect check at START (seen: the mixed run refused, its CA readbacks not
+# connected yet).
 def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_it_is_back(machine, over):
     assert command("START", over("long")) == 1, msg()
     assert _wait(lambda: get("EVAL") >= 2), msg()
@@ -114,18 +131,4 @@ def test_an_ioc_that_goes_away_faults_the_run_and_its_snapshot_is_restored_when_
     if restored_by_hand:  # a RESTORE ends IDLE; the run's own restore leaves it in FAULT
         assert wait_state({"IDLE", "DONE"}, timeout=60), msg()
         settle()
-    assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)
-
-
-def test_a_run_mixing_pva_and_ca_pvs_reaches_done(machine, store_path):
-    # QUAD:IN20:361's setpoint (and so its readback) and the horizontal size over PV Access, the rest over CA
-    assert command("START", "mixed") == 1, msg()
-    assert wait_state({"DONE", "FAULT"}) == "DONE", msg()
-    store, run_id = RunStore(store_path), get("RUN_ID", as_string=True)
-    evaluations = store.evaluations(run_id)
-    assert len(evaluations) == 4 and all(e.observed for e in evaluations)
-    assert all(abs(e.readbacks[QUADS[0]] - e.x[QUADS[0]]) <= 0.01 for e in evaluations)
-    writes = [w for w in store.writes(run_id) if w.pv == "pva://" + QUADS[0]]
-    assert writes, "no write went to the PV Access setpoint"
-    settle()
     assert _setpoints() == pytest.approx(OPERATOR, abs=1e-9)

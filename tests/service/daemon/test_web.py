@@ -78,8 +78,9 @@ def browser():
 
 
 def test_the_live_page_follows_a_run_then_history_overlay_and_download(web, browser, configs, store_path, artifacts):
-    # a second between evaluations: the page is up before the run ends, however busy the box
-    paced = {**SMALL, "settle": {**SMALL["settle"], "delay": 1.0}}
+    # two seconds between evaluations: the page is up before the run ends on a busy box too (with 1 s, a
+    # page load under a campaign on both cores came after the run's last evaluation)
+    paced = {**SMALL, "settle": {**SMALL["settle"], "delay": 2.0}}
     (configs / "paced.yaml").write_text(yaml.safe_dump(paced))
     page = browser.new_page(viewport={"width": 1400, "height": 1100}, accept_downloads=True)
     page.goto(web)  # the browser started and the page answered before the run starts

@@ -22,9 +22,6 @@ import epics
 
 Fault = Literal["invalid", "nan", "beam_loss"]
 _FAULT_PV = {"invalid": "FAULT:INVALID", "nan": "FAULT:NAN", "beam_loss": "FAULT:BEAM_LOSS"}
-# Every machine's control PVs (AMIS adds SPECIES)
-_CONTROLS = ("RESET", "TICK", *_FAULT_PV.values(), "FAULT:STUCK", "FAULT:HANG", "NOISE:OUTPUT", "NOISE:READBACK",
-             "SLEW", "CLAMP")
 
 
 class SimControl:
@@ -34,10 +31,6 @@ class SimControl:
 
     def pv(self, suffix: str) -> str:
         return self.base + suffix
-
-    def controls(self) -> list[str]:
-        """The names of the control PVs every simulated machine serves."""
-        return [self.pv(suffix) for suffix in _CONTROLS]
 
     def updates(self) -> int:
         """The IOC's update counter (TICK)."""

@@ -13,6 +13,7 @@ import yaml
 from ca_helpers import ServerProcess, serve_argv, sim_ioc_argv, wait_for_pv
 
 from ioc_sim.control import SimControl
+from ioc_sim.server import SimControlGroup
 
 PREFIX = "HT:"
 QUADS = ["QUAD:IN20:361:BCTRL", "QUAD:IN20:371:BCTRL", "QUAD:IN20:425:BCTRL"]
@@ -87,7 +88,7 @@ def machine(ioc, daemon):
     # a channel disconnected since then is searched for on libca's back-off, and in the whole suite the
     # package's first test found this IOC only after more than 20 s (alone, at once): wait for them,
     # the IOC's controls first (every one: a fault put on a channel not yet found again read None).
-    names = [*sim.controls(), *OPERATOR, *(q.replace("BCTRL", "BACT") for q in QUADS)]
+    names = [*SimControlGroup(prefix=sim.base).pvdb, *OPERATOR, *(q.replace("BCTRL", "BACT") for q in QUADS)]
     missing = [n for n in names if not wait_for_pv(n, timeout=90)]
     assert not missing, f"the IOC's PVs did not connect: {missing}"
     sim.reset()

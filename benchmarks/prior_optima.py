@@ -27,11 +27,14 @@ from models.metrics import pearson
 PRIORS = ("injector_poor", "injector_fair", "injector_good", "ideal")
 CAMPAIGN = "imperfect-priors"  # whose run seeds give the engines' seeds and the random starts
 BEST_SHARE = 0.10  # "the truth's best": the lowest tenth of f on the sample
+BAND = torch.tensor([0.5, 0.05, 0.95], dtype=torch.float64)  # the median and the 5–95 % band
 
 
-def _percentile(values: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-    """Each value's percentile among the reference sample (0: better than every sampled setting)."""
-    return (reference.unsqueeze(0) < values.unsqueeze(1)).double().mean(1) * 100
+def _cells(f: torch.Tensor, box: torch.Tensor) -> str:
+    """The median of `f` with its band, and the median's percentile among the box's sampled f (0: better
+    than every sampled setting)."""
+    median, low, high = f.quantile(BAND).tolist()
+    return f"{median:.3f} [{low:.3f}–{high:.3f}] | {float((box < median).double().mean()) * 100:.0f}"
 
 
 def _table(samples: int, runs: int) -> list[str]:
@@ -66,12 +69,8 @@ def _table(samples: int, runs: int) -> list[str]:
             optima.append([setting[n] for n in world.variable_names])
         with torch.no_grad():
             f = truth(torch.tensor(optima, dtype=torch.float64))
-        q = f.quantile(torch.tensor([0.5, 0.05, 0.95], dtype=torch.float64))
-        rows.append(f"| {name} | {pearson(p, y):.2f} | {pearson(p[best], y[best]):.2f} | "
-                    f"{q[0]:.3f} [{q[1]:.3f}–{q[2]:.3f}] | {_percentile(q[:1], y)[0]:.0f} |")
-    q = best_start.quantile(torch.tensor([0.5, 0.05, 0.95], dtype=torch.float64))
-    rows.append(f"| (the best of 3 uniform random settings, the runs' start) | | | "
-                f"{q[0]:.3f} [{q[1]:.3f}–{q[2]:.3f}] | {_percentile(q[:1], y)[0]:.0f} |")
+        rows.append(f"| {name} | {pearson(p, y):.2f} | {pearson(p[best], y[best]):.2f} | {_cells(f, y)} |")
+    rows.append(f"| (the best of 3 uniform random settings, the runs' start) | | | {_cells(best_start, y)} |")
     return rows
 
 

@@ -67,7 +67,8 @@ def events(server: ServerProcess) -> list[dict]:
 
 
 def get(name: str, **kw):
-    return epics.caget(P + name, use_monitor=False, timeout=5, **kw)
+    # 15 s: on a loaded box (a campaign beside the suite) a get after the refused-write loops took over 5
+    return epics.caget(P + name, use_monitor=False, timeout=15, **kw)
 
 
 def message() -> str:

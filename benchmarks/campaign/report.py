@@ -270,11 +270,11 @@ GZIP_ABOVE = 4_000_000  # characters: a larger campaign document is written gzip
 
 def save_campaign(document: dict[str, Any], folder: Path) -> Path:
     """A campaign document as JSON in `folder`, the runs' setpoints to 7 significant digits (a micro-unit
-    on a 10-unit setting, far below any tolerance) and without indentation: fel73's 30 runs of 53 points
-    in 73-D were 8.3 MB as written before, 4.1 MB so. Above GZIP_ABOVE (fel73's five-arm side campaign:
-    6.8 MB) it is results.json.gz instead. Returns the file written."""
-    runs = [{**r, "x": [[float(f"{v:.7g}") for v in point] for point in r["x"]]} if "x" in r else r
-            for r in document["runs"]]
+    on a 10-unit setting, far below any tolerance), their per-step lengthscales to 3 (the tables show 2)
+    and without indentation: fel73's 30 runs of 53 points in 73-D were 8.3 MB as written before, 4.1 MB
+    so, and its seven-arm variants campaign 7.6 MB gzipped with full lengthscales, 2.9 MB with 3 digits.
+    Above GZIP_ABOVE it is results.json.gz instead. Returns the file written."""
+    runs = [_rounded(r) for r in document["runs"]]
     text = json.dumps({**document, "runs": runs}, allow_nan=True)
     plain, packed = folder / "results.json", folder / "results.json.gz"
     if len(text) > GZIP_ABOVE:
@@ -284,6 +284,17 @@ def save_campaign(document: dict[str, Any], folder: Path) -> Path:
     plain.write_text(text)
     packed.unlink(missing_ok=True)
     return plain
+
+
+def _rounded(run: dict[str, Any]) -> dict[str, Any]:
+    """A run as saved: its setpoints to 7 significant digits and its lengthscales to 3."""
+    rounded = dict(run)
+    if "x" in run:
+        rounded["x"] = [[float(f"{v:.7g}") for v in point] for point in run["x"]]
+    if run.get("lengthscales"):
+        rounded["lengthscales"] = [None if ls is None else [float(f"{v:.3g}") for v in ls]
+                                   for ls in run["lengthscales"]]
+    return rounded
 
 
 def load_campaign(folder: Path) -> dict[str, Any]:

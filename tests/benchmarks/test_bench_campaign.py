@@ -137,10 +137,13 @@ def test_a_campaign_runs_on_a_separately_started_scheduler_and_workers(tmp_path)
 def test_a_large_campaign_document_is_written_gzipped_and_read_back(tmp_path, monkeypatch):
     from benchmarks.campaign import report
 
-    document = {"summary": [], "runs": [{"arm": "a", "run": 0, "x": [[1.234567891, -2.0]], "best": [0.5]}]}
+    document = {"summary": [], "runs": [{"arm": "a", "run": 0, "x": [[1.234567891, -2.0]], "best": [0.5],
+                                         "lengthscales": [None, [0.123456, 4567.8]]}]}
     monkeypatch.setattr(report, "GZIP_ABOVE", 10)
     assert report.save_campaign(document, tmp_path).name == "results.json.gz"
-    assert report.load_campaign(tmp_path)["runs"][0]["x"] == [[1.234568, -2.0]]  # 7 significant digits
+    saved = report.load_campaign(tmp_path)["runs"][0]
+    assert saved["x"] == [[1.234568, -2.0]]  # 7 significant digits
+    assert saved["lengthscales"] == [None, [0.123, 4570.0]]  # 3
     monkeypatch.setattr(report, "GZIP_ABOVE", 10_000)
     assert report.save_campaign(document, tmp_path).name == "results.json"
     assert not (tmp_path / "results.json.gz").exists() and report.load_campaign(tmp_path)["runs"][0]["best"] == [0.5]
